@@ -1,0 +1,42 @@
+"""The control modes, encoders and vehicle-side predictors (BENCH.md's vocabulary)."""
+
+from __future__ import annotations
+
+from enum import StrEnum
+
+
+class Mode(StrEnum):
+    """What crosses the channel and which predictors run."""
+
+    RAW = "raw"
+    WAVE = "wave"
+    WAVE_SMITH = "wave+smith"
+    WAVE_MJ = "wave+mj"
+    WAVE_PREDICTORS = "wave+predictors"
+
+    @property
+    def uses_waves(self) -> bool:
+        return self is not Mode.RAW
+
+    @property
+    def uses_smith(self) -> bool:
+        return self in (Mode.WAVE_SMITH, Mode.WAVE_PREDICTORS)
+
+    @property
+    def uses_vehicle_predictor(self) -> bool:
+        return self in (Mode.WAVE_MJ, Mode.WAVE_PREDICTORS)
+
+
+class Encoder(StrEnum):
+    """Wave transform: matched termination (eq. 8) or the reflecting form (eq. 3/4)."""
+
+    MATCHED = "matched"
+    REFLECTING = "reflecting"
+
+
+class Predictor(StrEnum):
+    """Vehicle-side bridge for the forward delay."""
+
+    MJ = "mj"
+    ZOH = "zoh"
+    LINEAR = "linear"

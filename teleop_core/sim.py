@@ -1,0 +1,336 @@
+"""The closed-loop simulator: operator model, operator port, Smith predictor, delayed channel,
+vehicle-side predictor, vehicle port, servo and vehicle, for many cases stepping together.
+
+One tick of period ``dt`` runs, for every case at once:
+
+1. operator: newest vehicle sample the back link releases -> ``v_o`` (Smith-corrected with the
+   measured round trip, energy-guarded) -> operator model -> ``x_o`` -> port -> ``y_o, u_o`` ->
+   forward link;
+2. vehicle: newest operator sample the forward link releases -> vehicle-side predictor over the
+   measured forward delay -> energy guard -> port -> ``x_r, u_r`` -> back link -> vehicle step.
+
+The operator acts on the ``y_o`` of the previous tick (it reacts to what it saw), and the back
+direction takes at least one tick (the vehicle's sample of tick n is read at tick n + 1): causal
+order, not emulated delay. Metrics are BENCH.md's (:mod:`teleop_core.metrics`).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from teleop_core import SPEED, STEERING
+from teleop_core.energy import ChannelEnergy, EnergyGuard, EnergySent, PortDissipation
+from teleop_core.link import JITTER_TAIL_SIGMAS, DelayLink
+from teleop_core.metrics import ResponseMetrics, response_metrics
+from teleop_core.modes import Encoder, Mode, Predictor
+from teleop_core.operators import ManeuverParams, PITracker, maneuver_command
+from teleop_core.predictors import HoldPredictor, LinearPredictor, MinimumJerkPredictor
+from teleop_core.smith import SmithPredictor
+from teleop_core.vehicle import Vehicle, VehicleBatch, VehicleParams
+from teleop_core.waves import command_from_wave, operator_port, remote_port, wave_from_command
+
+Array = NDArray[np.float64]
+
+SCENARIOS = ("step", "tracking", "maneuver")
+PLOT_PERIOD_S = 0.01
+
+
+@dataclass(frozen=True)
+class SimCase:
+    """One closed-loop case; defaults are MATH.md's reference parameters."""
+
+    name: str
+    scenario: str = "step"
+    mode: Mode = Mode.WAVE
+    encoder: Encoder = Encoder.MATCHED
+    delay_s: float = 0.0
+    delay_back_s: float | None = None
+    jitter_s: float = 0.0
+    loss: float = 0.0
+    energy_guard: bool = False
+    duration_s: float = 30.0
+    dt_s: float = 0.001
+    b: float = 7.5
+    b_steering: float = 5.0
+    step: float = 0.5
+    target_speed: float = 3.75
+    kp: float = 0.15
+    ki: float = 0.25
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    model: VehicleParams = field(default_factory=VehicleParams)
+    maneuver: ManeuverParams = field(default_factory=ManeuverParams)
+    predictor: Predictor = Predictor.MJ
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.scenario not in SCENARIOS:
+            raise ValueError(f"require scenario in {SCENARIOS}")
+        for name in ("delay_s", "jitter_s", "loss"):
+            v = getattr(self, name)
+            if not np.isfinite(v) or v < 0:
+                raise ValueError(f"require {name} >= 0 and finite")
+        if self.delay_back_s is not None and (not np.isfinite(self.delay_back_s) or self.delay_back_s < 0):
+            raise ValueError("require delay_back_s >= 0 and finite")
+        if self.loss >= 1:
+            raise ValueError("require loss < 1")
+        for name in ("duration_s", "dt_s", "b", "b_steering"):
+            v = getattr(self, name)
+            if not np.isfinite(v) or v <= 0:
+                raise ValueError(f"require {name} > 0 and finite")
+        if not -1.0 <= self.step <= 1.0:
+            raise ValueError("require -1 <= step <= 1")
+
+    @property
+    def back_delay_s(self) -> float:
+        return self.delay_s if self.delay_back_s is None else self.delay_back_s
+
+    @property
+    def target(self) -> float:
+        """The speed the run should reach: ``target_speed`` (tracking) or ``v_max·step``."""
+        return self.target_speed if self.scenario == "tracking" else self.vehicle.v_max * self.step
+
+
+@dataclass
+class Trace:
+    """Signals of one case every ``period_s`` for plots: ``(n, 2)`` arrays unless noted."""
+
+    period_s: float
+    t: Array
+    x_o: Array
+    y_o: Array
+    x_r: Array
+    y_r: Array
+    channel_energy: Array
+
+
+@dataclass
+class CaseOutcome:
+    """Metrics of one case (BENCH.md) and its trace."""
+
+    case: SimCase
+    vehicle: ResponseMetrics
+    operator: ResponseMetrics
+    channel_energy_min: float
+    port_dissipation_min: float | None
+    prediction_rms: float | None
+    prediction_max_abs: float | None
+    wall_s: float
+    trace: Trace
+
+
+def _batch_params(cases: Sequence[SimCase], attr: str) -> VehicleBatch:
+    return VehicleBatch.of([getattr(c, attr) for c in cases])
+
+
+class ClosedLoop:
+    """All ``cases`` (one shared ``dt``) as one batch; :meth:`tick` advances them together."""
+
+    def __init__(self, cases: Sequence[SimCase]) -> None:
+        if not cases:
+            raise ValueError("require at least one case")
+        dts = {c.dt_s for c in cases}
+        if len(dts) != 1:
+            raise ValueError("require one dt_s per batch")
+        self.cases = list(cases)
+        self.dt = dt = dts.pop()
+        B = self.batch = len(cases)
+        col = np.array
+        self.b = col([[c.b, c.b_steering] for c in cases], dtype=np.float64)
+        self.matched = col([c.encoder is Encoder.MATCHED for c in cases])
+        self.wave = col([c.mode.uses_waves for c in cases])
+        self.integrating = self.wave & self.matched
+        self.matched2 = self.matched[:, None]
+        self.wave2 = self.wave[:, None]
+        self.scenario = col([c.scenario for c in cases])
+        self.step_cmd = col([c.step for c in cases], dtype=np.float64)
+        self.tracking = self.scenario == "tracking"
+        self.n_steps = col([int(round(c.duration_s / dt)) for c in cases])
+
+        seeds = [np.random.SeedSequence(c.seed).spawn(3) for c in cases]
+        fwd_rngs = [np.random.default_rng(s[0]) for s in seeds]
+        back_rngs = [np.random.default_rng(s[1]) for s in seeds]
+        jitter = col([c.jitter_s for c in cases], dtype=np.float64)
+        loss = col([c.loss for c in cases], dtype=np.float64)
+        d_f = col([c.delay_s for c in cases], dtype=np.float64)
+        d_b = col([c.back_delay_s for c in cases], dtype=np.float64)
+        self.fwd = DelayLink(B, 4, dt, float(d_f.max()), fwd_rngs, jitter, loss)
+        self.back = DelayLink(B, 5, dt, float(d_b.max()), back_rngs, jitter, loss, min_steps=1)
+        self.fwd.set_delay(d_f)
+        self.back.set_delay(d_b)
+
+        self.vehicle = Vehicle(_batch_params(cases, "vehicle"), self.integrating)
+        self.pi = PITracker(col([c.kp for c in cases]), col([c.ki for c in cases]),
+                            col([c.target_speed for c in cases]), B)
+        self.maneuver = np.zeros((B, int(self.n_steps.max())))
+        for i, c in enumerate(cases):
+            if c.scenario == "maneuver":
+                m = maneuver_command(c.duration_s, dt, c.maneuver, np.random.default_rng(seeds[i][2]))
+                self.maneuver[i, : m.size] = m
+
+        self.smith_idx = np.flatnonzero([c.mode.uses_smith for c in cases])
+        rtt_max = float((d_f + d_b).max() + 2 * JITTER_TAIL_SIGMAS * jitter.max() + 4 * dt)
+        si = self.smith_idx
+        self.smith = SmithPredictor(
+            VehicleBatch.of([cases[i].model for i in si]), self.b[si], self.matched[si],
+            self.integrating[si], dt, rtt_max,
+        ) if si.size else None
+
+        scale = wave_from_command(1.0, self.b, self.matched2)
+        self.predictors: list[tuple[NDArray[np.int64], HoldPredictor]] = []
+        kinds: dict[Predictor, type[HoldPredictor]] = {
+            Predictor.ZOH: HoldPredictor, Predictor.LINEAR: LinearPredictor,
+            Predictor.MJ: MinimumJerkPredictor,
+        }
+        horizon = float(max(d_f.max(), 0.0) + JITTER_TAIL_SIGMAS * jitter.max() + dt)
+        for kind, cls in kinds.items():
+            idx = np.flatnonzero([c.mode.uses_vehicle_predictor and c.predictor is kind for c in cases])
+            if idx.size:
+                self.predictors.append((idx, cls(idx.size, 2, scale[idx], max_horizon_s=horizon)))
+
+        guard = col([c.energy_guard for c in cases])[:, None] & self.wave2
+        self.sent_o, self.sent_r = EnergySent((B, 2)), EnergySent((B, 2))
+        self.guard_o, self.guard_r = EnergyGuard((B, 2), guard), EnergyGuard((B, 2), guard)
+        self.energy = ChannelEnergy((B, 2))
+        self.dissipation = PortDissipation((B, 2))
+
+        self.n = 0
+        self.y_o = np.zeros((B, 2))
+        self.x_o = np.zeros((B, 2))
+        self.x_r = np.zeros((B, 2))
+        self.y_r = np.zeros((B, 2))
+        self.v_r = np.zeros((B, 2))
+
+    def operator_command(self) -> Array:
+        x = np.zeros((self.batch, 2))
+        pi = self.pi.command(self.y_o[:, SPEED], self.dt)
+        x[:, SPEED] = np.where(self.tracking, pi, self.step_cmd)
+        x[:, STEERING] = self.maneuver[:, min(self.n, self.maneuver.shape[1] - 1)]
+        return x
+
+    def tick(self) -> None:
+        n, dt = self.n, self.dt
+        # operator side
+        self.back.receive(n)
+        held = self.back.held
+        u_r_recv, e_r_recv, kf_tag = held[:, 0:2], held[:, 2:4], held[:, 4]
+        x_o = self.operator_command()
+        v_o = u_r_recv.copy()
+        if self.smith is not None:
+            si = self.smith_idx
+            rtt = np.where(self.back.latest[si] >= 0, (n - kf_tag[si]) * dt, np.nan)
+            v_o[si] = self.smith.correct(u_r_recv[si], rtt)
+        v_o = self.guard_o.deliver(v_o, e_r_recv, dt)
+        y_w, u_w = operator_port(x_o, v_o, self.b, self.matched2)
+        y_o = np.where(self.wave2, y_w, u_r_recv)
+        u_o = np.where(self.wave2, u_w, x_o)
+        e_o = self.sent_o.add(u_o, dt)
+        self.fwd.send(n, np.concatenate([u_o, e_o], axis=1))
+        if self.smith is not None:
+            self.smith.advance(u_o[self.smith_idx])
+
+        # vehicle side
+        new = self.fwd.receive(n)
+        v_recv, e_o_recv = self.fwd.held[:, 0:2], self.fwd.held[:, 2:4]
+        v_r = v_recv.copy()
+        for idx, pred in self.predictors:
+            pred.observe(new[idx], self.fwd.latest[idx] * dt, v_recv[idx])
+            v_r[idx] = pred.predict(np.full(idx.size, n * dt))
+        self.v_r = v_r
+        v_r = self.guard_r.deliver(v_r, e_o_recv, dt)
+        y_r = self.vehicle.output()
+        x_w, u_w = remote_port(v_r, y_r, self.b, self.matched2)
+        x_r = np.where(self.wave2, x_w, v_recv)
+        u_r = np.where(self.wave2, u_w, y_r)
+        e_r = self.sent_r.add(u_r, dt)
+        kf = self.fwd.latest.astype(np.float64)[:, None]
+        self.back.send(n, np.concatenate([u_r, e_r, kf], axis=1))
+        self.vehicle.step(x_r, dt)
+
+        # observers
+        psi_w = 0.5 * (u_o * u_o - v_o * v_o + u_r * u_r - v_r * v_r)
+        psi_raw = x_o * y_o - x_r * y_r
+        self.energy._add(np.where(self.wave2, psi_w, psi_raw) * dt)
+        self.dissipation.add(x_o, y_o, u_o, v_o, x_r, y_r, u_r, v_r, dt)
+        self.x_o, self.y_o, self.x_r, self.y_r = x_o, y_o, x_r, y_r
+        self.n += 1
+
+    def predicted_command(self) -> Array:
+        """The command the vehicle is acting on, in command units (prediction or held sample)."""
+        wave = command_from_wave(self.v_r, self.b, self.matched2)
+        return np.where(self.wave2, wave, self.v_r)
+
+
+def simulate(
+    cases: Sequence[SimCase], progress: Callable[[int], None] | None = None
+) -> list[CaseOutcome]:
+    """Run ``cases`` (grouped by ``dt_s``, each group one batch) and return their outcomes in order.
+
+    ``progress`` is called with the number of steps done since its previous call.
+    """
+    out: dict[int, CaseOutcome] = {}
+    groups: dict[float, list[int]] = {}
+    for i, c in enumerate(cases):
+        groups.setdefault(c.dt_s, []).append(i)
+    for idxs in groups.values():
+        for i, o in zip(idxs, _simulate_batch([cases[i] for i in idxs], progress), strict=True):
+            out[i] = o
+    return [out[i] for i in range(len(cases))]
+
+
+def _simulate_batch(cases: Sequence[SimCase], progress: Callable[[int], None] | None) -> list[CaseOutcome]:
+    start = time.perf_counter()
+    loop = ClosedLoop(cases)
+    dt, B = loop.dt, loop.batch
+    total = int(loop.n_steps.max())
+    every = max(1, int(round(PLOT_PERIOD_S / dt)))
+    y_o_full = np.zeros((total, B))
+    y_r_full = np.zeros((total, B))
+    n_plot = (total + every - 1) // every
+    rec = {k: np.zeros((n_plot, B, 2), dtype=np.float32) for k in ("x_o", "y_o", "x_r", "y_r", "ec")}
+    err_sq = np.zeros(B)
+    err_max = np.zeros(B)
+    report = max(1, total // 200)
+    for n in range(total):
+        loop.tick()
+        y_o_full[n] = loop.y_o[:, SPEED]
+        y_r_full[n] = loop.y_r[:, SPEED]
+        active = n < loop.n_steps
+        err = np.abs(loop.predicted_command()[:, STEERING] - loop.x_o[:, STEERING])
+        err_sq += np.where(active, err * err, 0.0)
+        err_max = np.where(active, np.maximum(err_max, err), err_max)
+        if n % every == 0:
+            j = n // every
+            rec["x_o"][j], rec["y_o"][j], rec["x_r"][j], rec["y_r"][j] = loop.x_o, loop.y_o, loop.x_r, loop.y_r
+            rec["ec"][j] = loop.energy.energy
+        if progress is not None and (n + 1) % report == 0:
+            progress(report)
+    if progress is not None and total % report:
+        progress(total % report)
+    wall = (time.perf_counter() - start) / B
+
+    outcomes = []
+    for i, c in enumerate(cases):
+        n_i = int(loop.n_steps[i])
+        m_plot = (n_i + every - 1) // every
+        vehicle = response_metrics(y_r_full[:n_i, i], dt, c.target)
+        operator = response_metrics(y_o_full[:n_i, i], dt, c.target)
+        wave = c.mode.uses_waves
+        maneuver = c.scenario == "maneuver"
+        trace = Trace(
+            every * dt, np.arange(m_plot) * every * dt,
+            *(rec[k][:m_plot, i].astype(np.float64) for k in ("x_o", "y_o", "x_r", "y_r", "ec")),
+        )
+        outcomes.append(CaseOutcome(
+            case=c, vehicle=vehicle, operator=operator,
+            channel_energy_min=float(loop.energy.minimum[i].min()),
+            port_dissipation_min=float(loop.dissipation.minimum[i].min()) if wave else None,
+            prediction_rms=float(np.sqrt(err_sq[i] / n_i)) if maneuver else None,
+            prediction_max_abs=float(err_max[i]) if maneuver else None,
+            wall_s=wall, trace=trace,
+        ))
+    return outcomes

@@ -1,0 +1,101 @@
+"""Smith predictor at the operator (eq. 9, 10).
+
+    v_o(t) = u_r(t - tau_b) + yhat(t) - yhat(t - rtt)
+    y_o(t) = (b/2) x_o(t) + sqrt(b/2) v_o(t)
+
+``yhat`` is the wave ``u_r`` that a model of the remote side (vehicle port, servo, vehicle) sends
+when driven by ``u_o`` with no delay. ``rtt`` is the **measured** round trip of the received
+sample: its back delay plus the forward delay the vehicle reported for the operator sample it was
+acting on, so the model output subtracted is exactly the one the received ``u_r`` corresponds to.
+The history is time-stamped by loop step and long enough for the largest round trip allowed;
+lookups interpolate linearly between steps. The model's parameters are separate from the
+vehicle's so that mismatch can be studied.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from teleop_core.vehicle import Vehicle, VehicleBatch
+from teleop_core.waves import remote_port
+
+Array = NDArray[np.float64]
+
+
+class SmithPredictor:
+    """Model-based prediction of the remote wave for ``B`` operators, 2 channels each.
+
+    Args:
+        model: the remote side's model parameters.
+        b: wave impedance ``(B, 2)``.
+        matched: ``(B,)`` mask, matched (eq. 8) or reflecting encoder of the remote port.
+        integrating: ``(B,)`` mask, servo kind of the model vehicle (as the real one).
+        dt: loop period, s.
+        history_s: longest round trip that can be compensated, s.
+    """
+
+    def __init__(
+        self,
+        model: VehicleBatch,
+        b: ArrayLike,
+        matched: ArrayLike,
+        integrating: ArrayLike,
+        dt: float,
+        history_s: float,
+    ) -> None:
+        if dt <= 0 or history_s < 0:
+            raise ValueError("require dt > 0 and history_s >= 0")
+        batch = len(model)
+        self.vehicle = Vehicle(model, integrating)
+        self.b = np.broadcast_to(np.asarray(b, dtype=np.float64), (batch, 2)).copy()
+        self.matched = np.broadcast_to(np.asarray(matched, dtype=bool), (batch,))[:, None].copy()
+        self.dt = dt
+        self.size = int(np.ceil(history_s / dt)) + 2
+        self._history = np.zeros((self.size, batch, 2))
+        self._cols = np.arange(batch)
+        self._last_u = np.zeros((batch, 2))
+        self.step = 0
+        self.current = self._model_wave()
+        self._history[0] = self.current
+
+    def reset(self) -> None:
+        self.vehicle.reset()
+        self._history[...] = 0.0
+        self._last_u[...] = 0.0
+        self.step = 0
+        self.current = self._model_wave()
+        self._history[0] = self.current
+
+    def _model_wave(self) -> Array:
+        # The reflecting port feeds v_r through; the model uses the previous u_o for it (one
+        # step of lag) to stay causal, since u_o(t) itself depends on yhat(t).
+        _, u_r = remote_port(self._last_u, self.vehicle.output(), self.b, self.matched)
+        return u_r
+
+    def delayed(self, age_s: ArrayLike) -> Array:
+        """``yhat(t - age)``: ``(B, 2)``; NaN ages (nothing received yet) give the rest value 0."""
+        age = np.asarray(age_s, dtype=np.float64)
+        unknown = ~np.isfinite(age)
+        steps = np.clip(np.where(unknown, 0.0, age) / self.dt, 0.0, float(min(self.step, self.size - 1)))
+        lo = np.floor(steps).astype(np.int64)
+        frac = (steps - lo)[:, None]
+        i0 = (self.step - lo) % self.size
+        i1 = (self.step - lo - 1) % self.size
+        val = (1.0 - frac) * self._history[i0, self._cols] + frac * self._history[i1, self._cols]
+        older_than_start = (age / self.dt > self.step) | unknown
+        return np.where(older_than_start[:, None], 0.0, val)
+
+    def correct(self, v_received: ArrayLike, rtt_s: ArrayLike) -> Array:
+        """Eq. 9: the predicted incoming wave ``v_o`` for this step."""
+        return np.asarray(v_received, dtype=np.float64) + self.current - self.delayed(rtt_s)
+
+    def advance(self, u_o: ArrayLike) -> None:
+        """Feed this step's outgoing wave to the model and move to the next step."""
+        u = np.asarray(u_o, dtype=np.float64)
+        x_r, _ = remote_port(u, self.vehicle.output(), self.b, self.matched)
+        self.vehicle.step(x_r, self.dt)
+        self._last_u = u.copy()
+        self.step += 1
+        self.current = self._model_wave()
+        self._history[self.step % self.size] = self.current

@@ -1,0 +1,125 @@
+"""Vehicle model: speed servo and speed loop, steering servo, kinematic bicycle (MATH.md).
+
+Longitudinal channel: a setpoint ``s`` (m/s) that the servo drives from ``x_r``, and a first-order
+speed loop ``dv/dt = (s - v)/T_v``. In wave modes with the matched encoder the servo integrates,
+``ds/dt = k_i x_r``, because eq. 8's vehicle port drives ``x_r -> 0`` at rest; otherwise (raw, and
+the DC-transparent reflecting encoder) the setpoint is proportional, ``s = v_max x_r``. ``s`` is
+clamped to ``±v_max`` either way.
+
+Steering channel, the same two servo kinds on a normalized steering setpoint ``σ`` in [-1, 1]
+(``dσ/dt = k_s x_r`` or ``σ = x_r``), a first-order steering actuator
+``dδ/dt = (σ δ_max - δ)/T_δ``, and the kinematic bicycle's yaw rate ``ω = v tan(δ)/L``.
+
+The functions are pure (state in, state out); :class:`Vehicle` is the thin stateful adapter.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Parameters of one vehicle (or of the Smith predictor's model of it). Units in the names."""
+
+    v_max: float = 7.5
+    """Speed at full command and the setpoint clamp, m/s."""
+    time_constant_s: float = 0.5
+    """Speed loop time constant ``T_v``, s."""
+    servo_gain: float = 15.0
+    """Integrating speed servo gain ``k_i``, m/s per second per unit ``x_r``."""
+    wheelbase_m: float = 0.33
+    max_steer_rad: float = 0.4189
+    steer_time_constant_s: float = 0.1
+    """Steering actuator time constant ``T_δ``, s."""
+    steer_gain: float = 2.0
+    """Integrating steering servo gain ``k_s``, per second per unit ``x_r``."""
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"require {f.name} > 0 and finite, got {value!r}")
+
+
+@dataclass(frozen=True)
+class VehicleBatch:
+    """:class:`VehicleParams` of ``B`` vehicles as ``(B,)`` arrays."""
+
+    v_max: Array
+    time_constant_s: Array
+    servo_gain: Array
+    wheelbase_m: Array
+    max_steer_rad: Array
+    steer_time_constant_s: Array
+    steer_gain: Array
+
+    @staticmethod
+    def of(params: Sequence[VehicleParams]) -> VehicleBatch:
+        cols = {f.name: np.array([getattr(p, f.name) for p in params], dtype=np.float64) for f in fields(VehicleParams)}
+        return VehicleBatch(**cols)
+
+    def __len__(self) -> int:
+        return int(self.v_max.shape[0])
+
+
+@dataclass
+class VehicleState:
+    """State of ``B`` vehicles: setpoints ``(B, 2)`` [m/s, normalized], speed ``(B,)`` m/s,
+    steering angle ``(B,)`` rad."""
+
+    setpoint: Array
+    speed: Array
+    steer: Array = field(default_factory=lambda: np.zeros(0))
+
+    @staticmethod
+    def zeros(batch: int) -> VehicleState:
+        return VehicleState(np.zeros((batch, 2)), np.zeros(batch), np.zeros(batch))
+
+
+def vehicle_output(state: VehicleState, p: VehicleBatch) -> Array:
+    """Measurement ``y_r``: ``(B, 2)`` = [speed m/s, yaw rate rad/s]."""
+    yaw = state.speed * np.tan(state.steer) / p.wheelbase_m
+    return np.stack([state.speed, yaw], axis=-1)
+
+
+def vehicle_step(
+    state: VehicleState, x_r: ArrayLike, p: VehicleBatch, integrating: ArrayLike, dt: float
+) -> VehicleState:
+    """Advance ``dt`` seconds (explicit Euler) under command ``x_r`` ``(B, 2)``.
+
+    ``integrating`` ``(B,)`` selects the integrating servo (matched wave modes) per vehicle.
+    """
+    x = np.asarray(x_r, dtype=np.float64)
+    integ = np.asarray(integrating, dtype=bool)
+    s_int = state.setpoint[:, 0] + p.servo_gain * x[:, 0] * dt
+    sig_int = state.setpoint[:, 1] + p.steer_gain * x[:, 1] * dt
+    s = np.clip(np.where(integ, s_int, p.v_max * x[:, 0]), -p.v_max, p.v_max)
+    sig = np.clip(np.where(integ, sig_int, x[:, 1]), -1.0, 1.0)
+    speed = state.speed + dt / p.time_constant_s * (s - state.speed)
+    steer = state.steer + dt / p.steer_time_constant_s * (sig * p.max_steer_rad - state.steer)
+    return VehicleState(np.stack([s, sig], axis=-1), speed, steer)
+
+
+class Vehicle:
+    """Stateful adapter around :func:`vehicle_step` for ``B`` vehicles."""
+
+    def __init__(self, params: VehicleBatch, integrating: ArrayLike) -> None:
+        self.params = params
+        self.integrating = np.broadcast_to(np.asarray(integrating, dtype=bool), (len(params),)).copy()
+        self.state = VehicleState.zeros(len(params))
+
+    def reset(self) -> None:
+        self.state = VehicleState.zeros(len(self.params))
+
+    def output(self) -> Array:
+        return vehicle_output(self.state, self.params)
+
+    def step(self, x_r: ArrayLike, dt: float) -> None:
+        self.state = vehicle_step(self.state, x_r, self.params, self.integrating, dt)
