@@ -1,0 +1,1 @@
+"""Drive backends: the vehicle agent's only contact with motors and sensors."""

@@ -1,0 +1,36 @@
+"""The contract every drive backend meets (simulator, VESC)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What the car measured at one tick."""
+
+    speed_mps: float
+    """Longitudinal speed, m/s (positive forward)."""
+    yaw_rate_rps: float
+    """Yaw rate, rad/s (positive counter-clockwise)."""
+    steering_rad: float
+    """Front wheel steering angle actually commanded or measured, rad."""
+
+
+class DriveBackend(Protocol):
+    """A drive backend is stepped once per loop tick from the vehicle loop's thread.
+
+    ``apply`` takes the limited actuator setpoints of this tick (speed setpoint in m/s, steering
+    angle in rad, already clamped by the agent's limits) and returns the measurement. ``stop``
+    commands zero speed and centred steering at once (used on e-stop, watchdog and exit) and must
+    be safe to call more than once. ``close`` releases the hardware.
+    """
+
+    name: str
+
+    def apply(self, speed_setpoint_mps: float, steering_rad: float, dt: float) -> Measurement: ...
+
+    def stop(self) -> None: ...
+
+    def close(self) -> None: ...
