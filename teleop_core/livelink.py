@@ -1,0 +1,155 @@
+"""Real-time link emulator: one direction of the channel, on the receiver's clock.
+
+The live counterpart of :class:`teleop_core.link.DelayLink`. A receiver pushes each sample it gets
+with the sender's stamp already mapped to the receiver's clock (``sent_s = stamp + offset``), and
+asks on each tick for the newest sample that is due. Sample ``i`` is due at
+
+    sent_s + max(0, delay_s + jitter_s · z_i),   z_i ~ N(0, 1) cut at ±6,
+
+unless it is lost (probability ``loss``). Because the due time counts from the *sender's* stamp,
+the transport's own latency is part of the emulated delay rather than added to it: the total
+one-way delay is the configured one whenever the transport is faster. With ``delay_s == 0`` and
+``jitter_s == 0`` a sample is due at once, whatever the stamps say.
+
+Receiver semantics are the bench's: newest by sequence number. A sample older than the newest
+released one is *stale*, one whose sequence number was already seen is a *duplicate*; both are
+dropped and counted, and samples overtaken while in flight (jitter) count as stale when they fall
+due. Time and randomness are passed in (a ``numpy.random.Generator``), so runs replay exactly.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass
+from typing import Generic, TypeVar
+
+import numpy as np
+
+from teleop_core.link import JITTER_TAIL_SIGMAS
+
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class Released(Generic[T]):
+    """A sample the emulator released: its sequence number, sender stamp on the receiver's clock
+    (s), payload, and the time it fell due (s, receiver clock; ``-inf`` for "at once")."""
+
+    seq: int
+    sent_s: float
+    payload: T
+    due_s: float
+
+
+@dataclass
+class LinkCounters:
+    pushed: int = 0
+    released: int = 0
+    lost: int = 0
+    stale: int = 0
+    duplicate: int = 0
+    overflow: int = 0
+
+
+class LiveLink(Generic[T]):
+    """Emulated delay, jitter and loss for samples arriving in real time.
+
+    Args:
+        rng: draws jitter and loss.
+        delay_s, jitter_s, loss: initial configuration (see :meth:`configure`).
+        capacity: most samples in flight; beyond it the earliest-due one is dropped (``overflow``).
+    """
+
+    def __init__(
+        self,
+        rng: np.random.Generator,
+        delay_s: float = 0.0,
+        jitter_s: float = 0.0,
+        loss: float = 0.0,
+        capacity: int = 8192,
+    ) -> None:
+        if capacity < 1:
+            raise ValueError("require capacity >= 1")
+        self._rng = rng
+        self.capacity = capacity
+        self.delay_s = self.jitter_s = self.loss = 0.0
+        self.configure(delay_s, jitter_s, loss)
+        self.counters = LinkCounters()
+        self._heap: list[tuple[float, int, float, T]] = []
+        self._pending: set[int] = set()
+        self.latest_seq: int | None = None
+        """Sequence number of the newest released sample (None before the first)."""
+
+    def configure(self, delay_s: float, jitter_s: float = 0.0, loss: float = 0.0) -> None:
+        """Set the emulation for samples pushed from now on (those in flight keep their time)."""
+        for name, v in (("delay_s", delay_s), ("jitter_s", jitter_s), ("loss", loss)):
+            if not math.isfinite(v) or v < 0:
+                raise ValueError(f"require {name} >= 0 and finite, got {v!r}")
+        if loss >= 1:
+            raise ValueError("require loss < 1")
+        self.delay_s, self.jitter_s, self.loss = float(delay_s), float(jitter_s), float(loss)
+
+    def reset(self) -> None:
+        """Forget everything in flight and the newest sequence number (a new sender session)."""
+        self._heap.clear()
+        self._pending.clear()
+        self.latest_seq = None
+
+    @property
+    def in_flight(self) -> int:
+        return len(self._heap)
+
+    def push(self, seq: int, sent_s: float, payload: T, now_s: float) -> bool:
+        """Receive a sample at ``now_s``; returns whether it is now in flight (not dropped)."""
+        c = self.counters
+        c.pushed += 1
+        if seq in self._pending or seq == self.latest_seq:
+            c.duplicate += 1
+            return False
+        if self.latest_seq is not None and seq < self.latest_seq:
+            c.stale += 1
+            return False
+        z = float(self._rng.standard_normal())
+        lost = float(self._rng.random()) < self.loss
+        if lost:
+            c.lost += 1
+            return False
+        if self.delay_s == 0.0 and self.jitter_s == 0.0:
+            due = -math.inf
+        else:
+            z = min(max(z, -JITTER_TAIL_SIGMAS), JITTER_TAIL_SIGMAS)
+            due = sent_s + max(0.0, self.delay_s + self.jitter_s * z)
+        if len(self._heap) >= self.capacity:
+            _, dropped, _, _ = heapq.heappop(self._heap)
+            self._pending.discard(dropped)
+            c.overflow += 1
+        heapq.heappush(self._heap, (due, seq, sent_s, payload))
+        self._pending.add(seq)
+        return True
+
+    def release(self, now_s: float, lead_s: float = 0.0) -> Released[T] | None:
+        """The newest (by sequence) sample due by ``now_s + lead_s``, if newer than the last one
+        released; ``None`` otherwise. ``lead_s`` lets a loop of period ``T`` pass ``T/2`` to
+        release each sample on the tick *nearest* its due time rather than the next one."""
+        if lead_s < 0:
+            raise ValueError("require lead_s >= 0")
+        best: tuple[float, int, float, T] | None = None
+        limit = now_s + lead_s
+        while self._heap and self._heap[0][0] <= limit:
+            item = heapq.heappop(self._heap)
+            self._pending.discard(item[1])
+            if best is None or item[1] > best[1]:
+                if best is not None:
+                    self.counters.stale += 1
+                best = item
+            else:
+                self.counters.stale += 1
+        if best is None:
+            return None
+        if self.latest_seq is not None and best[1] <= self.latest_seq:
+            self.counters.stale += 1
+            return None
+        self.latest_seq = best[1]
+        self.counters.released += 1
+        return Released(seq=best[1], sent_s=best[2], payload=best[3], due_s=best[0])

@@ -1,0 +1,720 @@
+"""Wire format between the station and the vehicle agent (versioned; pure: ``struct`` and ``json``).
+
+Control traffic is compact little-endian binary. Every binary message starts with the header
+
+    magic  b"TW"  (2 bytes)
+    version       uint8   = :data:`WIRE_VERSION`
+    kind          uint8   (:class:`Kind`)
+    id_len        uint8   1..32
+    vehicle_id    id_len bytes, ASCII, validated by :func:`teleop_core.keys.validate_vehicle_id`
+
+followed by the body of its kind (field tables in ``docs/vehicle_agent.md`` and on each class).
+Configuration and status are JSON (:class:`LinkConfig`, :class:`Status`) with a ``schema`` field.
+
+Decoding never trusts its input: anything malformed (short, long, bad magic, unknown kind or flag
+bits, non-finite numbers where finite ones are required, ``b <= 0``, an unknown mode), a different
+version, or a different vehicle id than expected raises :class:`WireError` (a ValueError) whose
+``reason`` says which, so receivers can drop and count without catching anything else.
+
+Clocks: every ``*_stamp_s`` is the *sender's* monotonic clock in seconds. The station sends its
+current estimate of ``clock_offset_s = vehicle_clock - station_clock`` (from the ``time``
+queryable and :mod:`teleop_core.clocksync`) with every command, so the vehicle maps a command's
+stamp to its own clock as ``stamp_s + clock_offset_s``. ``0.0`` is right when both run on one
+machine (the monotonic clock is system-wide); the station should send its best estimate otherwise.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+from dataclasses import dataclass, field
+from enum import IntEnum, IntFlag
+from typing import Any, Literal
+
+from teleop_core.keys import validate_vehicle_id
+from teleop_core.modes import Encoder, Mode, Predictor
+
+WIRE_VERSION = 1
+"""Version byte of the binary messages; bump on any layout change."""
+JSON_SCHEMA = 1
+"""``schema`` field of the JSON messages."""
+MAGIC = b"TW"
+MAX_DELAY_S = 5.0
+"""Largest one-way delay a :class:`LinkConfig` may ask for, s."""
+
+Reason = Literal["malformed", "version", "vehicle"]
+
+
+class WireError(ValueError):
+    """A message that must be dropped. ``reason``: ``"malformed"``, ``"version"`` (a well-formed
+    header of another version) or ``"vehicle"`` (addressed to or sent by another vehicle)."""
+
+    def __init__(self, reason: Reason, message: str) -> None:
+        super().__init__(f"{reason}: {message}")
+        self.reason: Reason = reason
+
+
+class Kind(IntEnum):
+    """Binary message kind (header byte 3)."""
+
+    COMMAND = 1
+    FEEDBACK = 2
+    TIME = 3
+
+
+class CommandFlags(IntFlag):
+    """Flags of :class:`OperatorCommand`.
+
+    ``ARM``: the operator's arm switch is on (level; a command without it disarms the vehicle).
+    ``ESTOP``: emergency stop (level; latches on the vehicle as soon as it is received).
+    ``ARM_PULSE``: the operator pressed *arm* (edge; the only thing that clears a latched e-stop or
+    watchdog trip, and only if sent after the latch; send it on a few consecutive commands, about
+    0.1 s, so one lost packet does not swallow it, and never automatically).
+    """
+
+    NONE = 0
+    ARM = 1
+    ESTOP = 2
+    ARM_PULSE = 4
+
+
+class FeedbackFlags(IntFlag):
+    """Flags of :class:`VehicleFeedback`: the vehicle's safety state, and ``HAS_ACK`` when the
+    ``ack_*`` and ``forward_delay_s`` fields refer to a received command."""
+
+    NONE = 0
+    ARMED = 1
+    ESTOP = 2
+    WATCHDOG = 4
+    HAS_ACK = 8
+
+
+MODE_CODES: dict[Mode, int] = {m: i for i, m in enumerate(Mode)}
+"""``Mode`` <-> uint8, in the enum's declaration order (raw=0, wave=1, wave+smith=2, wave+mj=3,
+wave+predictors=4)."""
+ENCODER_CODES: dict[Encoder, int] = {e: i for i, e in enumerate(Encoder)}
+"""``Encoder`` <-> uint8: matched=0, reflecting=1."""
+_MODES = {i: m for m, i in MODE_CODES.items()}
+_ENCODERS = {i: e for e, i in ENCODER_CODES.items()}
+
+_HEADER = struct.Struct("<2sBBB")
+# session, seq, stamp, clock offset, u_o[2], energy[2], mode, encoder, b[2], flags
+_COMMAND = struct.Struct("<IQdd2d2dBB2dB")
+# session, seq, stamp, u_r[2], y_r[2], energy[2], ack_seq, ack_stamp, forward delay,
+# mode, encoder, config version, flags
+_FEEDBACK = struct.Struct("<IQd2d2d2dQddBBIB")
+_TIME = struct.Struct("<d")
+
+Pair = tuple[float, float]
+
+
+def _finite(name: str, *values: float) -> None:
+    for v in values:
+        if not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ValueError(f"require finite {name}, got {v!r}")
+
+
+def _pair(name: str, value: Pair) -> None:
+    if len(value) != 2:
+        raise ValueError(f"require two values for {name}")
+    _finite(name, *value)
+
+
+def _uint(name: str, value: int, bits: int) -> None:
+    if not isinstance(value, int) or isinstance(value, bool) or not 0 <= value < 1 << bits:
+        raise ValueError(f"require {name} in [0, 2**{bits}), got {value!r}")
+
+
+def _b(b: Pair) -> None:
+    _pair("b", b)
+    if min(b) <= 0:
+        raise ValueError(f"require b > 0, got {b!r}")
+
+
+@dataclass(frozen=True)
+class OperatorCommand:
+    """Station -> vehicle, one per operator tick, on key ``command``.
+
+    Binary body after the header (little-endian, 83 bytes):
+
+    ==================  =========  ===========================================================
+    field               type       meaning
+    ==================  =========  ===========================================================
+    session             uint32     random id of this station run (!= 0); a new session resets
+                                   the vehicle's receiver (sequence numbers) but never a latch
+    seq                 uint64     +1 per command of the session
+    stamp_s             float64    station monotonic clock when sent, s
+    clock_offset_s      float64    station's estimate of vehicle_clock - station_clock, s
+    u_o[2]              float64    wave ``u_o`` per channel; in ``raw`` mode the command ``x_o``
+    energy[2]           float64    cumulative ``Σ u_o²/2 dt`` sent this session (energy guard)
+    mode                uint8      :data:`MODE_CODES`
+    encoder             uint8      :data:`ENCODER_CODES`
+    b[2]                float64    wave impedance per channel (> 0) ``u_o`` was encoded with
+    flags               uint8      :class:`CommandFlags`
+    ==================  =========  ===========================================================
+    """
+
+    vehicle_id: str
+    session: int
+    seq: int
+    stamp_s: float
+    clock_offset_s: float
+    u_o: Pair
+    energy: Pair
+    mode: Mode
+    encoder: Encoder
+    b: Pair
+    flags: CommandFlags = CommandFlags.NONE
+
+    def __post_init__(self) -> None:
+        validate_vehicle_id(self.vehicle_id)
+        _uint("session", self.session, 32)
+        if self.session == 0:
+            raise ValueError("require session != 0")
+        _uint("seq", self.seq, 64)
+        _finite("stamp_s", self.stamp_s)
+        _finite("clock_offset_s", self.clock_offset_s)
+        _pair("u_o", self.u_o)
+        _pair("energy", self.energy)
+        if min(self.energy) < 0:
+            raise ValueError("require energy >= 0")
+        _b(self.b)
+        Mode(self.mode)
+        Encoder(self.encoder)
+        if int(self.flags) & ~int(CommandFlags.ARM | CommandFlags.ESTOP | CommandFlags.ARM_PULSE):
+            raise ValueError(f"unknown command flags {int(self.flags):#x}")
+
+    @property
+    def armed_request(self) -> bool:
+        return CommandFlags.ARM in self.flags
+
+    @property
+    def estop(self) -> bool:
+        return CommandFlags.ESTOP in self.flags
+
+    @property
+    def arm_pulse(self) -> bool:
+        return CommandFlags.ARM_PULSE in self.flags
+
+
+@dataclass(frozen=True)
+class VehicleFeedback:
+    """Vehicle -> station, one per vehicle tick, on key ``feedback``.
+
+    Binary body after the header (little-endian, 102 bytes):
+
+    ==================  =========  ===========================================================
+    field               type       meaning
+    ==================  =========  ===========================================================
+    session             uint32     session of the command acted on (0 before the first)
+    seq                 uint64     +1 per vehicle tick since the agent started
+    stamp_s             float64    vehicle monotonic clock at the tick, s
+    u_r[2]              float64    wave ``u_r`` per channel; in ``raw`` mode ``y_r``
+    y_r[2]              float64    measured speed m/s, yaw rate rad/s
+    energy[2]           float64    cumulative ``Σ u_r²/2 dt`` sent since start (energy guard)
+    ack_seq             uint64     seq of the command the vehicle acted on this tick
+    ack_stamp_s         float64    that command's ``stamp_s`` (station clock): round trip for
+                                   the Smith predictor = station_now - ack_stamp_s; NaN if none
+    forward_delay_s     float64    measured age of that command at this tick, s; NaN if none
+    mode, encoder       uint8 x2   the mode and encoder the vehicle applied this tick
+    config_version      uint32     version of the last :class:`LinkConfig` applied
+    flags               uint8      :class:`FeedbackFlags`
+    ==================  =========  ===========================================================
+    """
+
+    vehicle_id: str
+    session: int
+    seq: int
+    stamp_s: float
+    u_r: Pair
+    y_r: Pair
+    energy: Pair
+    ack_seq: int
+    ack_stamp_s: float
+    forward_delay_s: float
+    mode: Mode
+    encoder: Encoder
+    config_version: int
+    flags: FeedbackFlags = FeedbackFlags.NONE
+
+    def __post_init__(self) -> None:
+        validate_vehicle_id(self.vehicle_id)
+        _uint("session", self.session, 32)
+        _uint("seq", self.seq, 64)
+        _uint("ack_seq", self.ack_seq, 64)
+        _uint("config_version", self.config_version, 32)
+        _finite("stamp_s", self.stamp_s)
+        _pair("u_r", self.u_r)
+        _pair("y_r", self.y_r)
+        _pair("energy", self.energy)
+        if min(self.energy) < 0:
+            raise ValueError("require energy >= 0")
+        Mode(self.mode)
+        Encoder(self.encoder)
+        known = FeedbackFlags.ARMED | FeedbackFlags.ESTOP | FeedbackFlags.WATCHDOG
+        if int(self.flags) & ~int(known | FeedbackFlags.HAS_ACK):
+            raise ValueError(f"unknown feedback flags {int(self.flags):#x}")
+        if self.has_ack:
+            _finite("ack_stamp_s", self.ack_stamp_s)
+            _finite("forward_delay_s", self.forward_delay_s)
+        elif not (math.isnan(self.ack_stamp_s) and math.isnan(self.forward_delay_s)):
+            raise ValueError("require NaN ack_stamp_s and forward_delay_s without HAS_ACK")
+
+    @property
+    def has_ack(self) -> bool:
+        return FeedbackFlags.HAS_ACK in self.flags
+
+    @property
+    def armed(self) -> bool:
+        return FeedbackFlags.ARMED in self.flags
+
+    @property
+    def estop(self) -> bool:
+        return FeedbackFlags.ESTOP in self.flags
+
+    @property
+    def watchdog_tripped(self) -> bool:
+        return FeedbackFlags.WATCHDOG in self.flags
+
+
+@dataclass(frozen=True)
+class TimeReply:
+    """The vehicle's answer to a query on ``time``: its monotonic clock when it answered.
+
+    Body: ``stamp_s`` float64 (8 bytes). The querier records ``t_send`` before ``session.get`` and
+    ``t_recv`` when the reply arrives, and feeds ``(t_send, stamp_s, t_recv)`` to
+    :class:`teleop_core.clocksync.ClockSync`. The query's payload is ignored.
+    """
+
+    vehicle_id: str
+    stamp_s: float
+
+    def __post_init__(self) -> None:
+        validate_vehicle_id(self.vehicle_id)
+        _finite("stamp_s", self.stamp_s)
+
+
+Message = OperatorCommand | VehicleFeedback | TimeReply
+
+
+def _header(kind: Kind, vehicle_id: str) -> bytes:
+    vid = vehicle_id.encode("ascii")
+    return _HEADER.pack(MAGIC, WIRE_VERSION, int(kind), len(vid)) + vid
+
+
+def encode(msg: Message) -> bytes:
+    """Serialize one binary message (fields were validated when it was constructed)."""
+    if isinstance(msg, OperatorCommand):
+        body = _COMMAND.pack(
+            msg.session,
+            msg.seq,
+            msg.stamp_s,
+            msg.clock_offset_s,
+            *msg.u_o,
+            *msg.energy,
+            MODE_CODES[Mode(msg.mode)],
+            ENCODER_CODES[Encoder(msg.encoder)],
+            *msg.b,
+            int(msg.flags),
+        )
+        return _header(Kind.COMMAND, msg.vehicle_id) + body
+    if isinstance(msg, VehicleFeedback):
+        body = _FEEDBACK.pack(
+            msg.session,
+            msg.seq,
+            msg.stamp_s,
+            *msg.u_r,
+            *msg.y_r,
+            *msg.energy,
+            msg.ack_seq,
+            msg.ack_stamp_s,
+            msg.forward_delay_s,
+            MODE_CODES[Mode(msg.mode)],
+            ENCODER_CODES[Encoder(msg.encoder)],
+            msg.config_version,
+            int(msg.flags),
+        )
+        return _header(Kind.FEEDBACK, msg.vehicle_id) + body
+    if isinstance(msg, TimeReply):
+        return _header(Kind.TIME, msg.vehicle_id) + _TIME.pack(msg.stamp_s)
+    raise TypeError(f"not a wire message: {type(msg).__name__}")
+
+
+def _split(data: bytes, expected_vehicle_id: str | None) -> tuple[Kind, str, bytes]:
+    if len(data) < _HEADER.size:
+        raise WireError("malformed", f"{len(data)} bytes is shorter than the header")
+    magic, version, kind, id_len = _HEADER.unpack_from(data)
+    if magic != MAGIC:
+        raise WireError("malformed", "bad magic")
+    if version != WIRE_VERSION:
+        raise WireError("version", f"wire version {version}, expected {WIRE_VERSION}")
+    try:
+        k = Kind(kind)
+    except ValueError:
+        raise WireError("malformed", f"unknown kind {kind}") from None
+    end = _HEADER.size + id_len
+    if len(data) < end:
+        raise WireError("malformed", "truncated vehicle id")
+    try:
+        vid = validate_vehicle_id(data[_HEADER.size : end].decode("ascii"))
+    except (UnicodeDecodeError, ValueError) as e:
+        raise WireError("malformed", f"bad vehicle id: {e}") from None
+    if expected_vehicle_id is not None and vid != expected_vehicle_id:
+        raise WireError("vehicle", f"for vehicle {vid!r}, not {expected_vehicle_id!r}")
+    return k, vid, data[end:]
+
+
+def _unpack(s: struct.Struct, body: bytes, what: str) -> tuple[Any, ...]:
+    if len(body) != s.size:
+        raise WireError("malformed", f"{what} body of {len(body)} bytes, expected {s.size}")
+    return s.unpack(body)
+
+
+def _build(kind: Kind, vid: str, body: bytes) -> Message:
+    if kind is Kind.COMMAND:
+        f = _unpack(_COMMAND, body, "command")
+        return OperatorCommand(
+            vehicle_id=vid,
+            session=f[0],
+            seq=f[1],
+            stamp_s=f[2],
+            clock_offset_s=f[3],
+            u_o=(f[4], f[5]),
+            energy=(f[6], f[7]),
+            mode=_MODES[f[8]],
+            encoder=_ENCODERS[f[9]],
+            b=(f[10], f[11]),
+            flags=CommandFlags(f[12]),
+        )
+    if kind is Kind.FEEDBACK:
+        f = _unpack(_FEEDBACK, body, "feedback")
+        return VehicleFeedback(
+            vehicle_id=vid,
+            session=f[0],
+            seq=f[1],
+            stamp_s=f[2],
+            u_r=(f[3], f[4]),
+            y_r=(f[5], f[6]),
+            energy=(f[7], f[8]),
+            ack_seq=f[9],
+            ack_stamp_s=f[10],
+            forward_delay_s=f[11],
+            mode=_MODES[f[12]],
+            encoder=_ENCODERS[f[13]],
+            config_version=f[14],
+            flags=FeedbackFlags(f[15]),
+        )
+    (stamp,) = _unpack(_TIME, body, "time")
+    return TimeReply(vehicle_id=vid, stamp_s=stamp)
+
+
+def decode(data: bytes, expected_vehicle_id: str | None = None) -> Message:
+    """Parse one binary message; raises :class:`WireError` on anything it cannot accept."""
+    kind, vid, body = _split(bytes(data), expected_vehicle_id)
+    try:
+        return _build(kind, vid, body)
+    except WireError:
+        raise
+    except (KeyError, ValueError, TypeError) as e:
+        raise WireError("malformed", f"{kind.name.lower()}: {e}") from None
+
+
+def decode_command(data: bytes, vehicle_id: str | None = None) -> OperatorCommand:
+    """:func:`decode` that also requires an :class:`OperatorCommand`."""
+    msg = decode(data, vehicle_id)
+    if not isinstance(msg, OperatorCommand):
+        raise WireError("malformed", f"expected a command, got {type(msg).__name__}")
+    return msg
+
+
+def decode_feedback(data: bytes, vehicle_id: str | None = None) -> VehicleFeedback:
+    """:func:`decode` that also requires a :class:`VehicleFeedback`."""
+    msg = decode(data, vehicle_id)
+    if not isinstance(msg, VehicleFeedback):
+        raise WireError("malformed", f"expected feedback, got {type(msg).__name__}")
+    return msg
+
+
+def decode_time_reply(data: bytes, vehicle_id: str | None = None) -> TimeReply:
+    """:func:`decode` that also requires a :class:`TimeReply`."""
+    msg = decode(data, vehicle_id)
+    if not isinstance(msg, TimeReply):
+        raise WireError("malformed", f"expected a time reply, got {type(msg).__name__}")
+    return msg
+
+
+# JSON messages ---------------------------------------------------------------------------------
+
+
+def _load_object(data: bytes | str, what: str) -> dict[str, Any]:
+    try:
+        obj = json.loads(data)
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as e:
+        raise WireError("malformed", f"{what}: not JSON ({e})") from None
+    if not isinstance(obj, dict):
+        raise WireError("malformed", f"{what}: expected a JSON object")
+    if obj.get("schema") != JSON_SCHEMA:
+        raise WireError("version", f"{what}: schema {obj.get('schema')!r}, expected {JSON_SCHEMA}")
+    return obj
+
+
+def _number(obj: dict[str, Any], key: str, what: str, allow_none: bool = False) -> float | None:
+    v = obj.get(key)
+    if v is None and allow_none:
+        return None
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise WireError("malformed", f"{what}: {key} must be a finite number, got {v!r}")
+    return float(v)
+
+
+def _num(obj: dict[str, Any], key: str, what: str) -> float:
+    v = _number(obj, key, what)
+    assert v is not None
+    return v
+
+
+def _boolean(obj: dict[str, Any], key: str, what: str) -> bool:
+    v = obj.get(key)
+    if not isinstance(v, bool):
+        raise WireError("malformed", f"{what}: {key} must be true or false, got {v!r}")
+    return v
+
+
+def _integer(obj: dict[str, Any], key: str, what: str) -> int:
+    v = obj.get(key)
+    if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < 1 << 32:
+        raise WireError("malformed", f"{what}: {key} must be an integer in [0, 2**32), got {v!r}")
+    return v
+
+
+def _string(obj: dict[str, Any], key: str, what: str) -> str:
+    v = obj.get(key)
+    if not isinstance(v, str):
+        raise WireError("malformed", f"{what}: {key} must be a string, got {v!r}")
+    return v
+
+
+def _b_object(obj: dict[str, Any], what: str) -> Pair:
+    b = obj.get("b")
+    if not isinstance(b, dict) or set(b) != {"speed", "steering"}:
+        raise WireError("malformed", f'{what}: b must be {{"speed": .., "steering": ..}}')
+    return (_num(b, "speed", what), _num(b, "steering", what))
+
+
+def _vehicle(obj: dict[str, Any], what: str, expected: str | None) -> str:
+    vid = _string(obj, "vehicle_id", what)
+    try:
+        validate_vehicle_id(vid)
+    except ValueError as e:
+        raise WireError("malformed", f"{what}: {e}") from None
+    if expected is not None and vid != expected:
+        raise WireError("vehicle", f"{what} for vehicle {vid!r}, not {expected!r}")
+    return vid
+
+
+def _enum(
+    cls: type[Mode] | type[Encoder] | type[Predictor], obj: dict[str, Any], key: str, what: str
+) -> Any:
+    try:
+        return cls(_string(obj, key, what))
+    except ValueError:
+        raise WireError("malformed", f"{what}: unknown {key} {obj.get(key)!r}") from None
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """Station -> vehicle on key ``config`` (JSON): how to emulate the forward link and run.
+
+    ``{"schema": 1, "vehicle_id": "car0", "version": 3, "delay_s": 0.5, "jitter_s": 0.0,
+    "loss": 0.0, "mode": "wave+predictors", "encoder": "matched",
+    "b": {"speed": 7.5, "steering": 5.0}, "energy_guard": false, "predictor": "mj"}``
+
+    The vehicle applies ``delay_s``/``jitter_s``/``loss`` to the commands it receives from then on,
+    and ``predictor``/``energy_guard`` to its receiver. A config whose ``version`` differs from the
+    one applied is applied (so a restarted station with a smaller counter is heard); publishing the
+    same one again is harmless. ``mode``, ``encoder`` and ``b`` are the station's intent, shown in
+    status; the vehicle decodes each command with the mode, encoder and ``b`` that the command
+    itself carries, so a change takes effect with the samples encoded with it.
+    """
+
+    vehicle_id: str
+    version: int = 0
+    delay_s: float = 0.0
+    jitter_s: float = 0.0
+    loss: float = 0.0
+    mode: Mode = Mode.WAVE_PREDICTORS
+    encoder: Encoder = Encoder.MATCHED
+    b: Pair = (7.5, 5.0)
+    energy_guard: bool = False
+    predictor: Predictor = Predictor.MJ
+
+    def __post_init__(self) -> None:
+        validate_vehicle_id(self.vehicle_id)
+        _uint("version", self.version, 32)
+        _finite("delay_s", self.delay_s, self.jitter_s, self.loss)
+        if not 0 <= self.delay_s <= MAX_DELAY_S:
+            raise ValueError(f"require 0 <= delay_s <= {MAX_DELAY_S}")
+        if not 0 <= self.jitter_s <= MAX_DELAY_S:
+            raise ValueError(f"require 0 <= jitter_s <= {MAX_DELAY_S}")
+        if not 0 <= self.loss < 1:
+            raise ValueError("require 0 <= loss < 1")
+        _b(self.b)
+        Mode(self.mode)
+        Encoder(self.encoder)
+        Predictor(self.predictor)
+        if not isinstance(self.energy_guard, bool):
+            raise ValueError("require energy_guard true or false")
+
+    def to_json(self) -> bytes:
+        return json.dumps(
+            {
+                "schema": JSON_SCHEMA,
+                "vehicle_id": self.vehicle_id,
+                "version": self.version,
+                "delay_s": self.delay_s,
+                "jitter_s": self.jitter_s,
+                "loss": self.loss,
+                "mode": str(self.mode),
+                "encoder": str(self.encoder),
+                "b": {"speed": self.b[0], "steering": self.b[1]},
+                "energy_guard": self.energy_guard,
+                "predictor": str(self.predictor),
+            }
+        ).encode()
+
+    @staticmethod
+    def from_json(data: bytes | str, vehicle_id: str | None = None) -> LinkConfig:
+        """Parse and validate; raises :class:`WireError`. Unknown keys are malformed."""
+        w = "link config"
+        obj = _load_object(data, w)
+        known = {
+            "schema", "vehicle_id", "version", "delay_s", "jitter_s", "loss", "mode", "encoder",
+            "b", "energy_guard", "predictor",
+        }  # fmt: skip
+        if set(obj) != known:
+            raise WireError("malformed", f"{w}: keys {sorted(set(obj) ^ known)} wrong")
+        try:
+            return LinkConfig(
+                vehicle_id=_vehicle(obj, w, vehicle_id),
+                version=_integer(obj, "version", w),
+                delay_s=_num(obj, "delay_s", w),
+                jitter_s=_num(obj, "jitter_s", w),
+                loss=_num(obj, "loss", w),
+                mode=_enum(Mode, obj, "mode", w),
+                encoder=_enum(Encoder, obj, "encoder", w),
+                b=_b_object(obj, w),
+                energy_guard=_boolean(obj, "energy_guard", w),
+                predictor=_enum(Predictor, obj, "predictor", w),
+            )
+        except WireError:
+            raise
+        except ValueError as e:
+            raise WireError("malformed", f"{w}: {e}") from None
+
+
+DROP_REASONS = ("malformed", "version", "vehicle", "session", "stale", "duplicate", "lost")
+"""Counters in :attr:`Status.dropped`: the three :class:`WireError` reasons, commands of another
+station session, stale and duplicated commands, and losses the link emulator drew."""
+
+
+@dataclass(frozen=True)
+class Status:
+    """Vehicle -> anyone on key ``status``, JSON at 10 Hz, for dashboards and tools.
+
+    The issue's fields ``speed`` (m/s), ``yaw_rate`` (rad/s), ``steering`` (rad), ``armed``,
+    ``estop``, ``watchdog_tripped``, ``link_ok`` (a command was released within ``watchdog_s``),
+    ``delay_forward_s`` (null before the first command), ``mode``, ``b``
+    (``{"speed", "steering"}``), ``seq`` (of the latest feedback), ``backend``; and ``schema``,
+    ``vehicle_id``, ``stamp_s`` (vehicle clock), ``encoder``, ``predictor``, ``energy_guard``,
+    ``config_version``, ``received`` (valid commands), ``dropped`` (:data:`DROP_REASONS` ->
+    count), ``overruns`` (loop ticks skipped because a tick ran late).
+    """
+
+    vehicle_id: str
+    stamp_s: float
+    speed: float
+    yaw_rate: float
+    steering: float
+    armed: bool
+    estop: bool
+    watchdog_tripped: bool
+    link_ok: bool
+    delay_forward_s: float | None
+    mode: Mode
+    encoder: Encoder
+    predictor: Predictor
+    energy_guard: bool
+    b: Pair
+    seq: int
+    backend: str
+    config_version: int = 0
+    received: int = 0
+    dropped: dict[str, int] = field(default_factory=lambda: dict.fromkeys(DROP_REASONS, 0))
+    overruns: int = 0
+
+    def to_json(self) -> bytes:
+        return json.dumps(
+            {
+                "schema": JSON_SCHEMA,
+                "vehicle_id": self.vehicle_id,
+                "stamp_s": self.stamp_s,
+                "speed": self.speed,
+                "yaw_rate": self.yaw_rate,
+                "steering": self.steering,
+                "armed": self.armed,
+                "estop": self.estop,
+                "watchdog_tripped": self.watchdog_tripped,
+                "link_ok": self.link_ok,
+                "delay_forward_s": self.delay_forward_s,
+                "mode": str(self.mode),
+                "encoder": str(self.encoder),
+                "predictor": str(self.predictor),
+                "energy_guard": self.energy_guard,
+                "b": {"speed": self.b[0], "steering": self.b[1]},
+                "seq": self.seq,
+                "backend": self.backend,
+                "config_version": self.config_version,
+                "received": self.received,
+                "dropped": dict(self.dropped),
+                "overruns": self.overruns,
+            }
+        ).encode()
+
+    @staticmethod
+    def from_json(data: bytes | str, vehicle_id: str | None = None) -> Status:
+        """Parse and validate; raises :class:`WireError`."""
+        w = "status"
+        obj = _load_object(data, w)
+        dropped = obj.get("dropped")
+        if not isinstance(dropped, dict) or not all(
+            isinstance(k, str) and isinstance(v, int) and not isinstance(v, bool) and v >= 0
+            for k, v in dropped.items()
+        ):
+            raise WireError("malformed", f"{w}: dropped must map names to counts")
+        seq = obj.get("seq")
+        if isinstance(seq, bool) or not isinstance(seq, int) or not 0 <= seq < 1 << 64:
+            raise WireError("malformed", f"{w}: seq must be a non-negative integer")
+        return Status(
+            vehicle_id=_vehicle(obj, w, vehicle_id),
+            stamp_s=_num(obj, "stamp_s", w),
+            speed=_num(obj, "speed", w),
+            yaw_rate=_num(obj, "yaw_rate", w),
+            steering=_num(obj, "steering", w),
+            armed=_boolean(obj, "armed", w),
+            estop=_boolean(obj, "estop", w),
+            watchdog_tripped=_boolean(obj, "watchdog_tripped", w),
+            link_ok=_boolean(obj, "link_ok", w),
+            delay_forward_s=_number(obj, "delay_forward_s", w, allow_none=True),
+            mode=_enum(Mode, obj, "mode", w),
+            encoder=_enum(Encoder, obj, "encoder", w),
+            predictor=_enum(Predictor, obj, "predictor", w),
+            energy_guard=_boolean(obj, "energy_guard", w),
+            b=_b_object(obj, w),
+            seq=seq,
+            backend=_string(obj, "backend", w),
+            config_version=_integer(obj, "config_version", w),
+            received=_integer(obj, "received", w),
+            dropped=dict(dropped),
+            overruns=_integer(obj, "overruns", w),
+        )
