@@ -17,9 +17,12 @@ Array = NDArray[np.float64]
 
 class ChannelEnergy:
     """Energy stored in the two-port channel, ``E_c = ∫ psi dt`` with
-    ``psi = u_o²/2 - v_o²/2 + u_r²/2 - v_r²/2`` (waves as the ports really send and receive them).
+    ``psi = (u_o²/2 - v_o²/2) + (u_r²/2 - v_r²/2)``: the net power into the channel at the
+    operator end plus that at the vehicle end.
 
-    In ``raw`` mode pass the power variables instead: ``psi = x_o·y_o - x_r·y_r``.
+    :meth:`add` takes the power into the channel at the operator end (waves:
+    ``wave_power(u_o, v_o)``; raw: ``x_o·y_o``) and the power out of it at the vehicle end
+    (waves: ``wave_power(v_r, u_r)``; raw: ``x_r·y_r``).
     """
 
     def __init__(self, shape: tuple[int, ...]) -> None:
@@ -30,15 +33,9 @@ class ChannelEnergy:
         self.energy[...] = 0.0
         self.minimum[...] = 0.0
 
-    def add_waves(self, u_o: ArrayLike, v_o: ArrayLike, u_r: ArrayLike, v_r: ArrayLike, dt: float) -> None:
-        self._add((wave_power(u_o, v_o) + wave_power(u_r, v_r)) * dt)
-
-    def add_power(self, p_operator: ArrayLike, p_vehicle: ArrayLike, dt: float) -> None:
-        """Raw mode: power in at the operator minus power out at the vehicle."""
-        self._add((np.asarray(p_operator) - np.asarray(p_vehicle)) * dt)
-
-    def _add(self, increment: Array) -> None:
-        self.energy += increment
+    def add(self, p_in_operator: ArrayLike, p_out_vehicle: ArrayLike, dt: float) -> None:
+        """Add one step: power into the channel at the operator end, power out at the vehicle."""
+        self.energy += (np.asarray(p_in_operator) - np.asarray(p_out_vehicle)) * dt
         np.minimum(self.minimum, self.energy, out=self.minimum)
 
 

@@ -87,7 +87,7 @@ class DelayLink:
         self.received = np.zeros(batch, dtype=np.int64)
         self.dropped_stale = np.zeros(batch, dtype=np.int64)
         self._z = np.zeros((0, batch))
-        self._p = np.zeros((0, batch))
+        self._p = np.zeros((0, batch), dtype=bool)
         self._k = 0
 
     def set_delay(self, delay_s: ArrayLike) -> None:
@@ -99,26 +99,26 @@ class DelayLink:
             raise ValueError(f"require delay_s <= max_delay_s = {self.max_delay_s}")
         self.delay_s = d
 
-    def _draw(self) -> tuple[Array, Array]:
+    def _draw(self) -> tuple[Array, NDArray[np.bool_]]:
+        """This step's extra delay (s) and kept mask per case, drawn a block at a time."""
         if self._k >= self._z.shape[0]:
             z = np.empty((self._block, self.batch))
             p = np.empty((self._block, self.batch))
             for i, rng in enumerate(self._rngs):
                 z[:, i] = rng.standard_normal(self._block)
                 p[:, i] = rng.random(self._block)
-            self._z, self._p, self._k = z, p, 0
+            z = np.clip(z, -JITTER_TAIL_SIGMAS, JITTER_TAIL_SIGMAS) * self.jitter_s
+            self._z, self._p, self._k = z, p >= self.loss, 0
         z, p = self._z[self._k], self._p[self._k]
         self._k += 1
         return z, p
 
     def send(self, step: int, payload: ArrayLike) -> None:
         """Send one sample per case at ``step`` (steps must increase by one per call)."""
-        z, p = self._draw()
-        jitter = np.clip(z, -JITTER_TAIL_SIGMAS, JITTER_TAIL_SIGMAS) * self.jitter_s
+        jitter, kept = self._draw()
         lag = np.rint((self.delay_s + jitter) / self.dt).astype(np.int64)
-        lag = np.clip(lag, self.min_steps, self.capacity - 1)
+        lag = np.minimum(np.maximum(lag, self.min_steps), self.capacity - 1)
         slot = (step + lag) % self.capacity
-        kept = p >= self.loss
         current = self._arrivals[slot, self._cols]
         self._arrivals[slot, self._cols] = np.where(kept, np.maximum(current, step), current)
         self._payload[step % self.capacity] = payload
@@ -128,7 +128,7 @@ class DelayLink:
         row = step % self.capacity
         arriving = self._arrivals[row].copy()
         self._arrivals[row] = -1
-        newer = arriving > self.latest
+        newer: NDArray[np.bool_] = arriving > self.latest
         self.dropped_stale += (arriving >= 0) & ~newer
         if np.any(newer):
             idx = np.flatnonzero(newer)

@@ -38,8 +38,8 @@ def response_metrics(y: ArrayLike, dt: float, target: float) -> ResponseMetrics:
         raise ValueError("require dt > 0")
     if target == 0:
         raise ValueError("require target != 0")
-    n1 = max(1, min(y.size, int(round(1.0 / dt))))
-    n2 = max(1, min(y.size, int(round(2.0 / dt))))
+    n1 = max(1, min(y.size, round(1.0 / dt)))
+    n2 = max(1, min(y.size, round(2.0 / dt)))
     final = float(np.mean(y[-n1:]))
     tail = y[-n2:]
     mag = abs(final)

@@ -38,7 +38,7 @@ class PITracker:
         x = self.kp * e + self.ki * trial
         windup = ((x > 1.0) & (e > 0)) | ((x < -1.0) & (e < 0))
         self.integral = np.where(windup, self.integral, trial)
-        return np.clip(self.kp * e + self.ki * self.integral, -1.0, 1.0)
+        return np.minimum(np.maximum(self.kp * e + self.ki * self.integral, -1.0), 1.0)
 
 
 @dataclass(frozen=True)
@@ -65,14 +65,16 @@ class ManeuverParams:
             raise ValueError("require max_amplitude <= 1")
 
 
-def maneuver_command(duration_s: float, dt: float, p: ManeuverParams, rng: np.random.Generator) -> Array:
+def maneuver_command(
+    duration_s: float, dt: float, p: ManeuverParams, rng: np.random.Generator
+) -> Array:
     """A maneuver sampled every ``dt`` for ``duration_s``: ``(n,)`` normalized commands.
 
     Starts at rest at 0; each movement goes from the current value to a target drawn uniformly in
     ``±max_amplitude`` along a minimum-jerk profile; the input device samples it every
     ``sample_s`` and holds the value in between.
     """
-    n = int(round(duration_s / dt))
+    n = round(duration_s / dt)
     t = np.arange(n) * dt
     held = np.floor(t / p.sample_s + 1e-9) * p.sample_s
     x = np.zeros(n)

@@ -29,9 +29,11 @@ def min_jerk_profile(gamma: ArrayLike) -> Array:
 def min_jerk(x1: ArrayLike, x2: ArrayLike, t1: ArrayLike, t2: ArrayLike, t: ArrayLike) -> Array:
     """The minimum-jerk movement from ``x1`` at ``t1`` to ``x2`` at ``t2``, evaluated at ``t``
     with ``γ`` clamped to [0, 1] (the paper's literal extrapolation past ``t2`` diverges)."""
-    x1, x2 = np.asarray(x1, dtype=np.float64), np.asarray(x2, dtype=np.float64)
-    g = np.clip((np.asarray(t, dtype=np.float64) - t1) / (np.asarray(t2) - t1), 0.0, 1.0)
-    return x1 + (x2 - x1) * min_jerk_profile(g)
+    a, b = np.asarray(x1, dtype=np.float64), np.asarray(x2, dtype=np.float64)
+    start, end = np.asarray(t1, dtype=np.float64), np.asarray(t2, dtype=np.float64)
+    g = (np.asarray(t, dtype=np.float64) - start) / (end - start)
+    out: Array = a + (b - a) * min_jerk_profile(np.minimum(np.maximum(g, 0.0), 1.0))
+    return out
 
 
 class HoldPredictor:
@@ -45,20 +47,23 @@ class HoldPredictor:
         scale: ArrayLike,
         record_period_s: float = 0.01,
         window: int = 160,
-        max_horizon_s: float = 2.0,
+        max_horizon_s: ArrayLike = 2.0,
     ) -> None:
-        if record_period_s <= 0 or window < 2 or max_horizon_s < 0:
+        cap = np.broadcast_to(np.asarray(max_horizon_s, dtype=np.float64), (n,)).copy()
+        if record_period_s <= 0 or window < 2 or np.any(~(cap >= 0)):
             raise ValueError("require record_period_s > 0, window >= 2, max_horizon_s >= 0")
         self.n, self.channels = n, channels
         self.scale = np.broadcast_to(np.asarray(scale, dtype=np.float64), (n, channels)).copy()
         self.record_period_s = record_period_s
         self.window = window
-        self.max_horizon_s = max_horizon_s
+        self.max_horizon_s = cap
+        """Per-element cap on the prediction horizon, s."""
         self.latest_t = np.full(n, -np.inf)
         self.latest_x = np.zeros((n, channels))
         self.t = np.full((n, window), -np.inf)
         self.x = np.zeros((n, window, channels))
         self.count = np.zeros(n, dtype=np.int64)
+        self._next_record = np.full(n, -np.inf)
         self._rows = np.arange(n)
 
     def reset(self) -> None:
@@ -67,22 +72,33 @@ class HoldPredictor:
         self.t[...] = -np.inf
         self.x[...] = 0.0
         self.count[:] = 0
+        self._next_record[:] = -np.inf
 
     def set_scale(self, scale: ArrayLike) -> None:
         """Change the channels' range (the wave scale changes with ``b``)."""
-        self.scale = np.broadcast_to(np.asarray(scale, dtype=np.float64), (self.n, self.channels)).copy()
+        self.scale = np.broadcast_to(
+            np.asarray(scale, dtype=np.float64), (self.n, self.channels)
+        ).copy()
 
     def observe(self, new: ArrayLike, stamp_s: ArrayLike, value: ArrayLike) -> NDArray[np.bool_]:
         """Take the newest received sample of the elements in mask ``new``; returns the mask of
         those recorded into the history (at most one per ``record_period_s``)."""
         new = np.asarray(new, dtype=bool)
+        if not new.any():
+            return new
         stamp = np.asarray(stamp_s, dtype=np.float64)
         val = np.asarray(value, dtype=np.float64)
-        self.latest_t = np.where(new, stamp, self.latest_t)
-        self.latest_x = np.where(new[:, None], val, self.latest_x)
-        last = self.t[self._rows, (self.count - 1) % self.window]
-        rec = new & ((self.count == 0) | (stamp >= last + self.record_period_s * (1 - 1e-9)))
-        if np.any(rec):
+        if new.all():
+            self.latest_t = stamp.copy()
+            self.latest_x = val.copy()
+        else:
+            self.latest_t = np.where(new, stamp, self.latest_t)
+            self.latest_x = np.where(new[:, None], val, self.latest_x)
+        rec = new & (stamp >= self._next_record)
+        if rec.any():
+            self._next_record = np.where(
+                rec, stamp + self.record_period_s * (1 - 1e-9), self._next_record
+            )
             idx = np.flatnonzero(rec)
             slot = self.count[idx] % self.window
             self.t[idx, slot] = stamp[idx]
@@ -96,13 +112,13 @@ class HoldPredictor:
 
     def horizon(self, now_s: ArrayLike) -> Array:
         h = np.asarray(now_s, dtype=np.float64) - self.latest_t
-        return np.where(np.isfinite(h), np.clip(h, 0.0, self.max_horizon_s), 0.0)
+        return np.where(np.isfinite(h), np.minimum(np.maximum(h, 0.0), self.max_horizon_s), 0.0)
 
     def predict(self, now_s: ArrayLike) -> Array:
         return self.latest_x.copy()
 
     def _clip(self, x: Array) -> Array:
-        return np.clip(x, -self.scale, self.scale)
+        return np.minimum(np.maximum(x, -self.scale), self.scale)
 
 
 class LinearPredictor(HoldPredictor):
@@ -114,7 +130,9 @@ class LinearPredictor(HoldPredictor):
         t1, t0 = self.t[self._rows, i1], self.t[self._rows, i0]
         ok = (self.count >= 2) & np.isfinite(t0) & (t1 > t0)
         span = np.where(ok, t1 - np.where(ok, t0, 0.0), 1.0)
-        slope = np.where(ok[:, None], (self.x[self._rows, i1] - self.x[self._rows, i0]) / span[:, None], 0.0)
+        slope = np.where(
+            ok[:, None], (self.x[self._rows, i1] - self.x[self._rows, i0]) / span[:, None], 0.0
+        )
         return self._clip(self.latest_x + slope * self.horizon(now_s)[:, None])
 
 
@@ -142,7 +160,7 @@ class MinimumJerkPredictor(HoldPredictor):
         scale: ArrayLike,
         record_period_s: float = 0.01,
         window: int = 160,
-        max_horizon_s: float = 2.0,
+        max_horizon_s: ArrayLike = 2.0,
         rest_s: float = 0.05,
         rest_tol: float = 5e-4,
         min_samples: int = 3,
@@ -230,8 +248,11 @@ class MinimumJerkPredictor(HoldPredictor):
         t_last = self.latest_t[:, None]
 
         def model(t: Array) -> Array:
-            return self.fit_a * min_jerk_profile(np.clip((t - self.fit_t0) / self.fit_d, 0.0, 1.0))
+            g = np.minimum(np.maximum((t - self.fit_t0) / self.fit_d, 0.0), 1.0)
+            return self.fit_a * min_jerk_profile(g)
 
+        if not self.moving.any():
+            return self._clip(self.latest_x)
         with np.errstate(invalid="ignore"):
             increment = np.where(self.moving, model(t_last + h) - model(t_last), 0.0)
         return self._clip(self.latest_x + increment)

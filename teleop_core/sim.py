@@ -16,7 +16,6 @@ order, not emulated delay. Metrics are BENCH.md's (:mod:`teleop_core.metrics`).
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -32,12 +31,26 @@ from teleop_core.operators import ManeuverParams, PITracker, maneuver_command
 from teleop_core.predictors import HoldPredictor, LinearPredictor, MinimumJerkPredictor
 from teleop_core.smith import SmithPredictor
 from teleop_core.vehicle import Vehicle, VehicleBatch, VehicleParams
-from teleop_core.waves import command_from_wave, operator_port, remote_port, wave_from_command
+from teleop_core.waves import (
+    command_from_wave,
+    operator_port,
+    remote_port,
+    wave_from_command,
+    wave_power,
+)
 
 Array = NDArray[np.float64]
 
 SCENARIOS = ("step", "tracking", "maneuver")
 PLOT_PERIOD_S = 0.01
+
+
+def check_mode_encoder(mode: Mode, encoder: Encoder) -> None:
+    """The Smith predictor's eq. 10 is built on the matched port of eq. 8; with the reflecting
+    port the model's wave feeds straight back into ``u_o`` (an algebraic loop), so the
+    combination is refused rather than run approximately."""
+    if mode.uses_smith and encoder is not Encoder.MATCHED:
+        raise ValueError(f"require encoder 'matched' for mode '{mode}' (eq. 10 builds on eq. 8)")
 
 
 @dataclass(frozen=True)
@@ -74,7 +87,9 @@ class SimCase:
             v = getattr(self, name)
             if not np.isfinite(v) or v < 0:
                 raise ValueError(f"require {name} >= 0 and finite")
-        if self.delay_back_s is not None and (not np.isfinite(self.delay_back_s) or self.delay_back_s < 0):
+        if self.delay_back_s is not None and (
+            not np.isfinite(self.delay_back_s) or self.delay_back_s < 0
+        ):
             raise ValueError("require delay_back_s >= 0 and finite")
         if self.loss >= 1:
             raise ValueError("require loss < 1")
@@ -84,6 +99,7 @@ class SimCase:
                 raise ValueError(f"require {name} > 0 and finite")
         if not -1.0 <= self.step <= 1.0:
             raise ValueError("require -1 <= step <= 1")
+        check_mode_encoder(self.mode, self.encoder)
 
     @property
     def back_delay_s(self) -> float:
@@ -106,6 +122,8 @@ class Trace:
     x_r: Array
     y_r: Array
     channel_energy: Array
+    command_at_vehicle: Array
+    """The command the vehicle acted on (prediction or held sample), command units."""
 
 
 @dataclass
@@ -116,10 +134,14 @@ class CaseOutcome:
     vehicle: ResponseMetrics
     operator: ResponseMetrics
     channel_energy_min: float
+    """Min of ``E_c`` of the channel itself: what the ports sent against what the link released
+    to the receivers (holds through gaps included), before any predictor or guard."""
+    terminal_energy_min: float
+    """Min of the energy the ports really exchanged: the channel plus the predictors and the
+    energy guard between it and the ports (``>= 0`` whenever the guard is on)."""
     port_dissipation_min: float | None
     prediction_rms: float | None
     prediction_max_abs: float | None
-    wall_s: float
     trace: Trace
 
 
@@ -149,7 +171,7 @@ class ClosedLoop:
         self.scenario = col([c.scenario for c in cases])
         self.step_cmd = col([c.step for c in cases], dtype=np.float64)
         self.tracking = self.scenario == "tracking"
-        self.n_steps = col([int(round(c.duration_s / dt)) for c in cases])
+        self.n_steps = col([round(c.duration_s / dt) for c in cases])
 
         seeds = [np.random.SeedSequence(c.seed).spawn(3) for c in cases]
         fwd_rngs = [np.random.default_rng(s[0]) for s in seeds]
@@ -164,38 +186,58 @@ class ClosedLoop:
         self.back.set_delay(d_b)
 
         self.vehicle = Vehicle(_batch_params(cases, "vehicle"), self.integrating)
-        self.pi = PITracker(col([c.kp for c in cases]), col([c.ki for c in cases]),
-                            col([c.target_speed for c in cases]), B)
+        self.pi = PITracker(
+            col([c.kp for c in cases]),
+            col([c.ki for c in cases]),
+            col([c.target_speed for c in cases]),
+            B,
+        )
         self.maneuver = np.zeros((B, int(self.n_steps.max())))
         for i, c in enumerate(cases):
             if c.scenario == "maneuver":
-                m = maneuver_command(c.duration_s, dt, c.maneuver, np.random.default_rng(seeds[i][2]))
+                m = maneuver_command(
+                    c.duration_s, dt, c.maneuver, np.random.default_rng(seeds[i][2])
+                )
                 self.maneuver[i, : m.size] = m
 
         self.smith_idx = np.flatnonzero([c.mode.uses_smith for c in cases])
         rtt_max = float((d_f + d_b).max() + 2 * JITTER_TAIL_SIGMAS * jitter.max() + 4 * dt)
         si = self.smith_idx
-        self.smith = SmithPredictor(
-            VehicleBatch.of([cases[i].model for i in si]), self.b[si], self.matched[si],
-            self.integrating[si], dt, rtt_max,
-        ) if si.size else None
+        self.smith = (
+            SmithPredictor(
+                VehicleBatch.of([cases[int(i)].model for i in si]),
+                self.b[si],
+                self.matched[si],
+                self.integrating[si],
+                dt,
+                rtt_max,
+            )
+            if si.size
+            else None
+        )
 
         scale = wave_from_command(1.0, self.b, self.matched2)
         self.predictors: list[tuple[NDArray[np.int64], HoldPredictor]] = []
         kinds: dict[Predictor, type[HoldPredictor]] = {
-            Predictor.ZOH: HoldPredictor, Predictor.LINEAR: LinearPredictor,
+            Predictor.ZOH: HoldPredictor,
+            Predictor.LINEAR: LinearPredictor,
             Predictor.MJ: MinimumJerkPredictor,
         }
-        horizon = float(max(d_f.max(), 0.0) + JITTER_TAIL_SIGMAS * jitter.max() + dt)
+        horizon = d_f + JITTER_TAIL_SIGMAS * jitter + dt
         for kind, cls in kinds.items():
-            idx = np.flatnonzero([c.mode.uses_vehicle_predictor and c.predictor is kind for c in cases])
+            idx = np.flatnonzero(
+                [c.mode.uses_vehicle_predictor and c.predictor is kind for c in cases]
+            )
             if idx.size:
-                self.predictors.append((idx, cls(idx.size, 2, scale[idx], max_horizon_s=horizon)))
+                self.predictors.append(
+                    (idx, cls(idx.size, 2, scale[idx], max_horizon_s=horizon[idx]))
+                )
 
         guard = col([c.energy_guard for c in cases])[:, None] & self.wave2
         self.sent_o, self.sent_r = EnergySent((B, 2)), EnergySent((B, 2))
         self.guard_o, self.guard_r = EnergyGuard((B, 2), guard), EnergyGuard((B, 2), guard)
         self.energy = ChannelEnergy((B, 2))
+        self.terminal = ChannelEnergy((B, 2))
         self.dissipation = PortDissipation((B, 2))
 
         self.n = 0
@@ -252,9 +294,17 @@ class ClosedLoop:
         self.vehicle.step(x_r, dt)
 
         # observers
-        psi_w = 0.5 * (u_o * u_o - v_o * v_o + u_r * u_r - v_r * v_r)
-        psi_raw = x_o * y_o - x_r * y_r
-        self.energy._add(np.where(self.wave2, psi_w, psi_raw) * dt)
+        p_raw_o, p_raw_r = x_o * y_o, x_r * y_r
+        self.energy.add(
+            np.where(self.wave2, wave_power(u_o, u_r_recv), p_raw_o),
+            np.where(self.wave2, wave_power(v_recv, u_r), p_raw_r),
+            dt,
+        )
+        self.terminal.add(
+            np.where(self.wave2, wave_power(u_o, v_o), p_raw_o),
+            np.where(self.wave2, wave_power(v_r, u_r), p_raw_r),
+            dt,
+        )
         self.dissipation.add(x_o, y_o, u_o, v_o, x_r, y_r, u_r, v_r, dt)
         self.x_o, self.y_o, self.x_r, self.y_r = x_o, y_o, x_r, y_r
         self.n += 1
@@ -282,16 +332,18 @@ def simulate(
     return [out[i] for i in range(len(cases))]
 
 
-def _simulate_batch(cases: Sequence[SimCase], progress: Callable[[int], None] | None) -> list[CaseOutcome]:
-    start = time.perf_counter()
+def _simulate_batch(
+    cases: Sequence[SimCase], progress: Callable[[int], None] | None
+) -> list[CaseOutcome]:
     loop = ClosedLoop(cases)
     dt, B = loop.dt, loop.batch
     total = int(loop.n_steps.max())
-    every = max(1, int(round(PLOT_PERIOD_S / dt)))
+    every = max(1, round(PLOT_PERIOD_S / dt))
     y_o_full = np.zeros((total, B))
     y_r_full = np.zeros((total, B))
     n_plot = (total + every - 1) // every
-    rec = {k: np.zeros((n_plot, B, 2), dtype=np.float32) for k in ("x_o", "y_o", "x_r", "y_r", "ec")}
+    keys = ("x_o", "y_o", "x_r", "y_r", "ec", "cmd")
+    rec = {k: np.zeros((n_plot, B, 2), dtype=np.float32) for k in keys}
     err_sq = np.zeros(B)
     err_max = np.zeros(B)
     report = max(1, total // 200)
@@ -300,18 +352,24 @@ def _simulate_batch(cases: Sequence[SimCase], progress: Callable[[int], None] | 
         y_o_full[n] = loop.y_o[:, SPEED]
         y_r_full[n] = loop.y_r[:, SPEED]
         active = n < loop.n_steps
-        err = np.abs(loop.predicted_command()[:, STEERING] - loop.x_o[:, STEERING])
+        cmd = loop.predicted_command()
+        err = np.abs(cmd[:, STEERING] - loop.x_o[:, STEERING])
         err_sq += np.where(active, err * err, 0.0)
         err_max = np.where(active, np.maximum(err_max, err), err_max)
         if n % every == 0:
             j = n // every
-            rec["x_o"][j], rec["y_o"][j], rec["x_r"][j], rec["y_r"][j] = loop.x_o, loop.y_o, loop.x_r, loop.y_r
+            rec["x_o"][j], rec["y_o"][j], rec["x_r"][j], rec["y_r"][j] = (
+                loop.x_o,
+                loop.y_o,
+                loop.x_r,
+                loop.y_r,
+            )
             rec["ec"][j] = loop.energy.energy
+            rec["cmd"][j] = cmd
         if progress is not None and (n + 1) % report == 0:
             progress(report)
     if progress is not None and total % report:
         progress(total % report)
-    wall = (time.perf_counter() - start) / B
 
     outcomes = []
     for i, c in enumerate(cases):
@@ -322,15 +380,21 @@ def _simulate_batch(cases: Sequence[SimCase], progress: Callable[[int], None] | 
         wave = c.mode.uses_waves
         maneuver = c.scenario == "maneuver"
         trace = Trace(
-            every * dt, np.arange(m_plot) * every * dt,
-            *(rec[k][:m_plot, i].astype(np.float64) for k in ("x_o", "y_o", "x_r", "y_r", "ec")),
+            every * dt,
+            np.arange(m_plot, dtype=np.float64) * (every * dt),
+            *(rec[k][:m_plot, i].astype(np.float64) for k in keys),
         )
-        outcomes.append(CaseOutcome(
-            case=c, vehicle=vehicle, operator=operator,
-            channel_energy_min=float(loop.energy.minimum[i].min()),
-            port_dissipation_min=float(loop.dissipation.minimum[i].min()) if wave else None,
-            prediction_rms=float(np.sqrt(err_sq[i] / n_i)) if maneuver else None,
-            prediction_max_abs=float(err_max[i]) if maneuver else None,
-            wall_s=wall, trace=trace,
-        ))
+        outcomes.append(
+            CaseOutcome(
+                case=c,
+                vehicle=vehicle,
+                operator=operator,
+                channel_energy_min=float(loop.energy.minimum[i].min()),
+                terminal_energy_min=float(loop.terminal.minimum[i].min()),
+                port_dissipation_min=float(loop.dissipation.minimum[i].min()) if wave else None,
+                prediction_rms=float(np.sqrt(err_sq[i] / n_i)) if maneuver else None,
+                prediction_max_abs=float(err_max[i]) if maneuver else None,
+                trace=trace,
+            )
+        )
     return outcomes

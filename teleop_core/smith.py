@@ -77,7 +77,9 @@ class SmithPredictor:
         """``yhat(t - age)``: ``(B, 2)``; NaN ages (nothing received yet) give the rest value 0."""
         age = np.asarray(age_s, dtype=np.float64)
         unknown = ~np.isfinite(age)
-        steps = np.clip(np.where(unknown, 0.0, age) / self.dt, 0.0, float(min(self.step, self.size - 1)))
+        steps = np.clip(
+            np.where(unknown, 0.0, age) / self.dt, 0.0, float(min(self.step, self.size - 1))
+        )
         lo = np.floor(steps).astype(np.int64)
         frac = (steps - lo)[:, None]
         i0 = (self.step - lo) % self.size

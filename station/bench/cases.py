@@ -1,0 +1,181 @@
+"""Bench case files: validation (pydantic) and conversion to the core's :class:`SimCase`.
+
+A case file is ``{"cases": [case, ...]}``; every field of a case except ``name`` has a default
+(MATH.md's reference parameters). Unknown fields, wrong types (no string-to-number coercion),
+negative delays, ``b <= 0`` and NaN or infinite numbers are errors that name the case and the
+field.
+"""
+
+from __future__ import annotations
+
+import json
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from teleop_core.modes import Encoder, Mode, Predictor
+from teleop_core.operators import ManeuverParams
+from teleop_core.sim import SimCase
+from teleop_core.vehicle import VehicleParams
+
+Positive = Annotated[float, Field(gt=0)]
+NonNegative = Annotated[float, Field(ge=0)]
+
+PAPER_CASES = "paper_cases.json"
+ROBUSTNESS_CASES = "robustness_cases.json"
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
+
+
+class OperatorSpec(_Strict):
+    kp: NonNegative = 0.15
+    ki: NonNegative = 0.25
+
+
+class VehicleSpec(_Strict):
+    v_max: Positive = 7.5
+    time_constant_s: Positive = 0.5
+    servo_gain: Positive = 15.0
+    wheelbase_m: Positive = 0.33
+    max_steer_rad: Positive = 0.4189
+    steer_time_constant_s: Positive = 0.1
+    steer_gain: Positive = 2.0
+
+    def to_core(self) -> VehicleParams:
+        return VehicleParams(**self.model_dump())
+
+
+class ManeuverSpec(_Strict):
+    min_duration_s: Positive = 0.4
+    max_duration_s: Positive = 1.2
+    max_amplitude: Annotated[float, Field(gt=0, le=1)] = 0.8
+    min_rest_s: Positive = 0.2
+    max_rest_s: Positive = 1.0
+    sample_s: Positive = 0.01
+
+    def to_core(self) -> ManeuverParams:
+        return ManeuverParams(**self.model_dump())
+
+
+class CaseSpec(_Strict):
+    """One bench case, as BENCH.md documents it."""
+
+    name: Annotated[str, Field(min_length=1)]
+    scenario: Literal["step", "tracking", "maneuver"] = "step"
+    mode: Annotated[Mode, Field(strict=False)] = Mode.WAVE
+    encoder: Annotated[Encoder, Field(strict=False)] = Encoder.MATCHED
+    delay_s: Annotated[float, Field(ge=0, le=10)] = 0.0
+    delay_back_s: Annotated[float, Field(ge=0, le=10)] | None = None
+    jitter_s: Annotated[float, Field(ge=0, le=1)] = 0.0
+    loss: Annotated[float, Field(ge=0, lt=1)] = 0.0
+    energy_guard: bool = False
+    duration_s: Annotated[float, Field(gt=0, le=3600)] = 30.0
+    dt_s: Annotated[float, Field(gt=0, le=0.1)] = 0.001
+    b: Positive = 7.5
+    b_steering: Positive = 5.0
+    step: Annotated[float, Field(ge=-1, le=1)] = 0.5
+    target_speed: float = 3.75
+    operator: OperatorSpec = OperatorSpec()
+    vehicle: VehicleSpec = VehicleSpec()
+    model: VehicleSpec = VehicleSpec()
+    maneuver: ManeuverSpec = ManeuverSpec()
+    predictor: Annotated[Predictor, Field(strict=False)] = Predictor.MJ
+    seed: Annotated[int, Field(ge=0)] = 0
+
+    def to_core(self) -> SimCase:
+        return SimCase(
+            name=self.name,
+            scenario=self.scenario,
+            mode=self.mode,
+            encoder=self.encoder,
+            delay_s=self.delay_s,
+            delay_back_s=self.delay_back_s,
+            jitter_s=self.jitter_s,
+            loss=self.loss,
+            energy_guard=self.energy_guard,
+            duration_s=self.duration_s,
+            dt_s=self.dt_s,
+            b=self.b,
+            b_steering=self.b_steering,
+            step=self.step,
+            target_speed=self.target_speed,
+            kp=self.operator.kp,
+            ki=self.operator.ki,
+            vehicle=self.vehicle.to_core(),
+            model=self.model.to_core(),
+            maneuver=self.maneuver.to_core(),
+            predictor=self.predictor,
+            seed=self.seed,
+        )
+
+
+class CaseError(ValueError):
+    """A case file that cannot be run; the message names the case and the field."""
+
+
+def _loc(loc: tuple[int | str, ...]) -> str:
+    return ".".join(str(p) for p in loc) or "(case)"
+
+
+def parse_cases(data: Any, source: str = "cases") -> list[CaseSpec]:
+    """Validate a decoded case file; raises :class:`CaseError` naming case and field."""
+    if not isinstance(data, dict) or set(data) != {"cases"} or not isinstance(data["cases"], list):
+        raise CaseError(f"{source}: expected an object with exactly one field 'cases' (a list)")
+    specs: list[CaseSpec] = []
+    names: set[str] = set()
+    for i, raw in enumerate(data["cases"]):
+        label = f"case {i}"
+        if isinstance(raw, dict) and isinstance(raw.get("name"), str):
+            label = f"case {i} ({raw['name']!r})"
+        try:
+            spec = CaseSpec.model_validate(raw)
+            spec.to_core()
+        except ValidationError as exc:
+            first = exc.errors()[0]
+            raise CaseError(
+                f"{source}: {label}: field '{_loc(first['loc'])}': {first['msg']}"
+            ) from exc
+        except ValueError as exc:
+            raise CaseError(f"{source}: {label}: {exc}") from exc
+        if spec.name in names:
+            raise CaseError(f"{source}: {label}: field 'name': duplicate name {spec.name!r}")
+        names.add(spec.name)
+        specs.append(spec)
+    if not specs:
+        raise CaseError(f"{source}: field 'cases': no cases")
+    return specs
+
+
+def _check_finite_json(text: str, source: str) -> Any:
+    def refuse(token: str) -> float:
+        raise CaseError(f"{source}: {token} is not a valid number (NaN and infinities are refused)")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def load_cases(path: Path) -> list[CaseSpec]:
+    """Read and validate a case file."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise CaseError(f"{path}: cannot read: {exc.strerror}") from exc
+    try:
+        data = _check_finite_json(text, str(path))
+    except json.JSONDecodeError as exc:
+        raise CaseError(f"{path}: not valid JSON: {exc}") from exc
+    return parse_cases(data, str(path))
+
+
+def builtin_cases(name: str) -> list[CaseSpec]:
+    """A case file shipped with the package (:data:`PAPER_CASES`, :data:`ROBUSTNESS_CASES`)."""
+    text = resources.files("station.bench").joinpath("cases", name).read_text(encoding="utf-8")
+    return parse_cases(_check_finite_json(text, name), name)
+
+
+def default_cases() -> list[CaseSpec]:
+    """The paper matrix followed by the robustness rows (mismatch, jitter, loss, asymmetry)."""
+    return builtin_cases(PAPER_CASES) + builtin_cases(ROBUSTNESS_CASES)

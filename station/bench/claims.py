@@ -1,0 +1,292 @@
+"""BENCH.md's "what the paper claims", evaluated on a run's outcomes.
+
+Each claim picks its cases by their parameters (not their names), so it applies to any case file
+that contains them; a claim whose cases are absent is reported as not applicable.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+from teleop_core.metrics import ResponseMetrics
+from teleop_core.modes import Encoder, Mode, Predictor
+from teleop_core.sim import CaseOutcome, SimCase
+
+ENERGY_TOL = 1e-9
+SSE_MAX_PCT = 2.0
+SAME_SETTLING_REL = 0.05
+STEP_OVERSHOOT_MAX_PCT = 10.0
+
+
+@dataclass(frozen=True)
+class Claim:
+    id: str
+    text: str
+    passed: bool | None
+    """None when the run has none of the cases the claim is about."""
+    details: str
+
+    def as_dict(self) -> dict[str, object]:
+        return {"id": self.id, "text": self.text, "passed": self.passed, "details": self.details}
+
+
+def is_nominal(c: SimCase) -> bool:
+    """Reference conditions: matched encoder, constant symmetric delay, perfect model, no guard."""
+    return (
+        c.encoder is Encoder.MATCHED
+        and c.jitter_s == 0
+        and c.loss == 0
+        and not c.energy_guard
+        and c.back_delay_s == c.delay_s
+        and c.model == c.vehicle
+    )
+
+
+def constant_delay(c: SimCase) -> bool:
+    return c.jitter_s == 0 and c.loss == 0
+
+
+class _Table:
+    def __init__(self, outcomes: Sequence[CaseOutcome]) -> None:
+        self.outcomes = outcomes
+
+    def find(
+        self, scenario: str, mode: Mode, predictor: Predictor | None = None
+    ) -> dict[float, CaseOutcome]:
+        """Nominal cases of ``scenario`` and ``mode``, by delay."""
+        found: dict[float, CaseOutcome] = {}
+        for o in self.outcomes:
+            c = o.case
+            wanted = predictor is None or c.predictor is predictor
+            if c.scenario == scenario and c.mode is mode and is_nominal(c) and wanted:
+                found.setdefault(c.delay_s, o)
+        return dict(sorted(found.items()))
+
+
+def _ts(m: ResponseMetrics) -> str:
+    return "unsettled" if m.settling_time_s is None else f"{m.settling_time_s:.2f} s"
+
+
+def _claim(id_: str, text: str, checks: Iterable[tuple[bool, str]]) -> Claim:
+    items = list(checks)
+    if not items:
+        return Claim(id_, text, None, "no matching cases in this run")
+    failed = [d for ok, d in items if not ok]
+    details = "; ".join(failed) if failed else "; ".join(d for _, d in items)
+    return Claim(id_, text, not failed, ("FAILED: " if failed else "") + details)
+
+
+def claim_raw(t: _Table) -> Claim:
+    rows = t.find("tracking", Mode.RAW)
+    checks = []
+    for d, o in rows.items():
+        if d == 0:
+            checks.append((o.vehicle.settled, f"0 s: vehicle {_ts(o.vehicle)}"))
+        elif d >= 0.5:
+            checks.append((not o.vehicle.settled, f"{d:g} s: vehicle {_ts(o.vehicle)}"))
+    return _claim(
+        "1", "raw, tracking: settles at zero delay; at 0.5 s and beyond it does not settle", checks
+    )
+
+
+def claim_wave(t: _Table) -> Claim:
+    rows = t.find("tracking", Mode.WAVE)
+    checks = []
+    prev: CaseOutcome | None = None
+    for d, o in rows.items():
+        v = o.vehicle
+        if d <= 1.0:
+            checks.append(
+                (v.settled, f"{d:g} s: vehicle {_ts(v)}, overshoot {v.overshoot_pct:.0f}%")
+            )
+            if (
+                prev is not None
+                and prev.vehicle.settling_time_s is not None
+                and v.settling_time_s is not None
+            ):
+                slower = v.settling_time_s > prev.vehicle.settling_time_s
+                more = v.overshoot_pct >= prev.vehicle.overshoot_pct
+                checks.append(
+                    (
+                        slower and more,
+                        f"{d:g} s slower and overshooting more than {prev.case.delay_s:g} s",
+                    )
+                )
+            prev = o
+        elif d >= 2.0:
+            checks.append((not v.settled, f"{d:g} s: vehicle {_ts(v)}"))
+    return _claim(
+        "2",
+        "wave, tracking: settles at every delay up to 1 s, slower and with growing overshoot; "
+        "at 2 s it no longer settles",
+        checks,
+    )
+
+
+def claim_predictors(t: _Table) -> Claim:
+    checks = []
+    for scenario in ("tracking", "step"):
+        for mode in (Mode.WAVE_PREDICTORS, Mode.WAVE_SMITH):
+            rows = t.find(scenario, mode)
+            base = rows.get(0.0)
+            if (
+                base is None
+                or base.operator.settling_time_s is None
+                or base.vehicle.settling_time_s is None
+            ):
+                if rows:
+                    checks.append((False, f"{scenario} {mode}: no settled zero-delay case"))
+                continue
+            op0, veh0 = base.operator.settling_time_s, base.vehicle.settling_time_s
+            for d, o in rows.items():
+                if d == 0:
+                    continue
+                op, veh = o.operator.settling_time_s, o.vehicle.settling_time_s
+                ok_op = op is not None and abs(op - op0) <= SAME_SETTLING_REL * op0
+                want = veh0 + d
+                ok_veh = veh is not None and abs(veh - want) <= SAME_SETTLING_REL * want
+                checks.append(
+                    (ok_op, f"{scenario} {mode} {d:g} s: operator {_ts(o.operator)} vs {op0:.2f} s")
+                )
+                checks.append(
+                    (ok_veh, f"{scenario} {mode} {d:g} s: vehicle {_ts(o.vehicle)} vs {want:.2f} s")
+                )
+    return _claim(
+        "3",
+        "wave+predictors and wave+smith, perfect model: operator settling time the same at "
+        "every delay (within 5%); vehicle settling = delay-free + delay_s",
+        checks,
+    )
+
+
+def claim_passive(outcomes: Sequence[CaseOutcome]) -> Claim:
+    checks = []
+    for o in outcomes:
+        c = o.case
+        if not c.mode.uses_waves or c.scenario == "maneuver":
+            continue
+        tag = c.name
+        if c.encoder is Encoder.MATCHED and o.vehicle.settled and o.operator.settled:
+            sse = max(o.vehicle.steady_state_error_pct, o.operator.steady_state_error_pct)
+            checks.append((sse < SSE_MAX_PCT, f"{tag}: steady-state error {sse:.2f}%"))
+        if constant_delay(c):
+            checks.append(
+                (o.channel_energy_min >= -ENERGY_TOL, f"{tag}: min E_c {o.channel_energy_min:.2e}")
+            )
+        dmin = o.port_dissipation_min
+        checks.append(
+            (dmin is not None and dmin >= -ENERGY_TOL, f"{tag}: min port dissipation {dmin:.2e}")
+        )
+    failed = [d for ok, d in checks if not ok]
+    n = len(checks)
+    summary = f"{n - len(failed)} of {n} checks hold"
+    return Claim(
+        "4",
+        "every wave mode: steady-state error under 2% (matched encoder, once settled), "
+        "channel_energy_min >= -1e-9 at constant delay, port dissipation never negative",
+        None if not checks else not failed,
+        summary + ("; FAILED: " + "; ".join(failed) if failed else ""),
+    )
+
+
+def claim_step(t: _Table) -> Claim:
+    checks = []
+    for mode in Mode:
+        for d, o in t.find("step", mode).items():
+            for side, m in (("vehicle", o.vehicle), ("operator", o.operator)):
+                ok = m.settled and m.overshoot_pct < STEP_OVERSHOOT_MAX_PCT
+                if not ok:
+                    checks.append(
+                        (
+                            False,
+                            f"{mode} {d:g} s {side}: {_ts(m)}, overshoot {m.overshoot_pct:.1f}%",
+                        )
+                    )
+    n_ok = sum(len(t.find("step", m)) for m in Mode)
+    if n_ok and not checks:
+        checks.append(
+            (True, f"{n_ok} step cases settle with under {STEP_OVERSHOOT_MAX_PCT:g}% overshoot")
+        )
+    wave = t.find("step", Mode.WAVE)
+    for mode in (Mode.WAVE_PREDICTORS, Mode.WAVE_SMITH):
+        for d, o in t.find("step", mode).items():
+            w = wave.get(d)
+            if d == 0 or w is None:
+                continue
+            a, b = o.operator.settling_time_s, w.operator.settling_time_s
+            ok = a is not None and (b is None or a < b)
+            checks.append(
+                (ok, f"{mode} {d:g} s: operator {_ts(o.operator)} vs wave {_ts(w.operator)}")
+            )
+    return _claim(
+        "5",
+        "step: no mode oscillates; at every nonzero delay the predictors make the operator "
+        "side settle faster than wave",
+        checks,
+    )
+
+
+def claim_mj(t: _Table) -> Claim:
+    mj = t.find("maneuver", Mode.WAVE_MJ, Predictor.MJ)
+    zoh = t.find("maneuver", Mode.WAVE_MJ, Predictor.ZOH)
+    checks = []
+    for d, o in mj.items():
+        z = zoh.get(d)
+        if z is None or o.prediction_rms is None or z.prediction_rms is None:
+            continue
+        checks.append(
+            (
+                o.prediction_rms < z.prediction_rms,
+                f"{d:g} s: mj rms {o.prediction_rms:.3f} vs hold {z.prediction_rms:.3f}",
+            )
+        )
+    return _claim(
+        "6",
+        "maneuver (beyond the paper's figures): the minimum-jerk predictor tracks the "
+        "operator's current command better than holding the last value",
+        checks,
+    )
+
+
+def claim_robust(outcomes: Sequence[CaseOutcome]) -> Claim:
+    checks = []
+    for o in outcomes:
+        c = o.case
+        if is_nominal(c) or c.scenario != "tracking" or not c.mode.uses_waves:
+            continue
+        v = o.vehicle
+        checks.append(
+            (
+                v.settled and v.steady_state_error_pct < SSE_MAX_PCT,
+                f"{c.name}: vehicle {_ts(v)}, error {v.steady_state_error_pct:.2f}%",
+            )
+        )
+        if c.energy_guard:
+            checks.append(
+                (
+                    o.terminal_energy_min >= -ENERGY_TOL,
+                    f"{c.name}: min terminal energy {o.terminal_energy_min:.2e} with the guard",
+                )
+            )
+    return _claim(
+        "7",
+        "beyond the paper: with model mismatch of ±30%, jitter, loss and asymmetric "
+        "delay every wave mode still settles without steady-state error; with the energy "
+        "guard on, the ports never receive more energy than was sent",
+        checks,
+    )
+
+
+def evaluate(outcomes: Sequence[CaseOutcome]) -> list[Claim]:
+    """All claims, in BENCH.md's order (then the project's own)."""
+    t = _Table(outcomes)
+    return [
+        claim_raw(t),
+        claim_wave(t),
+        claim_predictors(t),
+        claim_passive(outcomes),
+        claim_step(t),
+        claim_mj(t),
+        claim_robust(outcomes),
+    ]

@@ -1,0 +1,89 @@
+"""``teleop-bench [CASES.json] [--out DIR] [--no-plots] [--workers N] [--check]``.
+
+Runs the paper matrix (and the robustness rows) by default, writes ``DIR/results.json``,
+``DIR/report.md`` and one PNG per scenario and delay, and prints the table. A bad case file exits
+2 with a message naming the case and the field.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from tqdm import tqdm
+
+from station.bench.cases import CaseError, CaseSpec, default_cases, load_cases
+from station.bench.claims import evaluate
+from station.bench.plots import groups, plot_group
+from station.bench.report import (
+    CaseResult,
+    claims_section,
+    report_markdown,
+    results_document,
+    table,
+    write_results,
+)
+from station.bench.run import default_workers, run_cases, total_steps
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="teleop-bench", description=__doc__.split("\n\n")[1])
+    p.add_argument("cases", nargs="?", type=Path, help="case file (default: the paper matrix)")
+    p.add_argument("--out", type=Path, default=Path("bench-out"), help="output directory")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots (for sweeps)")
+    p.add_argument("--workers", type=int, default=default_workers(), help="worker processes")
+    p.add_argument("--check", action="store_true", help="exit 1 when a claim does not hold")
+    return p
+
+
+def run(argv: Sequence[str]) -> int:
+    args = build_parser().parse_args(argv)
+    if args.workers < 1:
+        print("teleop-bench: --workers must be at least 1", file=sys.stderr)
+        return 2
+    try:
+        specs: list[CaseSpec] = load_cases(args.cases) if args.cases else default_cases()
+    except CaseError as exc:
+        print(f"teleop-bench: {exc}", file=sys.stderr)
+        return 2
+    cases = [s.to_core() for s in specs]
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    with tqdm(
+        total=total_steps(cases),
+        unit="step",
+        unit_scale=True,
+        file=sys.stderr,
+        disable=None,
+        desc="simulating",
+    ) as bar:
+        outcomes, walls, sim_wall = run_cases(cases, args.workers, bar.update)
+    results = [CaseResult(s, o, w) for s, o, w in zip(specs, outcomes, walls, strict=True)]
+    claims = evaluate(outcomes)
+    plots: list[str] = []
+    if not args.no_plots:
+        for stem, members in tqdm(
+            groups(outcomes).items(), desc="plotting", file=sys.stderr, disable=None
+        ):
+            plot_group(members, out / f"{stem}.png")
+            plots.append(f"{stem}.png")
+    command = "teleop-bench " + " ".join(argv) if argv else "teleop-bench"
+    write_results(out / "results.json", results_document(results, claims, sim_wall))
+    (out / "report.md").write_text(
+        report_markdown(results, claims, sim_wall, plots, command), encoding="utf-8"
+    )
+    print(table(results))
+    print(claims_section(claims))
+    print(f"report: {out.resolve() / 'report.md'}")
+    if args.check and any(c.passed is False for c in claims):
+        return 1
+    return 0
+
+
+def main() -> None:
+    if len(sys.argv) > 1 and sys.argv[1] == "live":
+        print("teleop-bench live: not built yet (the live benchmark issue)", file=sys.stderr)
+        raise SystemExit(2)
+    raise SystemExit(run(sys.argv[1:]))

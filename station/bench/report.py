@@ -1,0 +1,122 @@
+"""``results.json`` and ``report.md`` in the shape BENCH.md documents."""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from station.bench.cases import CaseSpec
+from station.bench.claims import Claim
+from teleop_core.metrics import ResponseMetrics
+from teleop_core.sim import CaseOutcome
+
+
+@dataclass(frozen=True)
+class CaseResult:
+    """One case's outcome with the validated spec it came from and its share of wall time."""
+
+    spec: CaseSpec
+    outcome: CaseOutcome
+    wall_s: float
+
+
+def _num(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else x
+
+
+def _metrics(m: ResponseMetrics) -> dict[str, Any]:
+    return {k: (_num(v) if isinstance(v, float) else v) for k, v in m.as_dict().items()}
+
+
+def case_record(r: CaseResult) -> dict[str, Any]:
+    o = r.outcome
+    return {
+        "name": r.spec.name,
+        "case": r.spec.model_dump(mode="json"),
+        "vehicle": _metrics(o.vehicle),
+        "operator": _metrics(o.operator),
+        "channel_energy_min": o.channel_energy_min,
+        "terminal_energy_min": o.terminal_energy_min,
+        "port_dissipation_min": o.port_dissipation_min,
+        "prediction_rms": o.prediction_rms,
+        "prediction_max_abs": o.prediction_max_abs,
+        "wall_s": r.wall_s,
+    }
+
+
+def results_document(
+    results: Sequence[CaseResult], claims: Sequence[Claim], sim_wall_s: float
+) -> dict[str, Any]:
+    return {
+        "cases": [case_record(r) for r in results],
+        "sim_wall_s": sim_wall_s,
+        "claims": [c.as_dict() for c in claims],
+    }
+
+
+def write_results(path: Path, doc: dict[str, Any]) -> None:
+    path.write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n", encoding="utf-8")
+
+
+def _f(x: float | None, fmt: str = ".2f") -> str:
+    return "—" if x is None or not math.isfinite(x) else format(x, fmt)
+
+
+def table(results: Sequence[CaseResult]) -> str:
+    """The comparison as a Markdown table, one row per case."""
+    head = (
+        "| case | mode | delay s | vehicle settling s | vehicle overshoot % | vehicle error % "
+        "| operator settling s | operator overshoot % | min E_c | min port dissipation "
+        "| prediction rms |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|\n"
+    )
+    rows = []
+    for r in results:
+        o, c = r.outcome, r.outcome.case
+        delay = f"{c.delay_s:g}" if c.delay_back_s is None else f"{c.delay_s:g}/{c.delay_back_s:g}"
+        rows.append(
+            f"| {c.name} | {c.mode} | {delay} | {_f(o.vehicle.settling_time_s)} | "
+            f"{_f(o.vehicle.overshoot_pct, '.1f')} | {_f(o.vehicle.steady_state_error_pct)} | "
+            f"{_f(o.operator.settling_time_s)} | {_f(o.operator.overshoot_pct, '.1f')} | "
+            f"{_f(o.channel_energy_min, '.1e')} | {_f(o.port_dissipation_min, '.1e')} | "
+            f"{_f(o.prediction_rms, '.3f')} |"
+        )
+    return head + "\n".join(rows) + "\n"
+
+
+def claims_section(claims: Sequence[Claim]) -> str:
+    lines = ["| # | claim | holds | details |", "|---|---|---|---|"]
+    for c in claims:
+        mark = {True: "yes", False: "**no**", None: "n/a"}[c.passed]
+        lines.append(f"| {c.id} | {c.text} | {mark} | {c.details} |")
+    return "\n".join(lines) + "\n"
+
+
+def report_markdown(
+    results: Sequence[CaseResult],
+    claims: Sequence[Claim],
+    sim_wall_s: float,
+    plots: Sequence[str],
+    command: str,
+) -> str:
+    n = len(results)
+    parts = [
+        "# teleop-bench report\n",
+        f"Produced by `{command}`: {n} cases, simulation wall time {sim_wall_s:.1f} s "
+        f"({sim_wall_s / max(n, 1):.2f} s per case).\n",
+        "Settling times are from t = 0 (the step) to the last exit from the 2% band; "
+        "'—' means not settled in the run. `min E_c` is the channel's own stored energy "
+        "(MATH.md); `terminal_energy_min` in results.json adds the predictors and the guard.\n",
+        "## The paper's claims\n",
+        claims_section(claims),
+        "## All cases\n",
+        table(results),
+    ]
+    if plots:
+        parts.append("## Plots\n")
+        parts.extend(f"![{p}]({p})\n" for p in plots)
+    return "\n".join(parts)
