@@ -13,8 +13,9 @@ one-way delay is the configured one whenever the transport is faster. With ``del
 
 Receiver semantics are the bench's: newest by sequence number. A sample older than the newest
 released one is *stale*, one whose sequence number was already seen is a *duplicate*; both are
-dropped and counted, and samples overtaken while in flight (jitter) count as stale when they fall
-due. Time and randomness are passed in (a ``numpy.random.Generator``), so runs replay exactly.
+dropped and counted; a sample that falls due together with a newer one (two in one receiver tick)
+is *superseded*, and one that falls due after a newer one was released (overtaken in flight by
+jitter) is *stale*. Time and randomness are passed in (a ``numpy.random.Generator``), so runs replay exactly.
 """
 
 from __future__ import annotations
@@ -49,6 +50,8 @@ class LinkCounters:
     lost: int = 0
     stale: int = 0
     duplicate: int = 0
+    superseded: int = 0
+    """Fell due together with a newer sample (several due in one tick): not an error."""
     overflow: int = 0
 
 
@@ -141,10 +144,10 @@ class LiveLink(Generic[T]):
             self._pending.discard(item[1])
             if best is None or item[1] > best[1]:
                 if best is not None:
-                    self.counters.stale += 1
+                    self.counters.superseded += 1
                 best = item
             else:
-                self.counters.stale += 1
+                self.counters.superseded += 1
         if best is None:
             return None
         if self.latest_seq is not None and best[1] <= self.latest_seq:

@@ -136,7 +136,7 @@ def _b(b: Pair) -> None:
 class OperatorCommand:
     """Station -> vehicle, one per operator tick, on key ``command``.
 
-    Binary body after the header (little-endian, 83 bytes):
+    Binary body after the header (little-endian, 79 bytes):
 
     ==================  =========  ===========================================================
     field               type       meaning
@@ -202,7 +202,7 @@ class OperatorCommand:
 class VehicleFeedback:
     """Vehicle -> station, one per vehicle tick, on key ``feedback``.
 
-    Binary body after the header (little-endian, 102 bytes):
+    Binary body after the header (little-endian, 99 bytes):
 
     ==================  =========  ===========================================================
     field               type       meaning

@@ -1,0 +1,245 @@
+import json
+import math
+import struct
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from teleop_core.modes import Encoder, Mode, Predictor
+from teleop_core.wire import (
+    DROP_REASONS,
+    WIRE_VERSION,
+    CommandFlags,
+    FeedbackFlags,
+    LinkConfig,
+    OperatorCommand,
+    Status,
+    TimeReply,
+    VehicleFeedback,
+    WireError,
+    decode,
+    decode_command,
+    decode_feedback,
+    decode_time_reply,
+    encode,
+)
+
+fin = st.floats(-1e9, 1e9, allow_nan=False)
+pos = st.floats(1e-6, 1e6)
+nonneg = st.floats(0, 1e9)
+pair = st.tuples(fin, fin)
+ids = st.from_regex(r"[A-Za-z0-9_-]{1,32}", fullmatch=True)
+
+commands = st.builds(
+    OperatorCommand,
+    vehicle_id=ids,
+    session=st.integers(1, 2**32 - 1),
+    seq=st.integers(0, 2**64 - 1),
+    stamp_s=fin,
+    clock_offset_s=fin,
+    u_o=pair,
+    energy=st.tuples(nonneg, nonneg),
+    mode=st.sampled_from(Mode),
+    encoder=st.sampled_from(Encoder),
+    b=st.tuples(pos, pos),
+    flags=st.integers(0, 7).map(CommandFlags),
+)
+
+
+@st.composite
+def feedbacks(draw: st.DrawFn) -> VehicleFeedback:
+    flags = FeedbackFlags(draw(st.integers(0, 15)))
+    has = FeedbackFlags.HAS_ACK in flags
+    return VehicleFeedback(
+        vehicle_id=draw(ids),
+        session=draw(st.integers(0, 2**32 - 1)),
+        seq=draw(st.integers(0, 2**64 - 1)),
+        stamp_s=draw(fin),
+        u_r=draw(pair),
+        y_r=draw(pair),
+        energy=draw(st.tuples(nonneg, nonneg)),
+        ack_seq=draw(st.integers(0, 2**64 - 1)),
+        ack_stamp_s=draw(fin) if has else math.nan,
+        forward_delay_s=draw(fin) if has else math.nan,
+        mode=draw(st.sampled_from(Mode)),
+        encoder=draw(st.sampled_from(Encoder)),
+        config_version=draw(st.integers(0, 2**32 - 1)),
+        flags=flags,
+    )
+
+
+def _same(a: object, b: object) -> bool:
+    """Dataclass equality treating NaN fields as equal."""
+    return repr(a) == repr(b)
+
+
+@given(commands)
+def test_command_round_trip(cmd: OperatorCommand) -> None:
+    data = encode(cmd)
+    assert decode_command(data, cmd.vehicle_id) == cmd
+    assert len(data) == 5 + len(cmd.vehicle_id) + 79
+
+
+@given(feedbacks())
+def test_feedback_round_trip(fb: VehicleFeedback) -> None:
+    data = encode(fb)
+    assert _same(decode_feedback(data, fb.vehicle_id), fb)
+    assert len(data) == 5 + len(fb.vehicle_id) + 99
+
+
+@given(ids, fin)
+def test_time_reply_round_trip(vid: str, t: float) -> None:
+    assert decode_time_reply(encode(TimeReply(vid, t))) == TimeReply(vid, t)
+
+
+@settings(max_examples=200)
+@given(commands, st.data())
+def test_any_corruption_raises_only_wire_error(cmd: OperatorCommand, data: st.DataObject) -> None:
+    raw = bytearray(encode(cmd))
+    how = data.draw(st.sampled_from(["truncate", "extend", "flip", "garbage"]))
+    if how == "truncate":
+        raw = raw[: data.draw(st.integers(0, len(raw) - 1))]
+    elif how == "extend":
+        raw += data.draw(st.binary(min_size=1, max_size=8))
+    elif how == "flip":
+        i = data.draw(st.integers(0, len(raw) - 1))
+        raw[i] ^= data.draw(st.integers(1, 255))
+    else:
+        raw = bytearray(data.draw(st.binary(max_size=200)))
+    reason = None
+    try:
+        msg = decode(bytes(raw))
+    except WireError as e:
+        reason = e.reason
+    else:
+        assert isinstance(msg, OperatorCommand | VehicleFeedback | TimeReply)
+    assert reason in (None, "malformed", "version", "vehicle")
+
+
+def _cmd(**kw: object) -> OperatorCommand:
+    base: dict[str, object] = dict(
+        vehicle_id="car0", session=7, seq=1, stamp_s=1.0, clock_offset_s=0.0, u_o=(1.0, 0.0),
+        energy=(0.0, 0.0), mode=Mode.WAVE, encoder=Encoder.MATCHED, b=(7.5, 5.0),
+    )  # fmt: skip
+    base.update(kw)
+    return OperatorCommand(**base)  # type: ignore[arg-type]
+
+
+def test_wrong_version_foreign_vehicle_and_kind_are_told_apart() -> None:
+    data = bytearray(encode(_cmd()))
+    data[2] = WIRE_VERSION + 1
+    with pytest.raises(WireError) as e:
+        decode(bytes(data))
+    assert e.value.reason == "version"
+    with pytest.raises(WireError) as e:
+        decode_command(encode(_cmd()), "car1")
+    assert e.value.reason == "vehicle"
+    with pytest.raises(WireError) as e:
+        decode_command(encode(TimeReply("car0", 1.0)), "car0")
+    assert e.value.reason == "malformed"
+    assert isinstance(e.value, ValueError)
+
+
+def _patched(field_offset: int, fmt: str, value: object) -> bytes:
+    data = bytearray(encode(_cmd()))
+    struct.pack_into(fmt, data, 5 + 4 + field_offset, value)
+    return bytes(data)
+
+
+@pytest.mark.parametrize(
+    ("offset", "fmt", "value"),
+    [
+        (12, "<d", math.nan),  # stamp_s
+        (28, "<d", math.inf),  # u_o[0]
+        (44, "<d", -1.0),  # energy[0] < 0
+        (62, "<d", 0.0),  # b[0] = 0
+        (70, "<d", -2.0),  # b[1] < 0
+        (60, "<B", 9),  # unknown mode
+        (61, "<B", 5),  # unknown encoder
+        (78, "<B", 0x80),  # unknown flag bit
+        (0, "<I", 0),  # session 0
+    ],
+)
+def test_invalid_fields_are_malformed(offset: int, fmt: str, value: object) -> None:
+    with pytest.raises(WireError) as e:
+        decode_command(_patched(offset, fmt, value), "car0")
+    assert e.value.reason == "malformed"
+
+
+def test_constructors_validate() -> None:
+    with pytest.raises(ValueError, match="b > 0"):
+        _cmd(b=(0.0, 1.0))
+    with pytest.raises(ValueError, match="vehicle id"):
+        _cmd(vehicle_id="a/b")
+    with pytest.raises(ValueError, match="NaN"):
+        VehicleFeedback("car0", 0, 0, 0.0, (0, 0), (0, 0), (0, 0), 0, 1.0, 1.0, Mode.RAW,
+                        Encoder.MATCHED, 0)  # fmt: skip
+
+
+configs = st.builds(
+    LinkConfig,
+    vehicle_id=ids,
+    version=st.integers(0, 2**32 - 1),
+    delay_s=st.floats(0, 5),
+    jitter_s=st.floats(0, 5),
+    loss=st.floats(0, 0.999),
+    mode=st.sampled_from(Mode),
+    encoder=st.sampled_from(Encoder),
+    b=st.tuples(pos, pos),
+    energy_guard=st.booleans(),
+    predictor=st.sampled_from(Predictor),
+)
+
+
+@given(configs)
+def test_link_config_round_trip(cfg: LinkConfig) -> None:
+    assert LinkConfig.from_json(cfg.to_json(), cfg.vehicle_id) == cfg
+
+
+@pytest.mark.parametrize(
+    ("patch", "reason"),
+    [
+        ({"schema": 2}, "version"),
+        ({"vehicle_id": "car1"}, "vehicle"),
+        ({"delay_s": -0.1}, "malformed"),
+        ({"delay_s": 6.0}, "malformed"),
+        ({"loss": 1.0}, "malformed"),
+        ({"mode": "warp"}, "malformed"),
+        ({"b": {"speed": 0.0, "steering": 5.0}}, "malformed"),
+        ({"b": [7.5, 5.0]}, "malformed"),
+        ({"energy_guard": 1}, "malformed"),
+        ({"version": -1}, "malformed"),
+        ({"extra": 1}, "malformed"),
+        ({"delay_s": "0.5"}, "malformed"),
+    ],
+)
+def test_bad_link_configs(patch: dict[str, object], reason: str) -> None:
+    obj = json.loads(LinkConfig("car0").to_json())
+    obj.update(patch)
+    with pytest.raises(WireError) as e:
+        LinkConfig.from_json(json.dumps(obj), "car0")
+    assert e.value.reason == reason
+
+
+@pytest.mark.parametrize("text", [b"", b"\xff\xfe", b"[1, 2]", b"{", b"null", b'{"schema": 1}'])
+def test_garbage_json_is_malformed_or_version(text: bytes) -> None:
+    with pytest.raises(WireError):
+        LinkConfig.from_json(text)
+    with pytest.raises(WireError):
+        Status.from_json(text)
+
+
+def test_status_round_trip_and_issue_fields() -> None:
+    st_ = Status(
+        vehicle_id="car0", stamp_s=1.0, speed=2.0, yaw_rate=0.1, steering=-0.2, armed=True,
+        estop=False, watchdog_tripped=False, link_ok=True, delay_forward_s=None, mode=Mode.WAVE,
+        encoder=Encoder.MATCHED, predictor=Predictor.MJ, energy_guard=False, b=(7.5, 5.0), seq=3,
+        backend="sim",
+    )  # fmt: skip
+    obj = json.loads(st_.to_json())
+    for key in ("speed", "yaw_rate", "steering", "armed", "estop", "watchdog_tripped", "link_ok",
+                "delay_forward_s", "mode", "b", "seq", "backend"):  # fmt: skip
+        assert key in obj
+    assert set(obj["dropped"]) == set(DROP_REASONS)
+    assert Status.from_json(st_.to_json(), "car0") == st_
