@@ -1,0 +1,189 @@
+"""The running vehicle agent: zenoh session, declarations, and the fixed-rate loop around a
+:class:`~vehicle_agent.control.VehicleController`.
+
+Zenoh callbacks only hand raw bytes to the controller (a deque append); decoding, the link
+emulator and all control happen in the loop's thread, so the control law is single-threaded.
+The ``time`` queryable answers from zenoh's thread with ``time.monotonic()`` (pure encoding).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from types import TracebackType
+
+import numpy as np
+import zenoh
+
+from teleop_core.keys import VehicleKeys, vehicle_keys
+from teleop_core.wire import TimeReply, encode
+from vehicle_agent.backends import DriveBackend, steering_range_rad
+from vehicle_agent.control import ControllerConfig, Limits, VehicleController
+from vehicle_agent.loop import FixedRateLoop
+from vehicle_agent.settings import VehicleSettings
+from vehicle_agent.zenoh_io import (
+    declare_control_publisher,
+    declare_telemetry_publisher,
+    zenoh_config,
+)
+
+log = logging.getLogger(__name__)
+
+
+def limits_from(settings: VehicleSettings) -> Limits:
+    """The agent's limits: the settings' ones, intersected with what the backend allows."""
+    low, high = -settings.max_steer_rad, settings.max_steer_rad
+    backend_range = steering_range_rad(settings)
+    if backend_range is not None:
+        b_low, b_high = backend_range
+        if not b_low < 0 < b_high:
+            raise ValueError(
+                f"max_steer_rad: the {settings.backend} calibration allows steering only in "
+                f"[{b_low:.4f}, {b_high:.4f}] rad, which does not contain straight ahead"
+            )
+        if b_low > low or b_high < high:
+            log.info(
+                "steering limited to [%.4f, %.4f] rad by the %s calibration",
+                max(low, b_low),
+                min(high, b_high),
+                settings.backend,
+            )
+        low, high = max(low, b_low), min(high, b_high)
+    return Limits(
+        max_speed_mps=settings.max_speed,
+        steer_min_rad=low,
+        steer_max_rad=high,
+        max_accel_mps2=settings.max_accel,
+        decel_mps2=settings.decel,
+    )
+
+
+def controller_config(settings: VehicleSettings) -> ControllerConfig:
+    return ControllerConfig(
+        vehicle_id=settings.vehicle_id,
+        period_s=settings.period_s,
+        watchdog_s=settings.watchdog_s,
+        limits=limits_from(settings),
+        params=settings.vehicle_params(),
+        bumpless_s=settings.bumpless_s,
+        status_period_s=1.0 / settings.status_rate,
+    )
+
+
+class VehicleAgent:
+    """Open with :meth:`start` (or ``with``), stop with :meth:`close`.
+
+    ``close`` stops the loop, sends the backend its stop command, then undeclares everything and
+    closes the zenoh session, and finally closes the backend. ``failed`` is set when the loop
+    stopped on an error (the backend has then been stopped already).
+    """
+
+    def __init__(self, settings: VehicleSettings, backend: DriveBackend) -> None:
+        self.settings = settings
+        self.backend = backend
+        self.keys: VehicleKeys = vehicle_keys(settings.vehicle_id)
+        rng = np.random.default_rng(settings.seed)
+        self.controller = VehicleController(controller_config(settings), backend, rng)
+        self.loop = FixedRateLoop(settings.period_s, self._tick, on_error=self._loop_failed)
+        self.failed = threading.Event()
+        self.publish_errors = 0
+        self._session: zenoh.Session | None = None
+        self._declared: list[
+            zenoh.Publisher | zenoh.Subscriber[None] | zenoh.Queryable[None] | zenoh.LivelinessToken
+        ] = []
+        self._feedback_pub: zenoh.Publisher | None = None
+        self._status_pub: zenoh.Publisher | None = None
+        self._closed = False
+
+    def __enter__(self) -> VehicleAgent:
+        self.start()
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def start(self) -> None:
+        s = self.settings
+        conf = zenoh_config(s.mode, s.listen, s.connect, s.multicast_scouting)
+        session = self._session = zenoh.open(conf)
+        k = self.keys
+        self._feedback_pub = declare_control_publisher(session, k.feedback)
+        self._status_pub = declare_telemetry_publisher(session, k.status)
+        self._declared += [
+            self._feedback_pub,
+            self._status_pub,
+            session.declare_subscriber(k.command, self._on_command),
+            session.declare_subscriber(k.config, self._on_config),
+            session.declare_queryable(k.time, self._on_time_query),
+            session.liveliness().declare_token(k.alive),
+        ]
+        self.loop.start()
+        log.info(
+            "vehicle agent %s up: backend %s, %g Hz, keys %s/*, listen %s, connect %s",
+            s.vehicle_id,
+            self.backend.name,
+            s.rate,
+            k.root,
+            s.listen or "default",
+            s.connect or "none",
+        )
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        if not self.loop.stop(timeout_s=1.0):
+            log.error("vehicle loop did not stop within 1 s")
+        self.controller.stop()
+        log.info("stop command sent to the %s backend", self.backend.name)
+        for d in reversed(self._declared):
+            try:
+                d.undeclare()  # type: ignore[no-untyped-call]
+            except zenoh.ZError as e:
+                log.warning("undeclare failed: %s", e)
+        self._declared.clear()
+        if self._session is not None:
+            self._session.close()  # type: ignore[no-untyped-call]
+            self._session = None
+        log.info("zenoh undeclared and closed")
+        self.backend.close()
+
+    # zenoh callbacks (zenoh's threads) ---------------------------------------------------
+
+    def _on_command(self, sample: zenoh.Sample) -> None:
+        self.controller.submit_command(sample.payload.to_bytes())
+
+    def _on_config(self, sample: zenoh.Sample) -> None:
+        self.controller.submit_config(sample.payload.to_bytes())
+
+    def _on_time_query(self, query: zenoh.Query) -> None:
+        reply = encode(TimeReply(self.settings.vehicle_id, time.monotonic()))
+        query.reply(self.keys.time, reply)
+
+    # loop thread -------------------------------------------------------------------------
+
+    def _tick(self, now_s: float) -> None:
+        self.controller.overruns = self.loop.overruns
+        result = self.controller.tick(now_s)
+        feedback_pub, status_pub = self._feedback_pub, self._status_pub
+        if feedback_pub is None or status_pub is None:
+            raise RuntimeError("the loop runs only between start() and close()")
+        try:
+            feedback_pub.put(encode(result.feedback))
+            if result.status is not None:
+                status_pub.put(result.status.to_json())
+        except zenoh.ZError as e:
+            self.publish_errors += 1
+            log.warning("publish failed: %s", e)
+
+    def _loop_failed(self, exc: BaseException) -> None:
+        try:
+            self.controller.stop()
+        finally:
+            self.failed.set()

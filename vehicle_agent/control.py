@@ -1,0 +1,466 @@
+"""Everything the vehicle does in one tick, with the time passed in (no clocks, sockets, threads).
+
+:class:`VehicleController` is the agent's control law; :mod:`vehicle_agent.loop` calls
+:meth:`VehicleController.tick` at a fixed rate and :mod:`vehicle_agent.agent` moves bytes between
+it and zenoh. One tick, in order (``docs/vehicle_agent.md``):
+
+1. drain received bytes: decode (malformed, wrong-version and foreign-vehicle messages are
+   dropped and counted), latch an e-stop at once, apply a new link configuration, push commands
+   into the link emulator with their stamps mapped to the vehicle clock;
+2. take the newest command the emulator releases; feed the watchdog; apply its arm flags; its
+   mode, encoder and ``b`` become active at this tick boundary;
+3. trip the watchdog if armed and starved;
+4. bridge the measured forward delay ``now - (stamp + offset)`` with the predictor (``+mj``
+   modes: the configured one, minimum-jerk by default; otherwise hold the last value), then the
+   energy guard when enabled;
+5. the vehicle port of the active encoder (eq. 8 or 4) with the last measurement ``y_r`` gives
+   ``x_r`` and ``u_r`` (raw mode: ``x_r = x_o``, ``u_r = y_r``);
+6. armed: the speed servo (:func:`teleop_core.vehicle.servo_step`, bumpless across changes),
+   then the limits (speed, steering, acceleration); not armed: brake to zero at ``decel`` and
+   centre the steering;
+7. the backend applies the setpoints and returns the next measurement;
+8. feedback (``u_r``, ``y_r``, energy sent, acknowledgement of the command acted on) and, at the
+   status rate, the status.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from teleop_core.energy import EnergyGuard, EnergySent
+from teleop_core.link import JITTER_TAIL_SIGMAS
+from teleop_core.livelink import LiveLink, Released
+from teleop_core.modes import Encoder, Mode, Predictor
+from teleop_core.predictors import HoldPredictor, LinearPredictor, MinimumJerkPredictor
+from teleop_core.vehicle import VehicleBatch, VehicleParams, servo_step
+from teleop_core.waves import remote_port, wave_from_command
+from teleop_core.wire import (
+    DROP_REASONS,
+    FeedbackFlags,
+    LinkConfig,
+    OperatorCommand,
+    Status,
+    VehicleFeedback,
+    WireError,
+    decode_command,
+)
+from vehicle_agent.backends.base import DriveBackend, Measurement
+from vehicle_agent.watchdog import SafetyLatch, Watchdog
+
+Array = NDArray[np.float64]
+
+_PREDICTORS: dict[Predictor, type[HoldPredictor]] = {
+    Predictor.MJ: MinimumJerkPredictor,
+    Predictor.ZOH: HoldPredictor,
+    Predictor.LINEAR: LinearPredictor,
+}
+
+
+def _check(name: str, value: float, positive: bool = True) -> None:
+    if not math.isfinite(value) or (positive and value <= 0):
+        raise ValueError(f"require {name} > 0 and finite, got {value!r}")
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Actuator limits the agent enforces after the servo, whatever the station sends."""
+
+    max_speed_mps: float
+    """|speed setpoint| limit, m/s."""
+    steer_min_rad: float
+    steer_max_rad: float
+    """Steering angle range, rad (``steer_min_rad < 0 < steer_max_rad``)."""
+    max_accel_mps2: float
+    """Speed setpoint rate limit while driving, m/s²."""
+    decel_mps2: float
+    """Braking deceleration of the setpoint when not armed, m/s²."""
+
+    def __post_init__(self) -> None:
+        _check("max_speed_mps", self.max_speed_mps)
+        _check("steer_max_rad", self.steer_max_rad)
+        _check("steer_min_rad", -self.steer_min_rad)
+        _check("max_accel_mps2", self.max_accel_mps2)
+        _check("decel_mps2", self.decel_mps2)
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    vehicle_id: str
+    period_s: float
+    """Nominal loop period, s."""
+    watchdog_s: float
+    limits: Limits
+    params: VehicleParams = field(default_factory=VehicleParams)
+    """Servo parameters (``v_max``, gains) and ``max_steer_rad`` = angle at full command."""
+    bumpless_s: float = 0.2
+    status_period_s: float = 0.1
+
+    def __post_init__(self) -> None:
+        _check("period_s", self.period_s)
+        _check("watchdog_s", self.watchdog_s)
+        _check("bumpless_s", self.bumpless_s)
+        _check("status_period_s", self.status_period_s)
+
+
+class BumplessServo:
+    """:func:`teleop_core.vehicle.servo_step` for one vehicle, kept continuous across changes.
+
+    Its state is the setpoint actually applied (after the limits), so an integrating servo never
+    winds up past a limit. After :meth:`transfer` (a mode, encoder or ``b`` change, or arming),
+    an integrating servo simply continues from that state, and a proportional one adds the jump
+    ``applied - new`` as an offset that decays with time constant ``bumpless_s``.
+    """
+
+    def __init__(self, params: VehicleParams, bumpless_s: float) -> None:
+        self.params = params
+        self._p = VehicleBatch.of([params])
+        self.bumpless_s = bumpless_s
+        self.state = np.zeros((1, 2))
+        """Applied setpoint: [speed m/s, steering normalized]."""
+        self.offset = np.zeros((1, 2))
+        self._transfer = True
+
+    def transfer(self) -> None:
+        self._transfer = True
+
+    def step(self, x_r: Array, integrating: bool, dt: float) -> Array:
+        raw = servo_step(self.state, x_r, self._p, np.array([integrating]), dt)
+        if self._transfer:
+            self.offset = np.zeros((1, 2)) if integrating else self.state - raw
+            self._transfer = False
+        out: Array = raw + self.offset
+        self.offset = self.offset * math.exp(-dt / self.bumpless_s)
+        return out
+
+    def settle(self, speed_mps: float, steer_norm: float) -> None:
+        self.state = np.array([[speed_mps, steer_norm]])
+
+
+@dataclass(frozen=True)
+class TickResult:
+    feedback: VehicleFeedback
+    status: Status | None
+    """Set on the ticks where the status is due."""
+    speed_setpoint_mps: float
+    steering_rad: float
+
+
+Active = tuple[Mode, Encoder, tuple[float, float]]
+
+
+class VehicleController:
+    """The vehicle's per-tick logic (module docstring). ``submit_*`` may be called from any
+    thread (they only append to a deque); everything else from the loop's thread."""
+
+    def __init__(
+        self,
+        config: ControllerConfig,
+        backend: DriveBackend,
+        rng: np.random.Generator,
+        link_config: LinkConfig | None = None,
+    ) -> None:
+        self.cfg = config
+        self.backend = backend
+        self.vehicle_id = config.vehicle_id
+        self.link: LiveLink[OperatorCommand] = LiveLink(rng)
+        self.safety = SafetyLatch(Watchdog(config.watchdog_s))
+        self.servo = BumplessServo(config.params, config.bumpless_s)
+        self.link_config = link_config or LinkConfig(vehicle_id=config.vehicle_id)
+        self._config_heard = False
+        self._apply_link_config(self.link_config)
+        self._inbox: deque[tuple[bool, bytes]] = deque()
+        self.dropped = dict.fromkeys(DROP_REASONS, 0)
+        self.received = 0
+        self.session: int | None = None
+        self._session_seen_s = -math.inf
+        self.acting: OperatorCommand | None = None
+        """The newest command released by the link emulator (the one acted on)."""
+        self.acting_sent_s = math.nan
+        """Its stamp on the vehicle clock, s."""
+        self.forward_delay_s: float | None = None
+        self.predictor: HoldPredictor | None = None
+        self._predictor_key: tuple[object, ...] | None = None
+        self.guard = EnergyGuard((1, 2))
+        self.sent = EnergySent((1, 2))
+        self.measurement = Measurement(0.0, 0.0, 0.0)
+        self.applied = (0.0, 0.0)
+        """Setpoints applied at the last tick: speed m/s, steering rad."""
+        self._braking = True
+        self.seq = 0
+        self.overruns = 0
+        """Loop ticks skipped (set by the loop)."""
+        self._last_now: float | None = None
+        self._next_status_s = -math.inf
+
+    # input, any thread ---------------------------------------------------------------------
+
+    def submit_command(self, data: bytes) -> None:
+        self._inbox.append((True, data))
+
+    def submit_config(self, data: bytes) -> None:
+        self._inbox.append((False, data))
+
+    # state -------------------------------------------------------------------------------
+
+    @property
+    def active(self) -> Active:
+        """Mode, encoder and ``b`` in effect: the acted-on command's, else the config's."""
+        src = self.acting if self.acting is not None else self.link_config
+        return (Mode(src.mode), Encoder(src.encoder), (float(src.b[0]), float(src.b[1])))
+
+    def link_ok(self, now_s: float) -> bool:
+        return self.safety.watchdog.ok(now_s)
+
+    def drop_counts(self) -> dict[str, int]:
+        d = dict(self.dropped)
+        c = self.link.counters
+        d["stale"] += c.stale
+        d["duplicate"] += c.duplicate
+        d["lost"] += c.lost
+        return d
+
+    # the tick ----------------------------------------------------------------------------
+
+    def tick(self, now_s: float) -> TickResult:
+        period = self.cfg.period_s
+        if self._last_now is None:
+            dt = period
+        else:
+            dt = min(max(now_s - self._last_now, 0.0), 5.0 * period)
+        self._last_now = now_s
+
+        self._drain(now_s)
+        released = self.link.release(now_s, lead_s=0.5 * period)
+        if released is not None:
+            self._act_on(released, now_s)
+        was_armed = self.safety.armed
+        self.safety.check(now_s)
+        if was_armed and not self.safety.armed:
+            self._start_braking()
+
+        mode, encoder, b = self.active
+        wave = mode.uses_waves
+        matched = encoder is Encoder.MATCHED
+        b_arr = np.array([b])
+        cmd = self.acting
+        v_recv = np.array([cmd.u_o]) if cmd is not None else np.zeros((1, 2))
+        self.forward_delay_s = now_s - self.acting_sent_s if cmd is not None else None
+        v_r = v_recv
+        if cmd is not None and wave:
+            pred = self._ensure_predictor()
+            if pred is not None:
+                v_r = pred.predict(np.array([now_s]))
+            if self.link_config.energy_guard:
+                v_r = self.guard.deliver(v_r, np.array([cmd.energy]), dt)
+        y_r = np.array([[self.measurement.speed_mps, self.measurement.yaw_rate_rps]])
+        if wave:
+            x_r, u_r = remote_port(v_r, y_r, b_arr, matched)
+        else:
+            x_r, u_r = v_recv, y_r
+
+        speed, steer = self._actuate(x_r, wave and matched, dt)
+        self.measurement = self.backend.apply(speed, steer, dt)
+        self.applied = (speed, steer)
+        energy = self.sent.add(u_r, dt)
+
+        feedback = self._feedback(now_s, u_r[0], y_r[0], energy[0], mode, encoder)
+        self.seq += 1
+        status = None
+        if now_s >= self._next_status_s:
+            self._next_status_s = now_s + self.cfg.status_period_s
+            status = self.status(now_s, feedback.seq)
+        return TickResult(feedback, status, speed, steer)
+
+    def stop(self) -> None:
+        """Disarm and command the backend to stop at once (exit path)."""
+        self.safety.armed = False
+        self.applied = (0.0, 0.0)
+        self.backend.stop()
+
+    # pieces of the tick ------------------------------------------------------------------
+
+    def _drain(self, now_s: float) -> None:
+        while self._inbox:
+            is_command, data = self._inbox.popleft()
+            if is_command:
+                self._receive_command(data, now_s)
+            else:
+                self._receive_config(data)
+
+    def _receive_command(self, data: bytes, now_s: float) -> None:
+        try:
+            cmd = decode_command(data, self.vehicle_id)
+        except WireError as e:
+            self.dropped[e.reason] += 1
+            return
+        if cmd.estop:
+            was_armed = self.safety.armed
+            self.safety.emergency_stop(now_s)
+            if was_armed:
+                self._start_braking()
+        if cmd.session != self.session:
+            # A new station session takes over only once the current one has been silent for a
+            # watchdog period: two stations cannot fight, and stale packets of an old session
+            # cannot reset the receiver. Latches are untouched either way.
+            if self.session is not None and now_s - self._session_seen_s <= self.cfg.watchdog_s:
+                self.dropped["session"] += 1
+                return
+            self.session = cmd.session
+            self.link.reset()
+            self.guard = EnergyGuard((1, 2))
+            if self.predictor is not None:
+                self.predictor.reset()
+        self._session_seen_s = now_s
+        self.received += 1
+        self.link.push(cmd.seq, cmd.stamp_s + cmd.clock_offset_s, cmd, now_s)
+
+    def _receive_config(self, data: bytes) -> None:
+        try:
+            cfg = LinkConfig.from_json(data, self.vehicle_id)
+        except WireError as e:
+            self.dropped[e.reason] += 1
+            return
+        if self._config_heard and cfg == self.link_config:
+            return
+        self._config_heard = True
+        self._apply_link_config(cfg)
+
+    def _apply_link_config(self, cfg: LinkConfig) -> None:
+        self.link.configure(cfg.delay_s, cfg.jitter_s, cfg.loss)
+        if cfg.energy_guard and not self.link_config.energy_guard:
+            self.guard = EnergyGuard((1, 2))
+        self.link_config = cfg
+
+    def _act_on(self, rel: Released[OperatorCommand], now_s: float) -> None:
+        cmd = rel.payload
+        before = self.active
+        self.acting = cmd
+        self.acting_sent_s = rel.sent_s
+        if self.active != before:
+            self.servo.transfer()
+        self.safety.watchdog.feed(now_s)
+        was_armed = self.safety.armed
+        self.safety.command(cmd.armed_request, cmd.estop, cmd.arm_pulse, rel.sent_s, now_s)
+        if self.safety.armed and not was_armed:
+            self.servo.transfer()
+        if was_armed and not self.safety.armed:
+            self._start_braking()
+        pred = self._ensure_predictor()
+        if pred is not None:
+            pred.observe(np.array([True]), np.array([rel.sent_s]), np.array([cmd.u_o]))
+
+    def _ensure_predictor(self) -> HoldPredictor | None:
+        """The predictor for the active mode, rebuilt (empty) when its setup changes."""
+        mode, encoder, b = self.active
+        if not mode.uses_vehicle_predictor:
+            self.predictor, self._predictor_key = None, None
+            return None
+        lc = self.link_config
+        horizon = lc.delay_s + JITTER_TAIL_SIGMAS * lc.jitter_s + 2.0 * self.cfg.period_s
+        key = (encoder, b, lc.predictor, horizon)
+        if key != self._predictor_key or self.predictor is None:
+            scale = wave_from_command(1.0, np.array([b]), encoder is Encoder.MATCHED)
+            self.predictor = _PREDICTORS[lc.predictor](1, 2, scale, max_horizon_s=horizon)
+            self._predictor_key = key
+        return self.predictor
+
+    def _start_braking(self) -> None:
+        """Begin a stop from the lesser of the applied setpoint and the measured speed, so the
+        brake ramp never asks for more speed than the car has."""
+        s, m = self.applied[0], self.measurement.speed_mps
+        if s * m <= 0:
+            s = 0.0
+        elif abs(m) < abs(s):
+            s = m
+        self.applied = (s, self.applied[1])
+        self._braking = True
+
+    def _actuate(self, x_r: Array, integrating: bool, dt: float) -> tuple[float, float]:
+        lim = self.cfg.limits
+        full_steer = self.cfg.params.max_steer_rad
+        prev_speed = self.applied[0]
+        if self.safety.armed:
+            sp = self.servo.step(x_r, integrating, dt)
+            speed = min(max(float(sp[0, 0]), -lim.max_speed_mps), lim.max_speed_mps)
+            step = lim.max_accel_mps2 * dt
+            speed = min(max(speed, prev_speed - step), prev_speed + step)
+            steer = float(sp[0, 1]) * full_steer
+            steer = min(max(steer, lim.steer_min_rad), lim.steer_max_rad)
+            self._braking = False
+        else:
+            if not self._braking:
+                self._start_braking()
+                prev_speed = self.applied[0]
+            speed = math.copysign(max(abs(prev_speed) - lim.decel_mps2 * dt, 0.0), prev_speed)
+            steer = 0.0
+        self.servo.settle(speed, steer / full_steer)
+        return speed, steer
+
+    def _feedback(
+        self,
+        now_s: float,
+        u_r: Array,
+        y_r: Array,
+        energy: Array,
+        mode: Mode,
+        encoder: Encoder,
+    ) -> VehicleFeedback:
+        s = self.safety
+        flags = FeedbackFlags.NONE
+        if s.armed:
+            flags |= FeedbackFlags.ARMED
+        if s.estop:
+            flags |= FeedbackFlags.ESTOP
+        if s.watchdog_tripped:
+            flags |= FeedbackFlags.WATCHDOG
+        cmd = self.acting
+        if cmd is not None:
+            flags |= FeedbackFlags.HAS_ACK
+        return VehicleFeedback(
+            vehicle_id=self.vehicle_id,
+            session=cmd.session if cmd is not None else 0,
+            seq=self.seq,
+            stamp_s=now_s,
+            u_r=(float(u_r[0]), float(u_r[1])),
+            y_r=(float(y_r[0]), float(y_r[1])),
+            energy=(float(energy[0]), float(energy[1])),
+            ack_seq=cmd.seq if cmd is not None else 0,
+            ack_stamp_s=cmd.stamp_s if cmd is not None else math.nan,
+            forward_delay_s=self.forward_delay_s if self.forward_delay_s is not None else math.nan,
+            mode=mode,
+            encoder=encoder,
+            config_version=self.link_config.version,
+            flags=flags,
+        )
+
+    def status(self, now_s: float, seq: int) -> Status:
+        mode, encoder, b = self.active
+        m = self.measurement
+        return Status(
+            vehicle_id=self.vehicle_id,
+            stamp_s=now_s,
+            speed=m.speed_mps,
+            yaw_rate=m.yaw_rate_rps,
+            steering=m.steering_rad,
+            armed=self.safety.armed,
+            estop=self.safety.estop,
+            watchdog_tripped=self.safety.watchdog_tripped,
+            link_ok=self.link_ok(now_s),
+            delay_forward_s=self.forward_delay_s,
+            mode=mode,
+            encoder=encoder,
+            predictor=self.link_config.predictor,
+            energy_guard=self.link_config.energy_guard,
+            b=b,
+            seq=seq,
+            backend=self.backend.name,
+            config_version=self.link_config.version,
+            received=self.received,
+            dropped=self.drop_counts(),
+            overruns=self.overruns,
+        )

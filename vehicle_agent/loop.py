@@ -1,0 +1,81 @@
+"""A fixed-rate loop on ``time.monotonic`` with absolute deadlines, in its own thread.
+
+Tick ``k`` is due at ``t0 + k·period``: deadlines are computed from the start, never from the
+previous wake-up, so sleep overshoot does not accumulate (no drift). A tick that runs so late
+that the next deadline has passed skips the missed deadlines (counted in ``overruns``) instead
+of bursting to catch up: a control loop wants the present, not a replay.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+
+log = logging.getLogger(__name__)
+
+
+class FixedRateLoop:
+    """Call ``step(now)`` every ``period_s`` seconds in a thread.
+
+    ``now`` is the clock read after waking (not the deadline), so the step measures real time.
+    If ``step`` raises, the loop stops and ``on_error(exc)`` is called from the loop's thread.
+    """
+
+    def __init__(
+        self,
+        period_s: float,
+        step: Callable[[float], None],
+        on_error: Callable[[BaseException], None] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        name: str = "vehicle-loop",
+    ) -> None:
+        if not math.isfinite(period_s) or period_s <= 0:
+            raise ValueError("require period_s > 0")
+        self.period_s = period_s
+        self._step = step
+        self._on_error = on_error
+        self._clock = clock
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self.ticks = 0
+        self.overruns = 0
+        self.error: BaseException | None = None
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self, timeout_s: float = 1.0) -> bool:
+        """Ask the loop to stop after the current tick; returns whether it has."""
+        self._stop.set()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(timeout_s)
+        return not self._thread.is_alive()
+
+    @property
+    def running(self) -> bool:
+        return self._thread.is_alive()
+
+    def _run(self) -> None:
+        t0 = self._clock()
+        k = 0
+        while not self._stop.is_set():
+            wait = t0 + k * self.period_s - self._clock()
+            if wait > 0 and self._stop.wait(wait):
+                break
+            try:
+                self._step(self._clock())
+            except BaseException as e:
+                self.error = e
+                log.exception("vehicle loop stopped by an error")
+                if self._on_error is not None:
+                    self._on_error(e)
+                return
+            self.ticks += 1
+            k += 1
+            behind = math.floor((self._clock() - t0) / self.period_s) - k
+            if behind > 0:
+                self.overruns += behind
+                k += behind

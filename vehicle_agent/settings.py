@@ -1,0 +1,123 @@
+"""The vehicle agent's one settings object (environment prefix ``VEHICLE_``, overridable from the
+command line). Every limit is checked here; an invalid value is an error, never a silent clamp."""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+from pydantic import Field, field_validator, model_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+from teleop_core.keys import validate_vehicle_id
+from teleop_core.vehicle import VehicleParams
+
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+
+
+class VehicleSettings(BaseSettings):
+    """All settings of ``vehicle-agent``; env ``VEHICLE_<NAME>`` (``VEHICLE_LISTEN`` and
+    ``VEHICLE_CONNECT`` take comma-separated endpoints)."""
+
+    model_config = SettingsConfigDict(env_prefix="VEHICLE_", extra="forbid", frozen=True)
+
+    backend: Literal["sim", "vesc"] = "sim"
+    vehicle_id: str = "car0"
+    listen: Annotated[list[str], NoDecode] = Field(default_factory=list)
+    """Zenoh endpoints to listen on, e.g. ``tcp/0.0.0.0:7447``; empty: zenoh's default."""
+    connect: Annotated[list[str], NoDecode] = Field(default_factory=list)
+    """Zenoh endpoints to connect to (a router in client mode, or a peer)."""
+    mode: Literal["peer", "client"] = "peer"
+    multicast_scouting: bool = False
+    """Zenoh multicast scouting; off unless asked for (explicit endpoints instead)."""
+    rate: Annotated[float, Field(gt=0, le=2000, allow_inf_nan=False)] = 200.0
+    """Loop rate, Hz."""
+    status_rate: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] = 10.0
+    """Status publication rate, Hz."""
+    serial: str = "/dev/ttyACM0"
+    """Serial port of the VESC (``--backend vesc``)."""
+    seed: int | None = None
+    """Seed of the link emulator's jitter and loss draws; None: fresh entropy."""
+
+    watchdog_s: Positive = 0.3
+    """No valid command for this long (vehicle clock, after link emulation) trips the watchdog."""
+    decel: Positive = 5.0
+    """Braking deceleration on watchdog, e-stop and disarm, m/s²."""
+    max_speed: Positive = 7.5
+    """Speed setpoint limit, m/s (either direction)."""
+    max_steer_rad: Positive = 0.4189
+    """Steering angle limit, rad (either side)."""
+    max_accel: Positive = 10.0
+    """Speed setpoint rate limit while driving, m/s²."""
+    bumpless_s: Positive = 0.2
+    """Time constant over which a proportional servo's offset decays after a mode or ``b`` change
+    or a re-arm, s (the actuator command stays continuous)."""
+
+    v_max: Positive = 7.5
+    """Speed at full command and servo clamp, m/s (MATH.md)."""
+    servo_gain: Positive = 15.0
+    steer_gain: Positive = 2.0
+    time_constant_s: Positive = 0.5
+    """Simulated speed loop time constant, s (sim backend)."""
+    steer_time_constant_s: Positive = 0.1
+    """Simulated steering actuator time constant, s (sim backend)."""
+    wheelbase_m: Positive = 0.33
+    plant_max_steer_rad: Positive = 0.4189
+    """Steering angle at full normalized steering command, rad."""
+
+    vesc_baudrate: Annotated[int, Field(gt=0)] = 115200
+    vesc_speed_to_erpm_gain: Annotated[float, Field(allow_inf_nan=False)] = 4614.0
+    vesc_speed_to_erpm_offset: Annotated[float, Field(allow_inf_nan=False)] = 0.0
+    vesc_steering_to_servo_gain: Annotated[float, Field(allow_inf_nan=False)] = -1.2135
+    vesc_steering_to_servo_offset: Annotated[float, Field(allow_inf_nan=False)] = 0.5304
+    vesc_servo_min: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = 0.15
+    vesc_servo_max: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = 0.85
+
+    @field_validator("listen", "connect", mode="before")
+    @classmethod
+    def _split_endpoints(cls, v: object) -> object:
+        if isinstance(v, str):
+            return [e.strip() for e in v.split(",") if e.strip()]
+        return v
+
+    @field_validator("vehicle_id")
+    @classmethod
+    def _vehicle_id(cls, v: str) -> str:
+        return validate_vehicle_id(v)
+
+    @field_validator("listen", "connect")
+    @classmethod
+    def _endpoints(cls, v: list[str]) -> list[str]:
+        for e in v:
+            proto, sep, addr = e.partition("/")
+            if not sep or not proto or not addr:
+                raise ValueError(f"require endpoints like tcp/127.0.0.1:7447, got {e!r}")
+        return v
+
+    @model_validator(mode="after")
+    def _consistent(self) -> VehicleSettings:
+        if self.mode == "client" and not self.connect:
+            raise ValueError("connect: client mode needs at least one --connect endpoint")
+        if self.watchdog_s < 2.0 / self.rate:
+            raise ValueError("watchdog_s: require watchdog_s >= two loop periods")
+        if self.vesc_servo_min >= self.vesc_servo_max:
+            raise ValueError("vesc_servo_min: require vesc_servo_min < vesc_servo_max")
+        if not math.isfinite(self.max_speed * self.max_accel):
+            raise ValueError("max_speed: require finite limits")
+        return self
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate
+
+    def vehicle_params(self) -> VehicleParams:
+        """The servo's (and the sim backend's) vehicle parameters."""
+        return VehicleParams(
+            v_max=self.v_max,
+            time_constant_s=self.time_constant_s,
+            servo_gain=self.servo_gain,
+            wheelbase_m=self.wheelbase_m,
+            max_steer_rad=self.plant_max_steer_rad,
+            steer_time_constant_s=self.steer_time_constant_s,
+            steer_gain=self.steer_gain,
+        )

@@ -1,0 +1,50 @@
+"""Zenoh plumbing: the one function that builds ``zenoh.Config``, and the control QoS."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+
+import zenoh
+
+
+def zenoh_config(
+    mode: str = "peer",
+    listen: Sequence[str] = (),
+    connect: Sequence[str] = (),
+    multicast_scouting: bool = False,
+) -> zenoh.Config:
+    """A ``zenoh.Config`` for ``mode`` (``peer`` or ``client``) with explicit endpoints.
+
+    Multicast scouting is off unless asked for: peers find each other through ``listen`` /
+    ``connect`` (loopback in tests, the car's address in the field). Empty ``listen`` keeps
+    zenoh's default listener.
+    """
+    if mode not in ("peer", "client"):
+        raise ValueError(f"require mode peer or client, got {mode!r}")
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast_scouting)))
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    return conf
+
+
+def declare_control_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """A publisher for control traffic: express (no batching), real-time priority, and dropped
+    rather than queued on congestion (a late control sample is worse than a lost one)."""
+    return session.declare_publisher(
+        key,
+        express=True,
+        priority=zenoh.Priority.REAL_TIME,
+        congestion_control=zenoh.CongestionControl.DROP,
+    )
+
+
+def declare_telemetry_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """A publisher for status and telemetry: default data priority, below control traffic."""
+    return session.declare_publisher(
+        key, priority=zenoh.Priority.DATA, congestion_control=zenoh.CongestionControl.DROP
+    )
