@@ -15,7 +15,8 @@ Receiver semantics are the bench's: newest by sequence number. A sample older th
 released one is *stale*, one whose sequence number was already seen is a *duplicate*; both are
 dropped and counted; a sample that falls due together with a newer one (two in one receiver tick)
 is *superseded*, and one that falls due after a newer one was released (overtaken in flight by
-jitter) is *stale*. Time and randomness are passed in (a ``numpy.random.Generator``), so runs replay exactly.
+jitter) is *stale*. Time and randomness are passed in (a ``numpy.random.Generator``), so runs
+replay exactly.
 """
 
 from __future__ import annotations

@@ -103,13 +103,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         log.info("received %s, stopping", signal.Signals(signum).name)
         done.set()
 
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
     try:
         backend = make_backend(settings)
     except Exception as e:
         log.error("cannot open the %s backend: %s", settings.backend, e)
         return 1
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     agent = VehicleAgent(settings, backend)
     try:
         try:
@@ -122,6 +121,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             done.wait(0.05)
     finally:
         agent.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     if agent.failed.is_set():
         log.error("stopped after a loop error")
         return 1

@@ -210,10 +210,11 @@ def main() -> None:
     p.add_argument("--connect", required=True)
     p.add_argument("--vehicle-id", default="car0")
     p.add_argument("--x", type=float, default=0.0)
-    p.add_argument("--arm", action="store_true")
+    p.add_argument("--arm", action="store_true", help="arm switch on with an arm pulse")
+    p.add_argument("--arm-level", action="store_true", help="arm switch on, no pulse")
     a = p.parse_args()
     peer = StationPeer(a.connect, a.vehicle_id).start()
-    peer.set(x_o=(a.x, 0.0))
+    peer.set(x_o=(a.x, 0.0), arm=a.arm_level)
     if a.arm:
         peer.arm()
     print("sending", flush=True)

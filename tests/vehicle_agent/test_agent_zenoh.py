@@ -1,0 +1,160 @@
+"""The agent with real zenoh peers on 127.0.0.1: an in-process agent, a test station peer."""
+
+from __future__ import annotations
+
+import statistics
+import time
+from collections.abc import Callable
+
+import pytest
+import zenoh
+from conftest import wait_alive
+from station_peer import StationPeer
+
+from teleop_core.clocksync import ClockSync
+from teleop_core.keys import vehicle_keys
+from teleop_core.modes import Mode
+from teleop_core.wire import OperatorCommand, TimeReply, decode_time_reply, encode
+from vehicle_agent.agent import VehicleAgent
+
+StartAgent = Callable[..., VehicleAgent]
+Station = Callable[..., StationPeer]
+
+
+def _speed(peer: StationPeer) -> float:
+    fb = peer.latest_feedback()
+    return fb.y_r[0] if fb is not None else 0.0
+
+
+def test_commands_drive_the_simulated_car(start_agent: StartAgent, station: Station) -> None:
+    start_agent()
+    peer = station()
+    fb = peer.latest_feedback()
+    assert fb is not None
+    assert not fb.armed
+    assert not fb.has_ack or fb.ack_seq <= peer.seq
+    peer.set(x_o=(0.5, 0.2))
+    peer.arm()
+    peer.wait_for(lambda: _speed(peer) > 3.0, 6.0, "speed above 3 m/s at half throttle")
+    fb = peer.latest_feedback()
+    assert fb is not None
+    assert fb.armed
+    assert fb.has_ack
+    assert 0 < peer.seq - fb.ack_seq < 20  # acting on what was just sent
+    assert fb.y_r[1] > 0  # steering left: positive yaw rate
+    st = peer.wait_for(lambda: (s := peer.latest_status()) and s.armed and s, 1.0, "status")
+    assert st.backend == "sim"
+    assert st.speed > 2.5
+    assert st.link_ok
+    assert st.mode == Mode.WAVE
+
+
+@pytest.mark.parametrize("delay_s", [0.0, 0.5, 1.0])
+def test_measured_forward_delay_matches_the_configured_one(
+    start_agent: StartAgent, station: Station, delay_s: float
+) -> None:
+    """The forward delay the loop computes for each command, at the tick it first acts on it,
+    is the configured one within 2 ms (median), with the station's clock 50 s off the
+    vehicle's and announced in the commands."""
+    start_agent(rate=1000.0)
+    peer = station(stamp_shift_s=-50.0)
+    peer.set(mode=Mode.WAVE)
+    peer.configure(version=7, delay_s=delay_s, mode="wave")
+    peer.wait_for(
+        lambda: (f := peer.latest_feedback()) and f.config_version == 7, 2.0, "config applied"
+    )
+    t0 = time.monotonic()
+    time.sleep(delay_s + 0.6)
+    first: dict[int, float] = {}
+    for _, fb in peer.feedback_since(t0):
+        if fb.has_ack and fb.ack_stamp_s + 50.0 > t0 + 0.05:
+            first.setdefault(fb.ack_seq, fb.forward_delay_s)
+    assert len(first) > 50
+    delays = list(first.values())
+    err = statistics.median(delays) - delay_s
+    assert abs(err) <= 0.002, f"median forward delay {statistics.median(delays):.4f} s"
+    assert min(delays) >= delay_s - 0.0015
+    assert sorted(delays)[len(delays) * 9 // 10] <= delay_s + 0.004
+
+
+def test_estop_latches_until_an_explicit_arm(start_agent: StartAgent, station: Station) -> None:
+    start_agent(time_constant_s=0.05)
+    peer = station()
+    peer.set(x_o=(0.5, 0.0))
+    peer.arm()
+    peer.wait_for(lambda: _speed(peer) > 2.0, 5.0, "driving")
+    t_estop = time.monotonic()
+    peer.set(estop=True)
+    peer.wait_for(lambda: (f := peer.latest_feedback()) and f.estop and not f.armed, 0.5, "estop")
+    peer.wait_for(lambda: _speed(peer) < 0.05, 2.0, "stopped")
+    assert time.monotonic() - t_estop < 0.1 + 3.75 / 5.0 + 0.3
+    peer.set(estop=False)  # e-stop released, arm switch still on, commands flowing
+    t = time.monotonic()
+    while time.monotonic() - t < 0.5:
+        fb = peer.latest_feedback()
+        assert fb is not None
+        assert fb.estop
+        assert not fb.armed
+        assert fb.y_r[0] < 0.05
+        time.sleep(0.02)
+    peer.arm()
+    peer.wait_for(lambda: (f := peer.latest_feedback()) and f.armed and not f.estop, 1.0, "rearm")
+    peer.wait_for(lambda: _speed(peer) > 1.0, 3.0, "driving again")
+
+
+def test_malformed_payloads_are_counted_and_ignored(
+    start_agent: StartAgent, station: Station
+) -> None:
+    start_agent()
+    peer = station()
+    peer.set(x_o=(0.4, 0.0))
+    peer.arm()
+    peer.wait_for(lambda: _speed(peer) > 1.0, 5.0, "driving")
+    good = peer.command()
+    wrong_version = bytearray(encode(good))
+    wrong_version[2] += 1
+    foreign = encode(OperatorCommand(**{**good.__dict__, "vehicle_id": "car7"}))
+    for _ in range(5):
+        for data in (b"", b"\x00" * 3, b"TW\x01\x01\x04car0", bytes(wrong_version), foreign):
+            peer.publish_raw(data)
+    peer.config_pub.put(b"{oops")
+
+    def counted() -> bool:
+        st = peer.latest_status()
+        return st is not None and st.dropped["malformed"] >= 16 and st.dropped["vehicle"] >= 5
+
+    peer.wait_for(counted, 2.0, "drop counters in status")
+    st = peer.latest_status()
+    assert st is not None
+    assert st.dropped["version"] == 5
+    assert st.armed
+    assert st.link_ok
+    seq0 = peer.latest_feedback().seq  # type: ignore[union-attr]
+    peer.wait_for(lambda: peer.latest_feedback().seq > seq0 + 20, 1.0, "loop alive")  # type: ignore[union-attr]
+    assert _speed(peer) > 1.0
+
+
+def test_time_queryable_and_liveliness(
+    start_agent: StartAgent, observer: Callable[[], zenoh.Session]
+) -> None:
+    start_agent(vehicle_id="car3")
+    session = observer()
+    wait_alive(session, "car3", 5.0)
+    keys = vehicle_keys("car3")
+    sync = ClockSync(window=16, best=3)
+    replies: list[TimeReply] = []
+    for _ in range(10):
+        t_send = time.monotonic()
+        for r in session.get(keys.time, timeout=2.0):
+            if r.ok is not None:
+                t_recv = time.monotonic()
+                reply = decode_time_reply(r.ok.payload.to_bytes(), "car3")
+                replies.append(reply)
+                sync.add(t_send, reply.stamp_s, t_recv)
+    assert len(replies) == 10
+    est = sync.estimate()
+    assert est is not None
+    # one machine, one monotonic clock: the true offset is 0
+    assert abs(est.offset_s) <= est.round_trip_s / 2 + 1e-6
+    tokens = list(session.liveliness().get(keys.alive, timeout=2.0))
+    assert [str(r.ok.key_expr) for r in tokens if r.ok is not None] == [keys.alive]

@@ -1,0 +1,48 @@
+"""``--backend vesc`` and ``VEHICLE_VESC_*`` reach the VESC backend's config; its servo
+calibration can only tighten the steering limit."""
+
+from __future__ import annotations
+
+import pytest
+
+from vehicle_agent.agent import limits_from
+from vehicle_agent.backends import SimBackend, make_backend, vesc_config
+from vehicle_agent.cli import load_settings, main
+from vehicle_agent.settings import VehicleSettings
+
+vesc = pytest.importorskip("vehicle_agent.backends.vesc")
+
+
+def test_cli_and_environment_reach_the_vesc_config(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("VEHICLE_VESC_SPEED_TO_ERPM_GAIN", "3000")
+    monkeypatch.setenv("VEHICLE_VESC_SERVO_MAX", "0.8")
+    settings, _ = load_settings(["--backend", "vesc", "--serial", "/dev/ttyFAKE"])
+    cfg = vesc_config(settings)
+    assert isinstance(cfg, vesc.VescConfig)
+    assert cfg.port == "/dev/ttyFAKE"
+    assert cfg.speed_to_erpm_gain == 3000.0
+    assert cfg.servo_max == 0.8
+    assert cfg.steering_to_servo_offset == 0.5304
+    assert cfg.wheelbase_m == settings.wheelbase_m
+
+
+def test_vesc_calibration_tightens_the_steering_limit_never_loosens_it() -> None:
+    s = VehicleSettings(backend="vesc", serial="/dev/null", max_steer_rad=0.4189)
+    low, high = vesc_config(s).steering_range_rad()
+    lim = limits_from(s)
+    assert (lim.steer_min_rad, lim.steer_max_rad) == (max(low, -0.4189), min(high, 0.4189))
+    tight = limits_from(VehicleSettings(backend="vesc", serial="/dev/null", max_steer_rad=0.1))
+    assert (tight.steer_min_rad, tight.steer_max_rad) == (-0.1, 0.1)
+    sim = limits_from(VehicleSettings(max_steer_rad=0.3))
+    assert (sim.steer_min_rad, sim.steer_max_rad) == (-0.3, 0.3)
+
+
+def test_sim_is_the_default_backend() -> None:
+    assert isinstance(make_backend(VehicleSettings()), SimBackend)
+
+
+def test_missing_serial_port_fails_to_start(caplog: pytest.LogCaptureFixture) -> None:
+    rc = main(["--backend", "vesc", "--serial", "/dev/does-not-exist", "--listen",
+               "tcp/127.0.0.1:0"])  # fmt: skip
+    assert rc == 1
+    assert "cannot open the vesc backend" in caplog.text

@@ -1,0 +1,262 @@
+"""The per-tick logic with the clock passed in: no zenoh, no threads, exact times."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from teleop_core.modes import Encoder, Mode
+from teleop_core.waves import wave_from_command
+from teleop_core.wire import CommandFlags, LinkConfig, OperatorCommand, encode
+from vehicle_agent.backends import SimBackend
+from vehicle_agent.control import ControllerConfig, Limits, TickResult, VehicleController
+
+DT = 0.005
+ARMED = CommandFlags.ARM
+PULSE = CommandFlags.ARM | CommandFlags.ARM_PULSE
+
+
+class Bench:
+    """A controller, a sim backend and a fake station stepping together at ``DT``."""
+
+    def __init__(self, watchdog_s: float = 0.3, **limits: float) -> None:
+        lim = {"max_speed_mps": 7.5, "steer_min_rad": -0.4189, "steer_max_rad": 0.4189,
+               "max_accel_mps2": 10.0, "decel_mps2": 5.0}  # fmt: skip
+        lim.update(limits)
+        cfg = ControllerConfig("car0", DT, watchdog_s, Limits(**lim))
+        self.backend = SimBackend()
+        self.c = VehicleController(cfg, self.backend, np.random.default_rng(0))
+        self.now = 100.0
+        self.seq = 0
+        self.session = 11
+        self.mode, self.encoder, self.b = Mode.WAVE, Encoder.MATCHED, (7.5, 5.0)
+        self.results: list[TickResult] = []
+
+    def cmd(self, x: tuple[float, float], flags: CommandFlags = ARMED, **kw: object) -> bytes:
+        self.seq += 1
+        wave = self.mode.uses_waves
+        matched = self.encoder is Encoder.MATCHED
+        u = wave_from_command(np.array(x), np.array(self.b), matched) if wave else np.array(x)
+        fields: dict[str, object] = dict(
+            vehicle_id="car0", session=self.session, seq=self.seq, stamp_s=self.now,
+            clock_offset_s=0.0, u_o=(float(u[0]), float(u[1])), energy=(1e6, 1e6),
+            mode=self.mode, encoder=self.encoder, b=self.b, flags=flags,
+        )  # fmt: skip
+        fields.update(kw)
+        return encode(OperatorCommand(**fields))  # type: ignore[arg-type]
+
+    def run(self, seconds: float, x: tuple[float, float] | None = None,
+            flags: CommandFlags = ARMED) -> list[TickResult]:  # fmt: skip
+        out = []
+        for _ in range(round(seconds / DT)):
+            if x is not None:
+                self.c.submit_command(self.cmd(x, flags))
+            r = self.c.tick(self.now)
+            out.append(r)
+            self.now += DT
+        self.results += out
+        return out
+
+
+def test_arm_pulse_arms_and_the_car_reaches_b_times_x() -> None:
+    bench = Bench()
+    bench.run(0.5, (0.5, 0.0), ARMED)
+    assert not bench.c.safety.armed, "arm level alone must not arm"
+    assert bench.backend.speed[0] == 0.0
+    bench.run(0.05, (0.5, 0.0), PULSE)
+    assert bench.c.safety.armed
+    bench.run(8.0, (0.5, 0.0))
+    assert bench.c.measurement.speed_mps == pytest.approx(3.75, abs=0.05)  # y_r = b x_o
+
+
+def test_watchdog_brakes_at_decel_centres_steering_and_latches() -> None:
+    bench = Bench()
+    bench.run(0.05, (0.5, 0.3), PULSE)
+    bench.run(4.0, (0.5, 0.3))
+    v0 = bench.c.applied[0]
+    assert v0 > 3.0
+    assert bench.c.applied[1] != 0.0
+    last_cmd = bench.now - DT
+    ticks = bench.run(0.3 - 2 * DT)  # silence, still within watchdog_s
+    assert bench.c.safety.armed
+    assert ticks[-1].speed_setpoint_mps > v0 - 0.05
+    ticks = bench.run(3.0)
+    tripped = next(i for i, t in enumerate(ticks) if not t.feedback.armed)
+    assert bench.c.safety.watchdog_tripped
+    t_trip = bench.now - 3.0 + tripped * DT
+    assert t_trip - last_cmd == pytest.approx(0.3, abs=2 * DT)
+    sp = np.array([t.speed_setpoint_mps for t in ticks[tripped:]])
+    rate = -np.diff(sp) / DT
+    assert np.all(rate[sp[1:] > 0] == pytest.approx(5.0))  # decel, exactly
+    assert all(t.steering_rad == 0.0 for t in ticks[tripped:])
+    assert sp[-1] == 0.0
+    # commands come back, with the arm switch on: still latched
+    bench.run(1.0, (0.5, 0.0), ARMED)
+    assert bench.c.safety.watchdog_tripped
+    assert not bench.c.safety.armed
+    assert bench.c.applied[0] == 0.0
+
+
+def test_only_a_pulse_sent_after_the_latch_clears_it() -> None:
+    bench = Bench()
+    bench.run(0.05, (0.0, 0.0), PULSE)
+    bench.c.submit_command(bench.cmd((0.0, 0.0), CommandFlags.ARM | CommandFlags.ESTOP))
+    bench.run(0.01)
+    assert bench.c.safety.estop
+    old_pulse = bench.cmd((0.0, 0.0), PULSE, stamp_s=bench.now - 1.0)
+    bench.c.submit_command(old_pulse)
+    bench.run(0.01)
+    assert bench.c.safety.estop, "a pulse stamped before the latch must not clear it"
+    bench.run(0.05, (0.0, 0.0), PULSE)
+    assert not bench.c.safety.estop
+    assert bench.c.safety.armed
+
+
+def test_estop_acts_on_arrival_not_after_the_emulated_delay() -> None:
+    bench = Bench()
+    bench.c.submit_config(LinkConfig("car0", version=1, delay_s=1.0).to_json())
+    bench.run(1.2, (0.5, 0.0), PULSE)
+    bench.run(3.0, (0.5, 0.0))
+    assert bench.c.safety.armed
+    bench.c.submit_command(bench.cmd((0.5, 0.0), CommandFlags.ARM | CommandFlags.ESTOP))
+    t = bench.run(DT)[0]
+    assert not t.feedback.armed
+    assert t.feedback.estop
+    assert t.feedback.forward_delay_s == pytest.approx(1.0, abs=DT)
+
+
+def test_stale_and_duplicate_commands_are_ignored() -> None:
+    bench = Bench()
+    c = bench.c
+    first = bench.cmd((0.1, 0.0), PULSE)
+    newer = bench.cmd((0.2, 0.0), PULSE)
+    c.submit_command(newer)
+    bench.run(DT)
+    c.submit_command(first)
+    c.submit_command(newer)
+    r = bench.run(DT)[0]
+    assert r.feedback.ack_seq == 2
+    d = c.drop_counts()
+    assert d["stale"] == 1
+    assert d["duplicate"] == 1
+
+
+def test_malformed_foreign_and_wrong_version_are_counted() -> None:
+    bench = Bench()
+    c = bench.c
+    good = bench.cmd((0.1, 0.0), PULSE)
+    wrong_version = bytearray(good)
+    wrong_version[2] += 1
+    for data in (b"", b"garbage", bytes(wrong_version), bench.cmd((0, 0), vehicle_id="car9")):
+        c.submit_command(data)
+    c.submit_config(b"{not json")
+    c.submit_command(good)
+    bench.run(DT)
+    d = c.drop_counts()
+    assert (d["malformed"], d["version"], d["vehicle"]) == (3, 1, 1)
+    assert c.received == 1
+    assert c.safety.armed
+
+
+def test_clock_offset_maps_stamps_to_the_vehicle_clock() -> None:
+    bench = Bench()
+    bench.c.submit_config(LinkConfig("car0", version=1, delay_s=0.25).to_json())
+    for _ in range(100):
+        # station clock 1000 s behind the vehicle, and it knows it
+        bench.c.submit_command(bench.cmd((0.1, 0.0), stamp_s=bench.now - 1000.0,
+                                         clock_offset_s=1000.0))  # fmt: skip
+        r = bench.run(DT)[0]
+    assert r.feedback.forward_delay_s == pytest.approx(0.25, abs=DT / 2 + 1e-9)
+    assert r.feedback.ack_stamp_s == pytest.approx(bench.now - DT - 0.25 - 1000.0, abs=DT)
+
+
+def test_new_session_takes_over_only_after_silence() -> None:
+    bench = Bench()
+    bench.run(0.05, (0.1, 0.0), PULSE)
+    bench.session = 22
+    bench.seq = 0
+    bench.run(0.05, (0.1, 0.0))
+    assert bench.c.drop_counts()["session"] == 10
+    assert bench.c.session == 11
+    bench.run(0.4)  # old station silent longer than watchdog_s: tripped
+    assert bench.c.safety.watchdog_tripped
+    r = bench.run(0.05, (0.1, 0.0))[-1]
+    assert bench.c.session == 22
+    assert r.feedback.session == 22
+    assert bench.c.safety.watchdog_tripped, "a new station must not clear the latch"
+
+
+def _max_step(values: list[float]) -> float:
+    return float(np.max(np.abs(np.diff(values))))
+
+
+@pytest.mark.parametrize(
+    ("to_mode", "to_encoder", "to_b"),
+    [
+        (Mode.RAW, Encoder.MATCHED, (7.5, 5.0)),
+        (Mode.WAVE, Encoder.REFLECTING, (7.5, 5.0)),
+        (Mode.WAVE, Encoder.MATCHED, (3.0, 1.0)),
+    ],
+)
+def test_mode_and_b_changes_keep_the_actuator_command_continuous(
+    to_mode: Mode, to_encoder: Encoder, to_b: tuple[float, float]
+) -> None:
+    bench = Bench()
+    bench.run(0.05, (0.5, 0.6), PULSE)
+    before = bench.run(3.0, (0.5, 0.6))
+    steady_steer_step = _max_step([t.steering_rad for t in before[-50:]])
+    bench.mode, bench.encoder, bench.b = to_mode, to_encoder, to_b
+    after = bench.run(1.0, (0.2, -0.3))
+    steer = [t.steering_rad for t in before[-5:] + after]
+    # steering has no rate limit: only the bumpless transfer keeps it continuous
+    assert _max_step(steer) < 0.02
+    assert _max_step(steer) > steady_steer_step
+    assert after[-1].feedback.mode == to_mode
+
+
+def test_proportional_switch_would_jump_without_bumpless_transfer() -> None:
+    """The previous test can fail: without the transfer offset the same switch jumps."""
+    bench = Bench()
+    bench.run(0.05, (0.5, 0.6), PULSE)
+    before = bench.run(3.0, (0.5, 0.6))
+    bench.c.servo.transfer = lambda: None  # type: ignore[method-assign]
+    bench.mode = Mode.RAW
+    after = bench.run(0.2, (0.2, -0.3))
+    steer = [t.steering_rad for t in before[-5:] + after]
+    assert _max_step(steer) > 0.1
+
+
+def test_limits_hold_whatever_the_command() -> None:
+    bench = Bench(max_speed_mps=2.0, steer_min_rad=-0.1, steer_max_rad=0.2, max_accel_mps2=4.0)
+    bench.mode = Mode.RAW
+    bench.run(0.05, (1.0, 1.0), PULSE)
+    ticks = bench.run(3.0, (1.0, 1.0))
+    sp = [t.speed_setpoint_mps for t in ticks]
+    assert max(sp) == pytest.approx(2.0)
+    assert max(np.diff(sp)) <= 4.0 * DT + 1e-12
+    assert max(t.steering_rad for t in ticks) == pytest.approx(0.2)
+    ticks = bench.run(1.0, (-1.0, -1.0))
+    assert min(t.steering_rad for t in ticks) == pytest.approx(-0.1)
+
+
+def test_limits_are_validated() -> None:
+    with pytest.raises(ValueError, match="max_speed"):
+        Limits(math.nan, -0.1, 0.1, 1.0, 1.0)
+    with pytest.raises(ValueError, match="steer_min"):
+        Limits(1.0, 0.1, 0.2, 1.0, 1.0)
+
+
+def test_predictor_follows_the_mode() -> None:
+    bench = Bench()
+    bench.c.submit_config(LinkConfig("car0", version=1, delay_s=0.2).to_json())
+    bench.mode = Mode.WAVE_MJ
+    bench.run(0.5, (0.1, 0.0), PULSE)
+    assert type(bench.c.predictor).__name__ == "MinimumJerkPredictor"
+    bench.c.submit_config(LinkConfig("car0", version=2, delay_s=0.2, predictor="linear").to_json())
+    bench.run(0.5, (0.1, 0.0))
+    assert type(bench.c.predictor).__name__ == "LinearPredictor"
+    bench.mode = Mode.WAVE
+    bench.run(0.5, (0.1, 0.0))
+    assert bench.c.predictor is None
