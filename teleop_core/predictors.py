@@ -153,6 +153,9 @@ class MinimumJerkPredictor(HoldPredictor):
     record period for ``rest_s``; every rest sample moves the origin ``(t1, x1)``.
     """
 
+    REFINEMENTS = 4
+    """Rounds of local 5x5 grid refinement after the coarse grid (each 2.5 times finer)."""
+
     def __init__(
         self,
         n: int,
@@ -177,6 +180,8 @@ class MinimumJerkPredictor(HoldPredictor):
         self.max_lead_s = max_lead_s
         durations = np.geomspace(min_duration_s, max_duration_s, n_durations)
         leads = np.linspace(0.0, max_lead_s, n_leads)
+        self._n_leads = n_leads
+        self._dur_ratio = float(durations[1] / durations[0]) if n_durations > 1 else 1.0
         self._dur = np.repeat(durations, n_leads)  # (J,)
         self._lead = np.tile(leads, n_durations)
         self.origin_t = np.full((n, channels), -np.inf)
@@ -222,26 +227,62 @@ class MinimumJerkPredictor(HoldPredictor):
     def _fit(self, rows: NDArray[np.int64], chans: NDArray[np.int64]) -> None:
         t1 = self.origin_t[rows, chans]  # (k,)
         x1 = self.origin_x[rows, chans]
-        tt = self.t[rows]  # (k, W)
+        # only the newest samples that can belong to the movement (ring order does not matter)
+        since = self.t[rows] > (t1 - self.max_lead_s)[:, None]
+        m = int(since.sum(axis=1).max())
+        back = (self.count[rows][:, None] - 1 - np.arange(m)[None, :]) % self.window
+        tt = np.take_along_axis(self.t[rows], back, axis=1)  # (k, m)
+        xx = np.take_along_axis(self.x[rows, :, chans], back, axis=1)
         w = np.isfinite(tt) & (tt > (t1 - self.max_lead_s)[:, None])
-        d = np.where(w, self.x[rows, :, chans] - x1[:, None], 0.0)
-        t0 = t1[:, None] - self._lead[None, :]  # (k, J)
-        rel = np.where(w, tt, t1[:, None])[:, :, None] - t0[:, None, :]
-        s = min_jerk_profile(np.clip(rel / self._dur[None, None, :], 0.0, 1.0)) * w[:, :, None]
+        d = np.where(w, xx - x1[:, None], 0.0)
+        t_used = np.where(w, tt, t1[:, None])
+        bound = self.scale[rows, chans][:, None] * (1 + 1e-9)
+        k = rows.size
+        # coarse grid over (start, duration), then finer grids around the best pair
+        t0 = t1[:, None] - self._lead[None, :]
+        dur = np.broadcast_to(self._dur, (k, self._dur.size))
+        a, resid = self._least_squares(t_used, w, d, x1, t0, dur, bound)
+        pick = np.arange(k)
+        lead_step = self.max_lead_s / max(self._n_leads - 1, 1)
+        log_ratio = np.log(self._dur_ratio)
+        f0, f1 = (g.ravel() for g in np.meshgrid(np.linspace(-1, 1, 5), np.linspace(-1, 1, 5)))
+        for _ in range(self.REFINEMENTS):
+            best = np.argmin(resid, axis=1)
+            c0, c1 = t0[pick, best], dur[pick, best]
+            t0 = np.minimum(c0[:, None] + f0[None, :] * lead_step, t1[:, None])
+            dur = c1[:, None] * np.exp(f1[None, :] * log_ratio)
+            a_new, r_new = self._least_squares(t_used, w, d, x1, t0, dur, bound)
+            # keep the incumbent as a candidate so a refinement never makes the fit worse
+            t0 = np.concatenate([t0, c0[:, None]], axis=1)
+            dur = np.concatenate([dur, c1[:, None]], axis=1)
+            a = np.concatenate([a_new, a[pick, best][:, None]], axis=1)
+            resid = np.concatenate([r_new, resid[pick, best][:, None]], axis=1)
+            lead_step /= 2.5
+            log_ratio /= 2.5
+        best = np.argmin(resid, axis=1)
+        ok = np.isfinite(resid[pick, best])
+        self.fit_a[rows, chans] = np.where(ok, a[pick, best], 0.0)
+        self.fit_t0[rows, chans] = np.where(ok, t0[pick, best], t1)
+        self.fit_d[rows, chans] = np.where(ok, dur[pick, best], 1.0)
+        self.moving[rows, chans] = ok
+
+    @staticmethod
+    def _least_squares(
+        t: Array, w: NDArray[np.bool_], d: Array, x1: Array, t0: Array, dur: Array, bound: Array
+    ) -> tuple[Array, Array]:
+        """Amplitude (closed form) and residual of ``d ≈ A s((t - t0)/D)`` per candidate.
+
+        ``t, w, d``: ``(k, W)`` samples; ``t0, dur``: ``(k, J)`` candidates. Candidates whose end
+        point ``x1 + A`` leaves the range get an infinite residual.
+        """
+        g = (t[:, :, None] - t0[:, None, :]) / dur[:, None, :]
+        s = min_jerk_profile(np.minimum(np.maximum(g, 0.0), 1.0)) * w[:, :, None]
         ss = np.einsum("kwj,kwj->kj", s, s)
         sd = np.einsum("kwj,kw->kj", s, d)
         dd = np.einsum("kw,kw->k", d, d)[:, None]
         a = sd / np.maximum(ss, 1e-300)
-        resid = dd - a * sd
-        bound = self.scale[rows, chans][:, None] * (1 + 1e-9)
-        resid = np.where((ss > 0) & (np.abs(x1[:, None] + a) <= bound), resid, np.inf)
-        best = np.argmin(resid, axis=1)
-        pick = np.arange(best.size)
-        ok = np.isfinite(resid[pick, best])
-        self.fit_a[rows, chans] = np.where(ok, a[pick, best], 0.0)
-        self.fit_t0[rows, chans] = np.where(ok, t0[pick, best], t1)
-        self.fit_d[rows, chans] = np.where(ok, self._dur[best], 1.0)
-        self.moving[rows, chans] = ok
+        resid = np.where((ss > 0) & (np.abs(x1[:, None] + a) <= bound), dd - a * sd, np.inf)
+        return a, resid
 
     def predict(self, now_s: ArrayLike) -> Array:
         h = self.horizon(now_s)[:, None]

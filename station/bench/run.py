@@ -40,13 +40,43 @@ def total_steps(cases: Sequence[SimCase]) -> int:
     return sum(longest.values())
 
 
+BATCH_OVERHEAD_CASES = 40
+"""A numpy step costs about as much fixed overhead as this many cases of per-element work, so a
+batch's cost is ``steps × (overhead + cases)``."""
+
+
 def chunks(cases: Sequence[SimCase], n: int) -> list[list[int]]:
-    """Split case indices into ``n`` chunks of similar cost (round robin over cost order)."""
-    order = sorted(range(len(cases)), key=lambda i: -cases[i].duration_s / cases[i].dt_s)
-    out: list[list[int]] = [[] for _ in range(max(1, min(n, len(cases))))]
-    for k, i in enumerate(order):
-        out[k % len(out)].append(i)
-    return out
+    """Split case indices into at most ``n`` chunks with the smallest slowest chunk.
+
+    A batch runs to its longest case, so cases are sorted longest first and cut into contiguous
+    runs; the cuts minimize the largest ``steps × (overhead + cases)`` (dynamic programming).
+    """
+    steps = [round(c.duration_s / c.dt_s) for c in cases]
+    order = sorted(range(len(cases)), key=lambda i: -steps[i])
+    total = len(order)
+    parts = max(1, min(n, total))
+
+    def cost(a: int, b: int) -> int:  # cases order[a:b], the longest first
+        return steps[order[a]] * (BATCH_OVERHEAD_CASES + b - a)
+
+    inf = float("inf")
+    best = [[inf] * (total + 1) for _ in range(parts + 1)]
+    cut = [[0] * (total + 1) for _ in range(parts + 1)]
+    best[0][0] = 0.0
+    for k in range(1, parts + 1):
+        for b in range(1, total + 1):
+            for a in range(k - 1, b):
+                value = max(best[k - 1][a], cost(a, b))
+                if value < best[k][b]:
+                    best[k][b], cut[k][b] = value, a
+    k = min(range(1, parts + 1), key=lambda j: (best[j][total], j))
+    out: list[list[int]] = []
+    b = total
+    while k > 0:
+        a = cut[k][b]
+        out.append(order[a:b])
+        b, k = a, k - 1
+    return out[::-1]
 
 
 def default_workers() -> int:

@@ -1,0 +1,3 @@
+from station.bench.cli import main
+
+main()

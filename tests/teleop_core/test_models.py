@@ -1,0 +1,138 @@
+"""Operator models, metrics, Smith predictor and the closed loop (MATH.md, BENCH.md)."""
+
+from __future__ import annotations
+
+import ast
+import pathlib
+
+import numpy as np
+import pytest
+
+from teleop_core.metrics import response_metrics
+from teleop_core.modes import Encoder, Mode
+from teleop_core.operators import ManeuverParams, PITracker, maneuver_command
+from teleop_core.sim import ClosedLoop, SimCase, simulate
+from teleop_core.vehicle import VehicleParams
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+
+
+def test_first_order_metrics() -> None:
+    dt, tau = 0.001, 0.5
+    t = np.arange(round(10 / dt)) * dt
+    y = 2.0 * (1 - np.exp(-t / tau))
+    m = response_metrics(y, dt, 2.0)
+    assert m.settled
+    assert m.settling_time_s == pytest.approx(tau * np.log(50), abs=2 * dt)
+    assert m.overshoot_pct == pytest.approx(0.0, abs=1e-6)
+    assert m.steady_state_error_pct < 0.01
+    assert m.iae == pytest.approx(2.0 * tau, rel=1e-2)
+
+
+def test_oscillation_is_not_settled() -> None:
+    dt = 0.001
+    t = np.arange(round(10 / dt)) * dt
+    m = response_metrics(1 + 0.2 * np.sin(2 * np.pi * t), dt, 1.0)
+    assert not m.settled and m.settling_time_s is None
+
+
+def test_pi_conditional_integration() -> None:
+    pi = PITracker(0.15, 0.25, 3.75, 1)
+    for _ in range(1000):
+        x = pi.command(np.array([-100.0]), 0.01)  # saturated, error pushing further
+    assert x[0] == 1.0 and pi.integral[0] == 0.0
+    x = pi.command(np.array([3.75]), 0.01)
+    assert x[0] == 0.0
+
+
+def test_maneuver_is_bounded_sampled_and_reproducible() -> None:
+    p = ManeuverParams(sample_s=0.01)
+    a = maneuver_command(30.0, 0.001, p, np.random.default_rng(3))
+    b = maneuver_command(30.0, 0.001, p, np.random.default_rng(3))
+    assert np.array_equal(a, b)
+    assert np.abs(a).max() <= p.max_amplitude + 1e-12
+    assert np.all(a[: round(p.min_rest_s / 0.001)] == 0.0)
+    changes = np.flatnonzero(np.diff(a)) + 1
+    assert np.all(changes % 10 == 0)  # held between input-device samples
+
+
+def _trace(case: SimCase) -> tuple[np.ndarray, np.ndarray]:
+    loop = ClosedLoop([case])
+    y_o, y_r = [], []
+    for _ in range(round(case.duration_s / case.dt_s)):
+        loop.tick()
+        y_o.append(loop.y_o[0, 0])
+        y_r.append(loop.y_r[0, 0])
+    return np.array(y_o), np.array(y_r)
+
+
+def test_smith_with_perfect_model_restores_the_delay_free_response() -> None:
+    base = SimCase("s0", scenario="tracking", mode=Mode.WAVE_SMITH, duration_s=6.0, dt_s=0.002)
+    y_o0, y_r0 = _trace(base)
+    delayed = SimCase("s1", scenario="tracking", mode=Mode.WAVE_SMITH, delay_s=0.4, duration_s=6.0, dt_s=0.002)
+    y_o1, y_r1 = _trace(delayed)
+    assert np.allclose(y_o1, y_o0, atol=1e-9)
+    assert np.allclose(y_r1[200:], y_r0[:-200], atol=1e-9)  # the vehicle lags by exactly tau_f
+
+
+def test_smith_mismatch_changes_the_operator_view() -> None:
+    kw = dict(scenario="tracking", mode=Mode.WAVE_SMITH, delay_s=0.4, duration_s=6.0, dt_s=0.002)
+    y_perfect, _ = _trace(SimCase("p", **kw))  # type: ignore[arg-type]
+    y_wrong, _ = _trace(SimCase("m", model=VehicleParams(time_constant_s=0.35), **kw))  # type: ignore[arg-type]
+    assert np.abs(y_perfect - y_wrong).max() > 0.05
+
+
+def test_wave_is_transparent_at_dc_and_b_reads_as_speed() -> None:
+    out = simulate([SimCase("a", duration_s=20.0, dt_s=0.002), SimCase("b", b=8.0, duration_s=20.0, dt_s=0.002)])
+    assert out[0].vehicle.final == pytest.approx(3.75, rel=1e-3)
+    assert out[0].operator.final == pytest.approx(3.75, rel=1e-3)
+    assert out[1].vehicle.final == pytest.approx(4.0, rel=1e-3)
+
+
+def test_case_alone_equals_case_in_a_batch() -> None:
+    c = SimCase("j", scenario="tracking", mode=Mode.WAVE_PREDICTORS, delay_s=0.3, jitter_s=0.01,
+                loss=0.05, duration_s=8.0, dt_s=0.002, seed=4)
+    others = [SimCase(f"o{i}", scenario="maneuver", mode=Mode.WAVE_MJ, delay_s=1.0, duration_s=10.0,
+                      dt_s=0.002, seed=i) for i in range(3)]
+    alone = simulate([c])[0]
+    batched = simulate([*others, c])[-1]
+    assert alone.vehicle == batched.vehicle and alone.operator == batched.operator
+    assert alone.channel_energy_min == batched.channel_energy_min
+
+
+def test_smith_refused_with_the_reflecting_encoder() -> None:
+    with pytest.raises(ValueError, match="matched"):
+        SimCase("r", mode=Mode.WAVE_SMITH, encoder=Encoder.REFLECTING)
+
+
+def test_raw_link_is_not_passive_but_wave_is() -> None:
+    out = simulate([
+        SimCase("raw", scenario="tracking", mode=Mode.RAW, delay_s=0.5, duration_s=10.0, dt_s=0.002),
+        SimCase("wave", scenario="tracking", mode=Mode.WAVE, delay_s=0.5, duration_s=10.0, dt_s=0.002),
+    ])
+    assert out[0].channel_energy_min < -1.0
+    assert out[1].channel_energy_min >= -1e-9
+    assert out[0].port_dissipation_min is None and out[1].port_dissipation_min >= -1e-9  # type: ignore[operator]
+
+
+def _imports(path: pathlib.Path) -> set[str]:
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    names: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(a.name.split(".")[0] for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module.split(".")[0])
+    return names
+
+
+def test_dependencies_point_one_way() -> None:
+    import sys
+
+    stdlib = set(sys.stdlib_module_names)
+    for f in (ROOT / "teleop_core").rglob("*.py"):
+        extra = _imports(f) - stdlib - {"numpy", "teleop_core"}
+        assert not extra, f"{f.name} imports {extra}"
+    for pkg, other in (("station", "vehicle_agent"), ("vehicle_agent", "station")):
+        for f in (ROOT / pkg).rglob("*.py"):
+            assert other not in _imports(f), f"{f} imports {other}"
