@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from teleop_core.vehicle import Vehicle, VehicleBatch
+from teleop_core.vehicle import Vehicle, VehicleBatch, VehicleState
 from teleop_core.waves import remote_port
 
 Array = NDArray[np.float64]
@@ -56,7 +56,9 @@ class SmithPredictor:
         self._cols = np.arange(batch)
         self._last_u = np.zeros((batch, 2))
         self.step = 0
+        self._settled_at = 0
         self.current = self._model_wave()
+        self._rest = self.current.copy()
         self._history[0] = self.current
 
     def reset(self) -> None:
@@ -64,8 +66,33 @@ class SmithPredictor:
         self._history[...] = 0.0
         self._last_u[...] = 0.0
         self.step = 0
+        self._settled_at = 0
         self.current = self._model_wave()
+        self._rest = self.current.copy()
         self._history[0] = self.current
+
+    def model_output(self) -> Array:
+        """The model vehicle's response now, ``(B, 2)`` [speed, yaw rate]: what the operator's
+        prediction says the car is doing."""
+        return self.vehicle.output()
+
+    def settle(self, y: ArrayLike) -> None:
+        """Put the model at rest at the measured response ``y`` ``(B, 2)`` [speed, yaw rate]
+        with a history that has always been so: switching the predictor on while the car moves
+        then changes nothing until the command does (bumpless)."""
+        y = np.asarray(y, dtype=np.float64)
+        p = self.vehicle.params
+        speed = y[:, 0]
+        moving = np.abs(speed) > 1e-6
+        steer = np.where(moving, np.arctan(y[:, 1] * p.wheelbase_m / np.where(moving, speed, 1.0)), 0.0)
+        steer = np.minimum(np.maximum(steer, -p.max_steer_rad), p.max_steer_rad)
+        setpoint = np.stack([speed, steer / p.max_steer_rad], axis=-1)
+        self.vehicle.state = VehicleState(setpoint, speed.copy(), steer)
+        self._last_u = np.zeros_like(self._last_u)
+        self.current = self._model_wave()
+        self._history[...] = self.current
+        self._rest = self.current.copy()
+        self._settled_at = self.step
 
     def _model_wave(self) -> Array:
         # The reflecting port feeds v_r through; the model uses the previous u_o for it (one
@@ -74,7 +101,8 @@ class SmithPredictor:
         return u_r
 
     def delayed(self, age_s: ArrayLike) -> Array:
-        """``yhat(t - age)``: ``(B, 2)``; NaN ages (nothing received yet) give the rest value 0."""
+        """``yhat(t - age)``: ``(B, 2)``; NaN ages (nothing received yet) and ages before the start
+        (or the last :meth:`settle`) give the model's rest value then."""
         age = np.asarray(age_s, dtype=np.float64)
         unknown = ~np.isfinite(age)
         steps = np.clip(
@@ -85,8 +113,8 @@ class SmithPredictor:
         i0 = (self.step - lo) % self.size
         i1 = (self.step - lo - 1) % self.size
         val = (1.0 - frac) * self._history[i0, self._cols] + frac * self._history[i1, self._cols]
-        older_than_start = (age / self.dt > self.step) | unknown
-        return np.where(older_than_start[:, None], 0.0, val)
+        before = (age / self.dt > self.step - self._settled_at) | unknown
+        return np.where(before[:, None], self._rest, val)
 
     def correct(self, v_received: ArrayLike, rtt_s: ArrayLike) -> Array:
         """Eq. 9: the predicted incoming wave ``v_o`` for this step."""

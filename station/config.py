@@ -1,0 +1,158 @@
+"""The live link and control configuration: the REST model, validation, and a thread-safe store.
+
+One configuration path serves REST, the dashboard and the viser GUI: every change goes through
+:meth:`ConfigStore.patch`, which validates the whole merged configuration before applying any of
+it (no partial update) and notifies the listeners (operator loop, vehicle publisher, viser,
+recorder).
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from typing import Annotated, Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from station.settings import InputName
+from teleop_core.modes import Encoder, Mode, Predictor
+from teleop_core.sim import check_mode_encoder
+from teleop_core.wire import MAX_DELAY_S
+
+Delay = Annotated[float, Field(ge=0, le=MAX_DELAY_S)]
+Impedance = Annotated[float, Field(gt=0, le=100)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
+
+
+class Impedances(_Strict):
+    """Wave impedance ``b`` per channel."""
+
+    speed: Impedance = 7.5
+    steering: Impedance = 5.0
+
+
+class ImpedancesPatch(_Strict):
+    speed: Impedance | None = None
+    steering: Impedance | None = None
+
+
+class LiveConfig(_Strict):
+    """What the operator can change while driving (REST ``GET/PATCH /api/config``)."""
+
+    delay_s: Delay = 0.0
+    """One-way forward delay (station to vehicle), s."""
+    delay_back_s: Delay | None = None
+    """One-way back delay, s; null means the same as ``delay_s``."""
+    jitter_s: Annotated[float, Field(ge=0, le=0.5)] = 0.0
+    loss: Annotated[float, Field(ge=0, le=0.9)] = 0.0
+    mode: Annotated[Mode, Field(strict=False)] = Mode.WAVE_PREDICTORS
+    encoder: Annotated[Encoder, Field(strict=False)] = Encoder.MATCHED
+    predictor: Annotated[Predictor, Field(strict=False)] = Predictor.MJ
+    b: Impedances = Impedances()
+    energy_guard: bool = False
+    input: InputName = "browser"
+
+    @model_validator(mode="after")
+    def _combination(self) -> LiveConfig:
+        try:
+            check_mode_encoder(self.mode, self.encoder)
+        except ValueError as exc:
+            raise ValueError(f"encoder: {exc}") from None
+        return self
+
+    @property
+    def back_delay_s(self) -> float:
+        return self.delay_s if self.delay_back_s is None else self.delay_back_s
+
+    @property
+    def b_pair(self) -> tuple[float, float]:
+        return (self.b.speed, self.b.steering)
+
+
+class ConfigPatch(_Strict):
+    """A partial update; absent fields keep their value (``delay_back_s: null`` resets it to
+    follow ``delay_s``)."""
+
+    delay_s: Delay | None = None
+    delay_back_s: Delay | None = None
+    jitter_s: Annotated[float, Field(ge=0, le=0.5)] | None = None
+    loss: Annotated[float, Field(ge=0, le=0.9)] | None = None
+    mode: Annotated[Mode, Field(strict=False)] | None = None
+    encoder: Annotated[Encoder, Field(strict=False)] | None = None
+    predictor: Annotated[Predictor, Field(strict=False)] | None = None
+    b: ImpedancesPatch | None = None
+    energy_guard: bool | None = None
+    input: InputName | None = None
+
+
+class ConfigError(ValueError):
+    """An update that cannot be applied; ``errors`` are pydantic-style ``{loc, msg, type}``."""
+
+    def __init__(self, errors: list[dict[str, Any]]) -> None:
+        super().__init__("; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in errors))
+        self.errors = errors
+
+
+Listener = Callable[[LiveConfig, LiveConfig, str], None]
+
+
+class ConfigStore:
+    """The current :class:`LiveConfig`, its version, and who to tell when it changes."""
+
+    def __init__(self, initial: LiveConfig | None = None) -> None:
+        self._lock = threading.Lock()
+        self._config = initial or LiveConfig()
+        self.version = 1
+        self._listeners: list[Listener] = []
+
+    @property
+    def current(self) -> LiveConfig:
+        with self._lock:
+            return self._config
+
+    def subscribe(self, listener: Listener) -> None:
+        """``listener(old, new, source)`` is called after every applied change, in order."""
+        self._listeners.append(listener)
+
+    def patch(self, update: dict[str, Any], source: str = "api") -> LiveConfig:
+        """Validate ``update`` against the merged configuration and apply it whole, or raise
+        :class:`ConfigError` and change nothing."""
+        try:
+            patch = ConfigPatch.model_validate(update)
+        except ValidationError as exc:
+            raise ConfigError(_errors(exc)) from None
+        with self._lock:
+            old = self._config
+            merged = old.model_dump()
+            fields = patch.model_fields_set
+            for name in fields:
+                value = getattr(patch, name)
+                if name == "b" and value is not None:
+                    merged["b"].update({k: v for k, v in value.model_dump().items() if v is not None})
+                elif value is not None or name == "delay_back_s":
+                    merged[name] = value
+            try:
+                new = LiveConfig.model_validate(merged)
+            except ValidationError as exc:
+                raise ConfigError(_errors(exc)) from None
+            if new == old:
+                return new
+            self._config = new
+            self.version += 1
+        for listener in self._listeners:
+            listener(old, new, source)
+        return new
+
+
+def _errors(exc: ValidationError) -> list[dict[str, Any]]:
+    out = []
+    for e in exc.errors():
+        loc = tuple(e["loc"])
+        msg = e["msg"]
+        if not loc and msg.startswith("Value error, encoder:"):
+            loc, msg = ("encoder",), msg.removeprefix("Value error, encoder: ")
+        out.append({"loc": ["body", *loc], "msg": msg, "type": e["type"]})
+    return out

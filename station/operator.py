@@ -1,0 +1,412 @@
+"""The operator loop's per-tick logic, with the clock passed in (the thread is in ``loop.py``).
+
+Each tick (ARCHITECTURE.md, issue "Operator loop"):
+
+1. apply a pending configuration change at the tick boundary (back-link emulation, mode,
+   encoder, ``b``; the Smith model is settled on the car's state when it is switched on);
+2. feed the vehicle samples that arrived through zenoh to the back-link emulator, with their
+   vehicle stamps mapped to the station clock by the measured clock offset, and take the newest
+   one it releases;
+3. input -> ``x_o``; held ``u_r`` -> ``v_o``, Smith-corrected with the measured round trip
+   (``now - ack_stamp``), energy-guarded when asked;
+4. the operator port -> ``y_o, u_o``; the command is encoded and published;
+5. channel energy and port dissipation; force feedback from the steering channel's ``y_o``;
+   the telemetry snapshot.
+"""
+
+from __future__ import annotations
+
+import math
+import secrets
+import threading
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from station.config import ConfigStore, LiveConfig
+from station.inputs.manager import InputManager
+from teleop_core import SPEED, STEERING
+from teleop_core.clocksync import ClockSync
+from teleop_core.energy import EnergyGuard, EnergySent
+from teleop_core.livelink import LiveLink
+from teleop_core.modes import Encoder
+from teleop_core.smith import SmithPredictor
+from teleop_core.vehicle import VehicleBatch, VehicleParams
+from teleop_core.waves import operator_port, wave_power
+from teleop_core.wire import (
+    DROP_REASONS,
+    CommandFlags,
+    OperatorCommand,
+    VehicleFeedback,
+    WireError,
+    decode_feedback,
+    encode,
+)
+
+Array = NDArray[np.float64]
+Pair = tuple[float, float]
+MAX_CATCH_UP = 100
+"""Most model steps taken in one tick to catch up after the loop ran late."""
+ZERO: Pair = (0.0, 0.0)
+
+
+def _pair(a: Array) -> Pair:
+    return (float(a[0]), float(a[1]))
+
+
+@dataclass(frozen=True)
+class Measured:
+    """Delays and clock as the station measures them, s (None before they are known)."""
+
+    delay_forward_s: float | None = None
+    delay_back_s: float | None = None
+    round_trip_s: float | None = None
+    clock_offset_s: float | None = None
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """The state after one tick (``GET /api/state``, telemetry, recording). Pairs are
+    ``(speed, steering)``; ``x_r, y_r, u_r, v_r`` are the vehicle's, as of the feedback the
+    back link released."""
+
+    t: float
+    tick: int
+    x_o: Pair = ZERO
+    y_o: Pair = ZERO
+    u_o: Pair = ZERO
+    v_o: Pair = ZERO
+    x_r: Pair = ZERO
+    y_r: Pair = ZERO
+    u_r: Pair = ZERO
+    v_r: Pair = ZERO
+    yhat: Pair = ZERO
+    """The Smith model's prediction of the car's response (speed, yaw rate) now."""
+    channel_energy: Pair = ZERO
+    terminal_energy: Pair = ZERO
+    dissipation_operator: Pair = ZERO
+    dissipation_vehicle: Pair = ZERO
+    measured: Measured = field(default_factory=Measured)
+    armed: bool = False
+    estop: bool = False
+    vehicle_armed: bool = False
+    vehicle_estop: bool = False
+    vehicle_watchdog: bool = False
+    vehicle_connected: bool = False
+    input_name: str = "none"
+    input_connected: bool = False
+    input_warning: str | None = None
+    feedback_seq: int | None = None
+    torque: float = 0.0
+
+    def as_dict(self) -> dict[str, Any]:
+        m = self.measured
+        return {
+            "t": self.t,
+            "tick": self.tick,
+            **{k: list(getattr(self, k)) for k in ("x_o", "y_o", "u_o", "v_o", "x_r", "y_r", "u_r", "v_r")},
+            "yhat": list(self.yhat),
+            "energy": {
+                "channel": list(self.channel_energy),
+                "terminal": list(self.terminal_energy),
+                "dissipation_operator": list(self.dissipation_operator),
+                "dissipation_vehicle": list(self.dissipation_vehicle),
+            },
+            "measured": {
+                "delay_forward_s": m.delay_forward_s,
+                "delay_back_s": m.delay_back_s,
+                "round_trip_s": m.round_trip_s,
+                "clock_offset_s": m.clock_offset_s,
+            },
+            "armed": self.armed,
+            "estop": self.estop,
+            "vehicle_flags": {
+                "armed": self.vehicle_armed,
+                "estop": self.vehicle_estop,
+                "watchdog_tripped": self.vehicle_watchdog,
+                "connected": self.vehicle_connected,
+            },
+            "input": {"name": self.input_name, "connected": self.input_connected,
+                      "warning": self.input_warning},
+            "feedback_seq": self.feedback_seq,
+            "torque": self.torque,
+        }
+
+
+@dataclass
+class Arrival:
+    """A vehicle sample as it arrived (before emulation): for run metrics on the vehicle's own
+    clock mapped to the station's."""
+
+    t_station: float
+    y_r: Pair
+
+
+class OperatorController:
+    """Per-tick operator logic. ``submit_feedback`` and the ``arm``/``estop`` calls may come from
+    any thread; :meth:`tick` runs on the loop's thread."""
+
+    def __init__(
+        self,
+        vehicle_id: str,
+        period_s: float,
+        config: ConfigStore,
+        inputs: InputManager,
+        publish: Callable[[bytes], None],
+        model: VehicleParams,
+        rng: np.random.Generator,
+        vehicle_timeout_s: float = 1.0,
+        arm_pulse_s: float = 0.3,
+        session: int | None = None,
+    ) -> None:
+        self.vehicle_id = vehicle_id
+        self.period_s = period_s
+        self.config = config
+        self.inputs = inputs
+        self.publish = publish
+        self.model = model
+        self.vehicle_timeout_s = vehicle_timeout_s
+        self.arm_pulse_s = arm_pulse_s
+        self.session = session or (secrets.randbits(32) or 1)
+        self.clock = ClockSync()
+        self.back: LiveLink[VehicleFeedback] = LiveLink(rng)
+        self._inbox: deque[bytes] = deque(maxlen=4096)
+        self._lock = threading.Lock()
+        self.dropped = dict.fromkeys(DROP_REASONS, 0)
+        self.received = 0
+        self.seq = 0
+        self.tick_count = 0
+        self._armed = False
+        self._estop = False
+        self._arm_until = -math.inf
+        self.sent = EnergySent((1, 2))
+        self.guard = EnergyGuard((1, 2))
+        self._energy_in = np.zeros((1, 2))
+        """Σ (u_o²/2 - v_o²/2) dt at the operator end, as delivered to the port (terminal)."""
+        self._energy_in_channel = np.zeros((1, 2))
+        """Σ (u_o²/2 - v_recv²/2) dt: the channel's side of the balance, before predictors."""
+        self._dissipation = np.zeros((1, 2))
+        self.feedback: VehicleFeedback | None = None
+        self.feedback_at = -math.inf
+        self.arrivals: deque[Arrival] = deque(maxlen=1 << 17)
+        self.on_arrival: Callable[[VehicleFeedback, float], None] | None = None
+        self.smith: SmithPredictor | None = None
+        self._smith_t0 = 0.0
+        self._active: LiveConfig | None = None
+        self._t0: float | None = None
+        self._last_y_o = np.zeros((1, 2))
+        self.snapshot = Snapshot(t=0.0, tick=0)
+
+    # any thread -------------------------------------------------------------------------
+
+    def submit_feedback(self, data: bytes) -> None:
+        self._inbox.append(data)
+
+    def arm(self, now_s: float) -> None:
+        """The operator's explicit arm: clears the station's e-stop and sends an arm pulse."""
+        with self._lock:
+            self._estop = False
+            self._armed = True
+            self._arm_until = now_s + self.arm_pulse_s
+
+    def disarm(self) -> None:
+        with self._lock:
+            self._armed = False
+
+    def estop(self) -> None:
+        """Latched until the next :meth:`arm`."""
+        with self._lock:
+            self._estop = True
+            self._armed = False
+            self._arm_until = -math.inf
+
+    @property
+    def armed(self) -> bool:
+        return self._armed
+
+    @property
+    def estopped(self) -> bool:
+        return self._estop
+
+    def add_clock_sample(self, t_send: float, t_remote: float, t_recv: float) -> None:
+        with self._lock:
+            self.clock.add(t_send, t_remote, t_recv)
+
+    def clock_offset(self) -> float | None:
+        with self._lock:
+            est = self.clock.estimate()
+        return None if est is None else est.offset_s
+
+    def vehicle_connected(self, now_s: float) -> bool:
+        return now_s - self.feedback_at <= self.vehicle_timeout_s
+
+    def drop_counts(self) -> dict[str, int]:
+        d = dict(self.dropped)
+        c = self.back.counters
+        d["stale"] += c.stale
+        d["duplicate"] += c.duplicate
+        d["lost"] += c.lost
+        return d
+
+    # the tick -----------------------------------------------------------------------------
+
+    def _apply_config(self, cfg: LiveConfig, now_s: float) -> None:
+        old = self._active
+        self.back.configure(cfg.back_delay_s, cfg.jitter_s, cfg.loss)
+        matched = cfg.encoder is Encoder.MATCHED
+        b = np.array([cfg.b_pair])
+        self.guard.enabled[...] = cfg.energy_guard and cfg.mode.uses_waves
+        if cfg.mode.uses_smith:
+            need_new = (
+                self.smith is None or old is None or old.encoder != cfg.encoder
+                or not old.mode.uses_smith
+            )
+            if need_new:
+                history = 2 * 5.0 + 1.0
+                self.smith = SmithPredictor(
+                    VehicleBatch.of([self.model]), b, matched, matched, self.period_s, history
+                )
+                y_r = np.array([self.feedback.y_r]) if self.feedback is not None else np.zeros((1, 2))
+                self.smith.settle(y_r)
+                self._smith_t0 = now_s
+            else:
+                assert self.smith is not None
+                self.smith.b[...] = b
+        else:
+            self.smith = None
+        self._active = cfg
+
+    def _drain(self, now_s: float, offset: float) -> None:
+        while self._inbox:
+            data = self._inbox.popleft()
+            try:
+                fb = decode_feedback(data, self.vehicle_id)
+            except WireError as e:
+                self.dropped[e.reason] += 1
+                continue
+            self.received += 1
+            t_station = fb.stamp_s - offset
+            self.arrivals.append(Arrival(t_station, fb.y_r))
+            if self.on_arrival is not None:
+                self.on_arrival(fb, t_station)
+            self.back.push(fb.seq, t_station, fb, now_s)
+
+    def tick(self, now_s: float) -> Snapshot:
+        if self._t0 is None:
+            self._t0 = now_s
+        cfg = self.config.current
+        if cfg is not self._active:
+            self._apply_config(cfg, now_s)
+        offset = self.clock_offset()
+        self._drain(now_s, offset or 0.0)
+        rel = self.back.release(now_s, lead_s=0.5 * self.period_s)
+        if rel is not None:
+            self.feedback = rel.payload
+            self.feedback_at = now_s
+        fb = self.feedback
+
+        mode, matched = cfg.mode, cfg.encoder is Encoder.MATCHED
+        b = np.array([cfg.b_pair])
+        inp = self.inputs.read(now_s)
+        x_o = np.array([[inp.throttle, inp.steering]])
+        u_recv = np.array([fb.u_r]) if fb is not None else np.zeros((1, 2))
+        ours = fb is not None and fb.has_ack and fb.session == self.session
+        rtt = (now_s - fb.ack_stamp_s) if (fb is not None and ours) else math.nan
+        v_o = u_recv
+        yhat = np.zeros((1, 2))
+        if self.smith is not None:
+            v_o = self.smith.correct(u_recv, np.array([rtt]))
+            yhat = self.smith.model_output()
+        if mode.uses_waves:
+            if fb is not None:
+                v_o = self.guard.deliver(v_o, np.array([fb.energy]), self.period_s)
+            y_o, u_o = operator_port(x_o, v_o, b, matched)
+        else:
+            y_o, u_o = u_recv, x_o
+        energy = self.sent.add(u_o, self.period_s)
+
+        with self._lock:
+            flags = CommandFlags.NONE
+            if self._estop:
+                flags |= CommandFlags.ESTOP
+            elif self._armed:
+                flags |= CommandFlags.ARM
+                if now_s <= self._arm_until:
+                    flags |= CommandFlags.ARM_PULSE
+            armed, estop = self._armed, self._estop
+        cmd = OperatorCommand(
+            vehicle_id=self.vehicle_id, session=self.session, seq=self.seq, stamp_s=now_s,
+            clock_offset_s=offset or 0.0, u_o=_pair(u_o[0]), energy=_pair(energy[0]),
+            mode=mode, encoder=cfg.encoder, b=cfg.b_pair, flags=flags,
+        )
+        self.publish(encode(cmd))
+        self.seq += 1
+        if self.smith is not None:
+            self._advance_smith(u_o, now_s)
+
+        dt = self.period_s
+        if mode.uses_waves:
+            self._energy_in += wave_power(u_o, v_o) * dt
+            self._energy_in_channel += wave_power(u_o, u_recv) * dt
+        else:
+            self._energy_in += x_o * y_o * dt
+            self._energy_in_channel += x_o * y_o * dt
+        if mode.uses_waves:
+            self._dissipation += (x_o * y_o - wave_power(u_o, v_o)) * dt
+        torque = float(np.clip(y_o[0, STEERING] / cfg.b.steering, -1.0, 1.0))
+        self.inputs.feedback(torque)
+        source = self.inputs.source
+        observe = getattr(source, "observe", None)
+        if callable(observe):
+            observe(float(y_o[0, SPEED]))
+        self._last_y_o = y_o
+        self.tick_count += 1
+        self.snapshot = self._snapshot(now_s, x_o, y_o, u_o, v_o, yhat, fb, rtt, offset, armed, estop,
+                                       inp, torque)
+        return self.snapshot
+
+    def _advance_smith(self, u_o: Array, now_s: float) -> None:
+        """Advance the model by the loop periods elapsed (more than one after an overrun), so
+        its time-stamped history stays on the station clock."""
+        assert self.smith is not None
+        target = round((now_s - self._smith_t0) / self.period_s) + 1
+        for _ in range(min(max(1, target - self.smith.step), MAX_CATCH_UP)):
+            self.smith.advance(u_o)
+
+    def _snapshot(
+        self, now_s: float, x_o: Array, y_o: Array, u_o: Array, v_o: Array, yhat: Array,
+        fb: VehicleFeedback | None, rtt: float, offset: float | None, armed: bool, estop: bool,
+        inp: Any, torque: float,
+    ) -> Snapshot:
+        measured = Measured(
+            delay_forward_s=fb.forward_delay_s if fb is not None and fb.has_ack else None,
+            delay_back_s=(now_s - (fb.stamp_s - (offset or 0.0))) if fb is not None else None,
+            round_trip_s=rtt if math.isfinite(rtt) else None,
+            clock_offset_s=offset,
+        )
+        base = Snapshot(
+            t=now_s, tick=self.tick_count, x_o=_pair(x_o[0]), y_o=_pair(y_o[0]), u_o=_pair(u_o[0]),
+            v_o=_pair(v_o[0]), yhat=_pair(yhat[0]), measured=measured, armed=armed, estop=estop,
+            vehicle_connected=self.vehicle_connected(now_s), input_name=self.inputs.source.name,
+            input_connected=inp.connected, input_warning=inp.warning, torque=torque,
+            dissipation_operator=_pair(self._dissipation[0]),
+        )
+        if fb is None:
+            return replace(base, channel_energy=_pair(self._energy_in_channel[0]),
+                           terminal_energy=_pair(self._energy_in[0]))
+        # the vehicle end's net power in, Σ(u_r² - v_r²)/2 dt, is known as of its latest feedback
+        sent_r = np.array(fb.energy)
+        vehicle_channel = sent_r - np.array(fb.energy_received)
+        vehicle_terminal = sent_r - np.array(fb.energy_delivered)
+        return replace(
+            base, x_r=fb.x_r, y_r=fb.y_r, u_r=fb.u_r, v_r=fb.v_r,
+            channel_energy=_pair(self._energy_in_channel[0] + vehicle_channel),
+            terminal_energy=_pair(self._energy_in[0] + vehicle_terminal),
+            dissipation_vehicle=fb.dissipation,
+            vehicle_armed=fb.armed, vehicle_estop=fb.estop, vehicle_watchdog=fb.watchdog_tripped,
+            feedback_seq=fb.seq,
+        )

@@ -1,0 +1,137 @@
+"""The station's one settings object (environment prefix ``STATION_``, overridable from the
+command line). Invalid settings are errors naming the setting; nothing is clamped."""
+
+from __future__ import annotations
+
+import ipaddress
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import Field, field_validator, model_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+from teleop_core.keys import validate_vehicle_id
+from teleop_core.vehicle import VehicleParams
+
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+InputName = Literal["g29", "browser", "script", "none"]
+
+
+def is_loopback(host: str) -> bool:
+    """Whether binding ``host`` only exposes the server to this machine."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+class StationSettings(BaseSettings):
+    """All settings of ``teleop-station``; env ``STATION_<NAME>`` (``STATION_LISTEN`` and
+    ``STATION_CONNECT`` take comma-separated endpoints)."""
+
+    model_config = SettingsConfigDict(env_prefix="STATION_", extra="forbid", frozen=True)
+
+    host: str = "127.0.0.1"
+    """Address the REST API and dashboard bind; anything but loopback requires ``token``."""
+    port: Annotated[int, Field(ge=0, le=65535)] = 8000
+    viser_port: Annotated[int, Field(ge=0, le=65535)] = 8080
+    viser: bool = True
+    """Start the viser live view."""
+    token: str | None = None
+    """Bearer token for every mutating route and both WebSockets; required off loopback."""
+    allowed_origins: Annotated[list[str], NoDecode] = Field(default_factory=list)
+    """Extra ``Origin`` values a WebSocket may come from (the station's own are always allowed)."""
+    vehicle_id: str = "car0"
+    listen: Annotated[list[str], NoDecode] = Field(default_factory=list)
+    connect: Annotated[list[str], NoDecode] = Field(default_factory=list)
+    mode: Literal["peer", "client"] = "peer"
+    multicast_scouting: bool = False
+    input: InputName = "browser"
+    """Initial input source."""
+    rate: Annotated[float, Field(gt=0, le=2000, allow_inf_nan=False)] = 200.0
+    """Operator loop rate, Hz."""
+    telemetry_rate: Annotated[float, Field(gt=0, le=200, allow_inf_nan=False)] = 50.0
+    """WebSocket telemetry frames per second."""
+    config_publish_s: Positive = 0.5
+    """The link configuration is re-published this often (and at once on a change), s."""
+    time_sync_s: Positive = 0.2
+    """Period of the clock-offset round trips to the vehicle's time queryable, s."""
+    vehicle_timeout_s: Positive = 1.0
+    """No feedback for this long: the vehicle counts as disconnected, s."""
+    arm_pulse_s: Positive = 0.3
+    """How long an arm request is repeated in the commands, s."""
+    ws_queue: Annotated[int, Field(ge=1, le=10000)] = 64
+    """Frames a telemetry client may fall behind before it is dropped."""
+    g29_device: str | None = None
+    """Path of the wheel's event device; None: find it by name."""
+    g29_deadzone: Annotated[float, Field(ge=0, lt=0.5, allow_inf_nan=False)] = 0.02
+    g29_invert_steering: bool = False
+    g29_ff_gain: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = 0.6
+    record_dir: Path = Path("recordings")
+    seed: int | None = None
+    """Seed of the back-link emulator's jitter and loss; None: fresh entropy."""
+
+    model_v_max: Positive = 7.5
+    """Smith predictor's vehicle model (separate from the car, MATH.md)."""
+    model_time_constant_s: Positive = 0.5
+    model_servo_gain: Positive = 15.0
+    model_steer_gain: Positive = 2.0
+    model_steer_time_constant_s: Positive = 0.1
+    model_wheelbase_m: Positive = 0.33
+    model_max_steer_rad: Positive = 0.4189
+
+    @field_validator("listen", "connect", "allowed_origins", mode="before")
+    @classmethod
+    def _split(cls, v: object) -> object:
+        if isinstance(v, str):
+            return [e.strip() for e in v.split(",") if e.strip()]
+        return v
+
+    @field_validator("vehicle_id")
+    @classmethod
+    def _vehicle_id(cls, v: str) -> str:
+        return validate_vehicle_id(v)
+
+    @field_validator("listen", "connect")
+    @classmethod
+    def _endpoints(cls, v: list[str]) -> list[str]:
+        for e in v:
+            proto, sep, addr = e.partition("/")
+            if not sep or not proto or not addr:
+                raise ValueError(f"require endpoints like tcp/127.0.0.1:7447, got {e!r}")
+        return v
+
+    @field_validator("token")
+    @classmethod
+    def _token(cls, v: str | None) -> str | None:
+        if v is not None and len(v) < 8:
+            raise ValueError("require a token of at least 8 characters")
+        return v
+
+    @model_validator(mode="after")
+    def _consistent(self) -> StationSettings:
+        if not is_loopback(self.host) and self.token is None:
+            raise ValueError(
+                f"token: binding {self.host} (not loopback) requires a token "
+                "(--token or STATION_TOKEN): the API drives a car"
+            )
+        if self.mode == "client" and not self.connect:
+            raise ValueError("connect: client mode needs at least one --connect endpoint")
+        return self
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate
+
+    def model_params(self) -> VehicleParams:
+        return VehicleParams(
+            v_max=self.model_v_max,
+            time_constant_s=self.model_time_constant_s,
+            servo_gain=self.model_servo_gain,
+            wheelbase_m=self.model_wheelbase_m,
+            max_steer_rad=self.model_max_steer_rad,
+            steer_time_constant_s=self.model_steer_time_constant_s,
+            steer_gain=self.model_steer_gain,
+        )
