@@ -69,7 +69,12 @@ class StationPeer:
         self.stamp_shift_s = stamp_shift_s
         self.session = zenoh.open(zenoh_config("peer", connect=[connect]))
         self.cmd_pub = declare_control_publisher(self.session, self.keys.command)
-        self.config_pub = self.session.declare_publisher(self.keys.config)
+        self.config_pub = self.session.declare_publisher(
+            self.keys.config, congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        self.raw_pub = self.session.declare_publisher(
+            self.keys.command, congestion_control=zenoh.CongestionControl.BLOCK
+        )
         self.feedback: list[tuple[float, VehicleFeedback]] = []
         self.status: list[tuple[float, Status]] = []
         self.bad_feedback = 0
@@ -165,7 +170,8 @@ class StationPeer:
         self.cmd_pub.put(encode(cmd))
 
     def publish_raw(self, data: bytes) -> None:
-        self.cmd_pub.put(data)
+        """Arbitrary bytes on the command key, never dropped by congestion control."""
+        self.raw_pub.put(data)
 
     def configure(self, **fields: object) -> LinkConfig:
         cfg = LinkConfig(vehicle_id=self.vehicle_id, **fields)  # type: ignore[arg-type]

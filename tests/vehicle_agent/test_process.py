@@ -10,7 +10,7 @@ from collections.abc import Callable
 
 import pytest
 import zenoh
-from conftest import Process, agent_args, command_source_args, wait_alive
+from agent_helpers import Process, agent_args, command_source_args, wait_alive
 
 from teleop_core.keys import vehicle_keys
 from teleop_core.wire import Status, VehicleFeedback, decode_feedback
