@@ -102,8 +102,9 @@ _HEADER = struct.Struct("<2sBBB")
 # session, seq, stamp, clock offset, u_o[2], energy[2], mode, encoder, b[2], flags
 _COMMAND = struct.Struct("<IQdd2d2dBB2dB")
 # session, seq, stamp, u_r[2], y_r[2], energy[2], ack_seq, ack_stamp, forward delay,
-# mode, encoder, config version, flags
-_FEEDBACK = struct.Struct("<IQd2d2d2dQddBBIB")
+# mode, encoder, config version, flags, x_r[2], v_r[2], energy received[2], energy delivered[2],
+# dissipation[2]
+_FEEDBACK = struct.Struct("<IQd2d2d2dQddBBIB2d2d2d2d2d")
 _TIME = struct.Struct("<d")
 
 Pair = tuple[float, float]
@@ -202,7 +203,7 @@ class OperatorCommand:
 class VehicleFeedback:
     """Vehicle -> station, one per vehicle tick, on key ``feedback``.
 
-    Binary body after the header (little-endian, 99 bytes):
+    Binary body after the header (little-endian, 179 bytes):
 
     ==================  =========  ===========================================================
     field               type       meaning
@@ -220,7 +221,18 @@ class VehicleFeedback:
     mode, encoder       uint8 x2   the mode and encoder the vehicle applied this tick
     config_version      uint32     version of the last :class:`LinkConfig` applied
     flags               uint8      :class:`FeedbackFlags`
+    x_r[2]              float64    command that reached the actuators (port output), normalized
+    v_r[2]              float64    wave the port used (after prediction and energy guard); raw
+                                   mode: ``x_o``
+    energy_received[2]  float64    cumulative ``Σ v²/2 dt`` of the wave as the channel delivered
+                                   it (held sample, before prediction), wave modes only
+    energy_delivered[2] float64    cumulative ``Σ v_r²/2 dt`` into the port, wave modes only
+    dissipation[2]      float64    cumulative vehicle port dissipation
+                                   ``Σ ((v_r² - u_r²)/2 - x_r·y_r) dt``, wave modes only
     ==================  =========  ===========================================================
+
+    With the station's own sums, ``energy - energy_received`` (vehicle end of the channel) and
+    ``energy - energy_delivered`` (vehicle terminal) close the passivity observer's balance.
     """
 
     vehicle_id: str
@@ -237,9 +249,21 @@ class VehicleFeedback:
     encoder: Encoder
     config_version: int
     flags: FeedbackFlags = FeedbackFlags.NONE
+    x_r: Pair = (0.0, 0.0)
+    v_r: Pair = (0.0, 0.0)
+    energy_received: Pair = (0.0, 0.0)
+    energy_delivered: Pair = (0.0, 0.0)
+    dissipation: Pair = (0.0, 0.0)
 
     def __post_init__(self) -> None:
         validate_vehicle_id(self.vehicle_id)
+        _pair("x_r", self.x_r)
+        _pair("v_r", self.v_r)
+        _pair("energy_received", self.energy_received)
+        _pair("energy_delivered", self.energy_delivered)
+        _pair("dissipation", self.dissipation)
+        if min(self.energy_received) < 0 or min(self.energy_delivered) < 0:
+            raise ValueError("require energy_received, energy_delivered >= 0")
         _uint("session", self.session, 32)
         _uint("seq", self.seq, 64)
         _uint("ack_seq", self.ack_seq, 64)
@@ -334,6 +358,11 @@ def encode(msg: Message) -> bytes:
             ENCODER_CODES[Encoder(msg.encoder)],
             msg.config_version,
             int(msg.flags),
+            *msg.x_r,
+            *msg.v_r,
+            *msg.energy_received,
+            *msg.energy_delivered,
+            *msg.dissipation,
         )
         return _header(Kind.FEEDBACK, msg.vehicle_id) + body
     if isinstance(msg, TimeReply):
@@ -404,6 +433,11 @@ def _build(kind: Kind, vid: str, body: bytes) -> Message:
             encoder=_ENCODERS[f[13]],
             config_version=f[14],
             flags=FeedbackFlags(f[15]),
+            x_r=(f[16], f[17]),
+            v_r=(f[18], f[19]),
+            energy_received=(f[20], f[21]),
+            energy_delivered=(f[22], f[23]),
+            dissipation=(f[24], f[25]),
         )
     (stamp,) = _unpack(_TIME, body, "time")
     return TimeReply(vehicle_id=vid, stamp_s=stamp)

@@ -187,6 +187,11 @@ class VehicleController:
         self._predictor_key: tuple[object, ...] | None = None
         self.guard = EnergyGuard((1, 2))
         self.sent = EnergySent((1, 2))
+        self.energy_received = np.zeros(2)
+        self.energy_delivered = np.zeros(2)
+        self.dissipation = np.zeros(2)
+        self._x_r: Array = np.zeros(2)
+        self._v_r: Array = np.zeros(2)
         self.measurement = Measurement(0.0, 0.0, 0.0)
         self.applied = (0.0, 0.0)
         """Setpoints applied at the last tick: speed m/s, steering rad."""
@@ -262,6 +267,12 @@ class VehicleController:
             x_r, u_r = remote_port(v_r, y_r, b_arr, matched)
         else:
             x_r, u_r = v_recv, y_r
+
+        if wave:
+            self.energy_received += 0.5 * v_recv[0] ** 2 * dt
+            self.energy_delivered += 0.5 * v_r[0] ** 2 * dt
+            self.dissipation += (0.5 * (v_r[0] ** 2 - u_r[0] ** 2) - x_r[0] * y_r[0]) * dt
+        self._x_r, self._v_r = x_r[0], v_r[0]
 
         speed, steer = self._actuate(x_r, wave and matched, dt)
         self.measurement = self.backend.apply(speed, steer, dt)
@@ -436,6 +447,11 @@ class VehicleController:
             encoder=encoder,
             config_version=self.link_config.version,
             flags=flags,
+            x_r=(float(self._x_r[0]), float(self._x_r[1])),
+            v_r=(float(self._v_r[0]), float(self._v_r[1])),
+            energy_received=(float(self.energy_received[0]), float(self.energy_received[1])),
+            energy_delivered=(float(self.energy_delivered[0]), float(self.energy_delivered[1])),
+            dissipation=(float(self.dissipation[0]), float(self.dissipation[1])),
         )
 
     def status(self, now_s: float, seq: int) -> Status:

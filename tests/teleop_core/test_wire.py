@@ -66,6 +66,11 @@ def feedbacks(draw: st.DrawFn) -> VehicleFeedback:
         encoder=draw(st.sampled_from(Encoder)),
         config_version=draw(st.integers(0, 2**32 - 1)),
         flags=flags,
+        x_r=draw(pair),
+        v_r=draw(pair),
+        energy_received=draw(st.tuples(nonneg, nonneg)),
+        energy_delivered=draw(st.tuples(nonneg, nonneg)),
+        dissipation=draw(pair),
     )
 
 
@@ -85,7 +90,7 @@ def test_command_round_trip(cmd: OperatorCommand) -> None:
 def test_feedback_round_trip(fb: VehicleFeedback) -> None:
     data = encode(fb)
     assert _same(decode_feedback(data, fb.vehicle_id), fb)
-    assert len(data) == 5 + len(fb.vehicle_id) + 99
+    assert len(data) == 5 + len(fb.vehicle_id) + 179
 
 
 @given(ids, fin)

@@ -260,3 +260,16 @@ def test_predictor_follows_the_mode() -> None:
     bench.mode = Mode.WAVE
     bench.run(0.5, (0.1, 0.0))
     assert bench.c.predictor is None
+
+
+def test_feedback_carries_the_vehicle_end_of_the_energy_balance() -> None:
+    bench = Bench()
+    bench.run(0.05, (0.5, 0.3), PULSE)
+    fb = bench.run(3.0, (0.5, 0.3))[-1].feedback
+    assert min(fb.dissipation) >= 0.0  # eq. 8's vehicle port only dissipates
+    assert fb.dissipation[0] > 0.0
+    assert fb.energy_delivered == pytest.approx(fb.energy_received)  # no predictor in "wave"
+    assert fb.energy_received[0] > 0.0
+    assert fb.v_r[0] == pytest.approx(0.5 * math.sqrt(7.5 / 2))
+    x_r = fb.x_r[0]
+    assert x_r == pytest.approx(-fb.y_r[0] / 15.0 + fb.v_r[0] / math.sqrt(15.0), abs=0.05)
