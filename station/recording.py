@@ -1,0 +1,412 @@
+"""The station's recorder: runs and sessions as MCAP files, and their CSV export.
+
+One channel per signal group (:data:`SIGNAL_GROUPS`), each with a JSON schema (schema encoding
+``jsonschema``) and JSON-encoded messages (message encoding ``json``), the pairing that Foxglove
+Studio and PlotJuggler both read. Every message carries ``t_station_s``, the station's monotonic
+clock in seconds; it is also the MCAP log time (in ns) unless the caller gives one. Vehicle
+feedback keeps the vehicle's own stamp too (``t_vehicle_s``); its ``t_station_s`` is that stamp
+mapped with the measured offset (offset = vehicle clock - station clock, so
+``t_station_s = t_vehicle_s - clock_offset_s``).
+
+:meth:`Recorder.log` validates and JSON-encodes the message in the caller's thread and appends
+the bytes to a bounded queue; a writer thread adds them to the file every 20 ms. Writing directly
+costs about 10 µs a message, but whoever fills a chunk also indexes, compresses and writes it, a
+5-15 ms stall, longer than a 200 Hz tick; hence the thread. A full queue drops the message (the
+caller never blocks) and counts it in :attr:`Recorder.messages_dropped`. docs/recording.md gives
+the measured costs.
+
+The MCAP format: https://mcap.dev/spec. Foxglove's JSON-schema reader needs ``"type"`` to be one
+string, ``"properties"`` on every object and ``"items"`` on every array; the schemas keep to that.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import numbers
+import threading
+from collections import deque
+from collections.abc import Iterator
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from types import TracebackType
+from typing import IO, Any, Final
+
+from mcap.reader import make_reader
+from mcap.well_known import MessageEncoding, SchemaEncoding
+from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
+
+JSON_SCHEMA_DIALECT: Final = "https://json-schema.org/draft/2020-12/schema"
+METADATA_NAME: Final = "teleop"
+PAIR_FIELDS: Final = ("speed", "steering")
+QUEUE_SIZE: Final = 65536
+CHUNK_SIZE: Final = 256 * 1024
+DRAIN_PERIOD_S: Final = 0.02
+
+
+def _pair(description: str) -> dict[str, Any]:
+    return {
+        "type": "array",
+        "description": f"{description}; [speed, steering] (channel 0 longitudinal, 1 steering)",
+        "items": {"type": "number"},
+        "minItems": 2,
+        "maxItems": 2,
+    }
+
+
+def _number(description: str) -> dict[str, Any]:
+    return {"type": "number", "description": description}
+
+
+def _string(description: str) -> dict[str, Any]:
+    return {"type": "string", "description": description}
+
+
+def _group(title: str, description: str, properties: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    return {
+        "$schema": JSON_SCHEMA_DIALECT,
+        "title": title,
+        "description": description,
+        "type": "object",
+        "properties": {
+            "t_station_s": _number("station monotonic clock, s"),
+            **properties,
+        },
+        "required": ["t_station_s", *properties],
+    }
+
+
+SIGNAL_GROUPS: Final[dict[str, dict[str, Any]]] = {
+    "/operator": _group(
+        "teleop.Operator",
+        "operator wave port (eq. 8), one sample per station loop tick",
+        {
+            "x_o": _pair("operator command, normalized [-1, 1]"),
+            "y_o": _pair("response shown to the operator (m/s, rad/s)"),
+            "u_o": _pair("forward wave variable sent to the vehicle"),
+            "v_o": _pair("backward wave variable entering the operator port"),
+        },
+    ),
+    "/vehicle": _group(
+        "teleop.Vehicle",
+        "vehicle feedback as received; t_station_s = t_vehicle_s - clock_offset_s",
+        {
+            "t_vehicle_s": _number("the vehicle's own stamp, vehicle clock, s"),
+            "x_r": _pair("command at the vehicle port"),
+            "y_r": _pair("vehicle response (m/s, rad/s)"),
+            "u_r": _pair("backward wave variable sent by the vehicle"),
+            "v_r": _pair("forward wave variable the vehicle received"),
+            "seq": {"type": "integer", "description": "the vehicle's sequence number"},
+        },
+    ),
+    "/energy": _group(
+        "teleop.Energy",
+        "cumulative energies per channel",
+        {
+            "channel": _pair("energy stored in the channel"),
+            "terminal": _pair("energy exchanged at the port terminals"),
+            "dissipation_operator": _pair("cumulative dissipation of the operator port"),
+            "dissipation_vehicle": _pair("cumulative dissipation of the vehicle port"),
+        },
+    ),
+    "/link": _group(
+        "teleop.Link",
+        "measured link: one-way delays, round trip and clock offset",
+        {
+            "delay_forward_s": _number("measured delay station -> vehicle, s"),
+            "delay_back_s": _number("measured delay vehicle -> station, s"),
+            "round_trip_s": _number("measured round trip, s"),
+            "clock_offset_s": _number("estimated vehicle clock - station clock, s"),
+        },
+    ),
+    "/config": _group(
+        "teleop.Config",
+        "the whole configuration after a change",
+        {
+            "config": {
+                "type": "object",
+                "description": "the whole configuration, free-form",
+                "properties": {},
+                "additionalProperties": True,
+            },
+            "source": _string("who changed it (rest, viser, dashboard, startup, ...)"),
+        },
+    ),
+    "/events": _group(
+        "teleop.Event",
+        "discrete events: arm, estop, watchdog, input changes, run start/end",
+        {
+            "event": _string("event name"),
+            "detail": _string("free text"),
+        },
+    ),
+}
+
+_REQUIRED: Final[dict[str, frozenset[str]]] = {
+    topic: frozenset(schema["required"]) for topic, schema in SIGNAL_GROUPS.items()
+}
+
+
+def _software_version() -> str:
+    try:
+        return version("teleop-wave")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def _plain(value: Any) -> Any:
+    """numpy arrays and scalars (anything with ``tolist``) as lists and Python numbers."""
+    tolist = getattr(value, "tolist", None)
+    if tolist is None:
+        raise TypeError(f"{type(value).__name__} is not JSON serializable")
+    return tolist()
+
+
+def _finite_or_none(value: Any) -> Any:
+    """JSON has no NaN or infinity (Foxglove's parser rejects them): write them as null."""
+    if hasattr(value, "tolist"):
+        value = value.tolist()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {key: _finite_or_none(item) for key, item in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite_or_none(item) for item in value]
+    return value
+
+
+def _encode(topic: str, message: dict[str, Any]) -> bytes:
+    try:
+        try:
+            text = json.dumps(message, allow_nan=False, separators=(",", ":"), default=_plain)
+        except ValueError:
+            text = json.dumps(
+                _finite_or_none(message), allow_nan=False, separators=(",", ":"), default=_plain
+            )
+    except (TypeError, ValueError, RecursionError) as error:
+        raise ValueError(f"{topic}: cannot encode message as JSON: {error}") from error
+    return text.encode()
+
+
+class Recorder:
+    """Writes one MCAP file: a channel per :data:`SIGNAL_GROUPS` topic, zstd-compressed chunks.
+
+    ``metadata`` (string values) goes into the file's ``teleop`` metadata record, next to
+    ``software_version``, e.g. ``vehicle_id`` and ``config`` (the starting config as JSON).
+    :meth:`log` is safe from any thread and never blocks; :meth:`close` (idempotent) drains the
+    queue and writes the summary and indexes, so readers can seek.
+    """
+
+    def __init__(self, path: Path, metadata: dict[str, str] | None = None) -> None:
+        entries = {"software_version": _software_version(), **(metadata or {})}
+        for key, value in entries.items():
+            if not isinstance(key, str) or not isinstance(value, str):
+                raise ValueError(f"metadata {key!r}: keys and values must be strings")
+        self._path = Path(path)
+        self._stream = self._path.open("wb")
+        try:
+            self._writer = Writer(
+                self._stream, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD
+            )
+            self._writer.start(
+                library=f"teleop-wave {entries['software_version']}; {LIBRARY_IDENTIFIER}"
+            )
+            self._channels: dict[str, int] = {}
+            for topic, schema in SIGNAL_GROUPS.items():
+                schema_id = self._writer.register_schema(
+                    name=schema["title"],
+                    encoding=SchemaEncoding.JSONSchema,
+                    data=json.dumps(schema).encode(),
+                )
+                self._channels[topic] = self._writer.register_channel(
+                    topic=topic, message_encoding=MessageEncoding.JSON, schema_id=schema_id
+                )
+            self._writer.add_metadata(METADATA_NAME, entries)
+        except BaseException:
+            self._stream.close()
+            raise
+        self._queue: deque[tuple[int, int, bytes]] = deque()
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._closed = False
+        self._written = 0
+        self._dropped = 0
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(
+            target=self._drain, name=f"recorder:{self._path.name}", daemon=True
+        )
+        self._thread.start()
+
+    @property
+    def path(self) -> Path:
+        return self._path
+
+    @property
+    def messages_written(self) -> int:
+        """Messages in the file so far (all accepted ones once :meth:`close` returned)."""
+        return self._written
+
+    @property
+    def messages_dropped(self) -> int:
+        """Messages lost to a full queue or a failed writer."""
+        return self._dropped
+
+    def log(self, topic: str, message: dict[str, Any], log_time_ns: int | None = None) -> None:
+        """Record ``message`` on ``topic``; log time from ``t_station_s`` unless given (ns).
+
+        Raises ValueError for an unknown topic, a missing required field, a ``t_station_s``
+        that is not a finite number >= 0, a negative log time or a value JSON cannot hold;
+        RuntimeError once closed. numpy arrays and scalars are written as lists and numbers,
+        NaN and infinities as null.
+        """
+        required = _REQUIRED.get(topic)
+        if required is None:
+            raise ValueError(f"unknown topic {topic!r}; known: {', '.join(SIGNAL_GROUPS)}")
+        missing = required - message.keys()
+        if missing:
+            raise ValueError(f"{topic}: missing field(s) {', '.join(sorted(missing))}")
+        if log_time_ns is None:
+            t = message["t_station_s"]
+            seconds = float(t) if isinstance(t, numbers.Real) and not isinstance(t, bool) else -1.0
+            if not 0.0 <= seconds < math.inf:
+                raise ValueError(f"{topic}: t_station_s must be a finite number >= 0, got {t!r}")
+            log_time_ns = round(seconds * 1e9)
+        elif log_time_ns < 0:
+            raise ValueError(f"{topic}: log_time_ns must be >= 0, got {log_time_ns}")
+        item = (self._channels[topic], log_time_ns, _encode(topic, message))
+        with self._lock:
+            if self._closed:
+                raise RuntimeError(f"recorder {self._path} is closed")
+            if len(self._queue) < QUEUE_SIZE:
+                self._queue.append(item)
+            else:
+                self._dropped += 1
+
+    def close(self) -> None:
+        """Write what is queued, then the summary; the first call re-raises a writer failure."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+        self._stop.set()
+        self._thread.join()
+        try:
+            if self._error is None:
+                self._writer.finish()  # type: ignore[no-untyped-call]  # untyped in mcap
+        finally:
+            self._stream.close()
+        if self._error is not None:
+            raise RuntimeError(f"recorder {self._path} failed") from self._error
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def _drain(self) -> None:
+        # Waking per message would make the caller and this thread trade the GIL on every log;
+        # waking every DRAIN_PERIOD_S costs the caller only a deque append.
+        sequence: dict[int, int] = dict.fromkeys(self._channels.values(), 0)
+        while True:
+            stopping = self._stop.wait(DRAIN_PERIOD_S)
+            while self._queue:
+                channel_id, log_time_ns, data = self._queue.popleft()
+                if self._error is not None:
+                    self._count_drop()
+                    continue
+                sequence[channel_id] += 1
+                try:
+                    self._writer.add_message(
+                        channel_id=channel_id,
+                        log_time=log_time_ns,
+                        data=data,
+                        publish_time=log_time_ns,
+                        sequence=sequence[channel_id],
+                    )
+                except Exception as error:  # disk full, closed stream: keep the loop alive
+                    self._error = error
+                    self._count_drop()
+                    continue
+                self._written += 1
+            if stopping:
+                return
+
+    def _count_drop(self) -> None:
+        with self._lock:
+            self._dropped += 1
+
+
+def read_recording(path: Path) -> Iterator[tuple[str, dict[str, Any], int]]:
+    """Yield ``(topic, message, log_time_ns)`` in log-time order."""
+    with Path(path).open("rb") as stream:
+        reader = make_reader(stream)
+        for _schema, channel, message in reader.iter_messages(log_time_order=True):
+            yield channel.topic, json.loads(message.data), message.log_time
+
+
+def recording_metadata(path: Path) -> dict[str, dict[str, str]]:
+    """The file's metadata records by name (the recorder writes one, ``teleop``)."""
+    with Path(path).open("rb") as stream:
+        reader = make_reader(stream)
+        return {record.name: dict(record.metadata) for record in reader.iter_metadata()}
+
+
+def _columns(topic: str, key: str) -> list[str]:
+    schema = SIGNAL_GROUPS.get(topic, {}).get("properties", {}).get(key)
+    if schema is not None and schema["type"] == "array" and schema.get("maxItems") == 2:
+        return [f"{key}.{name}" for name in PAIR_FIELDS]
+    return [key]
+
+
+def _cells(topic: str, key: str, value: Any) -> dict[str, Any]:
+    names = _columns(topic, key)
+    if len(names) == 2 and isinstance(value, list) and len(value) == 2:
+        return dict(zip(names, value, strict=True))
+    if isinstance(value, dict | list):
+        return {key: json.dumps(value, separators=(",", ":"))}
+    return {key: value}
+
+
+def export_csv(mcap_path: Path, out: IO[str] | Path) -> int:
+    """Write the recording as one wide CSV; returns the number of rows (messages).
+
+    Columns: ``topic``, ``t_station_s``, then every declared field of every topic in
+    :data:`SIGNAL_GROUPS` order (pairs as ``name.speed``, ``name.steering``, objects as JSON),
+    then any undeclared field found in the file. A row fills only its topic's columns.
+    """
+    header = ["topic", "t_station_s"]
+    for topic, schema in SIGNAL_GROUPS.items():
+        for key in schema["properties"]:
+            header += [c for c in _columns(topic, key) if c not in header]
+    seen = set(header)
+    for topic, message, _ in read_recording(mcap_path):
+        for key, value in message.items():
+            for column in _cells(topic, key, value):
+                if column not in seen:
+                    seen.add(column)
+                    header.append(column)
+    if isinstance(out, Path):
+        with out.open("w", newline="", encoding="utf-8") as stream:
+            return _write_csv(mcap_path, header, stream)
+    return _write_csv(mcap_path, header, out)
+
+
+def _write_csv(mcap_path: Path, header: list[str], stream: IO[str]) -> int:
+    writer = csv.DictWriter(stream, fieldnames=header, lineterminator="\n")
+    writer.writeheader()
+    rows = 0
+    for topic, message, _ in read_recording(mcap_path):
+        row: dict[str, Any] = {}
+        for key, value in message.items():
+            row.update(_cells(topic, key, value))
+        row["topic"] = topic
+        writer.writerow(row)
+        rows += 1
+    return rows
