@@ -131,7 +131,9 @@ class ConfigStore:
             for name in fields:
                 value = getattr(patch, name)
                 if name == "b" and value is not None:
-                    merged["b"].update({k: v for k, v in value.model_dump().items() if v is not None})
+                    merged["b"].update(
+                        {k: v for k, v in value.model_dump().items() if v is not None}
+                    )
                 elif value is not None or name == "delay_back_s":
                     merged[name] = value
             try:

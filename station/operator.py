@@ -108,7 +108,10 @@ class Snapshot:
         return {
             "t": self.t,
             "tick": self.tick,
-            **{k: list(getattr(self, k)) for k in ("x_o", "y_o", "u_o", "v_o", "x_r", "y_r", "u_r", "v_r")},
+            **{
+                k: list(getattr(self, k))
+                for k in ("x_o", "y_o", "u_o", "v_o", "x_r", "y_r", "u_r", "v_r")
+            },
             "yhat": list(self.yhat),
             "energy": {
                 "channel": list(self.channel_energy),
@@ -130,8 +133,11 @@ class Snapshot:
                 "watchdog_tripped": self.vehicle_watchdog,
                 "connected": self.vehicle_connected,
             },
-            "input": {"name": self.input_name, "connected": self.input_connected,
-                      "warning": self.input_warning},
+            "input": {
+                "name": self.input_name,
+                "connected": self.input_connected,
+                "warning": self.input_warning,
+            },
             "feedback_seq": self.feedback_seq,
             "torque": self.torque,
         }
@@ -262,7 +268,9 @@ class OperatorController:
         self.guard.enabled[...] = cfg.energy_guard and cfg.mode.uses_waves
         if cfg.mode.uses_smith:
             need_new = (
-                self.smith is None or old is None or old.encoder != cfg.encoder
+                self.smith is None
+                or old is None
+                or old.encoder != cfg.encoder
                 or not old.mode.uses_smith
             )
             if need_new:
@@ -270,7 +278,9 @@ class OperatorController:
                 self.smith = SmithPredictor(
                     VehicleBatch.of([self.model]), b, matched, matched, self.period_s, history
                 )
-                y_r = np.array([self.feedback.y_r]) if self.feedback is not None else np.zeros((1, 2))
+                y_r = (
+                    np.array([self.feedback.y_r]) if self.feedback is not None else np.zeros((1, 2))
+                )
                 self.smith.settle(y_r)
                 self._smith_t0 = now_s
             else:
@@ -339,9 +349,17 @@ class OperatorController:
                     flags |= CommandFlags.ARM_PULSE
             armed, estop = self._armed, self._estop
         cmd = OperatorCommand(
-            vehicle_id=self.vehicle_id, session=self.session, seq=self.seq, stamp_s=now_s,
-            clock_offset_s=offset or 0.0, u_o=_pair(u_o[0]), energy=_pair(energy[0]),
-            mode=mode, encoder=cfg.encoder, b=cfg.b_pair, flags=flags,
+            vehicle_id=self.vehicle_id,
+            session=self.session,
+            seq=self.seq,
+            stamp_s=now_s,
+            clock_offset_s=offset or 0.0,
+            u_o=_pair(u_o[0]),
+            energy=_pair(energy[0]),
+            mode=mode,
+            encoder=cfg.encoder,
+            b=cfg.b_pair,
+            flags=flags,
         )
         self.publish(encode(cmd))
         self.seq += 1
@@ -365,8 +383,9 @@ class OperatorController:
             observe(float(y_o[0, SPEED]))
         self._last_y_o = y_o
         self.tick_count += 1
-        self.snapshot = self._snapshot(now_s, x_o, y_o, u_o, v_o, yhat, fb, rtt, offset, armed, estop,
-                                       inp, torque)
+        self.snapshot = self._snapshot(
+            now_s, x_o, y_o, u_o, v_o, yhat, fb, rtt, offset, armed, estop, inp, torque
+        )
         return self.snapshot
 
     def _advance_smith(self, u_o: Array, now_s: float) -> None:
@@ -378,9 +397,20 @@ class OperatorController:
             self.smith.advance(u_o)
 
     def _snapshot(
-        self, now_s: float, x_o: Array, y_o: Array, u_o: Array, v_o: Array, yhat: Array,
-        fb: VehicleFeedback | None, rtt: float, offset: float | None, armed: bool, estop: bool,
-        inp: Any, torque: float,
+        self,
+        now_s: float,
+        x_o: Array,
+        y_o: Array,
+        u_o: Array,
+        v_o: Array,
+        yhat: Array,
+        fb: VehicleFeedback | None,
+        rtt: float,
+        offset: float | None,
+        armed: bool,
+        estop: bool,
+        inp: Any,
+        torque: float,
     ) -> Snapshot:
         measured = Measured(
             delay_forward_s=fb.forward_delay_s if fb is not None and fb.has_ack else None,
@@ -389,24 +419,44 @@ class OperatorController:
             clock_offset_s=offset,
         )
         base = Snapshot(
-            t=now_s, tick=self.tick_count, x_o=_pair(x_o[0]), y_o=_pair(y_o[0]), u_o=_pair(u_o[0]),
-            v_o=_pair(v_o[0]), yhat=_pair(yhat[0]), measured=measured, armed=armed, estop=estop,
-            vehicle_connected=self.vehicle_connected(now_s), input_name=self.inputs.source.name,
-            input_connected=inp.connected, input_warning=inp.warning, torque=torque,
+            t=now_s,
+            tick=self.tick_count,
+            x_o=_pair(x_o[0]),
+            y_o=_pair(y_o[0]),
+            u_o=_pair(u_o[0]),
+            v_o=_pair(v_o[0]),
+            yhat=_pair(yhat[0]),
+            measured=measured,
+            armed=armed,
+            estop=estop,
+            vehicle_connected=self.vehicle_connected(now_s),
+            input_name=self.inputs.source.name,
+            input_connected=inp.connected,
+            input_warning=inp.warning,
+            torque=torque,
             dissipation_operator=_pair(self._dissipation[0]),
         )
         if fb is None:
-            return replace(base, channel_energy=_pair(self._energy_in_channel[0]),
-                           terminal_energy=_pair(self._energy_in[0]))
+            return replace(
+                base,
+                channel_energy=_pair(self._energy_in_channel[0]),
+                terminal_energy=_pair(self._energy_in[0]),
+            )
         # the vehicle end's net power in, Σ(u_r² - v_r²)/2 dt, is known as of its latest feedback
         sent_r = np.array(fb.energy)
         vehicle_channel = sent_r - np.array(fb.energy_received)
         vehicle_terminal = sent_r - np.array(fb.energy_delivered)
         return replace(
-            base, x_r=fb.x_r, y_r=fb.y_r, u_r=fb.u_r, v_r=fb.v_r,
+            base,
+            x_r=fb.x_r,
+            y_r=fb.y_r,
+            u_r=fb.u_r,
+            v_r=fb.v_r,
             channel_energy=_pair(self._energy_in_channel[0] + vehicle_channel),
             terminal_energy=_pair(self._energy_in[0] + vehicle_terminal),
             dissipation_vehicle=fb.dissipation,
-            vehicle_armed=fb.armed, vehicle_estop=fb.estop, vehicle_watchdog=fb.watchdog_tripped,
+            vehicle_armed=fb.armed,
+            vehicle_estop=fb.estop,
+            vehicle_watchdog=fb.watchdog_tripped,
             feedback_seq=fb.seq,
         )

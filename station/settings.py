@@ -70,6 +70,8 @@ class StationSettings(BaseSettings):
     g29_invert_steering: bool = False
     g29_ff_gain: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = 0.6
     record_dir: Path = Path("recordings")
+    web_dir: Path | None = None
+    """The dashboard's files; None: the repository's ``web/``."""
     seed: int | None = None
     """Seed of the back-link emulator's jitter and loss; None: fresh entropy."""
 

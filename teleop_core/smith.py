@@ -84,7 +84,9 @@ class SmithPredictor:
         p = self.vehicle.params
         speed = y[:, 0]
         moving = np.abs(speed) > 1e-6
-        steer = np.where(moving, np.arctan(y[:, 1] * p.wheelbase_m / np.where(moving, speed, 1.0)), 0.0)
+        steer = np.where(
+            moving, np.arctan(y[:, 1] * p.wheelbase_m / np.where(moving, speed, 1.0)), 0.0
+        )
         steer = np.minimum(np.maximum(steer, -p.max_steer_rad), p.max_steer_rad)
         setpoint = np.stack([speed, steer / p.max_steer_rad], axis=-1)
         self.vehicle.state = VehicleState(setpoint, speed.copy(), steer)

@@ -18,15 +18,15 @@ import zenoh
 
 from teleop_core.keys import VehicleKeys, vehicle_keys
 from teleop_core.wire import TimeReply, encode
-from vehicle_agent.backends import DriveBackend, steering_range_rad
-from vehicle_agent.control import ControllerConfig, Limits, VehicleController
-from vehicle_agent.loop import FixedRateLoop
-from vehicle_agent.settings import VehicleSettings
-from vehicle_agent.zenoh_io import (
+from teleop_runtime.loop import FixedRateLoop
+from teleop_runtime.zenoh_io import (
     declare_control_publisher,
     declare_telemetry_publisher,
     zenoh_config,
 )
+from vehicle_agent.backends import DriveBackend, steering_range_rad
+from vehicle_agent.control import ControllerConfig, Limits, VehicleController
+from vehicle_agent.settings import VehicleSettings
 
 log = logging.getLogger(__name__)
 
@@ -85,7 +85,9 @@ class VehicleAgent:
         self.keys: VehicleKeys = vehicle_keys(settings.vehicle_id)
         rng = np.random.default_rng(settings.seed)
         self.controller = VehicleController(controller_config(settings), backend, rng)
-        self.loop = FixedRateLoop(settings.period_s, self._tick, on_error=self._loop_failed)
+        self.loop = FixedRateLoop(
+            settings.period_s, self._tick, on_error=self._loop_failed, name="vehicle-loop"
+        )
         self.failed = threading.Event()
         self.publish_errors = 0
         self._session: zenoh.Session | None = None

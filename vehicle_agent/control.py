@@ -1,8 +1,9 @@
 """Everything the vehicle does in one tick, with the time passed in (no clocks, sockets, threads).
 
-:class:`VehicleController` is the agent's control law; :mod:`vehicle_agent.loop` calls
-:meth:`VehicleController.tick` at a fixed rate and :mod:`vehicle_agent.agent` moves bytes between
-it and zenoh. One tick, in order (``docs/vehicle_agent.md``):
+:class:`VehicleController` is the agent's control law; the fixed-rate loop
+(:class:`teleop_runtime.loop.FixedRateLoop`) calls :meth:`VehicleController.tick` at a fixed
+rate and :mod:`vehicle_agent.agent` moves bytes between it and zenoh. One tick, in order
+(``docs/vehicle_agent.md``):
 
 1. drain received bytes: decode (malformed, wrong-version and foreign-vehicle messages are
    dropped and counted), latch an e-stop at once, apply a new link configuration, push commands

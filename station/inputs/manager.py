@@ -57,7 +57,9 @@ class InputManager:
                 with self._lock:
                     self._waiting_neutral = False
             else:
-                value = OperatorInput(0.0, 0.0, value.connected, "waiting for neutral after switching input")
+                value = OperatorInput(
+                    0.0, 0.0, value.connected, "waiting for neutral after switching input"
+                )
         self.last = value
         return value
 

@@ -40,10 +40,26 @@ def test_results_json_has_the_documented_shape(paper_run: dict[str, Any]) -> Non
     paper = builtin_cases(PAPER_CASES)
     assert [c["name"] for c in cases[: len(paper)]] == [p.name for p in paper]
     assert isinstance(paper_run["sim_wall_s"], float)
-    metric_keys = {"final", "settled", "settling_time_s", "overshoot_pct", "steady_state_error_pct", "iae"}
+    metric_keys = {
+        "final",
+        "settled",
+        "settling_time_s",
+        "overshoot_pct",
+        "steady_state_error_pct",
+        "iae",
+    }
     for c in cases:
-        assert set(c) >= {"name", "case", "vehicle", "operator", "channel_energy_min",
-                          "port_dissipation_min", "prediction_rms", "prediction_max_abs", "wall_s"}
+        assert set(c) >= {
+            "name",
+            "case",
+            "vehicle",
+            "operator",
+            "channel_energy_min",
+            "port_dissipation_min",
+            "prediction_rms",
+            "prediction_max_abs",
+            "wall_s",
+        }
         assert set(c["vehicle"]) == metric_keys and set(c["operator"]) == metric_keys
         assert c["case"]["dt_s"] == 0.001 and "b" in c["case"]  # defaults filled in
         raw = c["case"]["mode"] == "raw"
@@ -68,11 +84,34 @@ def test_packaged_matrix_is_the_shared_one() -> None:
 
 
 def test_plots_one_png_per_scenario_and_delay(tmp_path: Path) -> None:
-    cases = {"cases": [
-        {"name": "a", "scenario": "step", "mode": "wave", "delay_s": 0.5, "duration_s": 3.0, "dt_s": 0.005},
-        {"name": "b", "scenario": "step", "mode": "wave+smith", "delay_s": 0.5, "duration_s": 3.0, "dt_s": 0.005},
-        {"name": "c", "scenario": "maneuver", "mode": "wave+mj", "delay_s": 0.2, "duration_s": 3.0, "dt_s": 0.005},
-    ]}
+    cases = {
+        "cases": [
+            {
+                "name": "a",
+                "scenario": "step",
+                "mode": "wave",
+                "delay_s": 0.5,
+                "duration_s": 3.0,
+                "dt_s": 0.005,
+            },
+            {
+                "name": "b",
+                "scenario": "step",
+                "mode": "wave+smith",
+                "delay_s": 0.5,
+                "duration_s": 3.0,
+                "dt_s": 0.005,
+            },
+            {
+                "name": "c",
+                "scenario": "maneuver",
+                "mode": "wave+mj",
+                "delay_s": 0.2,
+                "duration_s": 3.0,
+                "dt_s": 0.005,
+            },
+        ]
+    }
     f = tmp_path / "cases.json"
     f.write_text(json.dumps(cases))
     assert run([str(f), "--out", str(tmp_path / "o"), "--workers", "1"]) == 0
@@ -96,11 +135,17 @@ BAD = [
 
 
 @pytest.mark.parametrize(("case", "message"), BAD)
-def test_bad_case_exits_2_naming_case_and_field(tmp_path: Path, case: dict[str, Any], message: str) -> None:
+def test_bad_case_exits_2_naming_case_and_field(
+    tmp_path: Path, case: dict[str, Any], message: str
+) -> None:
     f = tmp_path / "bad.json"
     f.write_text(json.dumps({"cases": [{"name": "fine"}, case]}))
-    proc = subprocess.run([sys.executable, "-m", "station.bench", str(f), "--out", str(tmp_path / "o")],
-                          capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-m", "station.bench", str(f), "--out", str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 2
     assert "case 1" in proc.stderr and message in proc.stderr
     assert not (tmp_path / "o" / "results.json").exists()
@@ -109,19 +154,38 @@ def test_bad_case_exits_2_naming_case_and_field(tmp_path: Path, case: dict[str, 
 def test_nan_is_refused(tmp_path: Path) -> None:
     f = tmp_path / "nan.json"
     f.write_text('{"cases": [{"name": "n", "delay_s": NaN}]}')
-    proc = subprocess.run([sys.executable, "-m", "station.bench", str(f)], capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-m", "station.bench", str(f)], capture_output=True, text=True, timeout=60
+    )
     assert proc.returncode == 2 and "NaN" in proc.stderr
 
 
 def test_check_flag_fails_when_a_claim_fails(tmp_path: Path) -> None:
-    # raw tracking settling at 0.5 s would contradict claim 1: make the loop slow enough to be stable
-    cases = {"cases": [
-        {"name": "r0", "scenario": "tracking", "mode": "raw", "duration_s": 20.0, "dt_s": 0.005,
-         "operator": {"kp": 0.02, "ki": 0.02}},
-        {"name": "r5", "scenario": "tracking", "mode": "raw", "delay_s": 0.5, "duration_s": 20.0, "dt_s": 0.005,
-         "operator": {"kp": 0.02, "ki": 0.02}},
-    ]}
+    # raw tracking settling at 0.5 s contradicts claim 1: make the loop slow enough to be stable
+    cases = {
+        "cases": [
+            {
+                "name": "r0",
+                "scenario": "tracking",
+                "mode": "raw",
+                "duration_s": 20.0,
+                "dt_s": 0.005,
+                "operator": {"kp": 0.02, "ki": 0.02},
+            },
+            {
+                "name": "r5",
+                "scenario": "tracking",
+                "mode": "raw",
+                "delay_s": 0.5,
+                "duration_s": 20.0,
+                "dt_s": 0.005,
+                "operator": {"kp": 0.02, "ki": 0.02},
+            },
+        ]
+    }
     f = tmp_path / "cases.json"
     f.write_text(json.dumps(cases))
     assert run([str(f), "--out", str(tmp_path / "o"), "--no-plots", "--workers", "1"]) == 0
-    assert run([str(f), "--out", str(tmp_path / "o"), "--no-plots", "--workers", "1", "--check"]) == 1
+    assert (
+        run([str(f), "--out", str(tmp_path / "o"), "--no-plots", "--workers", "1", "--check"]) == 1
+    )

@@ -69,7 +69,9 @@ def _trace(case: SimCase) -> tuple[np.ndarray, np.ndarray]:
 def test_smith_with_perfect_model_restores_the_delay_free_response() -> None:
     base = SimCase("s0", scenario="tracking", mode=Mode.WAVE_SMITH, duration_s=6.0, dt_s=0.002)
     y_o0, y_r0 = _trace(base)
-    delayed = SimCase("s1", scenario="tracking", mode=Mode.WAVE_SMITH, delay_s=0.4, duration_s=6.0, dt_s=0.002)
+    delayed = SimCase(
+        "s1", scenario="tracking", mode=Mode.WAVE_SMITH, delay_s=0.4, duration_s=6.0, dt_s=0.002
+    )
     y_o1, y_r1 = _trace(delayed)
     assert np.allclose(y_o1, y_o0, atol=1e-9)
     assert np.allclose(y_r1[200:], y_r0[:-200], atol=1e-9)  # the vehicle lags by exactly tau_f
@@ -83,17 +85,41 @@ def test_smith_mismatch_changes_the_operator_view() -> None:
 
 
 def test_wave_is_transparent_at_dc_and_b_reads_as_speed() -> None:
-    out = simulate([SimCase("a", duration_s=20.0, dt_s=0.002), SimCase("b", b=8.0, duration_s=20.0, dt_s=0.002)])
+    out = simulate(
+        [
+            SimCase("a", duration_s=20.0, dt_s=0.002),
+            SimCase("b", b=8.0, duration_s=20.0, dt_s=0.002),
+        ]
+    )
     assert out[0].vehicle.final == pytest.approx(3.75, rel=1e-3)
     assert out[0].operator.final == pytest.approx(3.75, rel=1e-3)
     assert out[1].vehicle.final == pytest.approx(4.0, rel=1e-3)
 
 
 def test_case_alone_equals_case_in_a_batch() -> None:
-    c = SimCase("j", scenario="tracking", mode=Mode.WAVE_PREDICTORS, delay_s=0.3, jitter_s=0.01,
-                loss=0.05, duration_s=8.0, dt_s=0.002, seed=4)
-    others = [SimCase(f"o{i}", scenario="maneuver", mode=Mode.WAVE_MJ, delay_s=1.0, duration_s=10.0,
-                      dt_s=0.002, seed=i) for i in range(3)]
+    c = SimCase(
+        "j",
+        scenario="tracking",
+        mode=Mode.WAVE_PREDICTORS,
+        delay_s=0.3,
+        jitter_s=0.01,
+        loss=0.05,
+        duration_s=8.0,
+        dt_s=0.002,
+        seed=4,
+    )
+    others = [
+        SimCase(
+            f"o{i}",
+            scenario="maneuver",
+            mode=Mode.WAVE_MJ,
+            delay_s=1.0,
+            duration_s=10.0,
+            dt_s=0.002,
+            seed=i,
+        )
+        for i in range(3)
+    ]
     alone = simulate([c])[0]
     batched = simulate([*others, c])[-1]
     assert alone.vehicle == batched.vehicle and alone.operator == batched.operator
@@ -106,10 +132,21 @@ def test_smith_refused_with_the_reflecting_encoder() -> None:
 
 
 def test_raw_link_is_not_passive_but_wave_is() -> None:
-    out = simulate([
-        SimCase("raw", scenario="tracking", mode=Mode.RAW, delay_s=0.5, duration_s=10.0, dt_s=0.002),
-        SimCase("wave", scenario="tracking", mode=Mode.WAVE, delay_s=0.5, duration_s=10.0, dt_s=0.002),
-    ])
+    out = simulate(
+        [
+            SimCase(
+                "raw", scenario="tracking", mode=Mode.RAW, delay_s=0.5, duration_s=10.0, dt_s=0.002
+            ),
+            SimCase(
+                "wave",
+                scenario="tracking",
+                mode=Mode.WAVE,
+                delay_s=0.5,
+                duration_s=10.0,
+                dt_s=0.002,
+            ),
+        ]
+    )
     assert out[0].channel_energy_min < -1.0
     assert out[1].channel_energy_min >= -1e-9
     assert out[0].port_dissipation_min is None and out[1].port_dissipation_min >= -1e-9  # type: ignore[operator]

@@ -11,10 +11,10 @@ import zenoh
 from agent_helpers import Process, free_endpoint
 from station_peer import StationPeer
 
+from teleop_runtime.zenoh_io import zenoh_config
 from vehicle_agent.agent import VehicleAgent
 from vehicle_agent.backends import SimBackend
 from vehicle_agent.settings import VehicleSettings
-from vehicle_agent.zenoh_io import zenoh_config
 
 
 @pytest.fixture

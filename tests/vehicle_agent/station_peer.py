@@ -33,7 +33,7 @@ from teleop_core.wire import (
     decode_feedback,
     encode,
 )
-from vehicle_agent.zenoh_io import declare_control_publisher, zenoh_config
+from teleop_runtime.zenoh_io import declare_control_publisher, zenoh_config
 
 T = TypeVar("T")
 

@@ -30,7 +30,7 @@ class FixedRateLoop:
         step: Callable[[float], None],
         on_error: Callable[[BaseException], None] | None = None,
         clock: Callable[[], float] = time.monotonic,
-        name: str = "vehicle-loop",
+        name: str = "control-loop",
     ) -> None:
         if not math.isfinite(period_s) or period_s <= 0:
             raise ValueError("require period_s > 0")
@@ -69,7 +69,7 @@ class FixedRateLoop:
                 self._step(self._clock())
             except BaseException as e:
                 self.error = e
-                log.exception("vehicle loop stopped by an error")
+                log.exception("%s stopped by an error", self._thread.name)
                 if self._on_error is not None:
                     self._on_error(e)
                 return

@@ -1,0 +1,1 @@
+"""The station's HTTP and WebSocket API, split by concern."""

@@ -1,0 +1,66 @@
+"""Dependencies shared by the routes: the runtime, and the token and ``Origin`` checks."""
+
+from __future__ import annotations
+
+import hmac
+from typing import Annotated
+
+from fastapi import Depends, HTTPException, Request, WebSocket, status
+
+from station.runtime import StationRuntime
+
+
+def get_runtime(request: Request) -> StationRuntime:
+    runtime: StationRuntime = request.app.state.runtime
+    return runtime
+
+
+Runtime = Annotated[StationRuntime, Depends(get_runtime)]
+
+
+def _token_ok(expected: str | None, given: str | None) -> bool:
+    if expected is None:
+        return True
+    return given is not None and hmac.compare_digest(given.encode(), expected.encode())
+
+
+def _bearer(header: str | None) -> str | None:
+    if header is None:
+        return None
+    scheme, _, value = header.partition(" ")
+    return value.strip() if scheme.lower() == "bearer" else None
+
+
+def require_token(request: Request) -> None:
+    """Mutating routes: with a token configured, ``Authorization: Bearer <token>`` or 401."""
+    expected = request.app.state.runtime.settings.token
+    if not _token_ok(expected, _bearer(request.headers.get("authorization"))):
+        raise HTTPException(
+            status_code=status.HTTP_401_UNAUTHORIZED,
+            detail="missing or wrong bearer token",
+            headers={"WWW-Authenticate": "Bearer"},
+        )
+
+
+Authorized = Depends(require_token)
+
+
+def allowed_origins(runtime: StationRuntime) -> set[str]:
+    s = runtime.settings
+    port = runtime.bound_port or s.port
+    own = {f"http://{h}:{port}" for h in (s.host, "127.0.0.1", "localhost", "[::1]")}
+    return own | set(s.allowed_origins)
+
+
+def websocket_refusal(ws: WebSocket, runtime: StationRuntime) -> str | None:
+    """Why a WebSocket must be refused (foreign ``Origin``, missing or wrong token), or None.
+
+    Browsers cannot set headers on a WebSocket, so the token may also come as ``?token=``.
+    """
+    origin = ws.headers.get("origin")
+    if origin is not None and origin not in allowed_origins(runtime):
+        return f"origin {origin} not allowed"
+    given = _bearer(ws.headers.get("authorization")) or ws.query_params.get("token")
+    if not _token_ok(runtime.settings.token, given):
+        return "missing or wrong token"
+    return None

@@ -1,0 +1,206 @@
+"""REST routes: health, configuration, state, arm/e-stop, runs, recordings."""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Body, HTTPException, status
+from fastapi.responses import FileResponse
+from pydantic import BaseModel
+
+from station.api.deps import Authorized, Runtime
+from station.config import ConfigError, ConfigPatch, LiveConfig
+from station.runs import RunRequest
+
+router = APIRouter(prefix="/api")
+
+
+class VehicleHealth(BaseModel):
+    connected: bool
+    alive: bool
+    feedback_age_s: float | None
+    status: dict[str, Any] | None
+
+
+class Health(BaseModel):
+    status: str
+    vehicle: VehicleHealth
+
+
+class Accepted(BaseModel):
+    id: str
+
+
+class ArmState(BaseModel):
+    armed: bool
+    estop: bool
+
+
+class RecordingState(BaseModel):
+    recording: bool
+    path: str | None
+
+
+def _finite(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+@router.get("/health", response_model=Health)
+def health(rt: Runtime) -> Health:
+    now = time.monotonic()
+    c = rt.controller
+    age = now - c.feedback_at
+    return Health(
+        status="ok",
+        vehicle=VehicleHealth(
+            connected=c.vehicle_connected(now),
+            alive=rt.link.alive,
+            feedback_age_s=_finite(age),
+            status=rt.link.status,
+        ),
+    )
+
+
+@router.get("/config", response_model=LiveConfig)
+def get_config(rt: Runtime) -> LiveConfig:
+    return rt.store.current
+
+
+@router.patch(
+    "/config",
+    response_model=LiveConfig,
+    dependencies=[Authorized],
+    responses={422: {"description": "a field is invalid; nothing was applied"}},
+)
+def patch_config(rt: Runtime, patch: Annotated[ConfigPatch, Body()]) -> LiveConfig:
+    """Partial update, validated whole: any invalid field gives 422 naming it, and nothing is
+    applied. Link settings reach the vehicle at once (and are re-published every 0.5 s)."""
+    try:
+        return rt.store.patch(patch.model_dump(exclude_unset=True), source="api")
+    except ConfigError as exc:
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, detail=exc.errors) from None
+
+
+@router.get("/state")
+def get_state(rt: Runtime) -> dict[str, Any]:
+    snap = rt.controller.snapshot.as_dict()
+    now = time.monotonic()
+    c = rt.controller
+    snap["vehicle"] = {
+        "connected": c.vehicle_connected(now),
+        "alive": rt.link.alive,
+        "status": rt.link.status,
+    }
+    snap["loop"] = rt.stats.as_dict(rt.loop)
+    snap["link"] = {
+        "received": c.received,
+        "dropped": c.drop_counts(),
+        "status_dropped": rt.link.status_dropped,
+        "time_queries": rt.link.time_queries,
+        "time_replies": rt.link.time_replies,
+    }
+    snap["config"] = rt.store.current.model_dump(mode="json")
+    snap["config_version"] = rt.store.version
+    return snap
+
+
+@router.post("/arm", response_model=ArmState, dependencies=[Authorized])
+def arm(rt: Runtime) -> ArmState:
+    """The explicit arm: clears the station's e-stop and the vehicle's latches."""
+    rt.controller.arm(time.monotonic())
+    rt.event("arm")
+    return ArmState(armed=rt.controller.armed, estop=rt.controller.estopped)
+
+
+@router.post("/disarm", response_model=ArmState, dependencies=[Authorized])
+def disarm(rt: Runtime) -> ArmState:
+    rt.controller.disarm()
+    rt.event("disarm")
+    return ArmState(armed=rt.controller.armed, estop=rt.controller.estopped)
+
+
+@router.post("/estop", response_model=ArmState, dependencies=[Authorized])
+def estop(rt: Runtime) -> ArmState:
+    """Latched until the next arm; never rate-limited."""
+    rt.controller.estop()
+    rt.event("estop")
+    return ArmState(armed=rt.controller.armed, estop=rt.controller.estopped)
+
+
+@router.post(
+    "/runs",
+    status_code=status.HTTP_202_ACCEPTED,
+    response_model=Accepted,
+    dependencies=[Authorized],
+    responses={
+        409: {"description": "a run is already going"},
+        422: {"description": "a field is invalid; nothing started"},
+    },
+)
+def start_run(rt: Runtime, req: Annotated[RunRequest, Body()]) -> Accepted:
+    try:
+        run = rt.start_run(req)
+    except ConfigError as exc:
+        errors = [{**e, "loc": ["body", "config", *e["loc"][1:]]} for e in exc.errors]
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, detail=errors) from None
+    except RuntimeError as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, detail=str(exc)) from None
+    return Accepted(id=run.id)
+
+
+@router.get("/runs")
+def list_runs(rt: Runtime) -> list[dict[str, Any]]:
+    return [r.as_dict() for r in rt.runs.all()]
+
+
+def _run(rt: Runtime, run_id: str) -> Any:
+    run = rt.runs.get(run_id)
+    if run is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, detail=f"no run {run_id}")
+    return run
+
+
+@router.get("/runs/{run_id}", responses={404: {"description": "no such run"}})
+def get_run(rt: Runtime, run_id: str) -> dict[str, Any]:
+    result: dict[str, Any] = _run(rt, run_id).as_dict()
+    return result
+
+
+@router.get(
+    "/runs/{run_id}/recording.mcap",
+    response_class=FileResponse,
+    responses={404: {"description": "no such run"}, 409: {"description": "still running"}},
+)
+def run_mcap(rt: Runtime, run_id: str) -> FileResponse:
+    run = _run(rt, run_id)
+    if run.status == "running":
+        raise HTTPException(status.HTTP_409_CONFLICT, detail="the run is still recording")
+    return FileResponse(
+        run.recording, media_type="application/octet-stream", filename=f"{run.id}.mcap"
+    )
+
+
+@router.get(
+    "/runs/{run_id}/recording.csv",
+    response_class=FileResponse,
+    responses={404: {"description": "no such run"}, 409: {"description": "still running"}},
+)
+def run_csv(rt: Runtime, run_id: str) -> FileResponse:
+    run = _run(rt, run_id)
+    if run.status == "running":
+        raise HTTPException(status.HTTP_409_CONFLICT, detail="the run is still recording")
+    return FileResponse(rt.export_run_csv(run), media_type="text/csv", filename=f"{run.id}.csv")
+
+
+@router.post("/recording/start", response_model=RecordingState, dependencies=[Authorized])
+def recording_start(rt: Runtime) -> RecordingState:
+    """Record the whole session (every tick) until stopped."""
+    return RecordingState(recording=True, path=str(rt.start_session_recording()))
+
+
+@router.post("/recording/stop", response_model=RecordingState, dependencies=[Authorized])
+def recording_stop(rt: Runtime) -> RecordingState:
+    path = rt.stop_session_recording()
+    return RecordingState(recording=False, path=None if path is None else str(path))

@@ -1,0 +1,353 @@
+"""The running station: configuration store, inputs, the operator controller and its fixed-rate
+loop, the zenoh link, runs and recordings, and post-tick listeners (telemetry, viser).
+
+``StationRuntime.start`` opens in order zenoh, the loop; ``stop`` commands the car to stop first
+(e-stop, which the vehicle applies on receipt, ahead of the emulated delay), then closes in
+reverse order. The FastAPI ``lifespan`` (``station.app``) drives both.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from station.config import ConfigStore, LiveConfig
+from station.inputs.base import InputSource
+from station.inputs.browser import BrowserInput
+from station.inputs.manager import InputManager, NoInput
+from station.inputs.script import ScriptedInput
+from station.link import StationLink
+from station.operator import OperatorController, Snapshot
+from station.recording import Recorder, export_csv
+from station.runs import Run, RunRegistry, RunRequest, run_metrics
+from station.settings import StationSettings
+from teleop_core.wire import LinkConfig, VehicleFeedback
+from teleop_runtime.loop import FixedRateLoop
+
+log = logging.getLogger(__name__)
+
+Listener = Callable[[Snapshot], None]
+
+
+class LoopStats:
+    """Tick period statistics over the last ``n`` ticks (for ``/api/state``)."""
+
+    def __init__(self, period_s: float, n: int = 2000) -> None:
+        self.period_s = period_s
+        self._last: float | None = None
+        self._jitter: deque[float] = deque(maxlen=n)
+        self._busy: deque[float] = deque(maxlen=n)
+
+    def tick(self, start_s: float, end_s: float) -> None:
+        if self._last is not None:
+            self._jitter.append(abs(start_s - self._last - self.period_s))
+        self._last = start_s
+        self._busy.append(end_s - start_s)
+
+    def as_dict(self, loop: FixedRateLoop) -> dict[str, Any]:
+        def pct(values: deque[float], q: float) -> float | None:
+            return float(np.percentile(np.fromiter(values, float), q)) * 1000 if values else None
+
+        return {
+            "rate_hz": 1.0 / self.period_s,
+            "ticks": loop.ticks,
+            "overruns": loop.overruns,
+            "period_jitter_ms": {
+                "p50": pct(self._jitter, 50),
+                "p99": pct(self._jitter, 99),
+                "max": pct(self._jitter, 100),
+            },
+            "tick_busy_ms": {"p50": pct(self._busy, 50), "p99": pct(self._busy, 99)},
+        }
+
+
+class StationRuntime:
+    def __init__(self, settings: StationSettings, rng: np.random.Generator | None = None) -> None:
+        self.settings = settings
+        self.store = ConfigStore(LiveConfig(input=settings.input))
+        self.browser = BrowserInput()
+        self.inputs = InputManager(self._source(settings.input))
+        self.controller = OperatorController(
+            vehicle_id=settings.vehicle_id,
+            period_s=settings.period_s,
+            config=self.store,
+            inputs=self.inputs,
+            publish=self._publish,
+            model=settings.model_params(),
+            rng=rng or np.random.default_rng(settings.seed),
+            vehicle_timeout_s=settings.vehicle_timeout_s,
+            arm_pulse_s=settings.arm_pulse_s,
+        )
+        self.controller.on_arrival = self._on_arrival
+        self.link = StationLink(settings, self.controller)
+        self.loop = FixedRateLoop(
+            settings.period_s, self._tick, on_error=self._on_loop_error, name="operator-loop"
+        )
+        self.stats = LoopStats(settings.period_s)
+        self.runs = RunRegistry()
+        self.session_recorder: Recorder | None = None
+        self.listeners: list[Listener] = []
+        self._lock = threading.Lock()
+        self._next_config_s = -math.inf
+        self._config_dirty = True
+        self._previous_source: InputSource | None = None
+        self.started_at = time.monotonic()
+        self.bound_port: int | None = None
+        """The REST port really bound (settings may say 0: any free port)."""
+        self.store.subscribe(self._on_config)
+        settings.record_dir.mkdir(parents=True, exist_ok=True)
+
+    # lifecycle ----------------------------------------------------------------------------
+
+    def start(self) -> None:
+        self.link.open()
+        self.loop.start()
+        log.info(
+            "station loop running at %.0f Hz for vehicle %s",
+            self.settings.rate,
+            self.settings.vehicle_id,
+        )
+
+    def stop(self) -> None:
+        """Stop the car first, then the loop, recordings, zenoh and the input device."""
+        self.controller.estop()
+        deadline = time.monotonic() + 0.1
+        start_tick = self.controller.tick_count
+        while self.loop.running and self.controller.tick_count < start_tick + 3:
+            if time.monotonic() > deadline:
+                break
+            time.sleep(self.settings.period_s)
+        if not self.loop.running:  # the loop is gone: send the stop ourselves
+            self.controller.tick(time.monotonic())
+        self.loop.stop(1.0)
+        active = self.runs.active
+        if active is not None and active.status == "running":
+            self._finish_run(active, "failed", "station stopped during the run")
+        if self.session_recorder is not None:
+            self.session_recorder.close()
+        self.link.close()
+        self.inputs.close()
+
+    def _on_loop_error(self, exc: BaseException) -> None:
+        log.error("operator loop failed: %s; the car will stop on its watchdog", exc)
+
+    # loop -------------------------------------------------------------------------------
+
+    def _publish(self, data: bytes) -> None:
+        self.link.publish_command(data)
+
+    def _tick(self, now: float) -> None:
+        snap = self.controller.tick(now)
+        if self._config_dirty or now >= self._next_config_s:
+            self._config_dirty = False
+            self._next_config_s = now + self.settings.config_publish_s
+            self.link.publish_config(self.link_config())
+        run = self.runs.active
+        if run is not None and run.status == "running":
+            self._run_tick(run, snap, now)
+        rec = self.session_recorder
+        if rec is not None:
+            log_snapshot(rec, snap)
+        for listener in list(self.listeners):
+            listener(snap)
+        self.stats.tick(now, time.monotonic())
+
+    def link_config(self) -> LinkConfig:
+        cfg = self.store.current
+        return LinkConfig(
+            vehicle_id=self.settings.vehicle_id,
+            version=self.store.version,
+            delay_s=cfg.delay_s,
+            jitter_s=cfg.jitter_s,
+            loss=cfg.loss,
+            mode=cfg.mode,
+            encoder=cfg.encoder,
+            b=cfg.b_pair,
+            energy_guard=cfg.energy_guard,
+            predictor=cfg.predictor,
+        )
+
+    def _on_config(self, old: LiveConfig, new: LiveConfig, source: str) -> None:
+        self._config_dirty = True
+        if new.input != old.input and source != "run":
+            self.switch_input(self._source(new.input))
+        for rec in self._recorders():
+            rec.log(
+                "/config",
+                {
+                    "t_station_s": time.monotonic(),
+                    "config": new.model_dump(mode="json"),
+                    "source": source,
+                },
+            )
+
+    def _source(self, name: str) -> InputSource:
+        if name == "browser":
+            return self.browser
+        if name == "g29":
+            from station.inputs.g29 import G29Calibration, G29Wheel
+
+            s = self.settings
+            return G29Wheel(
+                s.g29_device,
+                calibration=G29Calibration(
+                    deadzone=s.g29_deadzone,
+                    invert_steering=s.g29_invert_steering,
+                    ff_gain=s.g29_ff_gain,
+                ),
+            )
+        return NoInput()
+
+    def switch_input(self, source: InputSource, wait_for_neutral: bool = True) -> None:
+        old = self.inputs.switch(source, wait_for_neutral)
+        if old is not source and old is not self.browser:
+            old.close()
+        self.event("input", source.name)
+
+    # recording and runs --------------------------------------------------------------------
+
+    def _recorders(self) -> list[Recorder]:
+        out = [] if self.session_recorder is None else [self.session_recorder]
+        run = self.runs.active
+        if run is not None and run.status == "running" and run.recorder is not None:
+            out.append(run.recorder)
+        return out
+
+    def event(self, name: str, detail: str = "") -> None:
+        for rec in self._recorders():
+            rec.log("/events", {"t_station_s": time.monotonic(), "event": name, "detail": detail})
+
+    def _on_arrival(self, fb: VehicleFeedback, t_station: float) -> None:
+        run = self.runs.active
+        if run is not None and run.status == "running" and run.t0 is not None:
+            run.vehicle_samples.append((t_station - run.t0, fb.y_r[0]))
+        for rec in self._recorders():
+            rec.log(
+                "/vehicle",
+                {
+                    "t_station_s": t_station,
+                    "t_vehicle_s": fb.stamp_s,
+                    "x_r": list(fb.x_r),
+                    "y_r": list(fb.y_r),
+                    "u_r": list(fb.u_r),
+                    "v_r": list(fb.v_r),
+                    "seq": fb.seq,
+                },
+            )
+
+    def start_session_recording(self) -> Path:
+        with self._lock:
+            if self.session_recorder is None:
+                path = self.settings.record_dir / f"session-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
+                self.session_recorder = Recorder(path, self._metadata())
+            return self.session_recorder.path
+
+    def stop_session_recording(self) -> Path | None:
+        with self._lock:
+            rec, self.session_recorder = self.session_recorder, None
+        if rec is None:
+            return None
+        rec.close()
+        return rec.path
+
+    def _metadata(self) -> dict[str, str]:
+        import json
+
+        return {
+            "vehicle_id": self.settings.vehicle_id,
+            "config": json.dumps(self.store.current.model_dump(mode="json")),
+        }
+
+    def start_run(self, req: RunRequest) -> Run:
+        """Apply the run's config change (ConfigError propagates: nothing starts), switch to the
+        scripted operator, arm, record; RuntimeError if a run is already going."""
+        active = self.runs.active
+        if active is not None and active.status == "running":
+            raise RuntimeError(f"run {active.id} is still running")
+        if req.config:
+            self.store.patch(req.config, source="run")
+        run_id = self.runs.new_id()
+        script = ScriptedInput(req.spec(), self.settings.period_s)
+        path = self.settings.record_dir / f"{run_id}.mcap"
+        run = Run(run_id, req, self.store.current.model_dump(mode="json"), path, script)
+        run.recorder = Recorder(path, {**self._metadata(), "run": req.model_dump_json()})
+        self._previous_source = self.inputs.source
+        self.runs.add(run)
+        self.inputs.switch(script, wait_for_neutral=False)
+        self.controller.arm(time.monotonic())
+        self.event("run_start", run_id)
+        return run
+
+    def _run_tick(self, run: Run, snap: Snapshot, now: float) -> None:
+        script = run.script
+        if run.t0 is None and script.t0 is not None:
+            run.t0 = script.t0
+        if run.t0 is not None:
+            run.operator_samples.append((now - run.t0, snap.y_o[0]))
+            if run.recorder is not None:
+                log_snapshot(run.recorder, snap)
+        if script.done:
+            self._finish_run(run, "done")
+
+    def _finish_run(self, run: Run, status: str, error: str | None = None) -> None:
+        self.controller.disarm()
+        previous = self._previous_source or NoInput()
+        self.inputs.switch(previous)
+        try:
+            run.metrics = run_metrics(run, self.settings.period_s, self.settings.model_v_max)
+        except ValueError as exc:
+            status, error = "failed", f"metrics: {exc}"
+        self.event("run_end", f"{run.id} {status}")
+        if run.recorder is not None:
+            run.recorder.close()
+        run.error = error
+        run.status = "done" if status == "done" else "failed"
+
+    def export_run_csv(self, run: Run) -> Path:
+        out = run.recording.with_suffix(".csv")
+        if not out.exists():
+            export_csv(run.recording, out)
+        return out
+
+
+def log_snapshot(rec: Recorder, s: Snapshot) -> None:
+    """The tick's operator, energy and link groups (the vehicle group is logged on arrival)."""
+    m = s.measured
+    rec.log(
+        "/operator",
+        {
+            "t_station_s": s.t,
+            "x_o": list(s.x_o),
+            "y_o": list(s.y_o),
+            "u_o": list(s.u_o),
+            "v_o": list(s.v_o),
+        },
+    )
+    rec.log(
+        "/energy",
+        {
+            "t_station_s": s.t,
+            "channel": list(s.channel_energy),
+            "terminal": list(s.terminal_energy),
+            "dissipation_operator": list(s.dissipation_operator),
+            "dissipation_vehicle": list(s.dissipation_vehicle),
+        },
+    )
+    rec.log(
+        "/link",
+        {
+            "t_station_s": s.t,
+            "delay_forward_s": m.delay_forward_s,
+            "delay_back_s": m.delay_back_s,
+            "round_trip_s": m.round_trip_s,
+            "clock_offset_s": m.clock_offset_s,
+        },
+    )
