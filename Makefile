@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP_RUN := $(VENV)/.installed-run
 STAMP_DEV := $(VENV)/.installed-dev
 
-.PHONY: demo test lint typecheck pytest bench clean
+.PHONY: demo test lint typecheck pytest bench system-deps clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -19,10 +19,9 @@ $(STAMP_DEV): pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $@ $(STAMP_RUN)
 
-# Until the station lands, the main job is the paper's experiment bench.
+# The main job: station and simulated vehicle over zenoh on loopback; prints the dashboard URL.
 demo: $(STAMP_RUN)
-	$(BIN)/teleop-bench --out bench-out
-	@echo "report: $(CURDIR)/bench-out/report.md"
+	$(BIN)/teleop-demo
 
 bench: $(STAMP_RUN)
 	$(BIN)/teleop-bench --out bench-out
@@ -34,8 +33,19 @@ lint: $(STAMP_DEV)
 typecheck: $(STAMP_DEV)
 	$(BIN)/mypy
 
+# What the tests need from Debian: Chromium for the browser tests, docker-compose to validate the
+# compose files (no engine needed). Installed only when missing; needs root, as on CI.
+system-deps:
+	@missing=""; \
+	command -v chromium >/dev/null || missing="$$missing chromium"; \
+	command -v docker-compose >/dev/null || missing="$$missing docker-compose"; \
+	if [ -n "$$missing" ]; then \
+		echo "installing from Debian:$$missing"; \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $$missing; \
+	fi
+
 # pytest exits 5 when it collected no tests: that is a failure here, as any non-zero code is.
-pytest: $(STAMP_DEV)
+pytest: $(STAMP_DEV) system-deps
 	$(BIN)/python -m pytest
 
 test: lint typecheck pytest

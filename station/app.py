@@ -8,15 +8,19 @@ the car to stop first.
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
+from typing import Any
 
-from fastapi import FastAPI
-from fastapi.responses import FileResponse
+from fastapi import FastAPI, Request
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
-from station.api import routes, ws
+from station.api import dashboard, routes, ws
 from station.runtime import StationRuntime
 from station.settings import StationSettings
 
@@ -57,8 +61,10 @@ def create_app(settings: StationSettings, runtime: StationRuntime | None = None)
     )
     app.state.runtime = rt
     app.state.view = None
+    app.add_exception_handler(RequestValidationError, _validation_error)  # type: ignore[arg-type]
     app.include_router(routes.router)
     app.include_router(ws.router)
+    app.include_router(dashboard.router)
     web = settings.web_dir or WEB_DIR
     if (web / "index.html").exists():
         app.mount("/static", StaticFiles(directory=web), name="static")
@@ -68,3 +74,21 @@ def create_app(settings: StationSettings, runtime: StationRuntime | None = None)
             return FileResponse(web / "index.html")
 
     return app
+
+
+def _json_safe(value: Any) -> Any:
+    """NaN and infinities (which a request may carry and the 422 echoes) as strings."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
+    """FastAPI's 422 (``detail`` lists each field's ``loc`` and ``msg``), safe for any input."""
+    return JSONResponse(
+        status_code=422, content={"detail": _json_safe(jsonable_encoder(exc.errors()))}
+    )

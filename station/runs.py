@@ -1,7 +1,8 @@
 """Scripted runs through the real link: ``POST /api/runs`` and friends.
 
-A run switches the input to a scripted operator (the bench's step, tracking or maneuver model),
-arms the car, records everything to MCAP, and when the script ends computes the bench's metrics:
+A run arms the car, waits until the car stands armed and both emulated delays have reached their
+configured values, switches the input to a scripted operator (the bench's step, tracking or
+maneuver model), records everything to MCAP, and when the script ends computes the bench's metrics:
 ``operator`` from ``y_o`` as the operator saw it at each tick, ``vehicle`` from the vehicle's own
 time-stamped ``y_r`` (every feedback sample as it arrived, before the back-link emulation), mapped
 onto the station clock with the measured offset. Time zero is the script's first tick.
@@ -96,6 +97,9 @@ class Run:
     vehicle_samples: list[tuple[float, float]] = field(default_factory=list)
     metrics: dict[str, Any] | None = None
     recorder: Recorder | None = None
+    requested_at: float = 0.0
+    started: bool = False
+    """The script started (the link was settled and the car armed and standing)."""
 
     def as_dict(self) -> dict[str, Any]:
         return {

@@ -36,6 +36,12 @@ log = logging.getLogger(__name__)
 
 Listener = Callable[[Snapshot], None]
 
+RUN_READY_TIMEOUT_S = 30.0
+"""A run that cannot start (car not armed or not at rest, delays not settled) fails after this."""
+RUN_DELAY_TOLERANCE_S = 0.005
+RUN_REST_SPEED = 0.02
+"""m/s and rad/s: the car counts as standing below this."""
+
 
 class LoopStats:
     """Tick period statistics over the last ``n`` ticks (for ``/api/state``)."""
@@ -228,7 +234,9 @@ class StationRuntime:
     def _on_arrival(self, fb: VehicleFeedback, t_station: float) -> None:
         run = self.runs.active
         if run is not None and run.status == "running" and run.t0 is not None:
-            run.vehicle_samples.append((t_station - run.t0, fb.y_r[0]))
+            t = t_station - run.t0
+            if t < run.request.duration_s:
+                run.vehicle_samples.append((t, fb.y_r[0]))
         for rec in self._recorders():
             rec.log(
                 "/vehicle",
@@ -280,17 +288,45 @@ class StationRuntime:
         run = Run(run_id, req, self.store.current.model_dump(mode="json"), path, script)
         run.recorder = Recorder(path, {**self._metadata(), "run": req.model_dump_json()})
         self._previous_source = self.inputs.source
+        run.requested_at = time.monotonic()
         self.runs.add(run)
-        self.inputs.switch(script, wait_for_neutral=False)
-        self.controller.arm(time.monotonic())
-        self.event("run_start", run_id)
+        self.inputs.switch(NoInput(), wait_for_neutral=False)
+        self.controller.arm(run.requested_at)
+        self.event("run_requested", run_id)
         return run
+
+    def _ready_for_run(self) -> bool:
+        """The run starts from rest on a settled link: the car armed and standing, and both
+        emulated delays at their configured values (delay changes ramp, see LiveLink)."""
+        fb = self.controller.feedback
+        cfg = self.store.current
+        if fb is None or not fb.armed or not fb.has_ack:
+            return False
+        settled_back = self.controller.back.effective_delay_s in (None, cfg.back_delay_s)
+        settled_fwd = (
+            abs(fb.forward_delay_s - cfg.delay_s) <= RUN_DELAY_TOLERANCE_S + cfg.jitter_s * 6
+        )
+        at_rest = abs(fb.y_r[0]) < RUN_REST_SPEED and abs(fb.y_r[1]) < RUN_REST_SPEED
+        return settled_back and settled_fwd and at_rest
 
     def _run_tick(self, run: Run, snap: Snapshot, now: float) -> None:
         script = run.script
+        if not run.started:
+            if self._ready_for_run():
+                run.started = True
+                self.inputs.switch(script, wait_for_neutral=False)
+                self.event("run_start", run.id)
+            elif now - run.requested_at > RUN_READY_TIMEOUT_S:
+                self._finish_run(
+                    run,
+                    "failed",
+                    "the car did not arm, stop, or see the configured "
+                    f"delays within {RUN_READY_TIMEOUT_S:g} s",
+                )
+            return
         if run.t0 is None and script.t0 is not None:
             run.t0 = script.t0
-        if run.t0 is not None:
+        if run.t0 is not None and now - run.t0 < run.request.duration_s:
             run.operator_samples.append((now - run.t0, snap.y_o[0]))
             if run.recorder is not None:
                 log_snapshot(run.recorder, snap)

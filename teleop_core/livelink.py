@@ -59,11 +59,21 @@ class LinkCounters:
 class LiveLink(Generic[T]):
     """Emulated delay, jitter and loss for samples arriving in real time.
 
+    A change of ``delay_s`` is applied as a ramp: each sample's delay moves toward the new value
+    by at most ``slew`` seconds per second of sender time. A step would otherwise open a gap as
+    long as the step (nothing is due while the first sample with the longer delay is in flight),
+    which trips the vehicle's watchdog and jerks the car; with ``slew < 1`` samples keep falling
+    due, only further apart (by ``1 + slew``), and the measured delay follows the ramp.
+
     Args:
         rng: draws jitter and loss.
         delay_s, jitter_s, loss: initial configuration (see :meth:`configure`).
         capacity: most samples in flight; beyond it the earliest-due one is dropped (``overflow``).
+        slew: largest rate of change of the emulated delay, s/s (``inf``: steps; default
+            :attr:`DEFAULT_SLEW`).
     """
+
+    DEFAULT_SLEW = 0.5
 
     def __init__(
         self,
@@ -72,9 +82,17 @@ class LiveLink(Generic[T]):
         jitter_s: float = 0.0,
         loss: float = 0.0,
         capacity: int = 8192,
+        slew: float | None = None,
     ) -> None:
         if capacity < 1:
             raise ValueError("require capacity >= 1")
+        slew = self.DEFAULT_SLEW if slew is None else slew
+        if not slew > 0:
+            raise ValueError("require slew > 0")
+        self.slew = slew
+        self.effective_delay_s: float | None = None
+        """Delay given to the latest pushed sample, s (ramps toward ``delay_s``)."""
+        self._last_sent_s: float | None = None
         self._rng = rng
         self.capacity = capacity
         self.delay_s = self.jitter_s = self.loss = 0.0
@@ -99,6 +117,19 @@ class LiveLink(Generic[T]):
         self._heap.clear()
         self._pending.clear()
         self.latest_seq = None
+        self.effective_delay_s = None
+        self._last_sent_s = None
+
+    def _ramped_delay(self, sent_s: float) -> float:
+        d = self.effective_delay_s
+        if d is None or self._last_sent_s is None or math.isinf(self.slew):
+            d = self.delay_s
+        else:
+            step = self.slew * max(sent_s - self._last_sent_s, 0.0)
+            d = min(max(self.delay_s, d - step), d + step)
+        self.effective_delay_s = d
+        self._last_sent_s = sent_s
+        return d
 
     @property
     def in_flight(self) -> int:
@@ -119,11 +150,12 @@ class LiveLink(Generic[T]):
         if lost:
             c.lost += 1
             return False
-        if self.delay_s == 0.0 and self.jitter_s == 0.0:
+        delay = self._ramped_delay(sent_s)
+        if delay == 0.0 and self.jitter_s == 0.0:
             due = -math.inf
         else:
             z = min(max(z, -JITTER_TAIL_SIGMAS), JITTER_TAIL_SIGMAS)
-            due = sent_s + max(0.0, self.delay_s + self.jitter_s * z)
+            due = sent_s + max(0.0, delay + self.jitter_s * z)
         if len(self._heap) >= self.capacity:
             _, dropped, _, _ = heapq.heappop(self._heap)
             self._pending.discard(dropped)

@@ -117,3 +117,25 @@ def test_same_seed_replays_exactly() -> None:
         return out
 
     assert run() == run()
+
+
+def test_a_delay_step_ramps_without_a_gap() -> None:
+    """A step of the configured delay never stops the releases (the vehicle's watchdog would
+    trip and the car jerk); the delay follows at the slew rate and then equals the new value."""
+    period = 0.005
+    link: LiveLink[int] = LiveLink(np.random.default_rng(0), slew=0.5)
+    released: list[tuple[float, float]] = []
+    for k in range(1200):
+        now = k * period
+        if k == 200:
+            link.configure(1.0)
+        link.push(k, now, k, now)
+        r = link.release(now, lead_s=period / 2)
+        if r is not None:
+            released.append((now, now - r.sent_s))
+    times = np.array([t for t, _ in released])
+    delays = np.array([d for _, d in released])
+    assert np.diff(times).max() <= 2 * period + 1e-9
+    assert np.all(np.diff(delays) <= 0.5 * 2 * period + period)  # ramps, never jumps
+    assert abs(delays[-1] - 1.0) < period
+    assert link.effective_delay_s == 1.0

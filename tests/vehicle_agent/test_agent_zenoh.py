@@ -13,6 +13,7 @@ from station_peer import StationPeer
 
 from teleop_core.clocksync import ClockSync
 from teleop_core.keys import vehicle_keys
+from teleop_core.livelink import LiveLink
 from teleop_core.modes import Mode
 from teleop_core.wire import OperatorCommand, TimeReply, decode_time_reply, encode
 from vehicle_agent.agent import VehicleAgent
@@ -63,6 +64,8 @@ def test_measured_forward_delay_matches_the_configured_one(
     peer.wait_for(
         lambda: (f := peer.latest_feedback()) and f.config_version == 7, 2.0, "config applied"
     )
+    # a delay change ramps at the emulator's slew (LiveLink): measure once it is complete
+    time.sleep(delay_s / LiveLink.DEFAULT_SLEW)
     t0 = time.monotonic()
     time.sleep(delay_s + 0.6)
     first: dict[int, float] = {}

@@ -1,0 +1,129 @@
+"""Real parts for the station tests: the vehicle agent as a process, the station in a real
+uvicorn server (in a thread of the test process, so tests can look inside), on loopback."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import httpx
+import uvicorn
+
+from station.app import create_app
+from station.runtime import StationRuntime
+from station.settings import StationSettings
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+def wait_until(cond: Callable[[], Any], timeout_s: float, what: str, period_s: float = 0.05) -> Any:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = cond()
+        if value:
+            return value
+        time.sleep(period_s)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+class Proc:
+    """A subprocess with its output collected; killed at :meth:`close` if still running."""
+
+    def __init__(self, args: list[str], env: dict[str, str] | None = None) -> None:
+        self.args = args
+        self.p = subprocess.Popen(
+            args,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            cwd=ROOT,
+            env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
+        )
+        self.lines: list[str] = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.p.stdout is not None
+        for raw in self.p.stdout:
+            self.lines.append(raw.decode(errors="replace").rstrip())
+
+    @property
+    def output(self) -> str:
+        return "\n".join(self.lines)
+
+    def terminate(self, sig: int = signal.SIGTERM, timeout_s: float = 10.0) -> float:
+        """Send ``sig`` and wait; returns the seconds it took to exit."""
+        start = time.monotonic()
+        self.p.send_signal(sig)
+        self.p.wait(timeout_s)
+        return time.monotonic() - start
+
+    def close(self) -> None:
+        if self.p.poll() is None:
+            self.p.kill()
+            self.p.wait(5)
+
+
+def vehicle_process(endpoint: str, *extra: str) -> Proc:
+    return Proc(
+        [
+            sys.executable,
+            "-m",
+            "vehicle_agent.cli",
+            "--backend",
+            "sim",
+            "--listen",
+            endpoint,
+            *extra,
+        ]
+    )
+
+
+@dataclass
+class LiveStation:
+    settings: StationSettings
+    runtime: StationRuntime
+    server: uvicorn.Server
+    thread: threading.Thread
+    url: str
+
+    def client(self, **kw: Any) -> httpx.Client:
+        return httpx.Client(base_url=self.url, timeout=10.0, **kw)
+
+
+@contextlib.contextmanager
+def live_station(**overrides: Any) -> Iterator[LiveStation]:
+    """A real uvicorn server running ``create_app`` on a free port (stopped on exit)."""
+    settings = StationSettings(**{"port": 0, "viser": False, "seed": 0, **overrides})
+    runtime = StationRuntime(settings)
+    app = create_app(settings, runtime)
+    server = uvicorn.Server(
+        uvicorn.Config(app, host=settings.host, port=0, log_level="warning", lifespan="on")
+    )
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    wait_until(lambda: server.started, 20.0, "uvicorn to start")
+    port = server.servers[0].sockets[0].getsockname()[1]
+    runtime.bound_port = port
+    try:
+        yield LiveStation(settings, runtime, server, thread, f"http://127.0.0.1:{port}")
+    finally:
+        server.should_exit = True
+        thread.join(10)

@@ -1,0 +1,293 @@
+"""The station's REST contract and live behaviour against a real vehicle-agent process over
+zenoh, through a real uvicorn server."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+from mcap.reader import make_reader
+from websockets.sync.client import connect
+
+from teleop_core.livelink import LiveLink
+from teleop_core.modes import Mode
+from teleop_core.sim import SimCase, simulate
+from tests.station.live import LiveStation, Proc, wait_until
+
+DEFAULTS = {
+    "delay_s": 0.0,
+    "delay_back_s": None,
+    "jitter_s": 0.0,
+    "loss": 0.0,
+    "mode": "wave+predictors",
+    "encoder": "matched",
+    "predictor": "mj",
+    "b": {"speed": 7.5, "steering": 5.0},
+    "energy_guard": False,
+    "input": "browser",
+}
+
+
+@pytest.fixture
+def api(system: tuple[LiveStation, Proc]) -> Iterator[httpx.Client]:
+    st, _ = system
+    with st.client() as c:
+        yield c
+        c.post("/api/disarm")
+        assert c.patch("/api/config", json=DEFAULTS).status_code == 200
+
+
+def state(c: httpx.Client) -> dict[str, Any]:
+    result: dict[str, Any] = c.get("/api/state").json()
+    return result
+
+
+def test_health_sees_the_vehicle(api: httpx.Client) -> None:
+    h = api.get("/api/health").json()
+    assert h["status"] == "ok"
+    assert h["vehicle"]["connected"] is True and h["vehicle"]["alive"] is True
+    assert h["vehicle"]["status"]["backend"] == "sim"
+
+
+def test_patch_returns_the_whole_config(api: httpx.Client) -> None:
+    r = api.patch("/api/config", json={"delay_s": 0.2, "b": {"speed": 8.0}})
+    assert r.status_code == 200
+    body = r.json()
+    assert body == {**DEFAULTS, "delay_s": 0.2, "b": {"speed": 8.0, "steering": 5.0}}
+    assert api.get("/api/config").json() == body
+
+
+INVALID = [
+    ({"delay_s": -0.1}, "delay_s"),
+    ({"delay_s": 5.5}, "delay_s"),
+    ({"delay_s": "0.5"}, "delay_s"),
+    ({"delay_back_s": 6}, "delay_back_s"),
+    ({"jitter_s": 0.6}, "jitter_s"),
+    ({"loss": 0.95}, "loss"),
+    ({"mode": "warp"}, "mode"),
+    ({"encoder": "fancy"}, "encoder"),
+    ({"b": {"speed": 0}}, "speed"),
+    ({"b": {"steering": 100.5}}, "steering"),
+    ({"b": {"speed": 7.5, "yaw": 1}}, "yaw"),
+    ({"energy_guard": "yes"}, "energy_guard"),
+    ({"input": "joystick"}, "input"),
+    ({"colour": "red"}, "colour"),
+    ({"mode": "wave+smith", "encoder": "reflecting"}, "encoder"),
+    ({"delay_s": 1.0, "loss": 2.0}, "loss"),  # no partial update: delay_s must not apply either
+]
+
+
+@pytest.mark.parametrize(("body", "field"), INVALID)
+def test_invalid_config_is_422_naming_the_field_and_changes_nothing(
+    api: httpx.Client, system: tuple[LiveStation, Proc], body: dict[str, Any], field: str
+) -> None:
+    st, _ = system
+    before, version = api.get("/api/config").json(), st.runtime.store.version
+    r = api.patch("/api/config", json=body)
+    assert r.status_code == 422, r.text
+    locs = [e["loc"] for e in r.json()["detail"]]
+    assert any(loc[-1] == field for loc in locs), locs
+    assert api.get("/api/config").json() == before
+    assert st.runtime.store.version == version
+
+
+@pytest.mark.parametrize("literal", ["NaN", "Infinity", "-Infinity"])
+def test_non_finite_numbers_are_422(api: httpx.Client, literal: str) -> None:
+    before = api.get("/api/config").json()
+    r = api.patch(
+        "/api/config",
+        content=f'{{"delay_s": {literal}}}',
+        headers={"content-type": "application/json"},
+    )
+    assert r.status_code == 422
+    assert r.json()["detail"][0]["loc"][-1] == "delay_s"
+    assert api.get("/api/config").json() == before
+
+
+def test_link_settings_reach_the_vehicle_within_a_second(
+    api: httpx.Client, system: tuple[LiveStation, Proc]
+) -> None:
+    st, _ = system
+    api.patch("/api/config", json={"delay_s": 0.3})
+    version = st.runtime.store.version
+    start = time.monotonic()
+    wait_until(
+        lambda: (st.runtime.link.status or {}).get("config_version") == version,
+        1.0,
+        "the vehicle to apply the new config version",
+    )
+    assert time.monotonic() - start < 1.0
+
+
+def _measured(api: httpx.Client) -> dict[str, Any]:
+    m: dict[str, Any] = state(api)["measured"]
+    return m
+
+
+@pytest.mark.parametrize(("forward", "back"), [(0.5, None), (1.0, 0.25), (0.0, 0.6)])
+def test_measured_delays_follow_the_configured_ones(
+    api: httpx.Client, forward: float, back: float | None
+) -> None:
+    api.patch("/api/config", json={"delay_s": forward, "delay_back_s": back})
+    want_back = forward if back is None else back
+    # the emulators ramp to the new delays at LiveLink's slew; then a command takes `forward`
+    # and its feedback `want_back`
+    time.sleep(max(forward, want_back) / LiveLink.DEFAULT_SLEW + forward + want_back + 0.3)
+
+    def close() -> bool:
+        m = _measured(api)
+        return (
+            m["delay_forward_s"] is not None
+            and abs(m["delay_forward_s"] - forward) < 0.006
+            and abs(m["delay_back_s"] - want_back) < 0.006
+            and abs(m["round_trip_s"] - forward - want_back) < 0.012
+        )
+
+    wait_until(close, 3.0, f"measured delays {forward}/{want_back}: {_measured(api)}")
+    assert abs(_measured(api)["clock_offset_s"]) < 0.002  # one machine: one monotonic clock
+
+
+def test_arm_and_estop_reach_the_vehicle(
+    api: httpx.Client, system: tuple[LiveStation, Proc]
+) -> None:
+    st, _ = system
+    assert api.post("/api/arm").json() == {"armed": True, "estop": False}
+    wait_until(lambda: state(api)["vehicle_flags"]["armed"], 2.0, "the vehicle to arm")
+    r = api.post("/api/estop").json()
+    assert r == {"armed": False, "estop": True}
+    wait_until(lambda: state(api)["vehicle_flags"]["estop"], 2.0, "the vehicle's e-stop latch")
+    time.sleep(0.3)
+    assert state(api)["vehicle_flags"]["estop"] is True  # latched
+    api.post("/api/arm")
+    wait_until(
+        lambda: not state(api)["vehicle_flags"]["estop"] and state(api)["vehicle_flags"]["armed"],
+        2.0,
+        "the explicit arm to clear the latch",
+    )
+
+
+def test_browser_input_drives_x_o_and_bad_values_are_refused(
+    api: httpx.Client, system: tuple[LiveStation, Proc]
+) -> None:
+    st, _ = system
+    ws_url = st.url.replace("http", "ws") + "/ws/input"
+    with connect(ws_url) as ws:
+        for _ in range(20):
+            ws.send(json.dumps({"throttle": 0.4, "steering": -0.2}))
+            time.sleep(0.02)
+        wait_until(lambda: state(api)["x_o"] == [0.4, -0.2], 2.0, "x_o to follow the browser")
+        for bad in (
+            '{"throttle": 2, "steering": 0}',
+            '{"throttle": NaN, "steering": 0}',
+            "not json",
+            '{"throttle": 0.1}',
+        ):
+            ws.send(bad)
+            reply = json.loads(ws.recv(timeout=2))
+            assert "error" in reply
+        assert state(api)["x_o"] == [0.4, -0.2]
+    wait_until(lambda: state(api)["x_o"] == [0.0, 0.0], 2.0, "neutral once the browser goes quiet")
+
+
+def test_telemetry_frames_at_50_hz(system: tuple[LiveStation, Proc]) -> None:
+    st, _ = system
+    with connect(st.url.replace("http", "ws") + "/ws/telemetry") as ws:
+        ws.recv(timeout=2)
+        start, n = time.monotonic(), 0
+        while time.monotonic() - start < 1.0:
+            frame = json.loads(ws.recv(timeout=2))
+            n += 1
+        assert 40 <= n <= 60, n
+        for key in ("x_o", "y_o", "u_o", "v_o", "x_r", "y_r", "u_r", "v_r", "energy", "measured"):
+            assert key in frame
+
+
+def bench_case(mode: Mode, delay: float, duration: float, dt: float) -> tuple[float, float]:
+    out = simulate(
+        [SimCase("live", scenario="step", mode=mode, delay_s=delay, duration_s=duration, dt_s=dt)]
+    )[0]
+    assert out.operator.settling_time_s is not None and out.vehicle.settling_time_s is not None
+    return out.operator.settling_time_s, out.vehicle.settling_time_s
+
+
+def test_live_run_agrees_with_the_bench_and_is_recorded(
+    api: httpx.Client, system: tuple[LiveStation, Proc], tmp_path: Path
+) -> None:
+    """Issue 4's 'sim and live agree': a live wave+smith step at 0.5 s through the real link."""
+    st, _ = system
+    r = api.post(
+        "/api/runs",
+        json={
+            "scenario": "step",
+            "duration_s": 12,
+            "config": {"mode": "wave+smith", "delay_s": 0.5},
+        },
+    )
+    assert r.status_code == 202
+    run_id = r.json()["id"]
+    assert api.post("/api/runs", json={"scenario": "step"}).status_code == 409
+    assert api.get(f"/api/runs/{run_id}/recording.mcap").status_code == 409
+    run = wait_until(
+        lambda: (d := api.get(f"/api/runs/{run_id}").json())["status"] != "running" and d,
+        20.0,
+        "the run to finish",
+        period_s=0.2,
+    )
+    assert run["status"] == "done", run
+    live_op = run["metrics"]["operator"]["settling_time_s"]
+    live_veh = run["metrics"]["vehicle"]["settling_time_s"]
+    sim_op, sim_veh = bench_case(Mode.WAVE_SMITH, 0.5, 12.0, st.settings.period_s)
+    for live, sim in ((live_op, sim_op), (live_veh, sim_veh)):
+        assert live is not None
+        assert abs(live - sim) <= max(0.1 * sim, 0.2), (live_op, sim_op, live_veh, sim_veh)
+    assert abs(run["metrics"]["vehicle"]["final"] - 3.75) < 0.05
+    assert run["config"]["live"]["mode"] == "wave+smith"
+
+    mcap = api.get(f"/api/runs/{run_id}/recording.mcap")
+    assert mcap.status_code == 200
+    path = tmp_path / "run.mcap"
+    path.write_bytes(mcap.content)
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        topics = {c.topic for c in summary.channels.values()}
+        assert {"/operator", "/vehicle", "/energy", "/link", "/events"} <= topics
+        counts: dict[str, int] = {}
+        for _, channel, message in reader.iter_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            if channel.topic == "/operator":
+                decoded = json.loads(message.data)
+                assert len(decoded["y_o"]) == 2 and math.isfinite(decoded["t_station_s"])
+    assert counts["/operator"] >= 0.9 * 12 * st.settings.rate
+    assert counts["/vehicle"] >= 0.9 * 12 * 200
+    csv = api.get(f"/api/runs/{run_id}/recording.csv")
+    assert csv.status_code == 200
+    header = csv.text.splitlines()[0].split(",")
+    assert header[:2] == ["topic", "t_station_s"] and "y_o.speed" in header
+    assert len(csv.text.splitlines()) > counts["/operator"]
+    runs = api.get("/api/runs").json()
+    assert [x["id"] for x in runs][-1] == run_id
+    st.runtime.settings.record_dir.joinpath("agree.json").write_text(
+        json.dumps(
+            {
+                "live": {"operator": live_op, "vehicle": live_veh},
+                "sim": {"operator": sim_op, "vehicle": sim_veh},
+            }
+        )
+    )
+
+
+def test_runs_validation_and_404(api: httpx.Client) -> None:
+    assert api.get("/api/runs/run-999").status_code == 404
+    r = api.post("/api/runs", json={"scenario": "drift"})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"][-1] == "scenario"
+    r = api.post("/api/runs", json={"scenario": "step", "config": {"delay_s": 99}})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"][-1] == "delay_s"
+    assert api.get("/api/config").json()["delay_s"] == 0.0
