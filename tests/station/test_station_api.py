@@ -156,7 +156,7 @@ def test_measured_delays_follow_the_configured_ones(
 def test_arm_and_estop_reach_the_vehicle(
     api: httpx.Client, system: tuple[LiveStation, Proc]
 ) -> None:
-    st, _ = system
+    del system  # the shared station and vehicle, through `api`
     assert api.post("/api/arm").json() == {"armed": True, "estop": False}
     wait_until(lambda: state(api)["vehicle_flags"]["armed"], 2.0, "the vehicle to arm")
     r = api.post("/api/estop").json()
