@@ -20,7 +20,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
-from station.api import dashboard, routes, ws
+from station.api import dashboard, faults, routes, ws
 from station.runtime import StationRuntime
 from station.settings import StationSettings
 
@@ -65,6 +65,7 @@ def create_app(settings: StationSettings, runtime: StationRuntime | None = None)
     app.include_router(routes.router)
     app.include_router(ws.router)
     app.include_router(dashboard.router)
+    app.include_router(faults.router)
     web = settings.web_dir or WEB_DIR
     if (web / "index.html").exists():
         app.mount("/static", StaticFiles(directory=web), name="static")

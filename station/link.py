@@ -17,6 +17,7 @@ import zenoh
 
 from station.operator import OperatorController
 from station.settings import StationSettings
+from teleop_core.faults import FaultConfig
 from teleop_core.keys import vehicle_keys
 from teleop_core.wire import LinkConfig, Status, WireError, decode_time_reply
 from teleop_runtime.zenoh_io import declare_control_publisher, zenoh_config
@@ -35,6 +36,7 @@ class StationLink:
         self._declared: list[Any] = []
         self._cmd_pub: zenoh.Publisher | None = None
         self._cfg_pub: zenoh.Publisher | None = None
+        self._faults_pub: zenoh.Publisher | None = None
         self.status: dict[str, Any] | None = None
         self.status_at = -1e9
         self.status_dropped = 0
@@ -46,15 +48,21 @@ class StationLink:
 
     def open(self) -> None:
         s = self.settings
-        self.session = zenoh.open(zenoh_config(s.mode, s.listen, s.connect, s.multicast_scouting))
+        self.session = zenoh.open(
+            zenoh_config(s.mode, s.listen, s.connect, s.multicast_scouting, s.zenoh_config_file)
+        )
         k = self.keys
         self._cmd_pub = declare_control_publisher(self.session, k.command)
         self._cfg_pub = self.session.declare_publisher(
             k.config, congestion_control=zenoh.CongestionControl.BLOCK
         )
+        self._faults_pub = self.session.declare_publisher(
+            k.faults, congestion_control=zenoh.CongestionControl.BLOCK
+        )
         self._declared += [
             self._cmd_pub,
             self._cfg_pub,
+            self._faults_pub,
             self.session.declare_subscriber(k.feedback, self._on_feedback),
             self.session.declare_subscriber(k.status, self._on_status),
             self.session.liveliness().declare_subscriber(k.alive, self._on_alive, history=True),
@@ -83,6 +91,10 @@ class StationLink:
     def publish_config(self, cfg: LinkConfig) -> None:
         if self._cfg_pub is not None:
             self._cfg_pub.put(cfg.to_json())
+
+    def publish_faults(self, faults: FaultConfig) -> None:
+        if self._faults_pub is not None:
+            self._faults_pub.put(faults.to_json())
 
     # callbacks, zenoh's threads -----------------------------------------------------------
 

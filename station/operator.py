@@ -32,6 +32,7 @@ from station.inputs.manager import InputManager
 from teleop_core import SPEED, STEERING
 from teleop_core.clocksync import ClockSync
 from teleop_core.energy import EnergyGuard, EnergySent
+from teleop_core.faults import FaultModel
 from teleop_core.livelink import LiveLink
 from teleop_core.modes import Encoder
 from teleop_core.smith import SmithPredictor
@@ -52,6 +53,9 @@ Pair = tuple[float, float]
 MAX_CATCH_UP = 100
 """Most model steps taken in one tick to catch up after the loop ran late."""
 ZERO: Pair = (0.0, 0.0)
+CLOCK_STEP_TOLERANCE_S = 0.005
+"""A clock-offset sample this far outside the estimate's bounds restarts the estimate, s (a
+vehicle that rebooted, or an injected clock step); far above the drift over the window."""
 
 
 def _pair(a: Array) -> Pair:
@@ -178,8 +182,16 @@ class OperatorController:
         self.vehicle_timeout_s = vehicle_timeout_s
         self.arm_pulse_s = arm_pulse_s
         self.session = session or (secrets.randbits(32) or 1)
-        self.clock = ClockSync()
+        self.clock = ClockSync(step_tolerance_s=CLOCK_STEP_TOLERANCE_S)
         self.back: LiveLink[VehicleFeedback] = LiveLink(rng)
+        self.faults = FaultModel(rng.spawn(1)[0])
+        """Injected back-link faults and this side's clock offset (set from the loop thread)."""
+        self.back.faults = self.faults
+        self.clock_offset_s = 0.0
+        """Injected offset of this side's clock: added to every stamp it sends, s."""
+        self.input_disarms = 0
+        """Times the active input disconnected while armed (and the station disarmed)."""
+        self._input_seen: tuple[object, bool] | None = None
         self._inbox: deque[bytes] = deque(maxlen=4096)
         self._lock = threading.Lock()
         self.dropped = dict.fromkeys(DROP_REASONS, 0)
@@ -239,8 +251,9 @@ class OperatorController:
         return self._estop
 
     def add_clock_sample(self, t_send: float, t_remote: float, t_recv: float) -> None:
+        skew = self.clock_offset_s
         with self._lock:
-            self.clock.add(t_send, t_remote, t_recv)
+            self.clock.add(t_send + skew, t_remote, t_recv + skew)
 
     def clock_offset(self) -> float | None:
         with self._lock:
@@ -299,7 +312,7 @@ class OperatorController:
                 self.dropped[e.reason] += 1
                 continue
             self.received += 1
-            t_station = fb.stamp_s - offset
+            t_station = fb.stamp_s - offset - self.clock_offset_s
             self.arrivals.append(Arrival(t_station, fb.y_r))
             if self.on_arrival is not None:
                 self.on_arrival(fb, t_station)
@@ -311,6 +324,8 @@ class OperatorController:
         cfg = self.config.current
         if cfg is not self._active:
             self._apply_config(cfg, now_s)
+        self.clock_offset_s = skew = self.faults.clock_offset_s(now_s)
+        stamp_s = now_s + skew
         offset = self.clock_offset()
         self._drain(now_s, offset or 0.0)
         rel = self.back.release(now_s, lead_s=0.5 * self.period_s)
@@ -322,10 +337,11 @@ class OperatorController:
         mode, matched = cfg.mode, cfg.encoder is Encoder.MATCHED
         b = np.array([cfg.b_pair])
         inp = self.inputs.read(now_s)
+        self._disarm_on_disconnect(inp.connected)
         x_o = np.array([[inp.throttle, inp.steering]])
         u_recv = np.array([fb.u_r]) if fb is not None else np.zeros((1, 2))
         ours = fb is not None and fb.has_ack and fb.session == self.session
-        rtt = (now_s - fb.ack_stamp_s) if (fb is not None and ours) else math.nan
+        rtt = (stamp_s - fb.ack_stamp_s) if (fb is not None and ours) else math.nan
         v_o = u_recv
         yhat = np.zeros((1, 2))
         if self.smith is not None:
@@ -352,7 +368,7 @@ class OperatorController:
             vehicle_id=self.vehicle_id,
             session=self.session,
             seq=self.seq,
-            stamp_s=now_s,
+            stamp_s=stamp_s,
             clock_offset_s=offset or 0.0,
             u_o=_pair(u_o[0]),
             energy=_pair(energy[0]),
@@ -388,6 +404,20 @@ class OperatorController:
         )
         return self.snapshot
 
+    def _disarm_on_disconnect(self, connected: bool) -> None:
+        """A device that says it disarms on disconnect (the G29) and goes from connected to
+        disconnected while armed disarms the station: the car brakes to a stop and stays
+        stopped until the operator arms again (a reconnected wheel never resumes by itself)."""
+        source = self.inputs.source
+        seen, self._input_seen = self._input_seen, (source, connected)
+        if seen is None or seen[0] is not source or not seen[1] or connected:
+            return
+        if getattr(source, "disarm_on_disconnect", False):
+            with self._lock:
+                if self._armed:
+                    self._armed = False
+                    self.input_disarms += 1
+
     def _advance_smith(self, u_o: Array, now_s: float) -> None:
         """Advance the model by the loop periods elapsed (more than one after an overrun), so
         its time-stamped history stays on the station clock."""
@@ -414,7 +444,11 @@ class OperatorController:
     ) -> Snapshot:
         measured = Measured(
             delay_forward_s=fb.forward_delay_s if fb is not None and fb.has_ack else None,
-            delay_back_s=(now_s - (fb.stamp_s - (offset or 0.0))) if fb is not None else None,
+            delay_back_s=(
+                (now_s - (fb.stamp_s - (offset or 0.0) - self.clock_offset_s))
+                if fb is not None
+                else None
+            ),
             round_trip_s=rtt if math.isfinite(rtt) else None,
             clock_offset_s=offset,
         )

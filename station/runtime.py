@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from station.config import ConfigStore, LiveConfig
+from station.faults import FaultBoard
 from station.inputs.base import InputSource
 from station.inputs.browser import BrowserInput
 from station.inputs.manager import InputManager, NoInput
@@ -94,6 +95,8 @@ class StationRuntime:
         )
         self.controller.on_arrival = self._on_arrival
         self.link = StationLink(settings, self.controller)
+        self.faults = FaultBoard(settings.vehicle_id)
+        self._faults_applied = -1
         self.loop = FixedRateLoop(
             settings.period_s, self._tick, on_error=self._on_loop_error, name="operator-loop"
         )
@@ -152,10 +155,17 @@ class StationRuntime:
 
     def _tick(self, now: float) -> None:
         snap = self.controller.tick(now)
-        if self._config_dirty or now >= self._next_config_s:
+        faults = self.faults
+        faults.active(now)  # an expiry changes the version
+        faults_changed = faults.version != self._faults_applied
+        if faults_changed:
+            self._faults_applied = faults.version
+            self.controller.faults.set(faults.back_faults(now))
+        if faults_changed or self._config_dirty or now >= self._next_config_s:
             self._config_dirty = False
             self._next_config_s = now + self.settings.config_publish_s
             self.link.publish_config(self.link_config())
+            self.link.publish_faults(faults.forward_config(now))
         run = self.runs.active
         if run is not None and run.status == "running":
             self._run_tick(run, snap, now)

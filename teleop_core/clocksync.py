@@ -54,6 +54,8 @@ class ClockEstimate:
     offset_s: float
     round_trip_s: float
     samples: int
+    spread_s: float = 0.0
+    """Longest round trip among the samples the offset was taken from, s."""
 
     def to_remote(self, t_local: float) -> float:
         return t_local + self.offset_s
@@ -64,20 +66,44 @@ class ClockEstimate:
 
 class ClockSync:
     """Sliding-window offset estimator: median offset of the ``best`` shortest round trips among
-    the last ``window`` samples."""
+    the last ``window`` samples; with ``step_tolerance_s``, restarted by a clock step (see
+    :meth:`add`)."""
 
-    def __init__(self, window: int = 64, best: int = 5) -> None:
+    def __init__(
+        self, window: int = 64, best: int = 5, step_tolerance_s: float | None = None
+    ) -> None:
         if window < 1 or not 1 <= best <= window:
             raise ValueError("require window >= 1 and 1 <= best <= window")
+        if step_tolerance_s is not None and not step_tolerance_s >= 0:
+            raise ValueError("require step_tolerance_s >= 0")
         self.window, self.best = window, best
+        self.step_tolerance_s = step_tolerance_s
+        self.steps = 0
+        """Clock steps detected (the window restarted)."""
         self._samples: deque[ClockSample] = deque(maxlen=window)
 
     def reset(self) -> None:
         self._samples.clear()
 
     def add(self, t_send: float, t_remote: float, t_recv: float) -> ClockSample:
-        """Record one round trip (ValueError if not finite or ``t_recv < t_send``)."""
+        """Record one round trip (ValueError if not finite or ``t_recv < t_send``).
+
+        With ``step_tolerance_s`` set, a sample that contradicts the estimate (the intervals
+        ``offset ± round_trip/2`` of the sample and of the estimate's samples do not overlap,
+        beyond ``step_tolerance_s`` for drift) means a clock stepped: the window restarts from
+        it, so a step is followed within one round trip instead of after a window of stale
+        samples.
+        """
         s = ClockSample(t_send, t_remote, t_recv)
+        tol = self.step_tolerance_s
+        est = None if tol is None else self.estimate()
+        if (
+            est is not None
+            and tol is not None
+            and abs(s.offset_s - est.offset_s) > (0.5 * (s.round_trip_s + est.spread_s) + tol)
+        ):
+            self._samples.clear()
+            self.steps += 1
         self._samples.append(s)
         return s
 
@@ -89,4 +115,6 @@ class ClockSync:
         offsets = sorted(s.offset_s for s in ranked)
         k = len(offsets)
         mid = offsets[k // 2] if k % 2 else 0.5 * (offsets[k // 2 - 1] + offsets[k // 2])
-        return ClockEstimate(mid, ranked[0].round_trip_s, len(self._samples))
+        return ClockEstimate(
+            mid, ranked[0].round_trip_s, len(self._samples), ranked[-1].round_trip_s
+        )

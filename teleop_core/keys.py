@@ -8,6 +8,7 @@ key                direction                  payload
 ``command``        station -> vehicle          :class:`teleop_core.wire.OperatorCommand`, binary
 ``feedback``       vehicle -> station          :class:`teleop_core.wire.VehicleFeedback`, binary
 ``config``         station -> vehicle          :class:`teleop_core.wire.LinkConfig`, JSON
+``faults``         station -> vehicle          :class:`teleop_core.faults.FaultConfig`, JSON
 ``time``           queryable on the vehicle    :class:`teleop_core.wire.TimeReply`, binary
 ``status``         vehicle -> anyone, 10 Hz    :class:`teleop_core.wire.Status`, JSON
 ``alive``          liveliness token            (none)
@@ -49,6 +50,7 @@ class VehicleKeys:
     command: str
     feedback: str
     config: str
+    faults: str
     time: str
     status: str
     alive: str
@@ -63,6 +65,7 @@ def vehicle_keys(vehicle_id: str) -> VehicleKeys:
         command=f"{root}/command",
         feedback=f"{root}/feedback",
         config=f"{root}/config",
+        faults=f"{root}/faults",
         time=f"{root}/time",
         status=f"{root}/status",
         alive=f"{root}/alive",

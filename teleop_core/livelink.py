@@ -17,6 +17,11 @@ dropped and counted; a sample that falls due together with a newer one (two in o
 is *superseded*, and one that falls due after a newer one was released (overtaken in flight by
 jitter) is *stale*. Time and randomness are passed in (a ``numpy.random.Generator``), so runs
 replay exactly.
+
+An optional :class:`teleop_core.faults.FaultModel` (``faults``) is consulted for every sample
+that reaches the emulator: it may drop it (counted ``faulted``), duplicate it (the copy is pushed
+right after and counted as a duplicate like any other), or add an extra delay to its due time
+(outside the slew ramp, so a delay step really steps).
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ from typing import Generic, TypeVar
 
 import numpy as np
 
+from teleop_core.faults import FaultModel
 from teleop_core.link import JITTER_TAIL_SIGMAS
 
 T = TypeVar("T")
@@ -54,6 +60,8 @@ class LinkCounters:
     superseded: int = 0
     """Fell due together with a newer sample (several due in one tick): not an error."""
     overflow: int = 0
+    faulted: int = 0
+    """Dropped by an injected fault (outage, burst loss)."""
 
 
 class LiveLink(Generic[T]):
@@ -102,6 +110,8 @@ class LiveLink(Generic[T]):
         self._pending: set[int] = set()
         self.latest_seq: int | None = None
         """Sequence number of the newest released sample (None before the first)."""
+        self.faults: FaultModel | None = None
+        """Injected faults, if any (module docstring)."""
 
     def configure(self, delay_s: float, jitter_s: float = 0.0, loss: float = 0.0) -> None:
         """Set the emulation for samples pushed from now on (those in flight keep their time)."""
@@ -137,6 +147,19 @@ class LiveLink(Generic[T]):
 
     def push(self, seq: int, sent_s: float, payload: T, now_s: float) -> bool:
         """Receive a sample at ``now_s``; returns whether it is now in flight (not dropped)."""
+        if self.faults is None or not self.faults.faults:
+            return self._push(seq, sent_s, payload, 0.0)
+        copies = self.faults.apply(now_s)
+        if not copies:
+            self.counters.pushed += 1
+            self.counters.faulted += 1
+            return False
+        ok = False
+        for extra in copies:
+            ok = self._push(seq, sent_s, payload, extra) or ok
+        return ok
+
+    def _push(self, seq: int, sent_s: float, payload: T, extra_s: float) -> bool:
         c = self.counters
         c.pushed += 1
         if seq in self._pending or seq == self.latest_seq:
@@ -151,11 +174,11 @@ class LiveLink(Generic[T]):
             c.lost += 1
             return False
         delay = self._ramped_delay(sent_s)
-        if delay == 0.0 and self.jitter_s == 0.0:
+        if delay == 0.0 and self.jitter_s == 0.0 and extra_s == 0.0:
             due = -math.inf
         else:
             z = min(max(z, -JITTER_TAIL_SIGMAS), JITTER_TAIL_SIGMAS)
-            due = sent_s + max(0.0, delay + self.jitter_s * z)
+            due = sent_s + max(0.0, delay + self.jitter_s * z) + extra_s
         if len(self._heap) >= self.capacity:
             _, dropped, _, _ = heapq.heappop(self._heap)
             self._pending.discard(dropped)

@@ -662,7 +662,9 @@ class Status:
     (``{"speed", "steering"}``), ``seq`` (of the latest feedback), ``backend``; and ``schema``,
     ``vehicle_id``, ``stamp_s`` (vehicle clock), ``encoder``, ``predictor``, ``energy_guard``,
     ``config_version``, ``received`` (valid commands), ``dropped`` (:data:`DROP_REASONS` ->
-    count), ``overruns`` (loop ticks skipped because a tick ran late).
+    count), ``overruns`` (loop ticks skipped because a tick ran late), ``faults`` (injected
+    forward-link faults: ``active`` ``[{id, kind, remaining_s}]``, ``injected`` counts per kind,
+    ``dropped`` by them, the injected ``clock_offset_s``; optional when parsing).
     """
 
     vehicle_id: str
@@ -686,6 +688,7 @@ class Status:
     received: int = 0
     dropped: dict[str, int] = field(default_factory=lambda: dict.fromkeys(DROP_REASONS, 0))
     overruns: int = 0
+    faults: dict[str, Any] = field(default_factory=dict)
 
     def to_json(self) -> bytes:
         return json.dumps(
@@ -712,6 +715,7 @@ class Status:
                 "received": self.received,
                 "dropped": dict(self.dropped),
                 "overruns": self.overruns,
+                "faults": self.faults,
             }
         ).encode()
 
@@ -729,6 +733,9 @@ class Status:
         seq = obj.get("seq")
         if isinstance(seq, bool) or not isinstance(seq, int) or not 0 <= seq < 1 << 64:
             raise WireError("malformed", f"{w}: seq must be a non-negative integer")
+        faults = obj.get("faults", {})
+        if not isinstance(faults, dict):
+            raise WireError("malformed", f"{w}: faults must be an object")
         return Status(
             vehicle_id=_vehicle(obj, w, vehicle_id),
             stamp_s=_num(obj, "stamp_s", w),
@@ -751,4 +758,5 @@ class Status:
             received=_integer(obj, "received", w),
             dropped=dict(dropped),
             overruns=_integer(obj, "overruns", w),
+            faults=faults,
         )

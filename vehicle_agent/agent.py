@@ -112,7 +112,7 @@ class VehicleAgent:
 
     def start(self) -> None:
         s = self.settings
-        conf = zenoh_config(s.mode, s.listen, s.connect, s.multicast_scouting)
+        conf = zenoh_config(s.mode, s.listen, s.connect, s.multicast_scouting, s.zenoh_config_file)
         session = self._session = zenoh.open(conf)
         k = self.keys
         self._feedback_pub = declare_control_publisher(session, k.feedback)
@@ -122,6 +122,7 @@ class VehicleAgent:
             self._status_pub,
             session.declare_subscriber(k.command, self._on_command),
             session.declare_subscriber(k.config, self._on_config),
+            session.declare_subscriber(k.faults, self._on_faults),
             session.declare_queryable(k.time, self._on_time_query),
             session.liveliness().declare_token(k.alive),
         ]
@@ -164,8 +165,13 @@ class VehicleAgent:
     def _on_config(self, sample: zenoh.Sample) -> None:
         self.controller.submit_config(sample.payload.to_bytes())
 
+    def _on_faults(self, sample: zenoh.Sample) -> None:
+        self.controller.submit_faults(sample.payload.to_bytes())
+
     def _on_time_query(self, query: zenoh.Query) -> None:
-        reply = encode(TimeReply(self.settings.vehicle_id, time.monotonic()))
+        # the injected clock offset shifts this side's clock as the station sees it
+        stamp = time.monotonic() + self.controller.clock_offset_s
+        reply = encode(TimeReply(self.settings.vehicle_id, stamp))
         query.reply(self.keys.time, reply)
 
     # loop thread -------------------------------------------------------------------------

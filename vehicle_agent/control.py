@@ -28,12 +28,13 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
 
 from teleop_core.energy import EnergyGuard, EnergySent
+from teleop_core.faults import FAULT_LEASE_S, FaultConfig, FaultModel
 from teleop_core.link import JITTER_TAIL_SIGMAS
 from teleop_core.livelink import LiveLink, Released
 from teleop_core.modes import Encoder, Mode, Predictor
@@ -169,6 +170,13 @@ class VehicleController:
         self.backend = backend
         self.vehicle_id = config.vehicle_id
         self.link: LiveLink[OperatorCommand] = LiveLink(rng)
+        self.faults = FaultModel(rng.spawn(1)[0])
+        """Injected forward-link faults and this side's clock offset (from the station)."""
+        self.link.faults = self.faults
+        self._fault_inbox: deque[bytes] = deque()
+        self._faults_heard_s = -math.inf
+        self.clock_offset_s = 0.0
+        """Injected offset of this side's clock: added to every stamp it sends, s."""
         self.safety = SafetyLatch(Watchdog(config.watchdog_s))
         self.servo = BumplessServo(config.params, config.bumpless_s)
         self.link_config = link_config or LinkConfig(vehicle_id=config.vehicle_id)
@@ -210,6 +218,9 @@ class VehicleController:
 
     def submit_config(self, data: bytes) -> None:
         self._inbox.append((False, data))
+
+    def submit_faults(self, data: bytes) -> None:
+        self._fault_inbox.append(data)
 
     # state -------------------------------------------------------------------------------
 
@@ -297,6 +308,11 @@ class VehicleController:
     # pieces of the tick ------------------------------------------------------------------
 
     def _drain(self, now_s: float) -> None:
+        while self._fault_inbox:
+            self._receive_faults(self._fault_inbox.popleft(), now_s)
+        if self.faults.faults and now_s - self._faults_heard_s > FAULT_LEASE_S:
+            self.faults.clear()
+        self.clock_offset_s = self.faults.clock_offset_s(now_s)
         while self._inbox:
             is_command, data = self._inbox.popleft()
             if is_command:
@@ -329,7 +345,24 @@ class VehicleController:
                 self.predictor.reset()
         self._session_seen_s = now_s
         self.received += 1
-        self.link.push(cmd.seq, cmd.stamp_s + cmd.clock_offset_s, cmd, now_s)
+        sent_s = cmd.stamp_s + cmd.clock_offset_s - self.clock_offset_s
+        self.link.push(cmd.seq, sent_s, cmd, now_s)
+
+    def _receive_faults(self, data: bytes, now_s: float) -> None:
+        """Faults already known by id keep their end time; new ones start now."""
+        try:
+            fc = FaultConfig.from_json(data, self.vehicle_id)
+        except WireError as e:
+            self.dropped[e.reason] += 1
+            return
+        self._faults_heard_s = now_s
+        known = self.faults.faults
+        self.faults.set(
+            known[f.id]
+            if f.id in known and known[f.id].kind is f.kind
+            else replace(f, until_s=math.inf if remaining is None else now_s + remaining)
+            for f, remaining in fc.faults
+        )
 
     def _receive_config(self, data: bytes) -> None:
         try:
@@ -437,7 +470,7 @@ class VehicleController:
             vehicle_id=self.vehicle_id,
             session=cmd.session if cmd is not None else 0,
             seq=self.seq,
-            stamp_s=now_s,
+            stamp_s=now_s + self.clock_offset_s,
             u_r=(float(u_r[0]), float(u_r[1])),
             y_r=(float(y_r[0]), float(y_r[1])),
             energy=(float(energy[0]), float(energy[1])),
@@ -460,7 +493,7 @@ class VehicleController:
         m = self.measurement
         return Status(
             vehicle_id=self.vehicle_id,
-            stamp_s=now_s,
+            stamp_s=now_s + self.clock_offset_s,
             speed=m.speed_mps,
             yaw_rate=m.yaw_rate_rps,
             steering=m.steering_rad,
@@ -480,4 +513,17 @@ class VehicleController:
             received=self.received,
             dropped=self.drop_counts(),
             overruns=self.overruns,
+            faults={
+                "active": [
+                    {"id": f.id, "kind": str(f.kind), "remaining_s": _remaining(f.until_s, now_s)}
+                    for f in self.faults.active(now_s)
+                ],
+                "injected": self.faults.counters.as_dict(),
+                "dropped": self.link.counters.faulted,
+                "clock_offset_s": self.clock_offset_s,
+            },
         )
+
+
+def _remaining(until_s: float, now_s: float) -> float | None:
+    return None if math.isinf(until_s) else max(until_s - now_s, 0.0)

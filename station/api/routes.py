@@ -10,6 +10,7 @@ from fastapi import APIRouter, Body, HTTPException, status
 from fastapi.responses import FileResponse
 from pydantic import BaseModel
 
+from station.api import faults
 from station.api.deps import Authorized, Runtime
 from station.config import ConfigError, ConfigPatch, LiveConfig
 from station.runs import RunRequest
@@ -103,6 +104,7 @@ def get_state(rt: Runtime) -> dict[str, Any]:
     }
     snap["config"] = rt.store.current.model_dump(mode="json")
     snap["config_version"] = rt.store.version
+    snap["faults"] = faults.state(rt, now)
     return snap
 
 

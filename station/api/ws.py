@@ -14,6 +14,7 @@ from typing import Any
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from fastapi.responses import PlainTextResponse
 
+from station.api import faults
 from station.api.deps import websocket_refusal
 from station.runtime import StationRuntime
 
@@ -53,6 +54,7 @@ class TelemetryHub:
         snap = rt.controller.snapshot.as_dict()
         snap["config_version"] = rt.store.version
         snap["vehicle_status"] = rt.link.status
+        snap["faults"] = faults.state(rt, time.monotonic())
         snap["run"] = (
             None
             if rt.runs.active is None

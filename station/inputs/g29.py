@@ -263,6 +263,9 @@ class G29Wheel:
     Not thread-safe: call ``read``, ``feedback`` and ``close`` from one thread.
     """
 
+    disarm_on_disconnect = True
+    """Unplugged while armed, the station disarms (``station.operator``): re-arm explicitly."""
+
     def __init__(
         self,
         device_path: str | None = None,

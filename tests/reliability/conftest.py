@@ -1,0 +1,91 @@
+"""One real vehicle-agent process (sim backend, fast plant) and one real station (uvicorn in a
+thread, token configured) shared by the module, plus a raw zenoh tap on their traffic."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import httpx
+import pytest
+
+from tests.reliability.helpers import AUTH, TOKEN, VEHICLE_ENV, WATCHDOG_S, Tap
+from tests.station.live import (
+    LiveStation,
+    Proc,
+    free_port,
+    live_station,
+    wait_until,
+)
+
+
+@dataclass
+class System:
+    station: LiveStation
+    vehicle: Proc
+    endpoint: str
+    tap: Tap
+    api: httpx.Client
+
+
+@pytest.fixture(scope="module")
+def system(tmp_path_factory: pytest.TempPathFactory) -> Iterator[System]:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    vehicle = vehicle_env_process(endpoint)
+    try:
+        wait_until(lambda: "ready" in vehicle.output or vehicle.p.poll() is not None, 30, "agent")
+        assert vehicle.p.poll() is None, vehicle.output
+        tap = Tap(endpoint)
+        with (
+            live_station(
+                connect=[endpoint], record_dir=tmp_path_factory.mktemp("rec"), token=TOKEN
+            ) as st,
+            st.client(headers=AUTH) as c,
+        ):
+            wait_until(
+                lambda: c.get("/api/health").json()["vehicle"]["connected"], 30, "the vehicle"
+            )
+            yield System(st, vehicle, endpoint, tap, c)
+        tap.close()
+    finally:
+        vehicle.close()
+
+
+def vehicle_env_process(endpoint: str) -> Proc:
+    import sys
+
+    return Proc(
+        [
+            sys.executable,
+            "-m",
+            "vehicle_agent.cli",
+            "--backend",
+            "sim",
+            "--listen",
+            endpoint,
+            "--seed",
+            "0",
+            "--watchdog-s",
+            str(WATCHDOG_S),
+        ],
+        env=VEHICLE_ENV,
+    )
+
+
+@pytest.fixture
+def sys_(system: System) -> Iterator[System]:
+    """The shared system, put back to rest after each test: faults cleared, disarmed, default
+    configuration, browser input."""
+    yield system
+    rt = system.station.runtime
+    c = system.api
+    c.delete("/api/faults")
+    c.post("/api/disarm")
+    rt.switch_input(rt.browser)
+    c.patch(
+        "/api/config",
+        json={"delay_s": 0.0, "delay_back_s": None, "jitter_s": 0.0, "loss": 0.0,
+              "mode": "wave+predictors", "b": {"speed": 7.5, "steering": 5.0},
+              "energy_guard": False},
+    )  # fmt: skip
+    wait_until(lambda: abs(system.tap.speed()) < 0.02, 10, "the car to stop")

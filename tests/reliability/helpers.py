@@ -1,0 +1,138 @@
+"""Shared parts of the reliability tests: a zenoh tap on the vehicle's raw traffic, a constant
+operator input, and the numbers every test bounds against."""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import httpx
+import zenoh
+
+from station.inputs.base import OperatorInput
+from teleop_core.keys import vehicle_keys
+from teleop_core.wire import (
+    OperatorCommand,
+    VehicleFeedback,
+    WireError,
+    decode_command,
+    decode_feedback,
+)
+from teleop_runtime.zenoh_io import zenoh_config
+from tests.station.live import wait_until
+
+TOKEN = "reliability-token"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+WATCHDOG_S = 0.3
+DECEL = 5.0
+TIME_CONSTANT_S = 0.05
+"""The simulated speed loop's time constant: fast, so "stopped" comes soon after the brake ramp."""
+STOPPED_MPS = 0.02
+PLANT_SETTLE_S = 0.25
+"""From the end of the brake ramp to below STOPPED_MPS with a first-order lag of
+TIME_CONSTANT_S (ln(decel·τ / 0.02) · τ ≈ 0.13 s), plus two loop periods and scheduling slack on
+a loaded 2-core machine."""
+VEHICLE_ENV = {"VEHICLE_TIME_CONSTANT_S": str(TIME_CONSTANT_S)}
+
+
+@dataclass(frozen=True)
+class Tick:
+    t: float
+    fb: VehicleFeedback
+
+
+class Tap:
+    """A zenoh session of the test's own on the vehicle's raw feedback and the station's raw
+    commands (not through any emulator), with the receive time of each."""
+
+    def __init__(self, endpoint: str, vehicle_id: str = "car0") -> None:
+        self.session = zenoh.open(zenoh_config("peer", connect=[endpoint]))
+        k = vehicle_keys(vehicle_id)
+        self.lock = threading.Lock()
+        self.feedback: list[Tick] = []
+        self.commands: list[tuple[float, OperatorCommand]] = []
+        self._subs = [
+            self.session.declare_subscriber(k.feedback, self._on_feedback),
+            self.session.declare_subscriber(k.command, self._on_command),
+        ]
+
+    def _on_feedback(self, s: zenoh.Sample) -> None:
+        try:
+            fb = decode_feedback(s.payload.to_bytes())
+        except WireError:
+            return
+        with self.lock:
+            self.feedback.append(Tick(time.monotonic(), fb))
+
+    def _on_command(self, s: zenoh.Sample) -> None:
+        try:
+            cmd = decode_command(s.payload.to_bytes())
+        except WireError:
+            return
+        with self.lock:
+            self.commands.append((time.monotonic(), cmd))
+
+    def since(self, t0: float) -> list[Tick]:
+        with self.lock:
+            return [x for x in self.feedback if x.t >= t0]
+
+    def latest(self) -> VehicleFeedback | None:
+        with self.lock:
+            return self.feedback[-1].fb if self.feedback else None
+
+    def speed(self) -> float:
+        fb = self.latest()
+        return 0.0 if fb is None else fb.y_r[0]
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.undeclare()
+        self.session.close()  # type: ignore[no-untyped-call]
+
+
+class Constant:
+    """An input source that holds one command (the tests' operator)."""
+
+    name = "constant"
+
+    def __init__(self, throttle: float = 0.0, steering: float = 0.0) -> None:
+        self.value = OperatorInput(throttle, steering, connected=True)
+
+    def set(self, throttle: float, steering: float = 0.0) -> None:
+        self.value = OperatorInput(throttle, steering, connected=True)
+
+    def read(self, now_s: float) -> OperatorInput:
+        return self.value
+
+    def feedback(self, torque: float) -> None:
+        """No force feedback."""
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
+def stop_time(ticks: list[Tick], t_fault: float) -> tuple[float, float, float]:
+    """(time from the last command the vehicle acted on to standing still, the speed then, the
+    last acted-on command's time), all on the vehicle clock (one machine: the test's clock)."""
+    before = [x for x in ticks if x.t <= t_fault + 0.05]
+    last_ack = None
+    t_last = None
+    for x in ticks:
+        if last_ack is None or x.fb.ack_seq != last_ack:
+            last_ack, t_last = x.fb.ack_seq, x.fb.stamp_s
+            v_last = x.fb.y_r[0]
+    assert before and t_last is not None
+    stopped = [x for x in ticks if x.fb.stamp_s > t_last and abs(x.fb.y_r[0]) < STOPPED_MPS]
+    assert stopped, "the car never stopped"
+    return stopped[0].fb.stamp_s - t_last, v_last, t_last
+
+
+def state(c: httpx.Client) -> dict[str, Any]:
+    r: dict[str, Any] = c.get("/api/state").json()
+    return r
+
+
+def wait_speed(tap: Tap, above: float, timeout_s: float = 5.0) -> None:
+    wait_until(lambda: tap.speed() > above, timeout_s, f"speed above {above}", 0.01)
