@@ -48,6 +48,8 @@ class StationSettings(BaseSettings):
     connect: Annotated[list[str], NoDecode] = Field(default_factory=list)
     mode: Literal["peer", "client"] = "peer"
     multicast_scouting: bool = False
+    zenoh_config_file: Path | None = None
+    """A zenoh JSON5 config the zenoh settings are written over (TLS, login); None: none."""
     input: InputName = "browser"
     """Initial input source."""
     rate: Annotated[float, Field(gt=0, le=2000, allow_inf_nan=False)] = 200.0

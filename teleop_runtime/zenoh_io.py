@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
+from pathlib import Path
 
 import zenoh
 
@@ -13,16 +14,21 @@ def zenoh_config(
     listen: Sequence[str] = (),
     connect: Sequence[str] = (),
     multicast_scouting: bool = False,
+    config_file: Path | None = None,
 ) -> zenoh.Config:
     """A ``zenoh.Config`` for ``mode`` (``peer`` or ``client``) with explicit endpoints.
 
     Multicast scouting is off unless asked for: peers find each other through ``listen`` /
     ``connect`` (loopback in tests, the car's address in the field). Empty ``listen`` keeps
     zenoh's default listener.
+
+    ``config_file`` (a zenoh JSON5 config) is the base the settings above are written over: it
+    carries what the settings do not, e.g. TLS certificates and user/password login
+    (``docker/compose.tls.yaml``).
     """
     if mode not in ("peer", "client"):
         raise ValueError(f"require mode peer or client, got {mode!r}")
-    conf = zenoh.Config()
+    conf = zenoh.Config.from_file(str(config_file)) if config_file is not None else zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast_scouting)))
     if listen:

@@ -4,6 +4,7 @@ command line). Every limit is checked here; an invalid value is an error, never 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Annotated, Literal
 
 from pydantic import Field, field_validator, model_validator
@@ -30,6 +31,8 @@ class VehicleSettings(BaseSettings):
     mode: Literal["peer", "client"] = "peer"
     multicast_scouting: bool = False
     """Zenoh multicast scouting; off unless asked for (explicit endpoints instead)."""
+    zenoh_config_file: Path | None = None
+    """A zenoh JSON5 config the zenoh settings are written over (TLS, login); None: none."""
     rate: Annotated[float, Field(gt=0, le=2000, allow_inf_nan=False)] = 200.0
     """Loop rate, Hz."""
     status_rate: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] = 10.0
