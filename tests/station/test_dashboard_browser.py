@@ -1,0 +1,490 @@
+"""The dashboard (``web/``) in a real Chromium against a real station and simulated vehicle.
+
+Both run as processes (``python -m vehicle_agent.cli --backend sim`` and ``python -m station``),
+zenoh peers on loopback; every check reads the station's REST API or the page itself.
+Screenshots go to ``test-artifacts/``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+from playwright.sync_api import Browser, ConsoleMessage, Page, sync_playwright
+
+ROOT = Path(__file__).resolve().parents[2]
+ARTIFACTS = ROOT / "test-artifacts"
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--headless=new",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+DEFAULTS: dict[str, Any] = {
+    "delay_s": 0.0,
+    "delay_back_s": None,
+    "jitter_s": 0.0,
+    "loss": 0.0,
+    "mode": "wave+predictors",
+    "encoder": "matched",
+    "predictor": "mj",
+    "b": {"speed": 7.5, "steering": 5.0},
+    "energy_guard": False,
+    "input": "browser",
+}
+G29_ID = "Logitech G29 Driving Force Racing Wheel (Vendor: 046d Product: c24f)"
+FAKE_GAMEPAD = """
+window.__axes = [0, 1, 1, 0, 0, 1];
+Object.defineProperty(navigator, "getGamepads", {
+  configurable: true,
+  value: () => [{
+    id: G29_ID, index: 0, connected: true, mapping: "", timestamp: performance.now(),
+    axes: window.__axes.slice(),
+    buttons: Array.from({length: 25}, () => ({pressed: false, touched: false, value: 0})),
+  }, null, null, null],
+});
+""".replace("G29_ID", json.dumps(G29_ID))
+"""A G29 as Chromium on Linux shows it: wheel on axis 0, clutch 1, throttle 2, brake 5; the
+pedals rest at +1 and go to -1 when pressed."""
+
+pytestmark = pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian's chromium")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+def wait_until(cond: Callable[[], Any], timeout_s: float, what: str, period_s: float = 0.05) -> Any:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = cond()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        time.sleep(period_s)
+
+
+@dataclass
+class Live:
+    url: str
+    viser_port: int
+    api: httpx.Client
+
+    def state(self) -> dict[str, Any]:
+        data: dict[str, Any] = self.api.get("/api/state").json()
+        return data
+
+    def config(self) -> dict[str, Any]:
+        data: dict[str, Any] = self.api.get("/api/config").json()
+        return data
+
+    def speed(self) -> float:
+        return float(self.state()["y_r"][0])
+
+    def reset(self) -> None:
+        """Defaults, e-stopped, and the car at rest: each test starts from the same place."""
+        self.api.patch("/api/config", json=DEFAULTS).raise_for_status()
+        self.api.post("/api/estop").raise_for_status()
+        wait_until(lambda: abs(self.speed()) < 0.05, 5, "the car to stop")
+
+
+def _start(args: list[str], log: Path) -> subprocess.Popen[bytes]:
+    with log.open("wb") as out:
+        return subprocess.Popen(args, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT)
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Live]:
+    tmp = tmp_path_factory.mktemp("dashboard")
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    port, viser_port = free_port(), free_port()
+    vehicle = _start(
+        [sys.executable, "-m", "vehicle_agent.cli", "--backend", "sim", "--listen", endpoint],
+        tmp / "vehicle.log",
+    )
+    station = _start(
+        [
+            sys.executable, "-m", "station", "--port", str(port), "--viser-port", str(viser_port),
+            "--connect", endpoint, "--record-dir", str(tmp / "recordings"),
+        ],
+        tmp / "station.log",
+    )  # fmt: skip
+    url = f"http://127.0.0.1:{port}"
+    api = httpx.Client(base_url=url, timeout=5)
+
+    def connected() -> bool:
+        for p, name in ((vehicle, "vehicle"), (station, "station")):
+            assert p.poll() is None, f"{name} exited:\n" + (tmp / f"{name}.log").read_text()
+        try:
+            return bool(api.get("/api/health").json()["vehicle"]["connected"])
+        except httpx.HTTPError:
+            return False
+
+    try:
+        wait_until(connected, 30, "the station to see the vehicle", 0.2)
+        yield Live(url, viser_port, api)
+    finally:
+        api.close()
+        codes = {}
+        for p, name in ((station, "station"), (vehicle, "vehicle")):
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+            try:
+                codes[name] = p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+                codes[name] = None
+    # uvicorn ends its graceful shutdown by re-raising the signal it caught
+    assert codes["station"] in (0, -signal.SIGTERM), codes
+    assert codes["vehicle"] == 0, codes
+    station_log = (tmp / "station.log").read_text()
+    assert "Traceback" not in station_log, station_log
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Browser]:
+    ARTIFACTS.mkdir(exist_ok=True)
+    with sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+@dataclass
+class Dashboard:
+    page: Page
+    console_errors: list[str]
+    page_errors: list[str]
+
+    def field(self, name: str) -> Any:
+        return self.page.locator(f'form.setting[data-field="{name}"]')
+
+    def set_number(self, name: str, value: str) -> None:
+        form = self.field(name)
+        form.locator("input").fill(value)
+        form.locator("button").click()
+
+    def error(self, name: str) -> str:
+        return self.page.locator(f'[data-err="{name}"]').inner_text()
+
+    def text(self, selector: str) -> str:
+        return self.page.locator(selector).inner_text()
+
+    def shot(self, name: str) -> Path:
+        path = ARTIFACTS / f"dashboard-{name}.png"
+        self.page.screenshot(path=str(path), full_page=True)
+        return path
+
+
+@contextmanager
+def open_dashboard(
+    browser: Browser, live: Live, init_script: str | None = None
+) -> Iterator[Dashboard]:
+    context = browser.new_context(viewport={"width": 1500, "height": 1000})
+    if init_script is not None:
+        context.add_init_script(init_script)
+    page = context.new_page()
+    d = Dashboard(page, [], [])
+
+    def on_console(m: ConsoleMessage) -> None:
+        if m.type == "error":
+            d.console_errors.append(m.text)
+
+    page.on("console", on_console)
+    page.on("pageerror", lambda e: d.page_errors.append(str(e)))
+    page.goto(live.url + "/")
+    page.wait_for_function(
+        "document.querySelector('#vehicle-badge').textContent === 'vehicle connected'",
+        timeout=10_000,
+    )
+    try:
+        yield d
+    finally:
+        context.close()
+    assert d.page_errors == [], "no uncaught exceptions in the page"
+
+
+@pytest.fixture
+def dash(browser: Browser, live: Live) -> Iterator[Dashboard]:
+    live.reset()
+    with open_dashboard(browser, live) as d:
+        yield d
+
+
+@pytest.fixture
+def pad_dash(browser: Browser, live: Live) -> Iterator[Dashboard]:
+    live.reset()
+    with open_dashboard(browser, live, FAKE_GAMEPAD) as d:
+        yield d
+
+
+def displayed_seconds(d: Dashboard, selector: str) -> float | None:
+    text = d.text(selector)
+    return float(text.removesuffix(" s")) if text.endswith(" s") else None
+
+
+def test_loads_without_errors_and_shows_connected(dash: Dashboard, live: Live) -> None:
+    page = dash.page
+    assert dash.text("#station-badge") == "station online"
+    assert dash.text("#s-vehicle") == "connected"
+    assert page.locator("#estop").is_visible()
+    delay = wait_until(lambda: displayed_seconds(dash, "#m-delay-fwd"), 3, "a measured delay")
+    assert 0 <= delay < 0.05
+    assert page.locator('input[name="b.speed"]').input_value() == "7.5"
+    link = page.locator("#viser-link")
+    assert link.get_attribute("href") == f"http://127.0.0.1:{live.viser_port}/"
+    dash.shot("loaded")
+    assert dash.console_errors == []
+    assert dash.page_errors == []
+
+
+def test_delay_and_b_through_the_ui(dash: Dashboard, live: Live, browser: Browser) -> None:
+    dash.set_number("delay_s", "0.5")
+    dash.field("b.speed").locator("input").fill("8")
+    dash.field("b.speed").locator("input").press("Enter")
+    cfg = wait_until(
+        lambda: (c := live.config())["delay_s"] == 0.5 and c["b"]["speed"] == 8.0 and c,
+        2,
+        "/api/config to follow the UI",
+    )
+    assert cfg["b"]["steering"] == 5.0 and cfg["delay_back_s"] is None
+
+    def both_near() -> bool:
+        shown = displayed_seconds(dash, "#m-delay-fwd")
+        measured = live.state()["measured"]["delay_forward_s"]
+        return (
+            shown is not None
+            and measured is not None
+            and abs(shown - 0.5) <= 0.01
+            and abs(measured - 0.5) <= 0.01
+        )
+
+    start = time.monotonic()
+    wait_until(both_near, 3, "the displayed and measured forward delay to reach 0.5 s")
+    elapsed = time.monotonic() - start
+    assert elapsed < 3
+    wait_until(lambda: dash.text("#s-b").startswith("8"), 2, "the vehicle to apply b = 8")
+
+    with open_dashboard(browser, live) as second:
+        assert second.field("delay_s").locator("input").input_value() == "0.5"
+        assert second.field("b.speed").locator("input").input_value() == "8"
+        live.api.patch("/api/config", json={"jitter_s": 0.01}).raise_for_status()
+        for d in (dash, second):
+            wait_until(
+                lambda d=d: d.field("jitter_s").locator("input").input_value() == "0.01",
+                2,
+                "both pages to follow a change made elsewhere",
+            )
+    dash.shot("delay-0.5")
+
+
+def test_invalid_value_shows_the_servers_message_and_changes_nothing(
+    dash: Dashboard, live: Live
+) -> None:
+    before = live.config()
+    version = live.state()["config_version"]
+    cases = [
+        ("delay_s", {"delay_s": 9}, "9", "0"),
+        ("b.speed", {"b": {"speed": 0}}, "0", "7.5"),
+    ]
+    for field, body, typed, server_value in cases:
+        direct = live.api.patch("/api/config", json=body)
+        assert direct.status_code == 422
+        expected = direct.json()["detail"][0]["msg"]
+        dash.set_number(field, typed)
+        wait_until(
+            lambda f=field, e=expected: dash.error(f) == e, 2, f"the message next to {field}"
+        )
+        wait_until(
+            lambda f=field, v=server_value: dash.field(f).locator("input").input_value() == v,
+            2,
+            f"{field} back on the server's value",
+        )
+    dash.page.locator('select[name="encoder"]').select_option("reflecting")
+    wait_until(lambda: "require encoder 'matched'" in dash.error("encoder"), 2, "encoder message")
+    wait_until(
+        lambda: dash.page.locator('select[name="encoder"]').input_value() == "matched",
+        2,
+        "the encoder back on the server's value",
+    )
+    dash.shot("invalid")
+    assert live.config() == before
+    assert live.state()["config_version"] == version
+
+
+def _drive_until_moving(live: Live, dash: Dashboard) -> None:
+    dash.page.locator("#arm").click()
+    wait_until(lambda: live.state()["vehicle_flags"]["armed"], 3, "the vehicle to arm")
+    dash.page.keyboard.down("ArrowUp")
+    wait_until(lambda: live.speed() > 0.5, 5, "the car to move under keyboard throttle")
+
+
+def _stops(live: Live) -> float:
+    start = time.monotonic()
+    wait_until(lambda: abs(live.speed()) < 0.05, 3, "the car to stop")
+    return time.monotonic() - start
+
+
+def test_keyboard_drives_and_the_estop_stops_the_car(dash: Dashboard, live: Live) -> None:
+    page = dash.page
+    _drive_until_moving(live, dash)
+    page.keyboard.down("ArrowLeft")
+    s = wait_until(lambda: (s := live.state())["x_o"][1] > 0.5 and s, 3, "steering to the left")
+    assert 0.3 < s["x_o"][0] <= 0.5, "keyboard throttle ramps to its limit (0.5)"
+    page.keyboard.up("ArrowLeft")
+    assert page.locator("#estop-badge").is_hidden(), "arming cleared the latch"
+
+    page.locator("#estop").click()  # the throttle key is still held
+    assert _stops(live) < 3
+    state = live.state()
+    assert state["estop"] and state["vehicle_flags"]["estop"]
+    wait_until(lambda: page.locator("#estop-badge").is_visible(), 2, "the latched badge")
+    assert dash.text("#estop-badge") == "E-STOP LATCHED"
+    assert dash.text("#s-estop") == "LATCHED"
+    dash.shot("estop")
+    page.keyboard.up("ArrowUp")
+
+    _drive_until_moving(live, dash)
+    page.keyboard.press("Space")
+    assert _stops(live) < 3
+    assert live.state()["estop"]
+    page.keyboard.up("ArrowUp")
+
+
+def _speed_samples(text: str) -> dict[str, int]:
+    """Operator and vehicle samples in a run's CSV from the first operator tick on."""
+    rows = list(csv.DictReader(io.StringIO(text)))
+    t0 = min(float(r["t_station_s"]) for r in rows if r["topic"] == "/operator")
+    out = {"operator": 0, "vehicle": 0}
+    for r in rows:
+        name = {"/operator": "operator", "/vehicle": "vehicle"}.get(r["topic"])
+        if name is not None and float(r["t_station_s"]) >= t0:
+            out[name] += 1
+    return out
+
+
+def _calibrate(dash: Dashboard) -> None:
+    page = dash.page
+    axes = [0, 1, 1, 0, 0, 1]
+
+    def set_axes(**changes: float) -> None:
+        for k, v in changes.items():
+            axes[int(k[1:])] = v
+        page.evaluate("a => { window.__axes = a; }", axes)
+        time.sleep(0.15)  # a few samples of the wizard's 50 Hz poll
+
+    page.locator("#calibrate").click()
+    assert "Let go" in dash.text("#wizard-text")
+    page.locator("#wizard-next").click()
+    for axis, pressed in (("a0", -1.0), ("a2", -1.0), ("a5", -1.0)):
+        set_axes(**{axis: pressed})
+        page.locator("#wizard-next").click()
+        set_axes(**{axis: 0.0 if axis == "a0" else 1.0})
+    assert page.locator("#wizard").is_hidden()
+
+
+def test_gamepad_drives_after_calibration(pad_dash: Dashboard, live: Live) -> None:
+    d, page = pad_dash, pad_dash.page
+    page.locator("#device").select_option("gamepad")
+    wait_until(lambda: "G29" in d.text("#pad-status"), 2, "the fake wheel to be seen")
+    wait_until(lambda: "calibrate this gamepad first" in d.text("#input-note"), 2, "the hint")
+    _calibrate(d)
+    mapping = d.text("#pad-mapping")
+    for part in ("steering: axis 0", "throttle: axis 2", "brake: axis 5"):
+        assert part in mapping
+    cal = json.loads(page.evaluate("localStorage.getItem('teleop.gamepad.calibration')"))
+    assert cal["throttle"] == {"axis": 2, "rest": 1, "pressed": -1}
+    assert cal["steering"] == {"axis": 0, "rest": 0, "left": -1}
+
+    page.locator("#arm").click()
+    wait_until(lambda: live.state()["vehicle_flags"]["armed"], 3, "the vehicle to arm")
+    page.evaluate("() => { window.__axes[2] = -1; window.__axes[0] = -0.5; }")
+    s = wait_until(lambda: (s := live.state())["y_r"][0] > 0.5 and s, 5, "the car to move forward")
+    assert s["x_o"][0] == pytest.approx(1.0, abs=1e-6)
+    assert s["x_o"][1] == pytest.approx(0.5, abs=1e-6), "half left on the wheel is +0.5"
+    d.shot("gamepad")
+
+    page.evaluate("() => { window.__axes[2] = 1; window.__axes[5] = -1; window.__axes[0] = 0; }")
+    s = wait_until(lambda: (s := live.state())["x_o"][0] < -0.99 and s, 2, "the brake")
+    assert s["x_o"][1] == 0.0
+    page.evaluate("() => { window.__axes[5] = 1; }")
+    page.locator("#estop").click()
+    assert _stops(live) < 3
+
+
+def test_scripted_run_from_the_runs_panel(dash: Dashboard, live: Live) -> None:
+    page = dash.page
+    live.api.patch("/api/config", json={"delay_s": 0.25}).raise_for_status()
+    form = page.locator("#run-form")
+    form.locator('select[name="scenario"]').select_option("step")
+    form.locator('input[name="duration_s"]').fill("4")
+    form.locator('input[name="step"]').fill("0.5")
+    form.locator("#run-start").click()
+    wait_until(lambda: "running" in dash.text("#run-status"), 2, "the run to show as running")
+    run_id = dash.text("#run-status").split(":")[0]
+    assert live.api.get(f"/api/runs/{run_id}").json()["status"] == "running"
+    wait_until(lambda: dash.text("#s-run") == f"{run_id} running", 2, "the run in the status")
+    page.wait_for_function(
+        "document.querySelector('#run-status').dataset.status === 'done'", timeout=15_000
+    )
+    run = live.api.get(f"/api/runs/{run_id}").json()
+    assert run["status"] == "done"
+    m = run["metrics"]
+    for side in ("operator", "vehicle"):
+        cell = page.locator(f'#metrics tr[data-metric="final"] td[data-side="{side}"]')
+        assert cell.inner_text() == f"{m[side]['final']:.3f}"
+        iae = page.locator(f'#metrics tr[data-metric="iae"] td[data-side="{side}"]')
+        assert iae.inner_text() == f"{m[side]['iae']:.3f}"
+    assert m["vehicle"]["final"] > 2.0, "the car really ran the step"
+
+    canvas = page.locator("#run-plot")
+    page.wait_for_function("Number(document.querySelector('#run-plot').dataset.operator) > 0")
+    expected = _speed_samples(live.api.get(f"/api/runs/{run_id}/recording.csv").text)
+    for series, n in expected.items():
+        assert n > 4 * 100, f"{series}: a 4 s run at 200 Hz has samples, even with overruns"
+        assert canvas.get_attribute(f"data-{series}") == str(n), f"every {series} sample plotted"
+    colored = page.evaluate(
+        """() => {
+          const c = document.querySelector('#run-plot');
+          const px = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+          const near = (i, r, g, b) => Math.abs(px[i] - r) < 40
+            && Math.abs(px[i + 1] - g) < 40 && Math.abs(px[i + 2] - b) < 40;
+          let yo = 0, yr = 0;
+          for (let i = 0; i < px.length; i += 4) {
+            if (near(i, 0x4f, 0xc3, 0xf7)) yo++;
+            if (near(i, 0xff, 0xb7, 0x4d)) yr++;
+          }
+          return {yo, yr};
+        }"""
+    )
+    assert colored["yo"] > 300 and colored["yr"] > 300, colored
+
+    links = {a.inner_text(): a.get_attribute("href") for a in page.locator("#run-links a").all()}
+    mcap = live.api.get(links["recording.mcap"])
+    assert mcap.status_code == 200 and mcap.content.startswith(b"\x89MCAP")
+    table = live.api.get(links["recording.csv"])
+    assert table.status_code == 200 and table.text.startswith("topic,t_station_s,")
+    page.locator("#run-plot").scroll_into_view_if_needed()
+    dash.shot("run")
