@@ -19,7 +19,8 @@ from station.operator import OperatorController
 from station.settings import StationSettings
 from teleop_core.faults import FaultConfig
 from teleop_core.keys import vehicle_keys
-from teleop_core.wire import LinkConfig, Status, WireError, decode_time_reply
+from teleop_core.wire import LinkConfig, Status, WireError, decode_time_reply, peek_stamp
+from teleop_runtime.perf import PerfProbe
 from teleop_runtime.zenoh_io import declare_control_publisher, zenoh_config
 
 log = logging.getLogger(__name__)
@@ -28,7 +29,13 @@ log = logging.getLogger(__name__)
 class StationLink:
     """Open with :meth:`open`, close with :meth:`close` (undeclares all, then the session)."""
 
-    def __init__(self, settings: StationSettings, controller: OperatorController) -> None:
+    def __init__(
+        self,
+        settings: StationSettings,
+        controller: OperatorController,
+        perf: PerfProbe | None = None,
+    ) -> None:
+        self.perf = perf
         self.settings = settings
         self.controller = controller
         self.keys = vehicle_keys(settings.vehicle_id)
@@ -99,7 +106,13 @@ class StationLink:
     # callbacks, zenoh's threads -----------------------------------------------------------
 
     def _on_feedback(self, sample: zenoh.Sample) -> None:
-        self.controller.submit_feedback(sample.payload.to_bytes())
+        t = time.monotonic()
+        data = sample.payload.to_bytes()
+        if self.perf is not None:
+            stamp = peek_stamp(data)
+            if stamp is not None:
+                self.perf.arrival_s.add(t - stamp)
+        self.controller.submit_feedback(data)
 
     def _on_status(self, sample: zenoh.Sample) -> None:
         data = sample.payload.to_bytes()

@@ -32,6 +32,7 @@ from station.runs import Run, RunRegistry, RunRequest, run_metrics
 from station.settings import StationSettings
 from teleop_core.wire import LinkConfig, VehicleFeedback
 from teleop_runtime.loop import FixedRateLoop
+from teleop_runtime.perf import PerfProbe
 
 log = logging.getLogger(__name__)
 
@@ -94,7 +95,9 @@ class StationRuntime:
             arm_pulse_s=settings.arm_pulse_s,
         )
         self.controller.on_arrival = self._on_arrival
-        self.link = StationLink(settings, self.controller)
+        self.perf = PerfProbe(settings.period_s)
+        """Timing samples for ``teleop-bench live`` (``GET /api/perf``)."""
+        self.link = StationLink(settings, self.controller, self.perf)
         self.faults = FaultBoard(settings.vehicle_id)
         self._faults_applied = -1
         self.loop = FixedRateLoop(
@@ -151,10 +154,15 @@ class StationRuntime:
     # loop -------------------------------------------------------------------------------
 
     def _publish(self, data: bytes) -> None:
+        self.perf.handed_off()
         self.link.publish_command(data)
 
     def _tick(self, now: float) -> None:
+        self.perf.tick_start_s = now
+        fb = self.controller.feedback
         snap = self.controller.tick(now)
+        if self.controller.feedback is not fb and self.controller.feedback is not None:
+            self.perf.release_s.add(now - self.controller.feedback.stamp_s)
         faults = self.faults
         faults.active(now)  # an expiry changes the version
         faults_changed = faults.version != self._faults_applied
@@ -174,7 +182,9 @@ class StationRuntime:
             log_snapshot(rec, snap)
         for listener in list(self.listeners):
             listener(snap)
-        self.stats.tick(now, time.monotonic())
+        end = time.monotonic()
+        self.stats.tick(now, end)
+        self.perf.loop.tick(now, end)
 
     def link_config(self) -> LinkConfig:
         cfg = self.store.current

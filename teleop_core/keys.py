@@ -11,6 +11,7 @@ key                direction                  payload
 ``faults``         station -> vehicle          :class:`teleop_core.faults.FaultConfig`, JSON
 ``time``           queryable on the vehicle    :class:`teleop_core.wire.TimeReply`, binary
 ``status``         vehicle -> anyone, 10 Hz    :class:`teleop_core.wire.Status`, JSON
+``perf``           queryable on the vehicle    timing samples (``teleop_runtime.perf``), JSON
 ``alive``          liveliness token            (none)
 =================  =========================  ==================================================
 
@@ -53,6 +54,7 @@ class VehicleKeys:
     faults: str
     time: str
     status: str
+    perf: str
     alive: str
 
 
@@ -68,6 +70,7 @@ def vehicle_keys(vehicle_id: str) -> VehicleKeys:
         faults=f"{root}/faults",
         time=f"{root}/time",
         status=f"{root}/status",
+        perf=f"{root}/perf",
         alive=f"{root}/alive",
     )
 

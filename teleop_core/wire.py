@@ -454,6 +454,22 @@ def decode(data: bytes, expected_vehicle_id: str | None = None) -> Message:
         raise WireError("malformed", f"{kind.name.lower()}: {e}") from None
 
 
+_STAMP = struct.Struct("<IQd")
+
+
+def peek_stamp(data: bytes) -> float | None:
+    """The sender's ``stamp_s`` of a command or feedback without decoding it (for timing at
+    arrival, where a full decode would cost more than the measurement is worth); ``None`` for
+    anything else or anything too short. Not validation: :func:`decode` still decides."""
+    if len(data) < _HEADER.size or data[0:2] != MAGIC or data[3] not in (1, 2):
+        return None
+    at = _HEADER.size + data[4]
+    if len(data) < at + _STAMP.size:
+        return None
+    stamp: float = _STAMP.unpack_from(data, at)[2]
+    return stamp
+
+
 def decode_command(data: bytes, vehicle_id: str | None = None) -> OperatorCommand:
     """:func:`decode` that also requires an :class:`OperatorCommand`."""
     msg = decode(data, vehicle_id)

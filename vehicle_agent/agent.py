@@ -17,8 +17,9 @@ import numpy as np
 import zenoh
 
 from teleop_core.keys import VehicleKeys, vehicle_keys
-from teleop_core.wire import TimeReply, encode
+from teleop_core.wire import TimeReply, encode, peek_stamp
 from teleop_runtime.loop import FixedRateLoop
+from teleop_runtime.perf import PerfProbe
 from teleop_runtime.zenoh_io import (
     declare_control_publisher,
     declare_telemetry_publisher,
@@ -88,6 +89,8 @@ class VehicleAgent:
         self.loop = FixedRateLoop(
             settings.period_s, self._tick, on_error=self._loop_failed, name="vehicle-loop"
         )
+        self.perf = PerfProbe(settings.period_s)
+        """Timing samples for ``teleop-bench live``, served on the ``perf`` queryable."""
         self.failed = threading.Event()
         self.publish_errors = 0
         self._session: zenoh.Session | None = None
@@ -124,6 +127,7 @@ class VehicleAgent:
             session.declare_subscriber(k.config, self._on_config),
             session.declare_subscriber(k.faults, self._on_faults),
             session.declare_queryable(k.time, self._on_time_query),
+            session.declare_queryable(k.perf, self._on_perf_query),
             session.liveliness().declare_token(k.alive),
         ]
         self.loop.start()
@@ -160,7 +164,12 @@ class VehicleAgent:
     # zenoh callbacks (zenoh's threads) ---------------------------------------------------
 
     def _on_command(self, sample: zenoh.Sample) -> None:
-        self.controller.submit_command(sample.payload.to_bytes())
+        t = time.monotonic()
+        data = sample.payload.to_bytes()
+        stamp = peek_stamp(data)
+        if stamp is not None:
+            self.perf.arrival_s.add(t - stamp)
+        self.controller.submit_command(data)
 
     def _on_config(self, sample: zenoh.Sample) -> None:
         self.controller.submit_config(sample.payload.to_bytes())
@@ -174,21 +183,38 @@ class VehicleAgent:
         reply = encode(TimeReply(self.settings.vehicle_id, stamp))
         query.reply(self.keys.time, reply)
 
+    def _on_perf_query(self, query: zenoh.Query) -> None:
+        loop = self.loop
+        query.reply(
+            self.keys.perf,
+            self.perf.drain_json(
+                ticks=loop.ticks, overruns=loop.overruns, rate_hz=self.settings.rate
+            ),
+        )
+
     # loop thread -------------------------------------------------------------------------
 
     def _tick(self, now_s: float) -> None:
-        self.controller.overruns = self.loop.overruns
-        result = self.controller.tick(now_s)
+        c, perf = self.controller, self.perf
+        perf.tick_start_s = now_s
+        c.overruns = self.loop.overruns
+        acting = c.acting
+        result = c.tick(now_s)
+        if c.acting is not acting and c.acting is not None:
+            perf.release_s.add(now_s - c.acting.stamp_s)
         feedback_pub, status_pub = self._feedback_pub, self._status_pub
         if feedback_pub is None or status_pub is None:
             raise RuntimeError("the loop runs only between start() and close()")
         try:
-            feedback_pub.put(encode(result.feedback))
+            data = encode(result.feedback)
+            perf.handed_off()
+            feedback_pub.put(data)
             if result.status is not None:
                 status_pub.put(result.status.to_json())
         except zenoh.ZError as e:
             self.publish_errors += 1
             log.warning("publish failed: %s", e)
+        perf.loop.tick(now_s, time.monotonic())
 
     def _loop_failed(self, exc: BaseException) -> None:
         try:

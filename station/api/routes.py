@@ -108,6 +108,14 @@ def get_state(rt: Runtime) -> dict[str, Any]:
     return snap
 
 
+@router.get("/perf")
+def get_perf(rt: Runtime) -> dict[str, Any]:
+    """Timing samples gathered since the previous call (``teleop_runtime.perf.PerfProbe``; the
+    live benchmark reads them, docs/performance.md): the loop's period jitter and busy time,
+    tick start -> command handed to zenoh, feedback age on arrival and when acted on, s."""
+    return rt.perf.drain(ticks=rt.loop.ticks, overruns=rt.loop.overruns, rate_hz=rt.settings.rate)
+
+
 @router.post("/arm", response_model=ArmState, dependencies=[Authorized])
 def arm(rt: Runtime) -> ArmState:
     """The explicit arm: clears the station's e-stop and the vehicle's latches."""
