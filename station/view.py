@@ -1,18 +1,123 @@
-"""The viser live view (started by the station's lifespan).
+"""The viser live view (started by the station's lifespan): what the link is doing, as it does it.
 
-This first version serves the viser page with the link status; the plots, the 3D vehicle and the
-controls are added by the live-view issue.
+- uPlot plots over a rolling 20 s window, redrawn 25 times a second: power variables
+  ``x_o, y_o, x_r, y_r``; wave variables ``u_o, v_o, u_r, v_r``; channel energy and both ports'
+  dissipation; measured forward and back delay. A selector picks the channel (speed/steering).
+- 3D: the car's pose integrated from its measured speed and yaw rate on a grid and, with the
+  Smith predictor on, a ghost at the pose the operator's prediction implies.
+- Controls: delay and ``b`` sliders, mode and encoder dropdowns, arm and e-stop. They go through
+  the station's one configuration path (:meth:`ConfigStore.patch`, as REST) and follow changes
+  made elsewhere, so every browser shows the same values.
+
+The control loop only appends to ring buffers (a post-tick listener); all drawing happens in the
+view's own thread.
 """
 
 from __future__ import annotations
 
 import logging
+import math
+import threading
+import time
+from typing import Any
 
+import numpy as np
 import viser
+import viser.uplot
 
+from station.config import ConfigError, LiveConfig
+from station.operator import Snapshot
 from station.runtime import StationRuntime
+from teleop_core.modes import Encoder, Mode
 
 log = logging.getLogger(__name__)
+
+WINDOW_S = 20.0
+SAMPLE_HZ = 50.0
+"""Rate at which ticks are kept for the plots."""
+DRAW_HZ = 25.0
+FOLLOW_EVERY = 5
+"""Move the chase camera every this many frames (5 Hz)."""
+CHANNELS = ("speed", "steering")
+SIGNALS = ("x_o", "y_o", "x_r", "y_r", "u_o", "v_o", "u_r", "v_r", "channel", "diss_o", "diss_r")
+COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e")
+
+
+class History:
+    """Ring buffers of the last ``WINDOW_S`` seconds at ``SAMPLE_HZ`` (thread-safe append/read)."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self._lock = threading.Lock()
+        self.t = np.full(n, np.nan)
+        self.pairs = np.full((len(SIGNALS), n, 2), np.nan)
+        self.delays = np.full((2, n), np.nan)
+        self.count = 0
+
+    def append(self, s: Snapshot) -> None:
+        i = self.count % self.n
+        m = s.measured
+        with self._lock:
+            self.t[i] = s.t
+            values = (
+                s.x_o,
+                s.y_o,
+                s.x_r,
+                s.y_r,
+                s.u_o,
+                s.v_o,
+                s.u_r,
+                s.v_r,
+                s.channel_energy,
+                s.dissipation_operator,
+                s.dissipation_vehicle,
+            )
+            for k, v in enumerate(values):
+                self.pairs[k, i] = v
+            self.delays[0, i] = math.nan if m.delay_forward_s is None else m.delay_forward_s
+            self.delays[1, i] = math.nan if m.delay_back_s is None else m.delay_back_s
+            self.count += 1
+
+    def window(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Time (s, relative to now), pairs, delays, oldest first."""
+        with self._lock:
+            k = min(self.count, self.n)
+            order = (np.arange(self.count - k, self.count)) % self.n
+            t = self.t[order].copy()
+            pairs = self.pairs[:, order].copy()
+            delays = self.delays[:, order].copy()
+        if k:
+            t -= t[-1]
+        return t, pairs, delays
+
+
+class Pose:
+    """Planar pose integrated from speed and yaw rate (x forward, y left, heading in rad)."""
+
+    def __init__(self) -> None:
+        self.x = self.y = self.heading = 0.0
+
+    def step(self, speed: float, yaw_rate: float, dt: float) -> None:
+        self.x += speed * math.cos(self.heading) * dt
+        self.y += speed * math.sin(self.heading) * dt
+        self.heading += yaw_rate * dt
+
+    def wxyz(self) -> tuple[float, float, float, float]:
+        half = 0.5 * self.heading
+        return (math.cos(half), 0.0, 0.0, math.sin(half))
+
+
+SCALES: dict[str, viser.uplot.Scale] = {"x": viser.uplot.Scale(time=False, auto=True)}
+
+
+def _series(labels: tuple[str, ...]) -> tuple[viser.uplot.Series, ...]:
+    return (
+        viser.uplot.Series(label="t (s)"),
+        *(
+            viser.uplot.Series(label=lab, stroke=COLORS[i % 4], width=1.5)
+            for i, lab in enumerate(labels)
+        ),
+    )
 
 
 class LiveView:
@@ -20,9 +125,232 @@ class LiveView:
         self.runtime = runtime
         self.server = viser.ViserServer(host=host, port=port, label="teleop-station", verbose=False)
         self.port = self.server.get_port()
-        if port and self.port != port:
-            log.warning("viser asked for port %d but bound %d", port, self.port)
-        self.status = self.server.gui.add_markdown("**teleop-station** live view")
+        self.history = History(int(WINDOW_S * SAMPLE_HZ))
+        self.pose, self.ghost_pose = Pose(), Pose()
+        self._keep_every = max(1, round(runtime.settings.rate / SAMPLE_HZ))
+        self._ticks = 0
+        self._last_t: float | None = None
+        self._syncing = False
+        self.frames = 0
+        self._build_gui()
+        self._build_scene()
+        runtime.listeners.append(self._on_tick)
+        runtime.store.subscribe(self._on_config)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._draw_loop, name="viser-view", daemon=True)
+        self._thread.start()
+
+    # gui ----------------------------------------------------------------------------------
+
+    def _build_gui(self) -> None:
+        gui = self.server.gui
+        cfg = self.runtime.store.current
+        self.status = gui.add_markdown(self._status_text())
+        with gui.add_folder("Controls"):
+            self.arm = gui.add_button("Arm", color="green")
+            self.estop = gui.add_button("E-STOP", color="red")
+            self.delay = gui.add_slider(
+                "delay (s)", min=0.0, max=5.0, step=0.05, initial_value=cfg.delay_s
+            )
+            self.b_speed = gui.add_slider(
+                "b speed", min=0.5, max=20.0, step=0.5, initial_value=cfg.b.speed
+            )
+            self.b_steer = gui.add_slider(
+                "b steering", min=0.5, max=20.0, step=0.5, initial_value=cfg.b.steering
+            )
+            self.mode = gui.add_dropdown(
+                "mode", [m.value for m in Mode], initial_value=cfg.mode.value
+            )
+            self.encoder = gui.add_dropdown(
+                "encoder", [e.value for e in Encoder], initial_value=cfg.encoder.value
+            )
+            self.error = gui.add_markdown("")
+        self.channel = gui.add_dropdown("channel", CHANNELS, initial_value="speed")
+        self.follow = gui.add_checkbox("camera follows the car", initial_value=True)
+        empty = (np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2))
+        three = (np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2))
+        self.plots = {
+            "power": gui.add_uplot(
+                empty,
+                _series(("x_o", "y_o", "x_r", "y_r")),
+                title="power variables",
+                aspect=2.0,
+                scales=SCALES,
+            ),
+            "waves": gui.add_uplot(
+                empty,
+                _series(("u_o", "v_o", "u_r", "v_r")),
+                title="wave variables",
+                aspect=2.0,
+                scales=SCALES,
+            ),
+            "energy": gui.add_uplot(
+                three,
+                _series(("E_c", "D operator", "D vehicle")),
+                title="channel energy and port dissipation",
+                aspect=2.0,
+                scales=SCALES,
+            ),
+            "delay": gui.add_uplot(
+                (np.zeros(2), np.zeros(2), np.zeros(2)),
+                _series(("forward", "back")),
+                title="measured delay (s)",
+                aspect=2.0,
+                scales=SCALES,
+            ),
+        }
+
+        self.arm.on_click(lambda _: self._arm())
+        self.estop.on_click(lambda _: self._estop())
+        self.delay.on_update(lambda _: self._patch({"delay_s": float(self.delay.value)}))
+        self.b_speed.on_update(lambda _: self._patch({"b": {"speed": float(self.b_speed.value)}}))
+        self.b_steer.on_update(
+            lambda _: self._patch({"b": {"steering": float(self.b_steer.value)}})
+        )
+        self.mode.on_update(lambda _: self._patch({"mode": self.mode.value}))
+        self.encoder.on_update(lambda _: self._patch({"encoder": self.encoder.value}))
+
+    def _arm(self) -> None:
+        self.runtime.controller.arm(time.monotonic())
+        self.runtime.event("arm", "viser")
+
+    def _estop(self) -> None:
+        self.runtime.controller.estop()
+        self.runtime.event("estop", "viser")
+
+    def _patch(self, update: dict[str, Any]) -> None:
+        if self._syncing:
+            return
+        try:
+            self.runtime.store.patch(update, source="viser")
+            self.error.content = ""
+        except ConfigError as exc:
+            self.error.content = f"**refused:** {exc}"
+            self._show(self.runtime.store.current)
+
+    def _on_config(self, old: LiveConfig, new: LiveConfig, source: str) -> None:
+        self._show(new)
+
+    def _show(self, cfg: LiveConfig) -> None:
+        """Put the GUI on ``cfg`` without echoing the change back."""
+        self._syncing = True
+        try:
+            # viser types these handles' value read-only, but assigning it is its API
+            self.delay.value = cfg.delay_s  # type: ignore[misc]
+            self.b_speed.value = cfg.b.speed  # type: ignore[misc]
+            self.b_steer.value = cfg.b.steering  # type: ignore[misc]
+            self.mode.value = cfg.mode.value  # type: ignore[misc]
+            self.encoder.value = cfg.encoder.value  # type: ignore[misc]
+        finally:
+            self._syncing = False
+
+    def _status_text(self) -> str:
+        rt = self.runtime
+        s = rt.controller.snapshot
+        m = s.measured
+
+        def ms(v: float | None) -> str:
+            return "—" if v is None else f"{v * 1000:.1f} ms"
+
+        flags = []
+        if s.estop or s.vehicle_estop:
+            flags.append("**E-STOP latched**")
+        if s.vehicle_watchdog:
+            flags.append("**watchdog tripped**")
+        flags.append("armed" if s.vehicle_armed else "disarmed")
+        link = "vehicle connected" if s.vehicle_connected else "**vehicle disconnected**"
+        return (
+            f"**teleop-station** · {link} · {' · '.join(flags)}  \n"
+            f"forward {ms(m.delay_forward_s)} · back {ms(m.delay_back_s)} · "
+            f"offset {ms(m.clock_offset_s)} · mode {rt.store.current.mode}"
+        )
+
+    # scene --------------------------------------------------------------------------------
+
+    def _build_scene(self) -> None:
+        scene = self.server.scene
+        scene.add_grid("/grid", width=60.0, height=60.0, cell_size=1.0, section_size=5.0)
+        self.car = scene.add_box(
+            "/car", color=(30, 90, 200), dimensions=(0.5, 0.3, 0.15), position=(0.0, 0.0, 0.075)
+        )
+        self.ghost = scene.add_box(
+            "/ghost",
+            color=(240, 160, 40),
+            dimensions=(0.5, 0.3, 0.15),
+            opacity=0.35,
+            position=(0.0, 0.0, 0.075),
+            visible=False,
+        )
+
+    # the control loop's side ---------------------------------------------------------------
+
+    def _on_tick(self, s: Snapshot) -> None:
+        dt = (
+            self.runtime.settings.period_s if self._last_t is None else max(s.t - self._last_t, 0.0)
+        )
+        self._last_t = s.t
+        self.pose.step(s.y_r[0], s.y_r[1], dt)
+        if self.runtime.controller.smith is not None:
+            self.ghost_pose.step(s.yhat[0], s.yhat[1], dt)
+        else:
+            self.ghost_pose.x, self.ghost_pose.y, self.ghost_pose.heading = (
+                self.pose.x,
+                self.pose.y,
+                self.pose.heading,
+            )
+        self._ticks += 1
+        if self._ticks % self._keep_every == 0:
+            self.history.append(s)
+
+    # drawing ------------------------------------------------------------------------------
+
+    def _draw_loop(self) -> None:
+        period = 1.0 / DRAW_HZ
+        while not self._stop.wait(period):
+            try:
+                self.draw()
+            except Exception:  # a view must never take the station down
+                log.exception("live view update failed")
+
+    def draw(self) -> None:
+        t, pairs, delays = self.history.window()
+        if t.size < 2:
+            return
+        c = CHANNELS.index(self.channel.value)
+        idx = {name: k for k, name in enumerate(SIGNALS)}
+
+        def col(name: str) -> np.ndarray:
+            out: np.ndarray = np.nan_to_num(pairs[idx[name], :, c])
+            return out
+
+        with self.server.atomic():
+            self.plots["power"].data = (t, col("x_o"), col("y_o"), col("x_r"), col("y_r"))
+            self.plots["waves"].data = (t, col("u_o"), col("v_o"), col("u_r"), col("v_r"))
+            self.plots["energy"].data = (t, col("channel"), col("diss_o"), col("diss_r"))
+            self.plots["delay"].data = (t, np.nan_to_num(delays[0]), np.nan_to_num(delays[1]))
+            self.car.position = (self.pose.x, self.pose.y, 0.075)
+            self.car.wxyz = self.pose.wxyz()
+            self.ghost.visible = self.runtime.controller.smith is not None
+            self.ghost.position = (self.ghost_pose.x, self.ghost_pose.y, 0.075)
+            self.ghost.wxyz = self.ghost_pose.wxyz()
+            self.status.content = self._status_text()
+        if self.follow.value and self.frames % FOLLOW_EVERY == 0:
+            self._follow()
+        self.frames += 1
+
+    def _follow(self) -> None:
+        """Chase camera: behind and above the car, looking at it."""
+        p = self.pose
+        target = (p.x, p.y, 0.0)
+        eye = (p.x - 3.0 * math.cos(p.heading), p.y - 3.0 * math.sin(p.heading), 1.8)
+        for client in self.server.get_clients().values():
+            with client.atomic():
+                client.camera.position = eye
+                client.camera.look_at = target
 
     def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        if self._on_tick in self.runtime.listeners:
+            self.runtime.listeners.remove(self._on_tick)
         self.server.stop()

@@ -1,0 +1,116 @@
+"""The viser live view in a real Chromium against a real station and simulated vehicle: it
+renders without page errors, its plots change during a run, and its controls share the one
+configuration path with REST in both directions."""
+
+from __future__ import annotations
+
+import shutil
+import time
+from collections.abc import Iterator
+
+import pytest
+from playwright.sync_api import Locator, Page
+
+from tests.station.browser import ARTIFACTS, chromium
+from tests.station.live import (
+    LiveStation,
+    Proc,
+    free_port,
+    live_station,
+    vehicle_process,
+    wait_until,
+)
+
+ROOT = ARTIFACTS.parent
+
+
+@pytest.fixture(scope="module")
+def viser_system(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveStation]:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    vehicle: Proc = vehicle_process(endpoint, "--seed", "0")
+    try:
+        wait_until(lambda: "ready" in vehicle.output, 20, "the agent")
+        with (
+            live_station(
+                connect=[endpoint],
+                viser=True,
+                viser_port=free_port(),
+                record_dir=tmp_path_factory.mktemp("rec"),
+            ) as st,
+            st.client() as c,
+        ):
+            wait_until(
+                lambda: c.get("/api/health").json()["vehicle"]["connected"], 20, "the vehicle"
+            )
+            yield st
+    finally:
+        vehicle.close()
+
+
+@pytest.fixture
+def page(viser_system: LiveStation) -> Iterator[Page]:
+    view = viser_system.server.config.app.state.view  # type: ignore[attr-defined]
+    with chromium() as browser:
+        pg = browser.new_page(viewport={"width": 1400, "height": 900})
+        errors: list[str] = []
+        pg.on("pageerror", lambda e: errors.append(str(e)))
+        pg.goto(f"http://127.0.0.1:{view.port}/")
+        pg.wait_for_selector(".uplot", timeout=20000)
+        yield pg
+        assert errors == [], errors
+
+
+def _plot_png(page: Page) -> bytes:
+    """The first plot's pixels (a clip: the element redraws 25 times a second, never 'stable')."""
+    box = page.locator(".uplot").first.bounding_box()
+    assert box is not None
+    return page.screenshot(clip=box, animations="allow", timeout=90_000)
+
+
+def test_live_view_plots_change_during_a_run(viser_system: LiveStation, page: Page) -> None:
+    assert page.locator(".uplot").count() == 4
+    with viser_system.client() as c:
+        assert c.post("/api/runs", json={"scenario": "step", "duration_s": 6}).status_code == 202
+        wait_until(lambda: abs(c.get("/api/state").json()["y_r"][0]) > 0.5, 15, "the car to move")
+        first = _plot_png(page)
+        time.sleep(1.0)
+        second = _plot_png(page)
+        assert first != second  # the rolling window moved and the signals changed
+        time.sleep(2.0)
+        notice = page.locator("text=Software WebGL rendering detected")
+        if notice.count():  # viser's notice about software rendering covers the scene
+            notice.locator(
+                "xpath=ancestor::div[contains(@class, 'Notification')][1]//button"
+            ).first.click()
+        ARTIFACTS.mkdir(exist_ok=True)
+        page.screenshot(path=str(ARTIFACTS / "live_view.png"), timeout=90_000)
+        shutil.copy(ARTIFACTS / "live_view.png", ROOT / "docs" / "live_view.png")
+        wait_until(lambda: c.get("/api/runs/run-1").json()["status"] != "running", 30, "the run")
+
+
+SLIDERS = ("delay (s)", "b speed", "b steering")
+"""The live view's sliders, in order; each has a number box (viser renders it as a decimal
+text input next to the slider)."""
+
+
+def _number_box(page: Page, label: str) -> Locator:
+    return page.locator('input[inputmode="decimal"]').nth(SLIDERS.index(label))
+
+
+def test_rest_changes_show_in_the_live_view_and_back(viser_system: LiveStation, page: Page) -> None:
+    with viser_system.client() as c:
+        assert c.patch("/api/config", json={"delay_s": 1.25}).status_code == 200
+        wait_until(
+            lambda: _number_box(page, "delay (s)").input_value() == "1.25",
+            5,
+            "the slider to follow REST",
+        )
+        box = _number_box(page, "b speed")
+        box.fill("9")
+        box.press("Enter")
+        wait_until(
+            lambda: c.get("/api/config").json()["b"]["speed"] == 9.0,
+            5,
+            "the viser control to reach the config",
+        )
+        c.patch("/api/config", json={"delay_s": 0.0, "b": {"speed": 7.5}})
