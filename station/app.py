@@ -58,6 +58,10 @@ def create_app(settings: StationSettings, runtime: StationRuntime | None = None)
         description="Operator station: wave variables with Smith and minimum-jerk predictors "
         "over a delayed zenoh link.",
         lifespan=lifespan,
+        responses={
+            400: {"description": "the request body could not be parsed"},
+            401: {"description": "missing or wrong bearer token (mutating routes, token set)"},
+        },
     )
     app.state.runtime = rt
     app.state.view = None

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import Any
 
 import httpx
 import pytest
@@ -89,3 +90,15 @@ def sys_(system: System) -> Iterator[System]:
               "energy_guard": False},
     )  # fmt: skip
     wait_until(lambda: abs(system.tap.speed()) < 0.02, 10, "the car to stop")
+
+
+@pytest.fixture(scope="module")
+def openapi(system: System) -> Any:
+    """The live station's OpenAPI schema for schemathesis (test 7)."""
+    import schemathesis
+    from schemathesis.config import SchemathesisConfig
+
+    config = SchemathesisConfig.from_dict(
+        {"seed": 7, "generation": {"mode": "all", "max-examples": 25}}
+    )
+    return schemathesis.openapi.from_url(system.station.url + "/openapi.json", config=config)
