@@ -235,13 +235,14 @@ class MinimumJerkPredictor(HoldPredictor):
         xx = np.take_along_axis(self.x[rows, :, chans], back, axis=1)
         w = np.isfinite(tt) & (tt > (t1 - self.max_lead_s)[:, None])
         d = np.where(w, xx - x1[:, None], 0.0)
-        t_used = np.where(w, tt, t1[:, None])
+        # samples outside the movement at -inf: their profile is exactly 0, no mask to apply
+        t_used = np.where(w, tt, -np.inf)
         bound = self.scale[rows, chans][:, None] * (1 + 1e-9)
         k = rows.size
         # coarse grid over (start, duration), then finer grids around the best pair
         t0 = t1[:, None] - self._lead[None, :]
         dur = np.broadcast_to(self._dur, (k, self._dur.size))
-        a, resid = self._least_squares(t_used, w, d, x1, t0, dur, bound)
+        a, resid = self._least_squares(t_used, d, x1, t0, dur, bound)
         pick = np.arange(k)
         lead_step = self.max_lead_s / max(self._n_leads - 1, 1)
         log_ratio = np.log(self._dur_ratio)
@@ -251,7 +252,7 @@ class MinimumJerkPredictor(HoldPredictor):
             c0, c1 = t0[pick, best], dur[pick, best]
             t0 = np.minimum(c0[:, None] + f0[None, :] * lead_step, t1[:, None])
             dur = c1[:, None] * np.exp(f1[None, :] * log_ratio)
-            a_new, r_new = self._least_squares(t_used, w, d, x1, t0, dur, bound)
+            a_new, r_new = self._least_squares(t_used, d, x1, t0, dur, bound)
             # keep the incumbent as a candidate so a refinement never makes the fit worse
             t0 = np.concatenate([t0, c0[:, None]], axis=1)
             dur = np.concatenate([dur, c1[:, None]], axis=1)
@@ -268,15 +269,26 @@ class MinimumJerkPredictor(HoldPredictor):
 
     @staticmethod
     def _least_squares(
-        t: Array, w: NDArray[np.bool_], d: Array, x1: Array, t0: Array, dur: Array, bound: Array
+        t: Array, d: Array, x1: Array, t0: Array, dur: Array, bound: Array
     ) -> tuple[Array, Array]:
         """Amplitude (closed form) and residual of ``d ≈ A s((t - t0)/D)`` per candidate.
 
-        ``t, w, d``: ``(k, W)`` samples; ``t0, dur``: ``(k, J)`` candidates. Candidates whose end
+        ``t, d``: ``(k, W)`` samples (``t = -inf`` where a sample does not count); ``t0, dur``:
+        ``(k, J)`` candidates. Candidates whose end
         point ``x1 + A`` leaves the range get an infinite residual.
         """
-        g = (t[:, :, None] - t0[:, None, :]) / dur[:, None, :]
-        s = min_jerk_profile(np.minimum(np.maximum(g, 0.0), 1.0)) * w[:, :, None]
+        # min_jerk_profile(clip(g, 0, 1)) in place, the same operations in the same order
+        g = np.subtract(t[:, :, None], t0[:, None, :])
+        g /= dur[:, None, :]
+        np.maximum(g, 0.0, out=g)
+        np.minimum(g, 1.0, out=g)
+        s = g * g
+        s *= g
+        p = np.multiply(g, 6.0)
+        p += -15.0
+        p *= g
+        p += 10.0
+        s *= p
         ss = np.einsum("kwj,kwj->kj", s, s)
         sd = np.einsum("kwj,kw->kj", s, d)
         dd = np.einsum("kw,kw->k", d, d)[:, None]
