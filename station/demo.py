@@ -121,3 +121,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     finally:
         stop(procs)
     raise SystemExit(code)
+
+
+if __name__ == "__main__":
+    main()

@@ -147,6 +147,7 @@ class StationRuntime:
             self.session_recorder.close()
         self.link.close()
         self.inputs.close()
+        log.info("station stopped: the car was sent an e-stop, zenoh is closed")
 
     def _on_loop_error(self, exc: BaseException) -> None:
         log.error("operator loop failed: %s; the car will stop on its watchdog", exc)
