@@ -1,0 +1,102 @@
+"""Station pieces on their own: input switching through neutral, the telemetry hub dropping a
+slow client without slowing anything, the operator controller's handling of bad feedback."""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+
+import numpy as np
+
+from station.api.ws import TelemetryHub, parse_input
+from station.config import ConfigStore
+from station.inputs.base import OperatorInput
+from station.inputs.manager import InputManager
+from station.operator import OperatorController
+from station.runtime import StationRuntime
+from station.settings import StationSettings
+from teleop_core.vehicle import VehicleParams
+
+
+class Held:
+    name = "held"
+
+    def __init__(self, throttle: float) -> None:
+        self.value = OperatorInput(throttle, 0.0, connected=True)
+
+    def read(self, now_s: float) -> OperatorInput:
+        return self.value
+
+    def feedback(self, torque: float) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def test_switching_goes_through_neutral() -> None:
+    m = InputManager(Held(0.3))
+    assert m.read(0.0).throttle == 0.3
+    pressed = Held(0.8)
+    m.switch(pressed)
+    assert m.read(0.1).throttle == 0.0  # the new source's pedal is down: wait
+    assert m.read(0.2).warning is not None
+    pressed.value = OperatorInput(0.01, 0.0, connected=True)
+    assert m.read(0.3).throttle == 0.01  # came through neutral
+    pressed.value = OperatorInput(0.8, 0.0, connected=True)
+    assert m.read(0.4).throttle == 0.8
+
+
+def test_input_messages_are_validated() -> None:
+    assert parse_input('{"throttle": 0.5, "steering": -1}') == (0.5, -1.0)
+    for bad in (
+        '{"throttle": 1.5, "steering": 0}',
+        '{"throttle": true, "steering": 0}',
+        "[]",
+        '{"throttle": 0, "steering": 0, "x": 1}',
+        '{"throttle": Infinity, "steering": 0}',
+    ):
+        try:
+            parse_input(bad)
+        except ValueError:
+            continue
+        raise AssertionError(f"accepted {bad}")
+
+
+def test_a_slow_client_is_dropped_and_a_fast_one_keeps_receiving(tmp_path: Path) -> None:
+    runtime = StationRuntime(StationSettings(telemetry_rate=200.0, ws_queue=4, record_dir=tmp_path))
+    runtime.controller.tick(0.0)  # a snapshot to send (the loop and zenoh are not started)
+
+    async def scenario() -> tuple[int, int, int]:
+        hub = TelemetryHub(runtime)
+        slow: asyncio.Queue[str | None] = asyncio.Queue(maxsize=4)
+        fast: asyncio.Queue[str | None] = asyncio.Queue(maxsize=4)
+        hub.clients |= {slow, fast}
+        received = 0
+        hub.start()
+        deadline = asyncio.get_running_loop().time() + 0.5
+        while asyncio.get_running_loop().time() < deadline:
+            item = await asyncio.wait_for(fast.get(), 1.0)
+            assert item is not None
+            received += 1
+        await hub.stop()
+        return received, hub.dropped_clients, len(hub.clients)
+
+    received, dropped, left = asyncio.run(scenario())
+    assert received > 20  # ~200 Hz for 0.5 s, never held back by the slow client
+    assert dropped == 1 and left == 1
+
+
+def test_malformed_and_foreign_feedback_is_counted_and_ignored() -> None:
+    store = ConfigStore()
+    sent: list[bytes] = []
+    c = OperatorController(
+        "car0", 0.005, store, InputManager(), sent.append, VehicleParams(), np.random.default_rng(0)
+    )
+    c.submit_feedback(b"\x00garbage")
+    c.submit_feedback(b"TW\x63\x02\x04car0")
+    c.submit_feedback(b"")
+    snap = c.tick(1.0)
+    assert c.dropped["malformed"] + c.dropped["version"] == 3
+    assert c.feedback is None and snap.y_r == (0.0, 0.0)
+    assert len(sent) == 1  # the loop went on and published its command
