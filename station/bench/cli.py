@@ -84,6 +84,7 @@ def run(argv: Sequence[str]) -> int:
 
 def main() -> None:
     if len(sys.argv) > 1 and sys.argv[1] == "live":
-        print("teleop-bench live: not built yet (the live benchmark issue)", file=sys.stderr)
-        raise SystemExit(2)
+        from station.bench.live import main as live_main
+
+        raise SystemExit(live_main(sys.argv[2:]))
     raise SystemExit(run(sys.argv[1:]))

@@ -1,0 +1,526 @@
+"""``teleop-bench live [--duration S] [--rate HZ] [--json FILE]``: the live performance benchmark.
+
+One run on this machine (docs/performance.md):
+
+1. **zenoh baseline**: a plain publisher and subscriber (two peer sessions on loopback, in this
+   process) with the control QoS (express, ``REAL_TIME``, ``DROP``) and the command's payload
+   size, at the loop rate; latency = subscriber callback - just before ``put``.
+2. **the stack**: ``vehicle-agent --backend sim`` and ``teleop-station --no-viser`` as processes,
+   peers on loopback; the bench arms the car, drives it through ``/ws/input`` (smooth throttle
+   and steering sweeps, so the predictors refit all the time) with a telemetry client attached,
+   and reads the processes' timing probes (``GET /api/perf``, the vehicle's ``perf`` queryable,
+   :mod:`teleop_runtime.perf`) every second.
+3. **phases**: half of ``--duration`` at zero emulated delay (latency), then a quarter each at
+   0.5 s and 1 s (delay accuracy), after the ramp (``LiveLink.DEFAULT_SLEW``) and settling.
+
+Figures (``--json``): ``zenoh_baseline_ms`` p50/p99; ``added_latency_ms`` p50/p99 = the stack's
+age of a sample when it reaches the other process (tick start at the sender -> zenoh callback
+at the receiver, both directions pooled) minus the baseline at the same percentile;
+``stack_latency_ms`` also gives the age when the receiving control law acts on it (adds the wait
+for the receiver's next tick, up to one period); ``loop_jitter_ms`` per loop = ``|t_k - t_{k-1} -
+T|``; ``delay_error_ms`` = ``|age when acted on - configured delay|``, forward (vehicle) and back
+(station) pooled; ``cpu_pct`` = process CPU time / wall time over the driven part (100 = one
+core); ``rss_growth_mb`` = least-squares slope of RSS (sampled every second after a warm-up of
+a fifth of the run, at most 60 s) times the time after the warm-up.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import os
+import platform
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import urllib.request
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import psutil
+import zenoh
+
+from teleop_core.keys import vehicle_keys
+from teleop_core.livelink import LiveLink
+from teleop_core.modes import Encoder, Mode
+from teleop_core.wire import OperatorCommand, encode
+from teleop_runtime.loop import FixedRateLoop
+from teleop_runtime.zenoh_io import declare_control_publisher, zenoh_config
+
+VEHICLE_ID = "car0"
+DELAYS_S = (0.5, 1.0)
+SETTLE_S = 0.5
+"""Beyond the ramp and the new delay itself, before delay samples count."""
+MIN_PHASE_S = 1.0
+INPUT_RATE_HZ = 50.0
+STARTUP_TIMEOUT_S = 30.0
+
+
+def _positive(name: str, high: float) -> Any:
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not (math.isfinite(v) and 0 < v <= high):
+            raise argparse.ArgumentTypeError(f"{name} must be in (0, {high:g}], got {text!r}")
+        return v
+
+    return parse
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="teleop-bench live", description=__doc__.split("\n\n")[0].split(": ", 1)[1]
+    )
+    p.add_argument(
+        "--duration",
+        type=_positive("--duration", 3600),
+        default=60.0,
+        help="driven time, s (default 60)",
+    )
+    p.add_argument(
+        "--rate",
+        type=_positive("--rate", 2000),
+        default=200.0,
+        help="loop rate of both processes, Hz (default 200)",
+    )
+    p.add_argument("--json", type=Path, help="write the figures to this file")
+    return p
+
+
+# statistics -------------------------------------------------------------------------------------
+
+
+def pct(values: Sequence[float], q: float, scale: float = 1000.0) -> float:
+    """``q``-th percentile times ``scale`` (ms by default); NaN for no samples."""
+    if not values:
+        return math.nan
+    return float(np.percentile(np.asarray(values, dtype=np.float64), q)) * scale
+
+
+def summary(values: Sequence[float]) -> dict[str, float]:
+    return {"p50": pct(values, 50), "p99": pct(values, 99), "max": pct(values, 100)}
+
+
+def growth_mb(samples: Sequence[tuple[float, int]], warmup_s: float) -> float:
+    """Least-squares RSS slope after ``warmup_s`` times the time it covers, MB."""
+    t0 = samples[0][0] if samples else 0.0
+    kept = [(t, r) for t, r in samples if t - t0 >= warmup_s]
+    if len(kept) < 2:
+        kept = list(samples)
+    if len(kept) < 2:
+        return 0.0
+    t = np.array([k[0] for k in kept])
+    r = np.array([k[1] for k in kept], dtype=np.float64) / 2**20
+    slope = float(np.polyfit(t - t[0], r, 1)[0])
+    return slope * float(t[-1] - t[0])
+
+
+# zenoh baseline ---------------------------------------------------------------------------------
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+def command_size() -> int:
+    cmd = OperatorCommand(
+        VEHICLE_ID, 1, 0, 0.0, 0.0, (0, 0), (0, 0), Mode.WAVE, Encoder.MATCHED, (1, 1)
+    )
+    return len(encode(cmd))
+
+
+def zenoh_baseline(rate_hz: float, duration_s: float, size: int) -> list[float]:
+    """One-way latencies, s, of a plain publisher -> subscriber pair with the control QoS."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    latencies: list[float] = []
+    stamp = struct.Struct("<d")
+    pad = bytes(max(0, size - stamp.size))
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        t = time.monotonic()
+        latencies.append(t - stamp.unpack_from(sample.payload.to_bytes())[0])
+
+    with (
+        zenoh.open(zenoh_config("peer", [endpoint], [])) as pub_session,
+        zenoh.open(zenoh_config("peer", [], [endpoint])) as sub_session,
+    ):
+        sub = sub_session.declare_subscriber("bench/baseline", on_sample)
+        pub = declare_control_publisher(pub_session, "bench/baseline")
+        time.sleep(0.5)  # the subscription reaches the publisher's session
+
+        def step(now: float) -> None:
+            pub.put(stamp.pack(time.monotonic()) + pad)
+
+        loop = FixedRateLoop(1.0 / rate_hz, step, name="baseline-pub")
+        loop.start()
+        time.sleep(duration_s)
+        loop.stop()
+        time.sleep(0.1)
+        pub.undeclare()  # type: ignore[no-untyped-call]
+        sub.undeclare()  # type: ignore[no-untyped-call]
+    return latencies
+
+
+# the processes ----------------------------------------------------------------------------------
+
+
+@dataclass
+class Collected:
+    """Samples per probe and process, s."""
+
+    station: dict[str, list[float]] = field(default_factory=dict)
+    vehicle: dict[str, list[float]] = field(default_factory=dict)
+
+    def add(self, which: str, perf: dict[str, Any]) -> None:
+        into = self.station if which == "station" else self.vehicle
+        for k, v in perf.items():
+            if isinstance(v, list):
+                into.setdefault(k, []).extend(float(x) for x in v)
+
+
+class Stack:
+    """The two processes, the input and telemetry clients, and the probes' readers."""
+
+    def __init__(self, rate_hz: float, workdir: Path) -> None:
+        self.rate_hz = rate_hz
+        self.workdir = workdir
+        self.zenoh_port = free_port()
+        self.http_port = free_port()
+        self.base = f"http://127.0.0.1:{self.http_port}"
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self.session: zenoh.Session | None = None
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self.input_sent = 0
+        self.telemetry_frames = 0
+        self.rss: dict[str, list[tuple[float, int]]] = {"station": [], "vehicle": []}
+
+    def start(self) -> None:
+        endpoint = f"tcp/127.0.0.1:{self.zenoh_port}"
+        rate = f"{self.rate_hz:g}"
+        py = sys.executable
+        self._spawn(
+            "vehicle",
+            [
+                *(py, "-m", "vehicle_agent.cli", "--backend", "sim", "--vehicle-id", VEHICLE_ID),
+                *("--listen", endpoint, "--rate", rate, "--log-level", "WARNING"),
+            ],
+        )
+        self._spawn(
+            "station",
+            [
+                *(py, "-m", "station", "--connect", endpoint, "--port", str(self.http_port)),
+                *("--no-viser", "--rate", rate, "--vehicle-id", VEHICLE_ID, "--input", "browser"),
+                *("--record-dir", str(self.workdir / "recordings"), "--log-level", "warning"),
+            ],
+        )
+        deadline = time.monotonic() + STARTUP_TIMEOUT_S
+        while True:
+            self._check_alive()
+            with contextlib.suppress(OSError, ValueError):
+                health = self.http("GET", "/api/health")
+                if health["vehicle"]["connected"]:
+                    break
+            if time.monotonic() > deadline:
+                raise RuntimeError("the station did not see the vehicle within 30 s")
+            time.sleep(0.2)
+        self.session = zenoh.open(zenoh_config("peer", [], [endpoint]))
+        while True:
+            with contextlib.suppress(RuntimeError):
+                self.vehicle_perf()
+                break
+            if time.monotonic() > deadline:
+                raise RuntimeError("the vehicle's perf queryable did not answer within 30 s")
+
+    def _spawn(self, name: str, argv: list[str]) -> None:
+        log = (self.workdir / f"{name}.log").open("wb")
+        self.procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT)
+
+    def _check_alive(self) -> None:
+        for name, p in self.procs.items():
+            if p.poll() is not None:
+                tail = (self.workdir / f"{name}.log").read_text(errors="replace")[-2000:]
+                raise RuntimeError(f"the {name} exited with {p.returncode}:\n{tail}")
+
+    def http(self, method: str, path: str, body: dict[str, Any] | None = None) -> Any:
+        data = None if body is None else json.dumps(body).encode()
+        req = urllib.request.Request(self.base + path, data=data, method=method)
+        req.add_header("Content-Type", "application/json")
+        with urllib.request.urlopen(req, timeout=5.0) as resp:
+            return json.loads(resp.read())
+
+    def vehicle_perf(self) -> dict[str, Any]:
+        assert self.session is not None
+        for reply in self.session.get(vehicle_keys(VEHICLE_ID).perf, timeout=2.0):
+            if reply.ok is not None:
+                perf: dict[str, Any] = json.loads(reply.ok.payload.to_bytes())
+                return perf
+        raise RuntimeError("the vehicle's perf queryable did not answer")
+
+    def drain(self, into: Collected | None) -> None:
+        station, vehicle = self.http("GET", "/api/perf"), self.vehicle_perf()
+        if into is not None:
+            into.add("station", station)
+            into.add("vehicle", vehicle)
+
+    def drive(self) -> None:
+        """Arm, and start the input sender, the telemetry reader and the RSS sampler."""
+        self.http("POST", "/api/arm")
+        for target in (self._send_input, self._read_telemetry, self._sample_rss):
+            t = threading.Thread(target=target, daemon=True)
+            t.start()
+            self._threads.append(t)
+
+    def _send_input(self) -> None:
+        from websockets.sync.client import connect
+
+        with connect(f"ws://127.0.0.1:{self.http_port}/ws/input") as ws:
+            t0 = time.monotonic()
+            k = 0
+            while not self._stop.is_set():
+                t = time.monotonic() - t0
+                throttle = 0.25 + 0.2 * math.sin(2 * math.pi * t / 4.0)
+                steering = 0.4 * math.sin(2 * math.pi * t / 2.7)
+                ws.send(json.dumps({"throttle": throttle, "steering": steering}))
+                self.input_sent += 1
+                k += 1
+                self._stop.wait(max(0.0, t0 + k / INPUT_RATE_HZ - time.monotonic()))
+
+    def _read_telemetry(self) -> None:
+        from websockets.sync.client import connect
+
+        with connect(f"ws://127.0.0.1:{self.http_port}/ws/telemetry") as ws:
+            while not self._stop.is_set():
+                with contextlib.suppress(TimeoutError):
+                    ws.recv(timeout=0.5)
+                    self.telemetry_frames += 1
+
+    def _sample_rss(self) -> None:
+        ps = {name: psutil.Process(p.pid) for name, p in self.procs.items()}
+        while not self._stop.wait(1.0):
+            t = time.monotonic()
+            for name, proc in ps.items():
+                with contextlib.suppress(psutil.Error):
+                    self.rss[name].append((t, proc.memory_info().rss))
+
+    def cpu_seconds(self) -> dict[str, float]:
+        out = {}
+        for name, p in self.procs.items():
+            c = psutil.Process(p.pid).cpu_times()
+            out[name] = c.user + c.system
+        return out
+
+    def close(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(2.0)
+        if self.session is not None:
+            self.session.close()  # type: ignore[no-untyped-call]
+            self.session = None
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in self.procs.values():
+            try:
+                p.wait(10.0)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def measure(stack: Stack, seconds: float, into: Collected) -> None:
+    end = time.monotonic() + seconds
+    while (left := end - time.monotonic()) > 0:
+        time.sleep(min(1.0, left))
+        stack._check_alive()
+        stack.drain(into)
+
+
+# the run ----------------------------------------------------------------------------------------
+
+
+def machine() -> dict[str, str]:
+    return {
+        "uname": " ".join(platform.uname()),
+        "python": sys.version.split()[0],
+        "cpus": str(os.cpu_count()),
+        "cpu_model": next(
+            (
+                line.split(":", 1)[1].strip()
+                for line in Path("/proc/cpuinfo").read_text().splitlines()
+                if line.startswith("model name")
+            ),
+            platform.processor(),
+        )
+        if Path("/proc/cpuinfo").exists()
+        else platform.processor(),
+    }
+
+
+def run_live(duration_s: float, rate_hz: float) -> dict[str, Any]:
+    size = command_size()
+    baseline_s = min(max(2.0, 0.1 * duration_s), 20.0)
+    baseline = zenoh_baseline(rate_hz, baseline_s, size)
+    zero_s = max(MIN_PHASE_S, 0.5 * duration_s)
+    delay_s = max(MIN_PHASE_S, 0.25 * duration_s)
+    with tempfile.TemporaryDirectory(prefix="teleop-bench-live-") as tmp:
+        stack = Stack(rate_hz, Path(tmp))
+        try:
+            stack.start()
+            stack.drive()
+            time.sleep(1.0)  # armed, moving
+            stack.drain(None)
+            cpu0, t_cpu0 = stack.cpu_seconds(), time.monotonic()
+            zero = Collected()
+            measure(stack, zero_s, zero)
+            delayed: dict[float, Collected] = {}
+            ramps = Collected()
+            previous = 0.0
+            for d in DELAYS_S:
+                stack.http("PATCH", "/api/config", {"delay_s": d})
+                ramp = abs(d - previous) / LiveLink.DEFAULT_SLEW
+                settle = ramp + d + SETTLE_S
+                time.sleep(settle)
+                stack.drain(ramps)  # loop timing keeps counting; latencies of the ramp do not
+                delayed[d] = Collected()
+                measure(stack, delay_s, delayed[d])
+                previous = d
+            cpu1, t_cpu1 = stack.cpu_seconds(), time.monotonic()
+            final_state = stack.http("GET", "/api/state")
+        finally:
+            stack.close()
+    wall = t_cpu1 - t_cpu0
+    cpu = {k: 100.0 * (cpu1[k] - cpu0[k]) / wall for k in cpu0}
+    warmup = min(60.0, 0.2 * (zero_s + len(DELAYS_S) * delay_s))
+    rss = {k: growth_mb(v, warmup) for k, v in stack.rss.items()}
+    return figures(
+        baseline=baseline,
+        zero=zero,
+        delayed=delayed,
+        ramps=ramps,
+        cpu=cpu,
+        rss_growth=rss,
+        rss_samples=stack.rss,
+        settings={
+            "duration_s": duration_s,
+            "rate_hz": rate_hz,
+            "baseline_s": baseline_s,
+            "zero_delay_s": zero_s,
+            "per_delay_s": delay_s,
+            "delays_s": list(DELAYS_S),
+            "payload_bytes": size,
+            "mode": final_state["config"]["mode"],
+            "predictor": final_state["config"]["predictor"],
+            "input": f"browser via /ws/input at {INPUT_RATE_HZ:g} Hz, sine sweeps",
+            "telemetry_client": True,
+            "input_sent": stack.input_sent,
+            "telemetry_frames": stack.telemetry_frames,
+            "date": time.strftime("%Y-%m-%d %H:%M:%S %z"),
+            "machine": machine(),
+        },
+    )
+
+
+def figures(
+    *,
+    baseline: list[float],
+    zero: Collected,
+    delayed: dict[float, Collected],
+    ramps: Collected,
+    cpu: dict[str, float],
+    rss_growth: dict[str, float],
+    rss_samples: dict[str, list[tuple[float, int]]],
+    settings: dict[str, Any],
+) -> dict[str, Any]:
+    every = [zero, ramps, *delayed.values()]
+
+    def pooled(which: str, key: str) -> list[float]:
+        return [x for c in every for x in getattr(c, which).get(key, [])]
+
+    jitter = {w: summary(pooled(w, "loop_jitter_s")) for w in ("station", "vehicle")}
+    busy = {w: summary(pooled(w, "loop_busy_s")) for w in ("station", "vehicle")}
+    fwd_arrival = zero.vehicle.get("arrival_s", [])
+    back_arrival = zero.station.get("arrival_s", [])
+    arrival = fwd_arrival + back_arrival
+    base = {"p50": pct(baseline, 50), "p99": pct(baseline, 99)}
+    errors: list[float] = []
+    detail: dict[str, Any] = {}
+    for d, c in delayed.items():
+        fwd = [abs(x - d) for x in c.vehicle.get("release_s", [])]
+        back = [abs(x - d) for x in c.station.get("release_s", [])]
+        errors += fwd + back
+        detail[f"{d:g}"] = {"forward": summary(fwd), "back": summary(back)}
+    first = {k: (v[0][1] / 2**20 if v else math.nan) for k, v in rss_samples.items()}
+    last = {k: (v[-1][1] / 2**20 if v else math.nan) for k, v in rss_samples.items()}
+    return {
+        "settings": settings,
+        "loop_jitter_p99_ms": {w: jitter[w]["p99"] for w in jitter},
+        "loop_jitter_ms": jitter,
+        "loop_busy_ms": busy,
+        "added_latency_ms": {q: pct(arrival, n) - base[q] for q, n in (("p50", 50), ("p99", 99))},
+        "zenoh_baseline_ms": base,
+        "stack_latency_ms": {
+            "forward_arrival": summary(fwd_arrival),
+            "back_arrival": summary(back_arrival),
+            "forward_acted_on": summary(zero.vehicle.get("release_s", [])),
+            "back_acted_on": summary(zero.station.get("release_s", [])),
+            "station_handoff": summary(zero.station.get("handoff_s", [])),
+            "vehicle_handoff": summary(zero.vehicle.get("handoff_s", [])),
+        },
+        "delay_error_ms": {"p50": pct(errors, 50), "p99": pct(errors, 99)},
+        "delay_error_detail_ms": detail,
+        "cpu_pct": cpu,
+        "rss_growth_mb": rss_growth,
+        "rss_mb": {"first": first, "last": last},
+        "samples": {
+            "baseline": len(baseline),
+            "arrival": len(arrival),
+            "delay": len(errors),
+            "station_ticks": len(pooled("station", "loop_jitter_s")),
+            "vehicle_ticks": len(pooled("vehicle", "loop_jitter_s")),
+        },
+    }
+
+
+def report(fig: dict[str, Any]) -> Iterator[str]:
+    s = fig["settings"]
+    yield f"teleop-bench live: {s['duration_s']:g} s at {s['rate_hz']:g} Hz"
+    j = fig["loop_jitter_ms"]
+    for w in ("station", "vehicle"):
+        yield (
+            f"  {w} loop jitter p50 {j[w]['p50']:.3f} p99 {j[w]['p99']:.3f} "
+            f"max {j[w]['max']:.3f} ms; cpu {fig['cpu_pct'][w]:.1f}% of a core; "
+            f"rss growth {fig['rss_growth_mb'][w]:+.2f} MB"
+        )
+    b, a, e = fig["zenoh_baseline_ms"], fig["added_latency_ms"], fig["delay_error_ms"]
+    yield f"  zenoh baseline p50 {b['p50']:.3f} p99 {b['p99']:.3f} ms"
+    yield f"  added latency  p50 {a['p50']:.3f} p99 {a['p99']:.3f} ms"
+    yield f"  delay error    p50 {e['p50']:.3f} p99 {e['p99']:.3f} ms"
+
+
+def main(argv: Sequence[str]) -> int:
+    args = build_parser().parse_args(argv)
+    if args.json is not None and not args.json.parent.exists():
+        print(f"teleop-bench live: --json: no directory {args.json.parent}", file=sys.stderr)
+        return 2
+    fig = run_live(args.duration, args.rate)
+    for line in report(fig):
+        print(line)
+    if args.json is not None:
+        args.json.write_text(json.dumps(fig, indent=2) + "\n", encoding="utf-8")
+    return 0

@@ -1,0 +1,73 @@
+"""``teleop-bench live`` end to end with real processes: a short run writes every documented
+figure as a finite number with the run's settings; bad arguments exit 2 naming the argument.
+
+The performance goals themselves are measured by the benchmark (docs/performance.md), not
+asserted here."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from station.bench import live
+
+BENCH = [sys.executable, "-c", "from station.bench.cli import main; main()", "live"]
+PAIRS = {
+    "loop_jitter_p99_ms": ("station", "vehicle"),
+    "added_latency_ms": ("p50", "p99"),
+    "zenoh_baseline_ms": ("p50", "p99"),
+    "delay_error_ms": ("p50", "p99"),
+    "cpu_pct": ("station", "vehicle"),
+    "rss_growth_mb": ("station", "vehicle"),
+}
+
+
+def test_short_live_run_writes_every_figure(tmp_path: Path) -> None:
+    out = tmp_path / "out.json"
+    proc = subprocess.run(
+        [*BENCH, "--duration", "5", "--json", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "added latency" in proc.stdout
+    fig = json.loads(out.read_text())
+    for key, fields in PAIRS.items():
+        assert set(fig[key]) == set(fields), key
+        for f in fields:
+            assert isinstance(fig[key][f], float) and math.isfinite(fig[key][f]), (key, f)
+    for loop in ("station", "vehicle"):
+        assert set(fig["loop_jitter_ms"][loop]) == {"p50", "p99", "max"}
+        assert fig["cpu_pct"][loop] > 0
+    s = fig["settings"]
+    assert s["duration_s"] == 5.0 and s["rate_hz"] == 200.0
+    assert s["delays_s"] == [0.5, 1.0]
+    assert s["payload_bytes"] > 0 and s["machine"]["python"]
+    assert fig["samples"]["baseline"] > 0 and fig["samples"]["delay"] > 0
+
+
+@pytest.mark.parametrize(
+    ("args", "named"),
+    [
+        (["--duration", "0"], "--duration"),
+        (["--duration", "soon"], "--duration"),
+        (["--rate", "-5"], "--rate"),
+        (["--rate", "nan"], "--rate"),
+        (["--rate", "5000"], "--rate"),
+        (["--json", "/nonexistent-dir/x.json"], "--json"),
+        (["--bogus"], "--bogus"),
+    ],
+)
+def test_bad_arguments_exit_2_naming_the_argument(
+    args: list[str], named: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as exc:
+        raise SystemExit(live.main(args))
+    assert exc.value.code == 2
+    assert named in capsys.readouterr().err
