@@ -81,9 +81,13 @@ class ClockSync:
         self.steps = 0
         """Clock steps detected (the window restarted)."""
         self._samples: deque[ClockSample] = deque(maxlen=window)
+        self._estimate: ClockEstimate | None = None
+        """:meth:`estimate` of the current samples, kept until they change (the operator loop
+        asks every tick, samples come once per time-sync round trip)."""
 
     def reset(self) -> None:
         self._samples.clear()
+        self._estimate = None
 
     def add(self, t_send: float, t_remote: float, t_recv: float) -> ClockSample:
         """Record one round trip (ValueError if not finite or ``t_recv < t_send``).
@@ -105,16 +109,20 @@ class ClockSync:
             self._samples.clear()
             self.steps += 1
         self._samples.append(s)
+        self._estimate = None
         return s
 
     def estimate(self) -> ClockEstimate | None:
         """The current estimate, or ``None`` before the first sample."""
         if not self._samples:
             return None
+        if self._estimate is not None:
+            return self._estimate
         ranked = sorted(self._samples, key=lambda s: s.round_trip_s)[: self.best]
         offsets = sorted(s.offset_s for s in ranked)
         k = len(offsets)
         mid = offsets[k // 2] if k % 2 else 0.5 * (offsets[k // 2 - 1] + offsets[k // 2])
-        return ClockEstimate(
+        self._estimate = ClockEstimate(
             mid, ranked[0].round_trip_s, len(self._samples), ranked[-1].round_trip_s
         )
+        return self._estimate
