@@ -209,6 +209,7 @@ class VehicleController:
         self.overruns = 0
         """Loop ticks skipped (set by the loop)."""
         self._last_now: float | None = None
+        self._brake_dt = config.period_s
         self._next_status_s = -math.inf
 
     # input, any thread ---------------------------------------------------------------------
@@ -246,10 +247,14 @@ class VehicleController:
     def tick(self, now_s: float) -> TickResult:
         period = self.cfg.period_s
         if self._last_now is None:
-            dt = period
+            dt = elapsed = period
         else:
-            dt = min(max(now_s - self._last_now, 0.0), 5.0 * period)
+            elapsed = max(now_s - self._last_now, 0.0)
+            dt = min(elapsed, 5.0 * period)
         self._last_now = now_s
+        # the servo and the model step at most 5 periods; braking follows the real time passed,
+        # so a stalled loop never brakes slower than decel
+        self._brake_dt = elapsed
 
         self._drain(now_s)
         released = self.link.release(now_s, lead_s=0.5 * period)
@@ -441,7 +446,8 @@ class VehicleController:
             if not self._braking:
                 self._start_braking()
                 prev_speed = self.applied[0]
-            speed = math.copysign(max(abs(prev_speed) - lim.decel_mps2 * dt, 0.0), prev_speed)
+            brake_dt = max(dt, self._brake_dt)
+            speed = math.copysign(max(abs(prev_speed) - lim.decel_mps2 * brake_dt, 0.0), prev_speed)
             steer = 0.0
         self.servo.settle(speed, steer / full_steer)
         return speed, steer
