@@ -83,10 +83,12 @@ export class Socket {
     this.ws = null;
     this.delay = 250;
     this.opened = false;
+    this.timer = null;
     this.connect();
   }
 
   connect() {
+    this.timer = null;
     const ws = new WebSocket(wsUrl(this.path));
     this.ws = ws;
     this.opened = false;
@@ -99,14 +101,19 @@ export class Socket {
     ws.onclose = () => {
       this.onState(this.opened ? "closed" : "refused");
       this.ws = null;
-      setTimeout(() => this.connect(), this.delay);
+      this.timer = setTimeout(() => this.connect(), this.delay);
       this.delay = Math.min(this.delay * 2, 5000);
     };
   }
 
+  // At once, e.g. with a new token (a refused socket may be waiting out a long backoff).
   reconnect() {
     this.delay = 250;
     if (this.ws) this.ws.close();
+    else {
+      clearTimeout(this.timer);
+      this.connect();
+    }
   }
 
   get open() {
