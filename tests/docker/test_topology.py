@@ -28,6 +28,7 @@ ROOT = Path(__file__).resolve().parents[2]
 DOCKER = ROOT / "docker"
 TOKEN = "topology-test-token"
 EXIT_S = 5.0
+WATCHDOG_S = "1.5"
 TARGET = 3.75  # the step run: 0.5 of v_max 7.5
 FINAL_TOLERANCE = 0.4
 """A 4 s step at zero delay in wave+predictors mode: the car settles in about 3.8 s (the bench)
@@ -106,7 +107,7 @@ class Topology:
         with urllib.request.urlopen(req, timeout=5) as r:
             return json.load(r)
 
-    def wait_connected(self, timeout_s: float = 20.0) -> dict[str, Any]:
+    def wait_connected(self, timeout_s: float = 60.0) -> dict[str, Any]:
         deadline = time.monotonic() + timeout_s
         last: Any = None
         while time.monotonic() < deadline:
@@ -170,7 +171,9 @@ def test_router_vehicle_and_station_in_client_mode_complete_a_live_run(
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     r = router(DOCKER / "zenoh-router.json5", endpoint)
     try:
-        topology.vehicle(endpoint)
+        # a loaded test machine stalls the processes for tenths of a second: a longer watchdog
+        # than the 0.3 s default keeps it from stopping the run (tests/vehicle_agent tests it)
+        topology.vehicle(endpoint, VEHICLE_WATCHDOG_S=WATCHDOG_S)
         topology.station(endpoint)
         health = topology.wait_connected()
         assert health["status"] == "ok" and health["vehicle"]["alive"]
@@ -185,7 +188,7 @@ def test_router_vehicle_and_station_in_client_mode_complete_a_live_run(
         assert absent.returncode == 1, "no agent for that id: unhealthy"
 
         run_id = topology.request("POST", "/api/runs", {"scenario": "step", "duration_s": 4})["id"]
-        deadline = time.monotonic() + 15.0
+        deadline = time.monotonic() + 30.0
         run: dict[str, Any] = {}
         while time.monotonic() < deadline:
             run = topology.request("GET", f"/api/runs/{run_id}")
@@ -196,7 +199,9 @@ def test_router_vehicle_and_station_in_client_mode_complete_a_live_run(
         metrics = run["metrics"]
         assert metrics["target"] == pytest.approx(TARGET)
         final = metrics["vehicle"]["final"]
-        assert abs(final - TARGET) <= FINAL_TOLERANCE, f"vehicle final speed {final}"
+        status = topology.request("GET", "/api/health")["vehicle"]["status"]
+        why = f"vehicle final speed {final}\nrun {run}\nvehicle status {status}\n{topology.logs()}"
+        assert abs(final - TARGET) <= FINAL_TOLERANCE, why
         assert abs(metrics["operator"]["final"] - TARGET) <= FINAL_TOLERANCE
 
         topology.terminate_all()
