@@ -170,8 +170,11 @@ def test_dependencies_point_one_way() -> None:
     for f in (ROOT / "teleop_core").rglob("*.py"):
         extra = _imports(f) - stdlib - {"numpy", "teleop_core"}
         assert not extra, f"{f.name} imports {extra}"
-    forbidden = {"station": {"vehicle_agent"}, "vehicle_agent": {"station"},
-                 "teleop_runtime": {"station", "vehicle_agent"}}
+    forbidden = {
+        "station": {"vehicle_agent"},
+        "vehicle_agent": {"station"},
+        "teleop_runtime": {"station", "vehicle_agent"},
+    }
     for pkg, others in forbidden.items():
         for f in (ROOT / pkg).rglob("*.py"):
             assert not _imports(f) & others, f"{f} imports {_imports(f) & others}"
