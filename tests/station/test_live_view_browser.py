@@ -51,7 +51,7 @@ def viser_system(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveStati
 def page(viser_system: LiveStation) -> Iterator[Page]:
     view = viser_system.server.config.app.state.view  # type: ignore[attr-defined]
     with chromium() as browser:
-        pg = browser.new_page(viewport={"width": 1400, "height": 900})
+        pg = browser.new_page(viewport={"width": 1100, "height": 760})
         errors: list[str] = []
         pg.on("pageerror", lambda e: errors.append(str(e)))
         pg.goto(f"http://127.0.0.1:{view.port}/")
