@@ -7,15 +7,21 @@ non-loopback bind without a token, exit 2 saying why.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import os
+import signal
+import socket
 import sys
-from collections.abc import Sequence
-from typing import Any
+import threading
+from collections.abc import Generator, Sequence
+from types import FrameType
 
 import uvicorn
+from fastapi import FastAPI
 from pydantic import ValidationError
 
+from station.runtime import StationRuntime
 from station.settings import StationSettings
 
 
@@ -67,10 +73,53 @@ def main(argv: Sequence[str] | None = None) -> None:
     serve(settings)
 
 
+class StationServer(uvicorn.Server):
+    """uvicorn's server, printing the URLs it really bound, and exiting 0 after the graceful
+    shutdown that SIGINT or SIGTERM starts (uvicorn itself re-raises the signal afterwards, so
+    the process would report death by signal to systemd or Docker after a clean stop)."""
+
+    def __init__(self, config: uvicorn.Config, runtime: StationRuntime, app: FastAPI) -> None:
+        super().__init__(config)
+        self.runtime = runtime
+        self.app = app
+
+    @contextlib.contextmanager
+    def capture_signals(self) -> Generator[None, None, None]:
+        if threading.current_thread() is not threading.main_thread():
+            yield
+            return
+        handlers = {
+            sig: signal.signal(sig, self._on_signal) for sig in (signal.SIGINT, signal.SIGTERM)
+        }
+        try:
+            yield
+        finally:
+            for sig, handler in handlers.items():
+                signal.signal(sig, handler)
+
+    def _on_signal(self, sig: int, frame: FrameType | None) -> None:
+        if self.should_exit and sig == signal.SIGINT:
+            self.force_exit = True  # a second Ctrl-C
+        self.should_exit = True
+
+    async def startup(self, sockets: list[socket.socket] | None = None) -> None:
+        await super().startup(sockets)
+        for s in self.servers:
+            for sock in s.sockets:
+                self.runtime.bound_port = sock.getsockname()[1]
+                break
+        host = self.runtime.settings.host
+        view = self.app.state.view
+        print(
+            f"teleop-station: dashboard http://{host}:{self.runtime.bound_port}/"
+            + (f"  live view http://{host}:{view.port}/" if view is not None else ""),
+            flush=True,
+        )
+
+
 def serve(settings: StationSettings) -> None:
     """Run uvicorn until SIGINT/SIGTERM; the lifespan stops the car first on the way out."""
     from station.app import create_app
-    from station.runtime import StationRuntime
 
     runtime = StationRuntime(settings)
     app = create_app(settings, runtime)
@@ -82,22 +131,4 @@ def serve(settings: StationSettings) -> None:
         lifespan="on",
         timeout_graceful_shutdown=2,
     )
-    server = uvicorn.Server(config)
-
-    original_startup = server.startup
-
-    async def startup(sockets: Any = None) -> None:
-        await original_startup(sockets)
-        for s in server.servers:
-            for sock in s.sockets:
-                runtime.bound_port = sock.getsockname()[1]
-                break
-        view = app.state.view
-        print(
-            f"teleop-station: dashboard http://{settings.host}:{runtime.bound_port}/"
-            + (f"  live view http://{settings.host}:{view.port}/" if view is not None else ""),
-            flush=True,
-        )
-
-    server.startup = startup  # type: ignore[method-assign]
-    server.run()  # uvicorn turns SIGINT and SIGTERM into a graceful shutdown (the lifespan's exit)
+    StationServer(config, runtime, app).run()

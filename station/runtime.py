@@ -369,9 +369,14 @@ class StationRuntime:
         run.status = "done" if status == "done" else "failed"
 
     def export_run_csv(self, run: Run) -> Path:
+        """The run's CSV, written once (to a temporary name, then renamed, under a lock, so a
+        second request never serves a half-written file)."""
         out = run.recording.with_suffix(".csv")
-        if not out.exists():
-            export_csv(run.recording, out)
+        with self._lock:
+            if not out.exists():
+                tmp = out.with_suffix(".csv.part")
+                export_csv(run.recording, tmp)
+                tmp.replace(out)
         return out
 
 

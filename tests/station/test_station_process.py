@@ -68,8 +68,7 @@ def test_sigterm_stops_the_car_first_and_exits_within_5_s(tmp_path) -> None:  # 
         )
         took = station.terminate(signal.SIGTERM, timeout_s=10)
         assert took < 5.0
-        # uvicorn shuts down gracefully, then re-raises the signal: the exit status is SIGTERM's
-        assert station.p.returncode in (0, -signal.SIGTERM), station.output
+        assert station.p.returncode == 0, station.output
         assert "station stopped: the car was sent an e-stop" in station.output
         # the car heard the stop before the station's session closed: it stays e-stopped; ask it
         # through a new station (the vehicle keeps running)
