@@ -144,10 +144,7 @@ class Topology:
                 rc = a.proc.wait(left)
             except subprocess.TimeoutExpired:
                 raise AssertionError(f"{a.name} still running {EXIT_S} s after SIGTERM") from None
-            # uvicorn re-raises the SIGTERM it handled once its graceful shutdown is done, so
-            # the station ends "killed by SIGTERM" after a clean stop; the agent exits 0
-            ok = (0,)
-            assert rc in ok, f"{a.name} exited {rc}\n{self.logs()}"
+            assert rc == 0, f"{a.name} exited {rc}\n{self.logs()}"
 
     def kill_all(self) -> None:
         for a in self.apps:

@@ -162,7 +162,7 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Live]:
                 p.wait()
                 codes[name] = None
     # uvicorn ends its graceful shutdown by re-raising the signal it caught
-    assert codes["station"] in (0, -signal.SIGTERM), codes
+    assert codes["station"] == 0, codes
     assert codes["vehicle"] == 0, codes
     station_log = (tmp / "station.log").read_text()
     assert "Traceback" not in station_log, station_log
