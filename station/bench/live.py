@@ -207,6 +207,7 @@ class Stack:
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self.input_sent = 0
+        self.failed_drains = 0
         self.telemetry_frames = 0
         self.rss: dict[str, list[tuple[float, int]]] = {"station": [], "vehicle": []}
 
@@ -261,7 +262,7 @@ class Stack:
         data = None if body is None else json.dumps(body).encode()
         req = urllib.request.Request(self.base + path, data=data, method=method)
         req.add_header("Content-Type", "application/json")
-        with urllib.request.urlopen(req, timeout=5.0) as resp:
+        with urllib.request.urlopen(req, timeout=15.0) as resp:
             return json.loads(resp.read())
 
     def vehicle_perf(self) -> dict[str, Any]:
@@ -273,7 +274,13 @@ class Stack:
         raise RuntimeError("the vehicle's perf queryable did not answer")
 
     def drain(self, into: Collected | None) -> None:
-        station, vehicle = self.http("GET", "/api/perf"), self.vehicle_perf()
+        """Read both probes; a read that times out (a starved machine) is retried on the next
+        drain, and the rings keep the samples meanwhile."""
+        try:
+            station, vehicle = self.http("GET", "/api/perf"), self.vehicle_perf()
+        except (OSError, RuntimeError):
+            self.failed_drains += 1
+            return
         if into is not None:
             into.add("station", station)
             into.add("vehicle", vehicle)
@@ -430,6 +437,7 @@ def run_live(duration_s: float, rate_hz: float) -> dict[str, Any]:
             "telemetry_client": True,
             "input_sent": stack.input_sent,
             "telemetry_frames": stack.telemetry_frames,
+            "failed_drains": stack.failed_drains,
             "date": time.strftime("%Y-%m-%d %H:%M:%S %z"),
             "machine": machine(),
         },
