@@ -20,30 +20,14 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from station.bench.cases import ManeuverSpec, OperatorSpec
 from station.inputs.script import ScriptedInput, ScriptSpec
 from station.recording import Recorder
 from teleop_core.metrics import ResponseMetrics, response_metrics
-from teleop_core.operators import ManeuverParams
-
-Positive = Annotated[float, Field(gt=0)]
 
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
-
-
-class OperatorGains(_Strict):
-    kp: Annotated[float, Field(ge=0, le=10)] = 0.15
-    ki: Annotated[float, Field(ge=0, le=10)] = 0.25
-
-
-class ManeuverFields(_Strict):
-    min_duration_s: Positive = 0.4
-    max_duration_s: Positive = 1.2
-    max_amplitude: Annotated[float, Field(gt=0, le=1)] = 0.8
-    min_rest_s: Positive = 0.2
-    max_rest_s: Positive = 1.0
-    sample_s: Positive = 0.01
 
 
 class RunRequest(_Strict):
@@ -54,13 +38,12 @@ class RunRequest(_Strict):
     duration_s: Annotated[float, Field(gt=1, le=600)] = 15.0
     step: Annotated[float, Field(ge=-1, le=1)] = 0.5
     target_speed: Annotated[float, Field(ge=-7.5, le=7.5)] = 3.75
-    operator: OperatorGains = OperatorGains()
-    maneuver: ManeuverFields = ManeuverFields()
+    operator: OperatorSpec = OperatorSpec()
+    maneuver: ManeuverSpec = ManeuverSpec()
     seed: Annotated[int, Field(ge=0)] = 0
     config: dict[str, Any] | None = None
 
     def spec(self) -> ScriptSpec:
-        m = self.maneuver
         return ScriptSpec(
             scenario=self.scenario,
             duration_s=self.duration_s,
@@ -68,14 +51,7 @@ class RunRequest(_Strict):
             target_speed=self.target_speed,
             kp=self.operator.kp,
             ki=self.operator.ki,
-            maneuver=ManeuverParams(
-                m.min_duration_s,
-                m.max_duration_s,
-                m.max_amplitude,
-                m.min_rest_s,
-                m.max_rest_s,
-                m.sample_s,
-            ),
+            maneuver=self.maneuver.to_core(),
             seed=self.seed,
         )
 

@@ -8,10 +8,10 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 from pydantic import Field, field_validator, model_validator
-from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+from pydantic_settings import NoDecode, SettingsConfigDict
 
-from teleop_core.keys import validate_vehicle_id
 from teleop_core.vehicle import VehicleParams
+from teleop_runtime.settings import ZenohSettings, split_commas
 
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 InputName = Literal["g29", "browser", "script", "none"]
@@ -27,7 +27,7 @@ def is_loopback(host: str) -> bool:
         return False
 
 
-class StationSettings(BaseSettings):
+class StationSettings(ZenohSettings):
     """All settings of ``teleop-station``; env ``STATION_<NAME>`` (``STATION_LISTEN`` and
     ``STATION_CONNECT`` take comma-separated endpoints)."""
 
@@ -43,13 +43,6 @@ class StationSettings(BaseSettings):
     """Bearer token for every mutating route and both WebSockets; required off loopback."""
     allowed_origins: Annotated[list[str], NoDecode] = Field(default_factory=list)
     """Extra ``Origin`` values a WebSocket may come from (the station's own are always allowed)."""
-    vehicle_id: str = "car0"
-    listen: Annotated[list[str], NoDecode] = Field(default_factory=list)
-    connect: Annotated[list[str], NoDecode] = Field(default_factory=list)
-    mode: Literal["peer", "client"] = "peer"
-    multicast_scouting: bool = False
-    zenoh_config_file: Path | None = None
-    """A zenoh JSON5 config the zenoh settings are written over (TLS, login); None: none."""
     input: InputName = "browser"
     """Initial input source."""
     rate: Annotated[float, Field(gt=0, le=2000, allow_inf_nan=False)] = 200.0
@@ -86,26 +79,10 @@ class StationSettings(BaseSettings):
     model_wheelbase_m: Positive = 0.33
     model_max_steer_rad: Positive = 0.4189
 
-    @field_validator("listen", "connect", "allowed_origins", mode="before")
+    @field_validator("allowed_origins", mode="before")
     @classmethod
     def _split(cls, v: object) -> object:
-        if isinstance(v, str):
-            return [e.strip() for e in v.split(",") if e.strip()]
-        return v
-
-    @field_validator("vehicle_id")
-    @classmethod
-    def _vehicle_id(cls, v: str) -> str:
-        return validate_vehicle_id(v)
-
-    @field_validator("listen", "connect")
-    @classmethod
-    def _endpoints(cls, v: list[str]) -> list[str]:
-        for e in v:
-            proto, sep, addr = e.partition("/")
-            if not sep or not proto or not addr:
-                raise ValueError(f"require endpoints like tcp/127.0.0.1:7447, got {e!r}")
-        return v
+        return split_commas(v)
 
     @field_validator("token")
     @classmethod
@@ -121,8 +98,6 @@ class StationSettings(BaseSettings):
                 f"token: binding {self.host} (not loopback) requires a token "
                 "(--token or STATION_TOKEN): the API drives a car"
             )
-        if self.mode == "client" and not self.connect:
-            raise ValueError("connect: client mode needs at least one --connect endpoint")
         return self
 
     @property

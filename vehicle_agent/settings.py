@@ -4,35 +4,24 @@ command line). Every limit is checked here; an invalid value is an error, never 
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import Field, field_validator, model_validator
-from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+from pydantic import Field, model_validator
+from pydantic_settings import SettingsConfigDict
 
-from teleop_core.keys import validate_vehicle_id
 from teleop_core.vehicle import VehicleParams
+from teleop_runtime.settings import ZenohSettings
 
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 
 
-class VehicleSettings(BaseSettings):
+class VehicleSettings(ZenohSettings):
     """All settings of ``vehicle-agent``; env ``VEHICLE_<NAME>`` (``VEHICLE_LISTEN`` and
     ``VEHICLE_CONNECT`` take comma-separated endpoints)."""
 
     model_config = SettingsConfigDict(env_prefix="VEHICLE_", extra="forbid", frozen=True)
 
     backend: Literal["sim", "vesc"] = "sim"
-    vehicle_id: str = "car0"
-    listen: Annotated[list[str], NoDecode] = Field(default_factory=list)
-    """Zenoh endpoints to listen on, e.g. ``tcp/0.0.0.0:7447``; empty: zenoh's default."""
-    connect: Annotated[list[str], NoDecode] = Field(default_factory=list)
-    """Zenoh endpoints to connect to (a router in client mode, or a peer)."""
-    mode: Literal["peer", "client"] = "peer"
-    multicast_scouting: bool = False
-    """Zenoh multicast scouting; off unless asked for (explicit endpoints instead)."""
-    zenoh_config_file: Path | None = None
-    """A zenoh JSON5 config the zenoh settings are written over (TLS, login); None: none."""
     rate: Annotated[float, Field(gt=0, le=2000, allow_inf_nan=False)] = 200.0
     """Loop rate, Hz."""
     status_rate: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] = 10.0
@@ -76,31 +65,8 @@ class VehicleSettings(BaseSettings):
     vesc_servo_min: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = 0.15
     vesc_servo_max: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = 0.85
 
-    @field_validator("listen", "connect", mode="before")
-    @classmethod
-    def _split_endpoints(cls, v: object) -> object:
-        if isinstance(v, str):
-            return [e.strip() for e in v.split(",") if e.strip()]
-        return v
-
-    @field_validator("vehicle_id")
-    @classmethod
-    def _vehicle_id(cls, v: str) -> str:
-        return validate_vehicle_id(v)
-
-    @field_validator("listen", "connect")
-    @classmethod
-    def _endpoints(cls, v: list[str]) -> list[str]:
-        for e in v:
-            proto, sep, addr = e.partition("/")
-            if not sep or not proto or not addr:
-                raise ValueError(f"require endpoints like tcp/127.0.0.1:7447, got {e!r}")
-        return v
-
     @model_validator(mode="after")
     def _consistent(self) -> VehicleSettings:
-        if self.mode == "client" and not self.connect:
-            raise ValueError("connect: client mode needs at least one --connect endpoint")
         if self.watchdog_s < 2.0 / self.rate:
             raise ValueError("watchdog_s: require watchdog_s >= two loop periods")
         if self.vesc_servo_min >= self.vesc_servo_max:

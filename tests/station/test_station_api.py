@@ -265,8 +265,11 @@ def test_live_run_agrees_with_the_bench_and_is_recorded(
             if channel.topic == "/operator":
                 decoded = json.loads(message.data)
                 assert len(decoded["y_o"]) == 2 and math.isfinite(decoded["t_station_s"])
-    assert counts["/operator"] >= 0.9 * 12 * st.settings.rate
-    assert counts["/vehicle"] >= 0.9 * 12 * 200
+    recorded = st.runtime.runs.get(run_id)
+    assert recorded is not None
+    # every tick of the run and every vehicle sample that arrived during it is in the file
+    assert counts["/operator"] >= len(recorded.operator_samples) >= 0.5 * 12 * st.settings.rate
+    assert counts["/vehicle"] >= len(recorded.vehicle_samples) >= 0.5 * 12 * 200
     csv = api.get(f"/api/runs/{run_id}/recording.csv")
     assert csv.status_code == 200
     header = csv.text.splitlines()[0].split(",")

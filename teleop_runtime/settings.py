@@ -1,0 +1,60 @@
+"""Settings both processes have: which vehicle, and how to reach the other side over zenoh.
+
+Each process's one settings object (``StationSettings``, ``VehicleSettings``) inherits these
+fields and their validation, and adds its own environment prefix and fields.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import Field, field_validator, model_validator
+from pydantic_settings import BaseSettings, NoDecode
+
+from teleop_core.keys import validate_vehicle_id
+
+
+def split_commas(v: object) -> object:
+    """``"a, b"`` from the environment as ``["a", "b"]``; lists pass through."""
+    if isinstance(v, str):
+        return [e.strip() for e in v.split(",") if e.strip()]
+    return v
+
+
+class ZenohSettings(BaseSettings):
+    vehicle_id: str = "car0"
+    listen: Annotated[list[str], NoDecode] = Field(default_factory=list)
+    """Zenoh endpoints to listen on, e.g. ``tcp/0.0.0.0:7447``; empty: zenoh's default."""
+    connect: Annotated[list[str], NoDecode] = Field(default_factory=list)
+    """Zenoh endpoints to connect to (a router in client mode, or a peer)."""
+    mode: Literal["peer", "client"] = "peer"
+    multicast_scouting: bool = False
+    """Zenoh multicast scouting; off unless asked for (explicit endpoints instead)."""
+    zenoh_config_file: Path | None = None
+    """A zenoh JSON5 config the zenoh settings are written over (TLS, login); None: none."""
+
+    @field_validator("listen", "connect", mode="before")
+    @classmethod
+    def _split_endpoints(cls, v: object) -> object:
+        return split_commas(v)
+
+    @field_validator("vehicle_id")
+    @classmethod
+    def _vehicle_id(cls, v: str) -> str:
+        return validate_vehicle_id(v)
+
+    @field_validator("listen", "connect")
+    @classmethod
+    def _endpoints(cls, v: list[str]) -> list[str]:
+        for e in v:
+            proto, sep, addr = e.partition("/")
+            if not sep or not proto or not addr:
+                raise ValueError(f"require endpoints like tcp/127.0.0.1:7447, got {e!r}")
+        return v
+
+    @model_validator(mode="after")
+    def _client_connects(self) -> ZenohSettings:
+        if self.mode == "client" and not self.connect:
+            raise ValueError("connect: client mode needs at least one --connect endpoint")
+        return self
