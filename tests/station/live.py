@@ -25,6 +25,20 @@ from station.settings import StationSettings
 
 ROOT = Path(__file__).resolve().parents[2]
 
+DEFAULTS: dict[str, Any] = {
+    "delay_s": 0.0,
+    "delay_back_s": None,
+    "jitter_s": 0.0,
+    "loss": 0.0,
+    "mode": "wave+predictors",
+    "encoder": "matched",
+    "predictor": "mj",
+    "b": {"speed": 7.5, "steering": 5.0},
+    "energy_guard": False,
+    "input": "browser",
+}
+"""The station's live configuration at start (what tests put back when they are done)."""
+
 
 def free_port() -> int:
     with socket.socket() as s:

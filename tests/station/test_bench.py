@@ -77,8 +77,7 @@ def test_report_lists_claims_and_cases(paper_run: dict[str, Any]) -> None:
 
 
 def test_packaged_matrix_is_the_shared_one() -> None:
-    if not SHARED_CASES.exists():
-        pytest.skip("shared/ not beside the checkout")
+    assert SHARED_CASES.exists(), "shared/ must be beside the checkout (as on CI)"
     ours = json.loads((ROOT / "station" / "bench" / "cases" / PAPER_CASES).read_text())
     assert ours == json.loads(SHARED_CASES.read_text())
 

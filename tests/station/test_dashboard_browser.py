@@ -11,11 +11,10 @@ import csv
 import io
 import json
 import signal
-import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import partial
@@ -26,30 +25,10 @@ import httpx
 import pytest
 from playwright.sync_api import Browser, ConsoleMessage, Page, sync_playwright
 
+from tests.station.browser import ARGS, ARTIFACTS, CHROMIUM
+from tests.station.live import DEFAULTS, free_port, wait_until
+
 ROOT = Path(__file__).resolve().parents[2]
-ARTIFACTS = ROOT / "test-artifacts"
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--headless=new",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
-DEFAULTS: dict[str, Any] = {
-    "delay_s": 0.0,
-    "delay_back_s": None,
-    "jitter_s": 0.0,
-    "loss": 0.0,
-    "mode": "wave+predictors",
-    "encoder": "matched",
-    "predictor": "mj",
-    "b": {"speed": 7.5, "steering": 5.0},
-    "energy_guard": False,
-    "input": "browser",
-}
 G29_ID = "Logitech G29 Driving Force Racing Wheel (Vendor: 046d Product: c24f)"
 FAKE_GAMEPAD = """
 window.__axes = [0, 1, 1, 0, 0, 1];
@@ -68,26 +47,6 @@ pedals rest at +1 and go to -1 when pressed."""
 WAIT = 10.0
 """Timeout for what a test does not time (page updates, arming, a car getting going): generous,
 since the machine may be busy; the limits the issue states (3 s) are kept as they are."""
-
-pytestmark = pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian's chromium")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
-
-
-def wait_until(cond: Callable[[], Any], timeout_s: float, what: str, period_s: float = 0.05) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = cond()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(period_s)
 
 
 @dataclass
@@ -172,7 +131,7 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Live]:
 def browser() -> Iterator[Browser]:
     ARTIFACTS.mkdir(exist_ok=True)
     with sync_playwright() as pw:
-        b = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        b = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         yield b
         b.close()
 

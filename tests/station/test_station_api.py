@@ -18,20 +18,7 @@ from websockets.sync.client import connect
 from teleop_core.livelink import LiveLink
 from teleop_core.modes import Mode
 from teleop_core.sim import SimCase, simulate
-from tests.station.live import LiveStation, Proc, wait_until
-
-DEFAULTS = {
-    "delay_s": 0.0,
-    "delay_back_s": None,
-    "jitter_s": 0.0,
-    "loss": 0.0,
-    "mode": "wave+predictors",
-    "encoder": "matched",
-    "predictor": "mj",
-    "b": {"speed": 7.5, "steering": 5.0},
-    "energy_guard": False,
-    "input": "browser",
-}
+from tests.station.live import DEFAULTS, LiveStation, Proc, wait_until
 
 
 @pytest.fixture

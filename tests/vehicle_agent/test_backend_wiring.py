@@ -6,11 +6,9 @@ from __future__ import annotations
 import pytest
 
 from vehicle_agent.agent import limits_from
-from vehicle_agent.backends import SimBackend, make_backend, vesc_config
+from vehicle_agent.backends import SimBackend, make_backend, vesc, vesc_config
 from vehicle_agent.cli import load_settings, main
 from vehicle_agent.settings import VehicleSettings
-
-vesc = pytest.importorskip("vehicle_agent.backends.vesc")
 
 
 def test_cli_and_environment_reach_the_vesc_config(monkeypatch: pytest.MonkeyPatch) -> None:
