@@ -147,15 +147,6 @@ class Snapshot:
         }
 
 
-@dataclass
-class Arrival:
-    """A vehicle sample as it arrived (before emulation): for run metrics on the vehicle's own
-    clock mapped to the station's."""
-
-    t_station: float
-    y_r: Pair
-
-
 class OperatorController:
     """Per-tick operator logic. ``submit_feedback`` and the ``arm``/``estop`` calls may come from
     any thread; :meth:`tick` runs on the loop's thread."""
@@ -210,7 +201,6 @@ class OperatorController:
         self._dissipation = np.zeros((1, 2))
         self.feedback: VehicleFeedback | None = None
         self.feedback_at = -math.inf
-        self.arrivals: deque[Arrival] = deque(maxlen=1 << 17)
         self.on_arrival: Callable[[VehicleFeedback, float], None] | None = None
         self.smith: SmithPredictor | None = None
         self._smith_t0 = 0.0
@@ -313,7 +303,6 @@ class OperatorController:
                 continue
             self.received += 1
             t_station = fb.stamp_s - offset - self.clock_offset_s
-            self.arrivals.append(Arrival(t_station, fb.y_r))
             if self.on_arrival is not None:
                 self.on_arrival(fb, t_station)
             self.back.push(fb.seq, t_station, fb, now_s)
