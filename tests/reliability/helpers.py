@@ -115,17 +115,20 @@ class Constant:
 
 def stop_time(ticks: list[Tick], t_fault: float) -> tuple[float, float, float]:
     """(time from the last command the vehicle acted on to standing still, the speed then, the
-    last acted-on command's time), all on the vehicle clock (one machine: the test's clock)."""
+    last acted-on command's time), all on the vehicle clock (one machine: the test's clock).
+    Only commands of the session driving when the fault came count (a new station may take over
+    afterwards)."""
     before = [x for x in ticks if x.t <= t_fault + 0.05]
+    assert before
+    session = before[-1].fb.session
     last_ack = None
-    t_last = None
+    t_last = v_last = None
     for x in ticks:
-        if last_ack is None or x.fb.ack_seq != last_ack:
-            last_ack, t_last = x.fb.ack_seq, x.fb.stamp_s
-            v_last = x.fb.y_r[0]
-    assert before and t_last is not None
+        if x.fb.session == session and (last_ack is None or x.fb.ack_seq != last_ack):
+            last_ack, t_last, v_last = x.fb.ack_seq, x.fb.stamp_s, x.fb.y_r[0]
+    assert t_last is not None and v_last is not None
     stopped = [x for x in ticks if x.fb.stamp_s > t_last and abs(x.fb.y_r[0]) < STOPPED_MPS]
-    assert stopped, "the car never stopped"
+    assert stopped, ("the car never stopped", t_last)
     return stopped[0].fb.stamp_s - t_last, v_last, t_last
 
 
