@@ -98,6 +98,8 @@ class StationServer(uvicorn.Server):
                 signal.signal(sig, handler)
 
     def _on_signal(self, sig: int, frame: FrameType | None) -> None:
+        # stop the car now, not after uvicorn's graceful wait for open connections (seconds)
+        self.runtime.controller.estop()
         if self.should_exit and sig == signal.SIGINT:
             self.force_exit = True  # a second Ctrl-C
         self.should_exit = True

@@ -3,6 +3,7 @@ terminated, as real processes (``python -m station``, ``python -m vehicle_agent.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import signal
 import threading
@@ -129,19 +130,33 @@ def test_9_flood_and_slow_websocket_leave_the_loop_alone(
                     return
 
         def flood(k: int) -> None:
-            paths = ["/api/health", "/api/state", "/api/config", "/api/faults"]
-            with httpx.Client(base_url=st.url, timeout=5) as c:
-                next_t = time.monotonic()
-                n = 0
-                while not stop.is_set():
-                    next_t += 1 / 500
-                    delay = next_t - time.monotonic()
-                    if delay > 0:
-                        time.sleep(delay)
-                    r = c.get(paths[n % 4])
-                    assert r.status_code == 200
-                    n += 1
-                    sent[k] += 1
+            """Paced at 500 requests/s per thread over 8 concurrent connections (asyncio)."""
+
+            async def main() -> None:
+                paths = ["/api/health", "/api/state", "/api/config", "/api/faults"]
+                async with httpx.AsyncClient(base_url=st.url, timeout=5) as c:
+                    t_next = time.monotonic()
+                    n = 0
+                    pending: set[asyncio.Task[httpx.Response]] = set()
+                    while not stop.is_set():
+                        t_next += 1 / 500
+                        delay = t_next - time.monotonic()
+                        if delay > 0:
+                            await asyncio.sleep(delay)
+                        if len(pending) >= 8:
+                            done, pending = await asyncio.wait(
+                                pending, return_when=asyncio.FIRST_COMPLETED
+                            )
+                            for d in done:
+                                assert d.result().status_code == 200
+                                sent[k] += 1
+                        pending.add(asyncio.create_task(c.get(paths[n % 4])))
+                        n += 1
+                    for d in await asyncio.gather(*pending):
+                        assert d.status_code == 200
+                        sent[k] += 1
+
+            asyncio.run(main())
 
         threads = [threading.Thread(target=reader)] + [
             threading.Thread(target=flood, args=(k,)) for k in range(2)
@@ -206,7 +221,11 @@ def test_11_sigterm_with_clients_attached(tmp_path: Path) -> None:
             assert estops, f"try {i}: no e-stop command on the wire"
             out = v.output
             assert out.index("stop command sent") < out.index("zenoh undeclared and closed")
-            assert v.p.returncode == 0 and st.proc.p.returncode == 0, (st.proc.output, out)
+            # uvicorn re-raises the captured SIGTERM after its graceful shutdown: -15 is clean
+            assert v.p.returncode == 0 and st.proc.p.returncode in (0, -signal.SIGTERM), (
+                st.proc.output,
+                out,
+            )
             for ws in (tele, viewer):
                 with contextlib.suppress(Exception):  # the server is gone
                     ws.close()
