@@ -77,11 +77,8 @@ def test_live_view_plots_change_during_a_run(viser_system: LiveStation, page: Pa
         second = _plot_png(page)
         assert first != second  # the rolling window moved and the signals changed
         time.sleep(2.0)
-        notice = page.locator("text=Software WebGL rendering detected")
-        if notice.count():  # viser's notice about software rendering covers the scene
-            notice.locator(
-                "xpath=ancestor::div[contains(@class, 'Notification')][1]//button"
-            ).first.click()
+        # viser's notice about software WebGL (no GPU here) would cover the scene in the picture
+        page.add_style_tag(content='[class*="Notification"] { display: none !important; }')
         ARTIFACTS.mkdir(exist_ok=True)
         page.screenshot(path=str(ARTIFACTS / "live_view.png"), timeout=90_000)
         shutil.copy(ARTIFACTS / "live_view.png", ROOT / "docs" / "live_view.png")
