@@ -9,6 +9,7 @@ import sys
 import time
 
 import httpx
+import psutil
 import pytest
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
@@ -135,5 +136,24 @@ def test_demo_starts_serves_and_stops_on_sigint() -> None:
         assert time.monotonic() - start < 12
         with pytest.raises(httpx.ConnectError):
             httpx.get(f"http://127.0.0.1:{port}/api/health", timeout=2)
+    finally:
+        demo.close()
+
+
+def test_demo_children_do_not_outlive_a_killed_demo() -> None:
+    port, viser_port = free_port(), free_port()
+    demo = Proc(
+        [sys.executable, "-m", "station.demo", "--port", str(port), "--viser-port", str(viser_port)]
+    )
+    try:
+        wait_until(
+            lambda: "teleop-demo: ready" in demo.output or demo.p.poll() is not None, 60, "the demo"
+        )
+        children = psutil.Process(demo.p.pid).children()
+        assert len(children) == 2
+        demo.p.kill()
+        demo.p.wait(5)
+        _, alive = psutil.wait_procs(children, timeout=10)
+        assert alive == []
     finally:
         demo.close()
