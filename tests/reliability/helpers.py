@@ -137,5 +137,6 @@ def state(c: httpx.Client) -> dict[str, Any]:
     return r
 
 
-def wait_speed(tap: Tap, above: float, timeout_s: float = 5.0) -> None:
+def wait_speed(tap: Tap, above: float, timeout_s: float = 15.0) -> None:
+    """The car getting going is not what is timed: generous for a busy machine."""
     wait_until(lambda: tap.speed() > above, timeout_s, f"speed above {above}", 0.01)

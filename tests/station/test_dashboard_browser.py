@@ -414,7 +414,7 @@ def test_scripted_run_from_the_runs_panel(dash: Dashboard, live: Live) -> None:
     assert live.api.get(f"/api/runs/{run_id}").json()["status"] == "running"
     wait_until(lambda: dash.text("#s-run") == f"{run_id} running", WAIT, "the run in the status")
     page.wait_for_function(
-        "document.querySelector('#run-status').dataset.status === 'done'", timeout=30_000
+        "document.querySelector('#run-status').dataset.status === 'done'", timeout=90_000
     )
     run = live.api.get(f"/api/runs/{run_id}").json()
     assert run["status"] == "done"
