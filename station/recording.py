@@ -30,12 +30,13 @@ from collections import deque
 from collections.abc import Iterator
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from types import TracebackType
 from typing import IO, Any, Final
 
 from mcap.reader import make_reader
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
+
+from teleop_runtime.closing import ClosesOnExit
 
 JSON_SCHEMA_DIALECT: Final = "https://json-schema.org/draft/2020-12/schema"
 METADATA_NAME: Final = "teleop"
@@ -189,7 +190,7 @@ def _encode(topic: str, message: dict[str, Any]) -> bytes:
     return text.encode()
 
 
-class Recorder:
+class Recorder(ClosesOnExit):
     """Writes one MCAP file: a channel per :data:`SIGNAL_GROUPS` topic, zstd-compressed chunks.
 
     ``metadata`` (string values) goes into the file's ``teleop`` metadata record, next to
@@ -298,17 +299,6 @@ class Recorder:
             self._stream.close()
         if self._error is not None:
             raise RuntimeError(f"recorder {self._path} failed") from self._error
-
-    def __enter__(self) -> Recorder:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     def _drain(self) -> None:
         # Waking per message would make the caller and this thread trade the GIL on every log;

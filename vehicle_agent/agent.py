@@ -11,13 +11,13 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from types import TracebackType
 
 import numpy as np
 import zenoh
 
 from teleop_core.keys import VehicleKeys, vehicle_keys
 from teleop_core.wire import TimeReply, encode, peek_stamp
+from teleop_runtime.closing import ClosesOnExit
 from teleop_runtime.loop import FixedRateLoop
 from teleop_runtime.perf import PerfProbe
 from teleop_runtime.zenoh_io import (
@@ -72,7 +72,7 @@ def controller_config(settings: VehicleSettings) -> ControllerConfig:
     )
 
 
-class VehicleAgent:
+class VehicleAgent(ClosesOnExit):
     """Open with :meth:`start` (or ``with``), stop with :meth:`close`.
 
     ``close`` stops the loop, sends the backend its stop command, then undeclares everything and
@@ -104,14 +104,6 @@ class VehicleAgent:
     def __enter__(self) -> VehicleAgent:
         self.start()
         return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     def start(self) -> None:
         s = self.settings

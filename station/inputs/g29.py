@@ -24,10 +24,10 @@ import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
-from types import TracebackType
 from typing import TYPE_CHECKING, Any, Literal, Protocol
 
 from station.inputs.base import OperatorInput
+from teleop_runtime.closing import ClosesOnExit
 
 if TYPE_CHECKING:
     from evdev import ff
@@ -244,7 +244,7 @@ def _constant_effect() -> ff.Effect:
     )
 
 
-class G29Wheel:
+class G29Wheel(ClosesOnExit):
     """The G29 as an :class:`~station.inputs.base.InputSource`.
 
     Opens ``device_path``, or the first of ``evdev.list_devices()`` whose name is ``name``, through
@@ -367,17 +367,6 @@ class G29Wheel:
         finally:
             self._effect = None
             _close_quietly(device)
-
-    def __enter__(self) -> G29Wheel:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     def _open(self) -> None:
         self._next_attempt_s = self._clock() + self.reconnect_s

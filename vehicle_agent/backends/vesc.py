@@ -56,12 +56,12 @@ import struct
 import threading
 import time
 from dataclasses import dataclass
-from types import TracebackType
 from typing import Final
 
 import serial  # type: ignore[import-untyped]
 from crccheck.crc import CrcXmodem  # type: ignore[import-untyped]
 
+from teleop_runtime.closing import ClosesOnExit
 from vehicle_agent.backends.base import Measurement
 
 COMM_GET_VALUES: Final = 4
@@ -331,7 +331,7 @@ def bicycle_yaw_rate(speed_mps: float, steering_rad: float, wheelbase_m: float) 
     return speed_mps * math.tan(steering_rad) / wheelbase_m
 
 
-class VescBackend:
+class VescBackend(ClosesOnExit):
     """Drive backend for a VESC on a serial port; opens the port on construction.
 
     Counters (read them, do not write them): ``requests_sent`` GetValues requests written,
@@ -424,17 +424,6 @@ class VescBackend:
                 if not self._closed:
                     self._closed = True
                     self._serial.close()
-
-    def __enter__(self) -> VescBackend:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     def _write(self, data: bytes) -> None:
         """Write all of ``data``, waiting at most ``write_timeout_s`` for buffer space.
