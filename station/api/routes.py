@@ -178,15 +178,21 @@ def get_run(rt: Runtime, run_id: str) -> dict[str, Any]:
     return result
 
 
+def _recorded_run(rt: Runtime, run_id: str) -> Any:
+    """The run whose recording is complete: 404 if unknown, 409 while it still records."""
+    run = _run(rt, run_id)
+    if run.status == "running":
+        raise HTTPException(status.HTTP_409_CONFLICT, detail="the run is still recording")
+    return run
+
+
 @router.get(
     "/runs/{run_id}/recording.mcap",
     response_class=FileResponse,
     responses={404: {"description": "no such run"}, 409: {"description": "still running"}},
 )
 def run_mcap(rt: Runtime, run_id: str) -> FileResponse:
-    run = _run(rt, run_id)
-    if run.status == "running":
-        raise HTTPException(status.HTTP_409_CONFLICT, detail="the run is still recording")
+    run = _recorded_run(rt, run_id)
     return FileResponse(
         run.recording, media_type="application/octet-stream", filename=f"{run.id}.mcap"
     )
@@ -198,9 +204,7 @@ def run_mcap(rt: Runtime, run_id: str) -> FileResponse:
     responses={404: {"description": "no such run"}, 409: {"description": "still running"}},
 )
 def run_csv(rt: Runtime, run_id: str) -> FileResponse:
-    run = _run(rt, run_id)
-    if run.status == "running":
-        raise HTTPException(status.HTTP_409_CONFLICT, detail="the run is still recording")
+    run = _recorded_run(rt, run_id)
     return FileResponse(rt.export_run_csv(run), media_type="text/csv", filename=f"{run.id}.csv")
 
 

@@ -16,6 +16,7 @@ from tests.station.live import (
     Proc,
     free_port,
     live_station,
+    vehicle_process,
     wait_until,
 )
 
@@ -53,23 +54,8 @@ def system(tmp_path_factory: pytest.TempPathFactory) -> Iterator[System]:
 
 
 def vehicle_env_process(endpoint: str) -> Proc:
-    import sys
-
-    return Proc(
-        [
-            sys.executable,
-            "-m",
-            "vehicle_agent.cli",
-            "--backend",
-            "sim",
-            "--listen",
-            endpoint,
-            "--seed",
-            "0",
-            "--watchdog-s",
-            str(WATCHDOG_S),
-        ],
-        env=VEHICLE_ENV,
+    return vehicle_process(
+        endpoint, "--seed", "0", "--watchdog-s", str(WATCHDOG_S), env=VEHICLE_ENV
     )
 
 

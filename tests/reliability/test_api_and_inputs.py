@@ -164,8 +164,8 @@ def test_12_g29_unplugged_mid_drive(sys_: System) -> None:
     wait_speed(tap, 1.5)
     snaps: list[Any] = []
     rt.listeners.append(snaps.append)
-    t_unplug = time.monotonic()
     devices[0].unplug()
+    t_unplug = time.monotonic()  # a tick that started after this reads the unplugged device
     st = wait_until(lambda: (x := state(c))["input"]["connected"] is False and x, 2, "unplug")
     assert "disconnected" in st["input"]["warning"]
     first = [x for x in snaps if x.t >= t_unplug][:2]

@@ -95,7 +95,8 @@ class Proc:
             self.p.wait(5)
 
 
-def vehicle_process(endpoint: str, *extra: str) -> Proc:
+def vehicle_process(endpoint: str, *extra: str, env: dict[str, str] | None = None) -> Proc:
+    """``vehicle-agent --backend sim`` listening on ``endpoint``."""
     return Proc(
         [
             sys.executable,
@@ -106,7 +107,8 @@ def vehicle_process(endpoint: str, *extra: str) -> Proc:
             "--listen",
             endpoint,
             *extra,
-        ]
+        ],
+        env,
     )
 
 
