@@ -159,6 +159,11 @@ def test_12_g29_unplugged_mid_drive(sys_: System) -> None:
     wheel = G29Wheel("/dev/input/event7", opener=opener, reconnect_s=0.2)
     assert c.patch("/api/config", json={"mode": "raw"}).status_code == 200
     rt.switch_input(wheel)
+    # switching goes through neutral: let the loop read the released wheel once before the
+    # pedal goes down (on a busy machine no tick may run between these lines otherwise)
+    wait_until(
+        lambda: (i := state(c)["input"])["connected"] and i["warning"] is None, 5, "the wheel"
+    )
     c.post("/api/arm")
     devices[0].feed([(0, 0, ecodes.EV_ABS, ecodes.ABS_Z, PRESSED), (0, 0, ecodes.EV_SYN, 0, 0)])
     wait_speed(tap, 1.5)
