@@ -254,12 +254,7 @@ class OperatorController:
         return now_s - self.feedback_at <= self.vehicle_timeout_s
 
     def drop_counts(self) -> dict[str, int]:
-        d = dict(self.dropped)
-        c = self.back.counters
-        d["stale"] += c.stale
-        d["duplicate"] += c.duplicate
-        d["lost"] += c.lost
-        return d
+        return self.back.counters.with_decode_drops(self.dropped)
 
     # the tick -----------------------------------------------------------------------------
 

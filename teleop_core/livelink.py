@@ -63,6 +63,15 @@ class LinkCounters:
     faulted: int = 0
     """Dropped by an injected fault (outage, burst loss)."""
 
+    def with_decode_drops(self, decode_drops: dict[str, int]) -> dict[str, int]:
+        """A receiver's drop counts (``wire.DROP_REASONS``): what it refused to decode plus what
+        this link dropped as stale, duplicate or lost."""
+        d = dict(decode_drops)
+        d["stale"] += self.stale
+        d["duplicate"] += self.duplicate
+        d["lost"] += self.lost
+        return d
+
 
 class LiveLink(Generic[T]):
     """Emulated delay, jitter and loss for samples arriving in real time.

@@ -235,12 +235,7 @@ class VehicleController:
         return self.safety.watchdog.ok(now_s)
 
     def drop_counts(self) -> dict[str, int]:
-        d = dict(self.dropped)
-        c = self.link.counters
-        d["stale"] += c.stale
-        d["duplicate"] += c.duplicate
-        d["lost"] += c.lost
-        return d
+        return self.link.counters.with_decode_drops(self.dropped)
 
     # the tick ----------------------------------------------------------------------------
 

@@ -115,15 +115,21 @@ def test_token_guards_mutating_routes_and_websockets(tmp_path) -> None:  # type:
             assert foreign.value.response.status_code == 403
 
 
-def test_demo_starts_serves_and_stops_on_sigint() -> None:
+def start_demo() -> tuple[Proc, int, int]:
+    """``teleop-demo`` on free ports, once it says it is ready: (process, port, viser port)."""
     port, viser_port = free_port(), free_port()
     demo = Proc(
         [sys.executable, "-m", "station.demo", "--port", str(port), "--viser-port", str(viser_port)]
     )
+    wait_until(
+        lambda: "teleop-demo: ready" in demo.output or demo.p.poll() is not None, 60, "the demo"
+    )
+    return demo, port, viser_port
+
+
+def test_demo_starts_serves_and_stops_on_sigint() -> None:
+    demo, port, viser_port = start_demo()
     try:
-        wait_until(
-            lambda: "teleop-demo: ready" in demo.output or demo.p.poll() is not None, 60, "the demo"
-        )
         assert demo.p.poll() is None, demo.output
         assert f"http://127.0.0.1:{port}/" in demo.output
         assert httpx.get(f"http://127.0.0.1:{port}/api/health", timeout=5).json()["vehicle"][
@@ -141,14 +147,8 @@ def test_demo_starts_serves_and_stops_on_sigint() -> None:
 
 
 def test_demo_children_do_not_outlive_a_killed_demo() -> None:
-    port, viser_port = free_port(), free_port()
-    demo = Proc(
-        [sys.executable, "-m", "station.demo", "--port", str(port), "--viser-port", str(viser_port)]
-    )
+    demo, _, _ = start_demo()
     try:
-        wait_until(
-            lambda: "teleop-demo: ready" in demo.output or demo.p.poll() is not None, 60, "the demo"
-        )
         children = psutil.Process(demo.p.pid).children()
         assert len(children) == 2
         demo.p.kill()
