@@ -23,6 +23,7 @@ from pydantic import ValidationError
 
 from station.runtime import StationRuntime
 from station.settings import StationSettings
+from teleop_runtime.realtime import apply_switch_interval
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -123,6 +124,7 @@ def serve(settings: StationSettings) -> None:
     """Run uvicorn until SIGINT/SIGTERM; the lifespan stops the car first on the way out."""
     from station.app import create_app
 
+    apply_switch_interval(settings.switch_interval_s)
     runtime = StationRuntime(settings)
     app = create_app(settings, runtime)
     config = uvicorn.Config(

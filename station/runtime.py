@@ -46,13 +46,20 @@ RUN_REST_SPEED = 0.02
 
 
 class LoopStats:
-    """Tick period statistics over the last ``n`` ticks (for ``/api/state``)."""
+    """Tick period statistics over the last ``n`` ticks (for ``/api/state``).
 
-    def __init__(self, period_s: float, n: int = 2000) -> None:
+    The percentiles are recomputed at most every ``refresh_s``: ``/api/state`` may be polled
+    far faster than they change (a dashboard, or a flood), and sorting 2000 samples per request
+    would put the REST server's load on the interpreter the loop shares.
+    """
+
+    def __init__(self, period_s: float, n: int = 2000, refresh_s: float = 0.25) -> None:
         self.period_s = period_s
+        self.refresh_s = refresh_s
         self._last: float | None = None
         self._jitter: deque[float] = deque(maxlen=n)
         self._busy: deque[float] = deque(maxlen=n)
+        self._cached: tuple[float, dict[str, dict[str, float | None]]] | None = None
 
     def tick(self, start_s: float, end_s: float) -> None:
         if self._last is not None:
@@ -60,20 +67,32 @@ class LoopStats:
         self._last = start_s
         self._busy.append(end_s - start_s)
 
-    def as_dict(self, loop: FixedRateLoop) -> dict[str, Any]:
-        def pct(values: deque[float], q: float) -> float | None:
-            return float(np.percentile(np.fromiter(values, float), q)) * 1000 if values else None
+    def _percentiles(self, now_s: float) -> dict[str, dict[str, float | None]]:
+        if self._cached is not None and now_s - self._cached[0] < self.refresh_s:
+            return self._cached[1]
 
+        def pct(
+            values: deque[float], names: tuple[str, ...], qs: list[float]
+        ) -> dict[str, float | None]:
+            if not values:
+                return dict.fromkeys(names)
+            ms = np.percentile(np.fromiter(values, float), qs) * 1000
+            return {name: float(v) for name, v in zip(names, ms, strict=True)}
+
+        out = {
+            "period_jitter_ms": pct(self._jitter, ("p50", "p99", "max"), [50, 99, 100]),
+            "tick_busy_ms": pct(self._busy, ("p50", "p99"), [50, 99]),
+        }
+        self._cached = (now_s, out)
+        return out
+
+    def as_dict(self, loop: FixedRateLoop, now_s: float) -> dict[str, Any]:
         return {
             "rate_hz": 1.0 / self.period_s,
             "ticks": loop.ticks,
             "overruns": loop.overruns,
-            "period_jitter_ms": {
-                "p50": pct(self._jitter, 50),
-                "p99": pct(self._jitter, 99),
-                "max": pct(self._jitter, 100),
-            },
-            "tick_busy_ms": {"p50": pct(self._busy, 50), "p99": pct(self._busy, 99)},
+            "scheduling": loop.policy,
+            **self._percentiles(now_s),
         }
 
 
@@ -101,7 +120,11 @@ class StationRuntime:
         self.faults = FaultBoard(settings.vehicle_id)
         self._faults_applied = -1
         self.loop = FixedRateLoop(
-            settings.period_s, self._tick, on_error=self._on_loop_error, name="operator-loop"
+            settings.period_s,
+            self._tick,
+            on_error=self._on_loop_error,
+            name="operator-loop",
+            priority=settings.loop_priority,
         )
         self.stats = LoopStats(settings.period_s)
         self.runs = RunRegistry()

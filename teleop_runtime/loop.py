@@ -4,6 +4,9 @@ Tick ``k`` is due at ``t0 + k·period``: deadlines are computed from the start, 
 previous wake-up, so sleep overshoot does not accumulate (no drift). A tick that runs so late
 that the next deadline has passed skips the missed deadlines (counted in ``overruns``) instead
 of bursting to catch up: a control loop wants the present, not a replay.
+
+With ``priority > 0`` the loop's thread asks for ``SCHED_FIFO`` at that priority when it starts
+(:mod:`teleop_runtime.realtime`); ``policy`` then says what it got.
 """
 
 from __future__ import annotations
@@ -13,6 +16,12 @@ import math
 import threading
 import time
 from collections.abc import Callable
+
+from teleop_runtime.realtime import (
+    MAX_PRIORITY,
+    current_thread_policy,
+    make_current_thread_realtime,
+)
 
 log = logging.getLogger(__name__)
 
@@ -31,9 +40,15 @@ class FixedRateLoop:
         on_error: Callable[[BaseException], None] | None = None,
         clock: Callable[[], float] = time.monotonic,
         name: str = "control-loop",
+        priority: int = 0,
     ) -> None:
         if not math.isfinite(period_s) or period_s <= 0:
             raise ValueError("require period_s > 0")
+        if not 0 <= priority <= MAX_PRIORITY:
+            raise ValueError(f"require 0 <= priority <= {MAX_PRIORITY}")
+        self.priority = priority
+        self.policy = "not started"
+        """The loop thread's scheduling policy once it runs, e.g. ``SCHED_FIFO/20``."""
         self.period_s = period_s
         self._step = step
         self._on_error = on_error
@@ -59,6 +74,8 @@ class FixedRateLoop:
         return self._thread.is_alive()
 
     def _run(self) -> None:
+        make_current_thread_realtime(self.priority)
+        self.policy = current_thread_policy()
         t0 = self._clock()
         k = 0
         while not self._stop.is_set():

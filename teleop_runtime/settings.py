@@ -1,4 +1,5 @@
-"""Settings both processes have: which vehicle, and how to reach the other side over zenoh.
+"""Settings both processes have: which vehicle, how to reach the other side over zenoh, and how
+the control loop is scheduled (:mod:`teleop_runtime.realtime`).
 
 Each process's one settings object (``StationSettings``, ``VehicleSettings``) inherits these
 fields and their validation, and adds its own environment prefix and fields.
@@ -33,6 +34,12 @@ class ZenohSettings(BaseSettings):
     """Zenoh multicast scouting; off unless asked for (explicit endpoints instead)."""
     zenoh_config_file: Path | None = None
     """A zenoh JSON5 config the zenoh settings are written over (TLS, login); None: none."""
+    loop_priority: Annotated[int, Field(ge=0, le=99)] = 20
+    """``SCHED_FIFO`` priority of the control loop's thread; 0: normal scheduling. Without the
+    privilege the loop runs at normal priority (a warning in the log)."""
+    switch_interval_s: Annotated[float, Field(gt=0, le=0.1, allow_inf_nan=False)] = 0.0002
+    """The process's GIL switch interval, s: the longest the loop waits for the interpreter
+    after waking while another thread (REST, viser, zenoh callbacks) runs Python."""
 
     @field_validator("listen", "connect", mode="before")
     @classmethod

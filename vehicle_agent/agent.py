@@ -87,7 +87,11 @@ class VehicleAgent(ClosesOnExit):
         rng = np.random.default_rng(settings.seed)
         self.controller = VehicleController(controller_config(settings), backend, rng)
         self.loop = FixedRateLoop(
-            settings.period_s, self._tick, on_error=self._loop_failed, name="vehicle-loop"
+            settings.period_s,
+            self._tick,
+            on_error=self._loop_failed,
+            name="vehicle-loop",
+            priority=settings.loop_priority,
         )
         self.perf = PerfProbe(settings.period_s)
         """Timing samples for ``teleop-bench live``, served on the ``perf`` queryable."""
@@ -180,7 +184,10 @@ class VehicleAgent(ClosesOnExit):
         query.reply(
             self.keys.perf,
             self.perf.drain_json(
-                ticks=loop.ticks, overruns=loop.overruns, rate_hz=self.settings.rate
+                ticks=loop.ticks,
+                overruns=loop.overruns,
+                rate_hz=self.settings.rate,
+                scheduling=loop.policy,
             ),
         )
 

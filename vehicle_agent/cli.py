@@ -18,6 +18,7 @@ from typing import Any
 import zenoh
 from pydantic import ValidationError
 
+from teleop_runtime.realtime import apply_switch_interval
 from vehicle_agent.agent import VehicleAgent, limits_from
 from vehicle_agent.backends import make_backend
 from vehicle_agent.settings import VehicleSettings
@@ -97,6 +98,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         stream=sys.stderr,
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
     )
+    apply_switch_interval(settings.switch_interval_s)
     done = threading.Event()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:

@@ -16,7 +16,7 @@ class UiInfo(BaseModel):
 
 
 @router.get("/ui", response_model=UiInfo)
-def ui_info(request: Request) -> UiInfo:
+async def ui_info(request: Request) -> UiInfo:
     view = request.app.state.view
     return UiInfo(
         viser_port=None if view is None else view.port,

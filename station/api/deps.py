@@ -1,4 +1,10 @@
-"""Dependencies shared by the routes: the runtime, and the token and ``Origin`` checks."""
+"""Dependencies shared by the routes: the runtime, and the token and ``Origin`` checks.
+
+They are ``async def``: FastAPI runs a plain ``def`` dependency or route in a worker thread,
+and the hop (two thread wake-ups and GIL hand-overs per request) costs more than the work. Every
+route that only reads or writes memory is ``async def`` for the same reason; those that touch
+files (recordings) stay ``def`` so a slow disk never blocks the event loop.
+"""
 
 from __future__ import annotations
 
@@ -10,7 +16,7 @@ from fastapi import Depends, HTTPException, Request, WebSocket, status
 from station.runtime import StationRuntime
 
 
-def get_runtime(request: Request) -> StationRuntime:
+async def get_runtime(request: Request) -> StationRuntime:
     runtime: StationRuntime = request.app.state.runtime
     return runtime
 
@@ -31,7 +37,7 @@ def _bearer(header: str | None) -> str | None:
     return value.strip() if scheme.lower() == "bearer" else None
 
 
-def require_token(request: Request) -> None:
+async def require_token(request: Request) -> None:
     """Mutating routes: with a token configured, ``Authorization: Bearer <token>`` or 401."""
     expected = request.app.state.runtime.settings.token
     if not _token_ok(expected, _bearer(request.headers.get("authorization"))):

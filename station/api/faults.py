@@ -133,7 +133,7 @@ def _active(rt: Runtime) -> FaultList:
 
 
 @router.get("", response_model=FaultList)
-def list_faults(rt: Runtime) -> FaultList:
+async def list_faults(rt: Runtime) -> FaultList:
     return _active(rt)
 
 
@@ -147,7 +147,7 @@ def list_faults(rt: Runtime) -> FaultList:
         422: {"description": "a field is invalid; nothing was applied"},
     },
 )
-def add_fault(rt: Runtime, req: Annotated[FaultRequest, Body()]) -> ActiveFault:
+async def add_fault(rt: Runtime, req: Annotated[FaultRequest, Body()]) -> ActiveFault:
     """Start one fault now; it is visible in ``GET /api/faults``, ``/api/state`` (``faults``)
     and the telemetry frame until it ends."""
     forward, back = where(
@@ -165,7 +165,7 @@ def add_fault(rt: Runtime, req: Annotated[FaultRequest, Body()]) -> ActiveFault:
 
 
 @router.delete("", response_model=FaultList, dependencies=[Authorized])
-def clear_faults(rt: Runtime) -> FaultList:
+async def clear_faults(rt: Runtime) -> FaultList:
     """End every fault at once."""
     if rt.faults.clear():
         rt.event("faults_cleared")
@@ -178,7 +178,7 @@ def clear_faults(rt: Runtime) -> FaultList:
     dependencies=[Authorized],
     responses={404: {"description": "no such active fault"}},
 )
-def end_fault(rt: Runtime, fault_id: Annotated[int, Path(ge=0)]) -> FaultList:
+async def end_fault(rt: Runtime, fault_id: Annotated[int, Path(ge=0)]) -> FaultList:
     if not rt.faults.remove(fault_id):
         raise HTTPException(status.HTTP_404_NOT_FOUND, detail=f"no active fault {fault_id}")
     rt.event("fault_end", str(fault_id))

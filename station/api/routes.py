@@ -49,7 +49,7 @@ def _finite(x: float) -> float | None:
 
 
 @router.get("/health", response_model=Health)
-def health(rt: Runtime) -> Health:
+async def health(rt: Runtime) -> Health:
     now = time.monotonic()
     c = rt.controller
     age = now - c.feedback_at
@@ -65,7 +65,7 @@ def health(rt: Runtime) -> Health:
 
 
 @router.get("/config", response_model=LiveConfig)
-def get_config(rt: Runtime) -> LiveConfig:
+async def get_config(rt: Runtime) -> LiveConfig:
     return rt.store.current
 
 
@@ -85,7 +85,7 @@ def patch_config(rt: Runtime, patch: Annotated[ConfigPatch, Body()]) -> LiveConf
 
 
 @router.get("/state")
-def get_state(rt: Runtime) -> dict[str, Any]:
+async def get_state(rt: Runtime) -> dict[str, Any]:
     snap = rt.controller.snapshot.as_dict()
     now = time.monotonic()
     c = rt.controller
@@ -94,7 +94,7 @@ def get_state(rt: Runtime) -> dict[str, Any]:
         "alive": rt.link.alive,
         "status": rt.link.status,
     }
-    snap["loop"] = rt.stats.as_dict(rt.loop)
+    snap["loop"] = rt.stats.as_dict(rt.loop, now)
     snap["link"] = {
         "received": c.received,
         "dropped": c.drop_counts(),
@@ -109,15 +109,20 @@ def get_state(rt: Runtime) -> dict[str, Any]:
 
 
 @router.get("/perf")
-def get_perf(rt: Runtime) -> dict[str, Any]:
+async def get_perf(rt: Runtime) -> dict[str, Any]:
     """Timing samples gathered since the previous call (``teleop_runtime.perf.PerfProbe``; the
     live benchmark reads them, docs/performance.md): the loop's period jitter and busy time,
     tick start -> command handed to zenoh, feedback age on arrival and when acted on, s."""
-    return rt.perf.drain(ticks=rt.loop.ticks, overruns=rt.loop.overruns, rate_hz=rt.settings.rate)
+    return rt.perf.drain(
+        ticks=rt.loop.ticks,
+        overruns=rt.loop.overruns,
+        rate_hz=rt.settings.rate,
+        scheduling=rt.loop.policy,
+    )
 
 
 @router.post("/arm", response_model=ArmState, dependencies=[Authorized])
-def arm(rt: Runtime) -> ArmState:
+async def arm(rt: Runtime) -> ArmState:
     """The explicit arm: clears the station's e-stop and the vehicle's latches."""
     rt.controller.arm(time.monotonic())
     rt.event("arm")
@@ -125,14 +130,14 @@ def arm(rt: Runtime) -> ArmState:
 
 
 @router.post("/disarm", response_model=ArmState, dependencies=[Authorized])
-def disarm(rt: Runtime) -> ArmState:
+async def disarm(rt: Runtime) -> ArmState:
     rt.controller.disarm()
     rt.event("disarm")
     return ArmState(armed=rt.controller.armed, estop=rt.controller.estopped)
 
 
 @router.post("/estop", response_model=ArmState, dependencies=[Authorized])
-def estop(rt: Runtime) -> ArmState:
+async def estop(rt: Runtime) -> ArmState:
     """Latched until the next arm; never rate-limited."""
     rt.controller.estop()
     rt.event("estop")
@@ -161,7 +166,7 @@ def start_run(rt: Runtime, req: Annotated[RunRequest, Body()]) -> Accepted:
 
 
 @router.get("/runs")
-def list_runs(rt: Runtime) -> list[dict[str, Any]]:
+async def list_runs(rt: Runtime) -> list[dict[str, Any]]:
     return [r.as_dict() for r in rt.runs.all()]
 
 
@@ -173,7 +178,7 @@ def _run(rt: Runtime, run_id: str) -> Any:
 
 
 @router.get("/runs/{run_id}", responses={404: {"description": "no such run"}})
-def get_run(rt: Runtime, run_id: str) -> dict[str, Any]:
+async def get_run(rt: Runtime, run_id: str) -> dict[str, Any]:
     result: dict[str, Any] = _run(rt, run_id).as_dict()
     return result
 

@@ -3,9 +3,11 @@ operator input, and the numbers every test bounds against."""
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import httpx
@@ -140,3 +142,10 @@ def state(c: httpx.Client) -> dict[str, Any]:
 def wait_speed(tap: Tap, above: float, timeout_s: float = 15.0) -> None:
     """The car getting going is not what is timed: generous for a busy machine."""
     wait_until(lambda: tap.speed() > above, timeout_s, f"speed above {above}", 0.01)
+
+
+def cpu_steal() -> float:
+    """CPU time the hypervisor took from this VM so far, s summed over all CPUs (``steal`` in
+    ``/proc/stat``): a timing test prints it, so a failure on a busy host says so."""
+    fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()
+    return int(fields[8]) / os.sysconf("SC_CLK_TCK")

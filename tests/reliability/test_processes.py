@@ -3,15 +3,16 @@ terminated, as real processes (``python -m station``, ``python -m vehicle_agent.
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
+import json
 import signal
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
-import httpx
 import numpy as np
 import psutil
 import pytest
@@ -24,6 +25,7 @@ from tests.reliability.helpers import (
     TOKEN,
     WATCHDOG_S,
     Tap,
+    cpu_steal,
     stop_time,
     wait_speed,
 )
@@ -103,18 +105,19 @@ def _jitter_ms(tap: Tap, t0: float, t1: float) -> np.ndarray:
     return np.abs(d - 0.005) * 1000
 
 
-WATCHDOG_MARGIN_MS = 150.0
-"""Half the vehicle's default watchdog: a loop tick later than this would put the car at risk."""
+FLOOD_RATE = 1000.0
+FLOOD_S = 5.0
+JITTER_RISE_MS = 1.0
+"""The issue's goal: loop jitter p99 rises by under 1 ms under the flood."""
 
 
 def test_9_flood_and_slow_websocket_leave_the_loop_alone(
     car: tuple[str, Proc, Tap], tmp_path: Path
 ) -> None:
-    """9. A REST flood for 5 s (loopback) and a telemetry client that reads once a second: every
-    request is answered, the operator loop never stalls near the car's watchdog, and the station's
-    memory stays flat. The issue's timing goal (jitter p99 rising by under 1 ms at 1000 req/s) is
-    a speed goal: it is measured and reported (printed here, and in docs/reliability.md and
-    docs/performance.md), not asserted by a timed test on a shared machine."""
+    """9. A flood of 1000 REST requests per second for 5 s (loopback, its own process, 4
+    keep-alive connections) and a telemetry client that reads once a second: every request is
+    answered 200, the operator loop's period jitter p99 (from the command stamps on the wire)
+    rises by under 1 ms, and the station's memory stays flat."""
     endpoint, _, tap = car
     st = Station(endpoint, tmp_path).wait_ready()
     try:
@@ -126,7 +129,6 @@ def test_9_flood_and_slow_websocket_leave_the_loop_alone(
         rss0 = proc.memory_info().rss
         slow = connect(f"{st.ws}/ws/telemetry?token={TOKEN}")
         stop = threading.Event()
-        sent = [0, 0]
 
         def reader() -> None:
             while not stop.wait(1.0):
@@ -135,57 +137,32 @@ def test_9_flood_and_slow_websocket_leave_the_loop_alone(
                 except Exception:  # dropped as a slow client: that is the design
                     return
 
-        def flood(k: int) -> None:
-            """Paced at 500 requests/s per thread over 8 concurrent connections (asyncio)."""
-
-            async def main() -> None:
-                paths = ["/api/health", "/api/state", "/api/config", "/api/faults"]
-                async with httpx.AsyncClient(base_url=st.url, timeout=5) as c:
-                    t_next = time.monotonic()
-                    n = 0
-                    pending: set[asyncio.Task[httpx.Response]] = set()
-                    while not stop.is_set():
-                        t_next += 1 / 500
-                        delay = t_next - time.monotonic()
-                        if delay > 0:
-                            await asyncio.sleep(delay)
-                        if len(pending) >= 8:
-                            done, pending = await asyncio.wait(
-                                pending, return_when=asyncio.FIRST_COMPLETED
-                            )
-                            for d in done:
-                                assert d.result().status_code == 200
-                                sent[k] += 1
-                        pending.add(asyncio.create_task(c.get(paths[n % 4])))
-                        n += 1
-                    for d in await asyncio.gather(*pending):
-                        assert d.status_code == 200
-                        sent[k] += 1
-
-            asyncio.run(main())
-
-        threads = [threading.Thread(target=reader)] + [
-            threading.Thread(target=flood, args=(k,)) for k in range(2)
-        ]
-        for t in threads:
-            t.start()
+        slow_reader = threading.Thread(target=reader)
+        slow_reader.start()
+        steal0 = cpu_steal()
         t1 = time.monotonic()
-        time.sleep(5.0)
-        stop.set()
+        flood = subprocess.run(
+            [sys.executable, "-m", "tests.reliability.flood", st.url, str(FLOOD_RATE),
+             str(FLOOD_S), "4"],
+            capture_output=True, text=True, timeout=FLOOD_S + 30, check=True,
+        )  # fmt: skip
         t2 = time.monotonic()
-        for t in threads:
-            t.join(10)
+        steal = (cpu_steal() - steal0) / (t2 - t1)
+        stop.set()
+        slow_reader.join(10)
+        result = json.loads(flood.stdout)
         loaded = _jitter_ms(tap, t1 + 0.5, t2)
         rss1 = proc.memory_info().rss
-        rate = sum(sent) / (t2 - t1)
         p99_0, p99_1 = np.percentile(base, 99), np.percentile(loaded, 99)
         print(
-            f"\n[9] {rate:.0f} req/s for {t2 - t1:.1f} s: loop jitter p99 {p99_0:.2f} -> "
-            f"{p99_1:.2f} ms; station RSS {rss0 / 2**20:.1f} -> {rss1 / 2**20:.1f} MiB"
+            f"\n[9] {result['rate']:.0f} req/s for {FLOOD_S:.0f} s: loop jitter p99 "
+            f"{p99_0:.2f} -> {p99_1:.2f} ms (max {np.max(loaded):.2f} ms); station RSS "
+            f"{rss0 / 2**20:.1f} -> {rss1 / 2**20:.1f} MiB; CPU stolen by the host "
+            f"{100 * steal:.1f} % of a core"
         )
-        assert sum(sent) > 0
-        # the loop went on: no tick came late enough to starve the car's 0.3 s watchdog
-        assert float(np.max(loaded)) < WATCHDOG_MARGIN_MS, float(np.max(loaded))
+        assert result["status"] == {"200": result["sent"]}, result
+        assert result["rate"] > 0.9 * FLOOD_RATE, result
+        assert p99_1 - p99_0 < JITTER_RISE_MS, (p99_0, p99_1, f"steal {100 * steal:.1f} %")
         assert rss1 - rss0 < 20 * 2**20, (rss0, rss1)
         slow.close()
     finally:

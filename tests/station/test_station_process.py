@@ -29,6 +29,12 @@ def test_invalid_setting_exits_2_naming_it() -> None:
     assert "rate" in p.output
 
 
+def test_invalid_loop_priority_exits_2_naming_it() -> None:
+    p = Proc([sys.executable, "-m", "station"], env={"STATION_LOOP_PRIORITY": "-1"})
+    assert p.p.wait(30) == 2
+    assert "loop_priority" in p.output
+
+
 def test_sigterm_stops_the_car_first_and_exits_within_5_s(tmp_path) -> None:  # type: ignore[no-untyped-def]
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     vehicle = vehicle_process(endpoint, "--seed", "0")

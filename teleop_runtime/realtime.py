@@ -1,0 +1,77 @@
+"""Scheduling for the control loops: a real-time priority for the loop thread, and a short
+GIL switch interval for the process.
+
+Two things delay a Python control loop's tick on a busy machine, and neither is the loop's own
+work:
+
+- **The CPU.** Other processes (a browser, a flood of requests, a test suite) are runnable when
+  the loop's sleep ends. A ``SCHED_FIFO`` loop thread preempts every normal thread at once.
+  Linux keeps 5 % of each second for normal threads (``sched_rt_runtime_us``), so a runaway
+  loop cannot lock the machine; the loop sleeps most of each period anyway.
+- **The GIL.** A thread that wakes needs the interpreter lock; the thread holding it (the REST
+  server, viser, a zenoh callback) gives it up only after ``sys.getswitchinterval()``, 5 ms by
+  default: a whole period at 200 Hz. 0.2 ms (the settings' default) bounds that wait at a
+  twenty-fifth of a period, for a little more switching in the other threads (reliability test
+  9 under a 1000 requests/s flood: 0.2 ms kept the jitter p99 rise at 0.3 to 0.5 ms where 0.5 ms
+  let it reach 1 to 3 ms, docs/performance.md).
+
+Both need no code in the loop itself; :func:`apply_switch_interval` runs once at process start
+and :func:`make_current_thread_realtime` in the loop thread (``FixedRateLoop(priority=...)``).
+Without the privilege (``CAP_SYS_NICE``, an rtprio limit, or a container that drops it) the loop
+runs at normal priority and says so once in the log: slower, never broken.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+
+log = logging.getLogger(__name__)
+
+MAX_PRIORITY = 99
+"""Highest ``SCHED_FIFO`` priority on Linux."""
+
+
+def apply_switch_interval(interval_s: float) -> None:
+    """Set the process's GIL switch interval (``sys.setswitchinterval``), checked first."""
+    if not 0 < interval_s <= 0.1:
+        raise ValueError(f"require 0 < interval_s <= 0.1, got {interval_s!r}")
+    sys.setswitchinterval(interval_s)
+
+
+def make_current_thread_realtime(priority: int) -> bool:
+    """Put the calling thread under ``SCHED_FIFO`` at ``priority`` (1..99); 0 leaves it alone.
+
+    Returns whether the thread now runs real-time. Refusal by the OS (no privilege) is logged as
+    a warning and returns False; a priority outside 0..99 is the caller's error (ValueError).
+    """
+    if not 0 <= priority <= MAX_PRIORITY:
+        raise ValueError(f"require 0 <= priority <= {MAX_PRIORITY}, got {priority!r}")
+    if priority == 0:
+        return False
+    if not hasattr(os, "sched_setscheduler"):
+        log.warning("no SCHED_FIFO on this platform: the loop runs at normal priority")
+        return False
+    try:
+        # pid 0 is the calling thread on Linux (each thread is its own task)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as e:
+        log.warning(
+            "real-time priority %d refused (%s): the loop runs at normal priority; "
+            "grant CAP_SYS_NICE or an rtprio limit, or set the priority to 0 to silence this",
+            priority,
+            e.strerror or e,
+        )
+        return False
+    return True
+
+
+def current_thread_policy() -> str:
+    """The calling thread's scheduling policy, e.g. ``"SCHED_FIFO/20"`` or ``"SCHED_OTHER"``."""
+    if not hasattr(os, "sched_getscheduler"):
+        return "unknown"
+    policy = os.sched_getscheduler(0)
+    if policy == os.SCHED_FIFO:
+        return f"SCHED_FIFO/{os.sched_getparam(0).sched_priority}"
+    return {os.SCHED_OTHER: "SCHED_OTHER", os.SCHED_RR: "SCHED_RR"}.get(policy, str(policy))
