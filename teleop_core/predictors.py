@@ -110,6 +110,9 @@ class HoldPredictor:
     def _recorded(self, idx: NDArray[np.int64]) -> None:
         """Hook for subclasses: elements ``idx`` have a new recorded sample."""
 
+    def fit_pending(self) -> None:
+        """Run the work a predictor built with ``defer_fit`` postponed (none here)."""
+
     def horizon(self, now_s: ArrayLike) -> Array:
         h = np.asarray(now_s, dtype=np.float64) - self.latest_t
         return np.where(np.isfinite(h), np.minimum(np.maximum(h, 0.0), self.max_horizon_s), 0.0)
@@ -151,6 +154,13 @@ class MinimumJerkPredictor(HoldPredictor):
 
     A channel is *at rest* while its recorded samples move less than ``rest_tol · scale`` per
     record period for ``rest_s``; every rest sample moves the origin ``(t1, x1)``.
+
+    With ``defer_fit`` the least-squares fit (milliseconds, the bulk of the work) runs at
+    :meth:`fit_pending` instead of inside :meth:`observe`: a live loop observes, predicts with
+    the fit it has (from the previous recorded sample, one record period old), sends its output,
+    and only then refits, so the fit never delays what the loop sends. The newest value itself is
+    used at once either way. Without it (the bench) each fit is used from the sample it was
+    made at.
     """
 
     REFINEMENTS = 4
@@ -172,8 +182,11 @@ class MinimumJerkPredictor(HoldPredictor):
         max_lead_s: float = 0.3,
         n_durations: int = 16,
         n_leads: int = 8,
+        defer_fit: bool = False,
     ) -> None:
         super().__init__(n, channels, scale, record_period_s, window, max_horizon_s)
+        self.defer_fit = defer_fit
+        self._pending: tuple[NDArray[np.int64], NDArray[np.bool_]] | None = None
         if not 0 < min_duration_s <= max_duration_s or max_lead_s < 0:
             raise ValueError("require 0 < min_duration_s <= max_duration_s and max_lead_s >= 0")
         self.rest_s, self.rest_tol, self.min_samples = rest_s, rest_tol, min_samples
@@ -201,6 +214,7 @@ class MinimumJerkPredictor(HoldPredictor):
         self.fit_t0[...] = 0.0
         self.fit_d[...] = 1.0
         self.moving[...] = False
+        self._pending = None
 
     def _recorded(self, idx: NDArray[np.int64]) -> None:
         slot = (self.count[idx] - 1) % self.window
@@ -219,6 +233,17 @@ class MinimumJerkPredictor(HoldPredictor):
         amplitude = np.abs(self.latest_x[idx] - self.origin_x[idx])
         moving = (~at_rest) & (n_in >= self.min_samples)
         moving &= amplitude > self.rest_tol * self.scale[idx]
+        if self.defer_fit:
+            self._pending = (idx, moving)  # a newer sample supersedes an unfitted one
+        else:
+            self._apply_fit(idx, moving)
+
+    def fit_pending(self) -> None:
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            self._apply_fit(*pending)
+
+    def _apply_fit(self, idx: NDArray[np.int64], moving: NDArray[np.bool_]) -> None:
         self.moving[idx] = moving
         if np.any(moving):
             m_idx, c_idx = np.nonzero(moving)

@@ -213,6 +213,7 @@ class VehicleAgent(ClosesOnExit):
         except zenoh.ZError as e:
             self.publish_errors += 1
             log.warning("publish failed: %s", e)
+        c.finish_tick()
         perf.loop.tick(now_s, time.monotonic())
 
     def _loop_failed(self, exc: BaseException) -> None:

@@ -22,6 +22,10 @@ rate and :mod:`vehicle_agent.agent` moves bytes between it and zenoh. One tick, 
 7. the backend applies the setpoints and returns the next measurement;
 8. feedback (``u_r``, ``y_r``, energy sent, acknowledgement of the command acted on) and, at the
    status rate, the status.
+
+After the agent has handed the feedback to zenoh it calls :meth:`VehicleController.finish_tick`:
+the minimum-jerk fit to the newly released command runs there (a few milliseconds), so it never
+delays the feedback; the fit is used from the next tick on.
 """
 
 from __future__ import annotations
@@ -299,6 +303,12 @@ class VehicleController:
             status = self.status(now_s, feedback.seq)
         return TickResult(feedback, status, speed, steer)
 
+    def finish_tick(self) -> None:
+        """The tick's deferred work, once its feedback is on the wire: the minimum-jerk fit
+        to the command released this tick (used from the next tick on)."""
+        if self.predictor is not None:
+            self.predictor.fit_pending()
+
     def stop(self) -> None:
         """Disarm and command the backend to stop at once (exit path)."""
         self.safety.armed = False
@@ -410,7 +420,14 @@ class VehicleController:
         key = (encoder, b, lc.predictor, horizon)
         if key != self._predictor_key or self.predictor is None:
             scale = wave_from_command(1.0, np.array([b]), encoder is Encoder.MATCHED)
-            self.predictor = _PREDICTORS[lc.predictor](1, 2, scale, max_horizon_s=horizon)
+            cls = _PREDICTORS[lc.predictor]
+            if cls is MinimumJerkPredictor:
+                # the fit runs after the feedback is sent (finish_tick), never before it
+                self.predictor = MinimumJerkPredictor(
+                    1, 2, scale, max_horizon_s=horizon, defer_fit=True
+                )
+            else:
+                self.predictor = cls(1, 2, scale, max_horizon_s=horizon)
             self._predictor_key = key
         return self.predictor
 

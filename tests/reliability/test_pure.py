@@ -118,6 +118,7 @@ def test_5_a_clock_offset_changes_no_decision_of_the_vehicle(offset: float) -> N
             if i % 97 != 50:  # some gaps
                 c.submit_command(_command(i, now, skew, flags))
             r = c.tick(now)
+            c.finish_tick()
             out.append((r.speed_setpoint_mps, r.feedback.ack_seq, r.feedback.flags))
             assert r.feedback.stamp_s == pytest.approx(now + skew)
         runs.append((out, c.drop_counts()))

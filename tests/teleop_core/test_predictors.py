@@ -87,3 +87,30 @@ def test_mj_beats_hold_on_random_maneuvers() -> None:
         mj = _drive(MinimumJerkPredictor(1, 1, 1.0), x, dt, n)
         hold = _drive(HoldPredictor(1, 1, 1.0), x, dt, n)
         assert np.sqrt(np.mean((mj - x) ** 2)) < 0.9 * np.sqrt(np.mean((hold - x) ** 2))
+
+
+def test_a_deferred_fit_is_the_same_fit_used_one_sample_later() -> None:
+    """``defer_fit`` (the vehicle's live loop): observe() takes the newest value at once but
+    fits only at fit_pending(); the fits are bit-identical to the immediate ones, and a
+    prediction made between the two uses the previous fit."""
+    now_fit = MinimumJerkPredictor(1, 1, 1.0)
+    later = MinimumJerkPredictor(1, 1, 1.0, defer_fit=True)
+    t = np.arange(0.0, 1.5, 0.005)
+    x = np.where(t < 0.3, 0.0, min_jerk(0.0, 0.8, 0.3, 1.1, t))
+    fits = 0
+    for k, (tk, xk) in enumerate(zip(t, x, strict=True)):
+        new, stamp, value = np.array([True]), np.array([tk]), np.array([[xk]])
+        previous = (later.fit_a.copy(), later.fit_t0.copy(), later.fit_d.copy())
+        now_fit.observe(new, stamp, value)
+        later.observe(new, stamp, value)
+        assert np.array_equal(later.latest_x, now_fit.latest_x)
+        assert np.array_equal(
+            np.stack([later.fit_a, later.fit_t0, later.fit_d]), np.stack(previous)
+        )
+        later.fit_pending()
+        for name in ("fit_a", "fit_t0", "fit_d", "moving"):
+            assert np.array_equal(getattr(later, name), getattr(now_fit, name)), (k, name)
+        fits += int(now_fit.moving.any())
+        h = tk + 0.5
+        assert np.array_equal(later.predict(np.array([h])), now_fit.predict(np.array([h])))
+    assert fits > 50  # the movement was fitted, not held

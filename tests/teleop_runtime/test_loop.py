@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import os
 import sys
 import threading
@@ -41,7 +42,7 @@ def test_a_late_tick_skips_the_missed_deadlines_instead_of_bursting() -> None:
     loop = FixedRateLoop(0.01, step)
     _run(loop, 0.3)
     assert loop.overruns >= 4  # the deadlines at +1..+4 periods; +5 runs late, at once
-    gaps = [b - a for a, b in zip(starts, starts[1:], strict=False)]
+    gaps = [b - a for a, b in itertools.pairwise(starts)]
     # a catch-up burst would run the missed ticks back to back; the late one runs at once
     # (its own period is not over yet), then the loop is back on its grid
     assert min(gaps[3:]) > 0.003

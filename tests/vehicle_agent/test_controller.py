@@ -54,6 +54,7 @@ class Bench:
             if x is not None:
                 self.c.submit_command(self.cmd(x, flags))
             r = self.c.tick(self.now)
+            self.c.finish_tick()
             out.append(r)
             self.now += DT
         self.results += out
