@@ -5,6 +5,9 @@ previous wake-up, so sleep overshoot does not accumulate (no drift). A tick that
 that the next deadline has passed skips the missed deadlines (counted in ``overruns``) instead
 of bursting to catch up: a control loop wants the present, not a replay.
 
+:meth:`FixedRateLoop.shift` moves the whole schedule (a phase lock onto an outside stream,
+``teleop_core.phaselock``); the period is unchanged.
+
 With ``priority > 0`` the loop's thread asks for ``SCHED_FIFO`` at that priority when it starts
 (:mod:`teleop_runtime.realtime`); ``policy`` then says what it got.
 """
@@ -57,6 +60,9 @@ class FixedRateLoop:
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self.ticks = 0
         self.overruns = 0
+        self.shifted_s = 0.0
+        """Sum of the shifts asked for by :meth:`shift`, s."""
+        self._t0 = 0.0
         self.error: BaseException | None = None
 
     def start(self) -> None:
@@ -69,6 +75,14 @@ class FixedRateLoop:
             self._thread.join(timeout_s)
         return not self._thread.is_alive()
 
+    def shift(self, delta_s: float) -> None:
+        """Move every later deadline by ``delta_s`` (negative: earlier). Call it from the step
+        (the loop's thread); a shift by more than half a period at once is refused."""
+        if not abs(delta_s) < 0.5 * self.period_s:
+            raise ValueError("require |delta_s| < period_s / 2")
+        self._t0 += delta_s
+        self.shifted_s += delta_s
+
     @property
     def running(self) -> bool:
         return self._thread.is_alive()
@@ -76,10 +90,10 @@ class FixedRateLoop:
     def _run(self) -> None:
         make_current_thread_realtime(self.priority)
         self.policy = current_thread_policy()
-        t0 = self._clock()
+        self._t0 = self._clock()
         k = 0
         while not self._stop.is_set():
-            wait = t0 + k * self.period_s - self._clock()
+            wait = self._t0 + k * self.period_s - self._clock()
             if wait > 0 and self._stop.wait(wait):
                 break
             try:
@@ -92,7 +106,7 @@ class FixedRateLoop:
                 return
             self.ticks += 1
             k += 1
-            behind = math.floor((self._clock() - t0) / self.period_s) - k
+            behind = math.floor((self._clock() - self._t0) / self.period_s) - k
             if behind > 0:
                 self.overruns += behind
                 k += behind

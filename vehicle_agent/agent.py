@@ -69,6 +69,7 @@ def controller_config(settings: VehicleSettings) -> ControllerConfig:
         params=settings.vehicle_params(),
         bumpless_s=settings.bumpless_s,
         status_period_s=1.0 / settings.status_rate,
+        phase_lock=settings.phase_lock,
     )
 
 
@@ -188,6 +189,8 @@ class VehicleAgent(ClosesOnExit):
                 overruns=loop.overruns,
                 rate_hz=self.settings.rate,
                 scheduling=loop.policy,
+                phase_error_s=self.controller.phase.phase_s,
+                phase_shifted_s=loop.shifted_s,
             ),
         )
 
@@ -214,6 +217,8 @@ class VehicleAgent(ClosesOnExit):
             self.publish_errors += 1
             log.warning("publish failed: %s", e)
         c.finish_tick()
+        if result.phase_shift_s:
+            self.loop.shift(result.phase_shift_s)
         perf.loop.tick(now_s, time.monotonic())
 
     def _loop_failed(self, exc: BaseException) -> None:

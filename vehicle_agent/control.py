@@ -42,6 +42,7 @@ from teleop_core.faults import FAULT_LEASE_S, FaultConfig, FaultModel
 from teleop_core.link import JITTER_TAIL_SIGMAS
 from teleop_core.livelink import LiveLink, Released
 from teleop_core.modes import Encoder, Mode, Predictor
+from teleop_core.phaselock import PhaseLock
 from teleop_core.predictors import HoldPredictor, LinearPredictor, MinimumJerkPredictor
 from teleop_core.vehicle import VehicleBatch, VehicleParams, servo_step
 from teleop_core.waves import remote_port, wave_from_command
@@ -105,6 +106,9 @@ class ControllerConfig:
     """Servo parameters (``v_max``, gains) and ``max_steer_rad`` = angle at full command."""
     bumpless_s: float = 0.2
     status_period_s: float = 0.1
+    phase_lock: bool = True
+    """Lock the loop's phase onto the due times of delayed commands (``TickResult.phase_shift_s``;
+    ``teleop_core.phaselock``)."""
 
     def __post_init__(self) -> None:
         _check("period_s", self.period_s)
@@ -154,6 +158,8 @@ class TickResult:
     """Set on the ticks where the status is due."""
     speed_setpoint_mps: float
     steering_rad: float
+    phase_shift_s: float = 0.0
+    """Shift for the loop's schedule (the phase lock), s; the agent applies it."""
 
 
 Active = tuple[Mode, Encoder, tuple[float, float]]
@@ -174,6 +180,8 @@ class VehicleController:
         self.backend = backend
         self.vehicle_id = config.vehicle_id
         self.link: LiveLink[OperatorCommand] = LiveLink(rng)
+        self.phase = PhaseLock(config.period_s)
+        """The loop's phase lock onto the commands' due times (``cfg.phase_lock``)."""
         self.faults = FaultModel(rng.spawn(1)[0])
         """Injected forward-link faults and this side's clock offset (from the station)."""
         self.link.faults = self.faults
@@ -257,8 +265,10 @@ class VehicleController:
 
         self._drain(now_s)
         released = self.link.release(now_s, lead_s=0.5 * period)
+        shift = 0.0
         if released is not None:
             self._act_on(released, now_s)
+            shift = self._phase_shift(released, now_s)
         was_armed = self.safety.armed
         self.safety.check(now_s)
         if was_armed and not self.safety.armed:
@@ -301,7 +311,7 @@ class VehicleController:
         if now_s >= self._next_status_s:
             self._next_status_s = now_s + self.cfg.status_period_s
             status = self.status(now_s, feedback.seq)
-        return TickResult(feedback, status, speed, steer)
+        return TickResult(feedback, status, speed, steer, shift)
 
     def finish_tick(self) -> None:
         """The tick's deferred work, once its feedback is on the wire: the minimum-jerk fit
@@ -350,6 +360,7 @@ class VehicleController:
                 return
             self.session = cmd.session
             self.link.reset()
+            self.phase.reset()
             self.guard = EnergyGuard((1, 2))
             if self.predictor is not None:
                 self.predictor.reset()
@@ -408,6 +419,16 @@ class VehicleController:
         pred = self._ensure_predictor()
         if pred is not None:
             pred.observe(np.array([True]), np.array([rel.sent_s]), np.array([cmd.u_o]))
+
+    def _phase_shift(self, rel: Released[OperatorCommand], now_s: float) -> float:
+        """The phase lock's shift for this release: only for samples the emulator held for
+        at least two periods (a real delay; at zero delay a command is acted on at the first
+        tick after it arrives, and locking onto that would only make it wait longer)."""
+        held = rel.due_s - rel.sent_s
+        if not self.cfg.phase_lock or not held >= 2.0 * self.cfg.period_s:
+            self.phase.reset()
+            return 0.0
+        return self.phase.update(now_s - rel.due_s)
 
     def _ensure_predictor(self) -> HoldPredictor | None:
         """The predictor for the active mode, rebuilt (empty) when its setup changes."""

@@ -44,6 +44,9 @@ class VehicleSettings(ZenohSettings):
     bumpless_s: Positive = 0.2
     """Time constant over which a proportional servo's offset decays after a mode or ``b`` change
     or a re-arm, s (the actuator command stays continuous)."""
+    phase_lock: bool = True
+    """Shift the loop's phase so that delayed commands fall due on a tick (teleop_core.phaselock):
+    the emulated forward delay is then exact instead of up to half a period off."""
 
     v_max: Positive = 7.5
     """Speed at full command and servo clamp, m/s (MATH.md)."""

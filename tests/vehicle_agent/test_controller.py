@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -274,3 +275,30 @@ def test_feedback_carries_the_vehicle_end_of_the_energy_balance() -> None:
     assert fb.v_r[0] == pytest.approx(0.5 * math.sqrt(7.5 / 2))
     x_r = fb.x_r[0]
     assert x_r == pytest.approx(-fb.y_r[0] / 15.0 + fb.v_r[0] / math.sqrt(15.0), abs=0.05)
+
+
+@pytest.mark.parametrize("lock", [True, False])
+def test_the_loop_phase_locks_so_the_forward_delay_is_exact(lock: bool) -> None:
+    """Commands stamped 2.1 ms out of phase with the vehicle's ticks, 0.5 s emulated delay: the
+    controller asks its loop to shift until each command is acted on at its due time (the
+    agent applies the shift; here the bench does); with the lock off it stays 2.1 ms off."""
+    bench = Bench()
+    bench.c.cfg = replace(bench.c.cfg, phase_lock=lock)
+    bench.c.submit_config(LinkConfig("car0", version=1, delay_s=0.5).to_json())
+    offset, delays, shifts = 0.0, [], []
+    for k in range(800):
+        stamp = 100.0 + k * DT - 0.0021
+        bench.c.submit_command(bench.cmd((0.1, 0.0), ARMED, stamp_s=stamp))
+        r = bench.c.tick(100.0 + k * DT + offset)
+        bench.c.finish_tick()
+        offset += r.phase_shift_s
+        shifts.append(r.phase_shift_s)
+        if r.feedback.has_ack:
+            delays.append(r.feedback.forward_delay_s)
+    late = np.array(delays[-200:])
+    if lock:
+        assert np.abs(late - 0.5).max() < 5e-5
+        assert max(abs(s) for s in shifts) <= bench.c.phase.max_step_s
+    else:
+        assert np.abs(late - 0.5).min() == pytest.approx(0.0021, abs=1e-6)
+        assert not any(shifts)
