@@ -183,7 +183,7 @@ class OperatorController:
         self.input_disarms = 0
         """Times the active input disconnected while armed (and the station disarmed)."""
         self._input_seen: tuple[object, bool] | None = None
-        self._inbox: deque[bytes] = deque(maxlen=4096)
+        self._inbox: deque[VehicleFeedback | WireError] = deque(maxlen=4096)
         self._lock = threading.Lock()
         self.dropped = dict.fromkeys(DROP_REASONS, 0)
         self.received = 0
@@ -212,7 +212,12 @@ class OperatorController:
     # any thread -------------------------------------------------------------------------
 
     def submit_feedback(self, data: bytes) -> None:
-        self._inbox.append(data)
+        """Decode on arrival, in the receiving (zenoh) thread, while the loop sleeps; the tick
+        acts on the result and counts refusals (one writer for the counters)."""
+        try:
+            self._inbox.append(decode_feedback(data, self.vehicle_id))
+        except WireError as e:
+            self._inbox.append(e)
 
     def arm(self, now_s: float) -> None:
         """The operator's explicit arm: clears the station's e-stop and sends an arm pulse."""
@@ -290,11 +295,9 @@ class OperatorController:
 
     def _drain(self, now_s: float, offset: float) -> None:
         while self._inbox:
-            data = self._inbox.popleft()
-            try:
-                fb = decode_feedback(data, self.vehicle_id)
-            except WireError as e:
-                self.dropped[e.reason] += 1
+            fb = self._inbox.popleft()
+            if isinstance(fb, WireError):
+                self.dropped[fb.reason] += 1
                 continue
             self.received += 1
             t_station = fb.stamp_s - offset - self.clock_offset_s

@@ -5,8 +5,9 @@
 rate and :mod:`vehicle_agent.agent` moves bytes between it and zenoh. One tick, in order
 (``docs/vehicle_agent.md``):
 
-1. drain received bytes: decode (malformed, wrong-version and foreign-vehicle messages are
-   dropped and counted), latch an e-stop at once, apply a new link configuration, push commands
+1. drain what was received (decoded on arrival, in the receiving thread: malformed,
+   wrong-version and foreign-vehicle messages are dropped and counted here), latch an e-stop at
+   once, apply a new link configuration, push commands
    into the link emulator with their stamps mapped to the vehicle clock;
 2. take the newest command the emulator releases; feed the watchdog; apply its arm flags; its
    mode, encoder and ``b`` become active at this tick boundary;
@@ -194,7 +195,7 @@ class VehicleController:
         self.link_config = link_config or LinkConfig(vehicle_id=config.vehicle_id)
         self._config_heard = False
         self._apply_link_config(self.link_config)
-        self._inbox: deque[tuple[bool, bytes]] = deque()
+        self._inbox: deque[OperatorCommand | LinkConfig | WireError] = deque()
         self.dropped = dict.fromkeys(DROP_REASONS, 0)
         self.received = 0
         self.session: int | None = None
@@ -226,11 +227,20 @@ class VehicleController:
 
     # input, any thread ---------------------------------------------------------------------
 
+    # Decoding happens here, in the receiving (zenoh) thread, while the loop sleeps; the tick
+    # only acts on what was decoded and counts what was refused (the counters have one writer).
+
     def submit_command(self, data: bytes) -> None:
-        self._inbox.append((True, data))
+        try:
+            self._inbox.append(decode_command(data, self.vehicle_id))
+        except WireError as e:
+            self._inbox.append(e)
 
     def submit_config(self, data: bytes) -> None:
-        self._inbox.append((False, data))
+        try:
+            self._inbox.append(LinkConfig.from_json(data, self.vehicle_id))
+        except WireError as e:
+            self._inbox.append(e)
 
     def submit_faults(self, data: bytes) -> None:
         self._fault_inbox.append(data)
@@ -334,18 +344,15 @@ class VehicleController:
             self.faults.clear()
         self.clock_offset_s = self.faults.clock_offset_s(now_s)
         while self._inbox:
-            is_command, data = self._inbox.popleft()
-            if is_command:
-                self._receive_command(data, now_s)
+            item = self._inbox.popleft()
+            if isinstance(item, WireError):
+                self.dropped[item.reason] += 1
+            elif isinstance(item, OperatorCommand):
+                self._receive_command(item, now_s)
             else:
-                self._receive_config(data)
+                self._receive_config(item)
 
-    def _receive_command(self, data: bytes, now_s: float) -> None:
-        try:
-            cmd = decode_command(data, self.vehicle_id)
-        except WireError as e:
-            self.dropped[e.reason] += 1
-            return
+    def _receive_command(self, cmd: OperatorCommand, now_s: float) -> None:
         if cmd.estop:
             was_armed = self.safety.armed
             self.safety.emergency_stop(now_s)
@@ -385,12 +392,7 @@ class VehicleController:
             for f, remaining in fc.faults
         )
 
-    def _receive_config(self, data: bytes) -> None:
-        try:
-            cfg = LinkConfig.from_json(data, self.vehicle_id)
-        except WireError as e:
-            self.dropped[e.reason] += 1
-            return
+    def _receive_config(self, cfg: LinkConfig) -> None:
         if self._config_heard and cfg == self.link_config:
             return
         self._config_heard = True
