@@ -25,6 +25,8 @@ from station.runtime import StationRuntime
 from station.settings import StationSettings
 from teleop_runtime.realtime import apply_switch_interval
 
+log = logging.getLogger(__name__)
+
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="teleop-station", description=__doc__.split("\n\n")[0])
@@ -74,6 +76,14 @@ def main(argv: Sequence[str] | None = None) -> None:
     serve(settings)
 
 
+def _exit_now(limit_s: float) -> None:
+    log.error(
+        "shutdown still running after %.2f s: exiting now (the car was sent its e-stop)", limit_s
+    )
+    logging.shutdown()
+    os._exit(1)
+
+
 class StationServer(uvicorn.Server):
     """uvicorn's server, printing the URLs it really bound, and exiting 0 after the graceful
     shutdown that SIGINT or SIGTERM starts (uvicorn itself re-raises the signal afterwards, so
@@ -103,6 +113,13 @@ class StationServer(uvicorn.Server):
         self.runtime.controller.estop()
         if self.should_exit and sig == signal.SIGINT:
             self.force_exit = True  # a second Ctrl-C
+        if not self.should_exit:
+            # the shutdown's waits (connections, viser, loop, time sync) are each bounded, but
+            # their sum is not: this bounds the whole, so a supervisor sees the exit in time
+            limit = self.runtime.settings.shutdown_timeout_s
+            timer = threading.Timer(limit, _exit_now, args=(limit,))
+            timer.daemon = True
+            timer.start()
         self.should_exit = True
 
     async def startup(self, sockets: list[socket.socket] | None = None) -> None:

@@ -55,6 +55,9 @@ class StationSettings(ZenohSettings):
     """Period of the clock-offset round trips to the vehicle's time queryable, s."""
     vehicle_timeout_s: Positive = 1.0
     """No feedback for this long: the vehicle counts as disconnected, s."""
+    shutdown_timeout_s: Annotated[float, Field(gt=0, le=60, allow_inf_nan=False)] = 4.5
+    """After SIGTERM/SIGINT the process is gone within this, s: the graceful shutdown (e-stop
+    first) runs, and whatever still runs after it is cut off (exit code 1, logged)."""
     arm_pulse_s: Positive = 0.3
     """How long an arm request is repeated in the commands, s."""
     ws_queue: Annotated[int, Field(ge=1, le=10000)] = 64

@@ -111,9 +111,14 @@ Pair = tuple[float, float]
 
 
 def _finite(name: str, *values: float) -> None:
-    for v in values:
-        if not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise ValueError(f"require finite {name}, got {v!r}")
+    # the common case first, in one call per field: every message is checked on both ends
+    try:
+        if all(map(math.isfinite, values)):
+            return
+    except TypeError:
+        pass
+    bad = next(v for v in values if not isinstance(v, int | float) or not math.isfinite(v))
+    raise ValueError(f"require finite {name}, got {bad!r}")
 
 
 def _pair(name: str, value: Pair) -> None:

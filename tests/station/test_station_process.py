@@ -92,6 +92,26 @@ def test_sigterm_stops_the_car_first_and_exits_within_5_s(tmp_path) -> None:  # 
         vehicle.close()
 
 
+def test_a_shutdown_longer_than_its_limit_is_cut_off(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """The graceful shutdown takes at least three loop ticks (the e-stop goes out first); with a
+    0.01 s limit
+    the process must be gone at the limit, exit code 1, saying why."""
+    port = free_port()
+    station = Proc(
+        [sys.executable, "-m", "station", "--port", str(port), "--no-viser",
+         "--record-dir", str(tmp_path)],
+        env={"STATION_SHUTDOWN_TIMEOUT_S": "0.01"},
+    )  # fmt: skip
+    try:
+        wait_until(lambda: "teleop-station: dashboard" in station.output, 30, "the station")
+        took = station.terminate(signal.SIGTERM, timeout_s=10)
+        assert station.p.returncode == 1, station.output
+        assert "shutdown still running after 0.01 s: exiting now" in station.output
+        assert took < 2.0
+    finally:
+        station.close()
+
+
 def test_token_guards_mutating_routes_and_websockets(tmp_path) -> None:  # type: ignore[no-untyped-def]
     token = "s3cret-token-1"
     with live_station(token=token, record_dir=tmp_path) as st, st.client() as c:
