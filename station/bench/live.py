@@ -113,6 +113,22 @@ def summary(values: Sequence[float]) -> dict[str, float]:
     return {"p50": pct(values, 50), "p99": pct(values, 99), "max": pct(values, 100)}
 
 
+RSS_SERIES_S = 30.0
+"""Spacing of the RSS series in the JSON (its shape tells a leak from a warm-up), s."""
+
+
+def rss_series(samples: Sequence[tuple[float, int]], every_s: float) -> list[list[float]]:
+    """``[[t since the first sample (s), RSS (MB)], ...]``, one sample per ``every_s``."""
+    if not samples:
+        return []
+    t0, out, next_t = samples[0][0], [], 0.0
+    for t, r in samples:
+        if t - t0 >= next_t:
+            out.append([round(t - t0, 1), round(r / 2**20, 2)])
+            next_t += every_s
+    return out
+
+
 def growth_mb(samples: Sequence[tuple[float, int]], warmup_s: float) -> float:
     """Least-squares RSS slope after ``warmup_s`` times the time it covers, MB."""
     t0 = samples[0][0] if samples else 0.0
@@ -206,6 +222,8 @@ class Stack:
         self.session: zenoh.Session | None = None
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
+        self.scheduling: dict[str, str | None] = {}
+        """Each loop thread's scheduling policy, as its probe last reported it."""
         self.input_sent = 0
         self.failed_drains = 0
         self.telemetry_frames = 0
@@ -281,6 +299,10 @@ class Stack:
         except (OSError, RuntimeError):
             self.failed_drains += 1
             return
+        self.scheduling = {
+            "station": station.get("scheduling"),
+            "vehicle": vehicle.get("scheduling"),
+        }
         if into is not None:
             into.add("station", station)
             into.add("vehicle", vehicle)
@@ -438,6 +460,7 @@ def run_live(duration_s: float, rate_hz: float) -> dict[str, Any]:
             "input_sent": stack.input_sent,
             "telemetry_frames": stack.telemetry_frames,
             "failed_drains": stack.failed_drains,
+            "scheduling": stack.scheduling,
             "date": time.strftime("%Y-%m-%d %H:%M:%S %z"),
             "machine": machine(),
         },
@@ -475,6 +498,7 @@ def figures(
         detail[f"{d:g}"] = {"forward": summary(fwd), "back": summary(back)}
     first = {k: (v[0][1] / 2**20 if v else math.nan) for k, v in rss_samples.items()}
     last = {k: (v[-1][1] / 2**20 if v else math.nan) for k, v in rss_samples.items()}
+    series = {k: rss_series(v, RSS_SERIES_S) for k, v in rss_samples.items()}
     return {
         "settings": settings,
         "loop_jitter_p99_ms": {w: jitter[w]["p99"] for w in jitter},
@@ -494,7 +518,7 @@ def figures(
         "delay_error_detail_ms": detail,
         "cpu_pct": cpu,
         "rss_growth_mb": rss_growth,
-        "rss_mb": {"first": first, "last": last},
+        "rss_mb": {"first": first, "last": last, f"every_{RSS_SERIES_S:g}_s": series},
         "samples": {
             "baseline": len(baseline),
             "arrival": len(arrival),

@@ -50,6 +50,16 @@ def test_short_live_run_writes_every_figure(tmp_path: Path) -> None:
     assert s["delays_s"] == [0.5, 1.0]
     assert s["payload_bytes"] > 0 and s["machine"]["python"]
     assert fig["samples"]["baseline"] > 0 and fig["samples"]["delay"] > 0
+    for loop in ("station", "vehicle"):
+        series = fig["rss_mb"]["every_30_s"][loop]
+        assert series[0][0] == 0.0 and series[0][1] > 10  # MB of a Python process
+        assert "SCHED" in fig["settings"]["scheduling"][loop]
+
+
+def test_rss_series_keeps_one_sample_per_spacing() -> None:
+    samples = [(100.0 + 0.5 * i, (80 + i // 20) * 2**20) for i in range(200)]
+    assert live.rss_series(samples, 30.0) == [[0.0, 80.0], [30.0, 83.0], [60.0, 86.0], [90.0, 89.0]]
+    assert live.rss_series([], 30.0) == []
 
 
 @pytest.mark.parametrize(
