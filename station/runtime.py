@@ -125,6 +125,7 @@ class StationRuntime:
             on_error=self._on_loop_error,
             name="operator-loop",
             priority=settings.loop_priority,
+            switch_intervals=(settings.switch_interval_s, settings.tick_switch_interval_s),
         )
         self.stats = LoopStats(settings.period_s)
         self.runs = RunRegistry()

@@ -9,19 +9,24 @@ of bursting to catch up: a control loop wants the present, not a replay.
 ``teleop_core.phaselock``); the period is unchanged.
 
 With ``priority > 0`` the loop's thread asks for ``SCHED_FIFO`` at that priority when it starts
-(:mod:`teleop_runtime.realtime`); ``policy`` then says what it got.
+(:mod:`teleop_runtime.realtime`); ``policy`` then says what it got. With ``switch_intervals =
+(sleeping_s, ticking_s)`` the loop sets the process's GIL switch interval to ``ticking_s`` for
+each step and back to ``sleeping_s`` while it sleeps (see :mod:`teleop_runtime.realtime`): one
+such loop per process.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import sys
 import threading
 import time
 from collections.abc import Callable
 
 from teleop_runtime.realtime import (
     MAX_PRIORITY,
+    check_switch_interval,
     current_thread_policy,
     make_current_thread_realtime,
 )
@@ -44,12 +49,17 @@ class FixedRateLoop:
         clock: Callable[[], float] = time.monotonic,
         name: str = "control-loop",
         priority: int = 0,
+        switch_intervals: tuple[float, float] | None = None,
     ) -> None:
         if not math.isfinite(period_s) or period_s <= 0:
             raise ValueError("require period_s > 0")
         if not 0 <= priority <= MAX_PRIORITY:
             raise ValueError(f"require 0 <= priority <= {MAX_PRIORITY}")
         self.priority = priority
+        if switch_intervals is not None:
+            for v in switch_intervals:
+                check_switch_interval(v)
+        self.switch_intervals = switch_intervals
         self.policy = "not started"
         """The loop thread's scheduling policy once it runs, e.g. ``SCHED_FIFO/20``."""
         self.period_s = period_s
@@ -97,7 +107,14 @@ class FixedRateLoop:
             if wait > 0 and self._stop.wait(wait):
                 break
             try:
-                self._step(self._clock())
+                if self.switch_intervals is None:
+                    self._step(self._clock())
+                else:
+                    sys.setswitchinterval(self.switch_intervals[1])
+                    try:
+                        self._step(self._clock())
+                    finally:
+                        sys.setswitchinterval(self.switch_intervals[0])
             except BaseException as e:
                 self.error = e
                 log.exception("%s stopped by an error", self._thread.name)

@@ -10,13 +10,16 @@ work:
   loop cannot lock the machine; the loop sleeps most of each period anyway.
 - **The GIL.** A thread that wakes needs the interpreter lock; the thread holding it (the REST
   server, viser, a zenoh callback) gives it up only after ``sys.getswitchinterval()``, 5 ms by
-  default: a whole period at 200 Hz. 0.2 ms (the settings' default) bounds that wait at a
-  twenty-fifth of a period, for a little more switching in the other threads (reliability test
-  9 under a 1000 requests/s flood: 0.2 ms kept the jitter p99 rise at 0.3 to 0.5 ms where 0.5 ms
-  let it reach 1 to 3 ms, docs/performance.md).
+  default: a whole period at 200 Hz. The interval is read by the thread that *waits*, so the
+  loop sets it twice per tick: short while it sleeps (0.2 ms, ``switch_interval_s``), so its
+  own wake-up takes the lock within a twenty-fifth of a period, and long while it runs a tick
+  (5 ms, ``tick_switch_interval_s``), so a zenoh callback or a request arriving mid-tick waits
+  for the tick to end instead of cutting it into 0.2 ms slices. A short interval throughout
+  meets the jitter goal but stretches each tick, its hand-off to zenoh and its CPU time (the
+  live benchmark: added latency p50 0.45 against 0.27 ms, docs/performance.md).
 
-Both need no code in the loop itself; :func:`apply_switch_interval` runs once at process start
-and :func:`make_current_thread_realtime` in the loop thread (``FixedRateLoop(priority=...)``).
+:func:`apply_switch_interval` runs once at process start, :func:`make_current_thread_realtime`
+in the loop thread (``FixedRateLoop(priority=..., switch_intervals=...)``).
 Without the privilege (``CAP_SYS_NICE``, an rtprio limit, or a container that drops it) the loop
 runs at normal priority and says so once in the log: slower, never broken.
 """
@@ -33,10 +36,14 @@ MAX_PRIORITY = 99
 """Highest ``SCHED_FIFO`` priority on Linux."""
 
 
-def apply_switch_interval(interval_s: float) -> None:
-    """Set the process's GIL switch interval (``sys.setswitchinterval``), checked first."""
+def check_switch_interval(interval_s: float) -> None:
     if not 0 < interval_s <= 0.1:
         raise ValueError(f"require 0 < interval_s <= 0.1, got {interval_s!r}")
+
+
+def apply_switch_interval(interval_s: float) -> None:
+    """Set the process's GIL switch interval (``sys.setswitchinterval``), checked first."""
+    check_switch_interval(interval_s)
     sys.setswitchinterval(interval_s)
 
 

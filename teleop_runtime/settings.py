@@ -38,8 +38,11 @@ class ZenohSettings(BaseSettings):
     """``SCHED_FIFO`` priority of the control loop's thread; 0: normal scheduling. Without the
     privilege the loop runs at normal priority (a warning in the log)."""
     switch_interval_s: Annotated[float, Field(gt=0, le=0.1, allow_inf_nan=False)] = 0.0002
-    """The process's GIL switch interval, s: the longest the loop waits for the interpreter
-    after waking while another thread (REST, viser, zenoh callbacks) runs Python."""
+    """The process's GIL switch interval while the loop sleeps, s: the longest the loop waits
+    for the interpreter after waking while another thread (REST, viser, zenoh) runs Python."""
+    tick_switch_interval_s: Annotated[float, Field(gt=0, le=0.1, allow_inf_nan=False)] = 0.005
+    """The GIL switch interval while the loop runs a tick, s: other threads wait this long
+    before they cut in (Python's default; long enough for a whole tick)."""
 
     @field_validator("listen", "connect", mode="before")
     @classmethod

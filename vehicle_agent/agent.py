@@ -16,7 +16,7 @@ import numpy as np
 import zenoh
 
 from teleop_core.keys import VehicleKeys, vehicle_keys
-from teleop_core.wire import TimeReply, encode, peek_stamp
+from teleop_core.wire import TimeReply, VehicleFeedback, encode, peek_stamp
 from teleop_runtime.closing import ClosesOnExit
 from teleop_runtime.loop import FixedRateLoop
 from teleop_runtime.perf import PerfProbe
@@ -93,6 +93,7 @@ class VehicleAgent(ClosesOnExit):
             on_error=self._loop_failed,
             name="vehicle-loop",
             priority=settings.loop_priority,
+            switch_intervals=(settings.switch_interval_s, settings.tick_switch_interval_s),
         )
         self.perf = PerfProbe(settings.period_s)
         """Timing samples for ``teleop-bench live``, served on the ``perf`` queryable."""
@@ -201,25 +202,31 @@ class VehicleAgent(ClosesOnExit):
         perf.tick_start_s = now_s
         c.overruns = self.loop.overruns
         acting = c.acting
-        result = c.tick(now_s)
-        if c.acting is not acting and c.acting is not None:
-            perf.release_s.add(now_s - c.acting.stamp_s)
         feedback_pub, status_pub = self._feedback_pub, self._status_pub
         if feedback_pub is None or status_pub is None:
             raise RuntimeError("the loop runs only between start() and close()")
-        try:
-            data = encode(result.feedback)
+
+        def send(feedback: VehicleFeedback) -> None:
+            data = encode(feedback)
             perf.handed_off()
-            feedback_pub.put(data)
-            if result.status is not None:
-                status_pub.put(result.status.to_json())
-        except zenoh.ZError as e:
-            self.publish_errors += 1
-            log.warning("publish failed: %s", e)
+            self._put(feedback_pub, data)
+
+        result = c.tick(now_s, send)
+        if c.acting is not acting and c.acting is not None:
+            perf.release_s.add(now_s - c.acting.stamp_s)
+        if result.status is not None:
+            self._put(status_pub, result.status.to_json())
         c.finish_tick()
         if result.phase_shift_s:
             self.loop.shift(result.phase_shift_s)
         perf.loop.tick(now_s, time.monotonic())
+
+    def _put(self, publisher: zenoh.Publisher, data: bytes) -> None:
+        try:
+            publisher.put(data)
+        except zenoh.ZError as e:
+            self.publish_errors += 1
+            log.warning("publish failed: %s", e)
 
     def _loop_failed(self, exc: BaseException) -> None:
         try:

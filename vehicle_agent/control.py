@@ -17,12 +17,13 @@ rate and :mod:`vehicle_agent.agent` moves bytes between it and zenoh. One tick, 
    energy guard when enabled;
 5. the vehicle port of the active encoder (eq. 8 or 4) with the last measurement ``y_r`` gives
    ``x_r`` and ``u_r`` (raw mode: ``x_r = x_o``, ``u_r = y_r``);
-6. armed: the speed servo (:func:`teleop_core.vehicle.servo_step`, bumpless across changes),
+6. feedback (``u_r``, ``y_r``, energy sent, acknowledgement of the command acted on), handed to
+   the agent's ``send`` at once (nothing below changes it);
+7. armed: the speed servo (:func:`teleop_core.vehicle.servo_step`, bumpless across changes),
    then the limits (speed, steering, acceleration); not armed: brake to zero at ``decel`` and
    centre the steering;
-7. the backend applies the setpoints and returns the next measurement;
-8. feedback (``u_r``, ``y_r``, energy sent, acknowledgement of the command acted on) and, at the
-   status rate, the status.
+8. the backend applies the setpoints and returns the next measurement; at the status rate, the
+   status.
 
 After the agent has handed the feedback to zenoh it calls :meth:`VehicleController.finish_tick`:
 the minimum-jerk fit to the newly released command runs there (a few milliseconds), so it never
@@ -33,6 +34,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -261,7 +263,11 @@ class VehicleController:
 
     # the tick ----------------------------------------------------------------------------
 
-    def tick(self, now_s: float) -> TickResult:
+    def tick(
+        self, now_s: float, send: Callable[[VehicleFeedback], None] | None = None
+    ) -> TickResult:
+        """One tick at ``now_s``. ``send``, if given, gets the feedback as soon as it is built,
+        before the servo and the backend run (the agent hands it to zenoh there)."""
         period = self.cfg.period_s
         if self._last_now is None:
             dt = elapsed = period
@@ -310,13 +316,17 @@ class VehicleController:
             self.dissipation += (0.5 * (v_r[0] ** 2 - u_r[0] ** 2) - x_r[0] * y_r[0]) * dt
         self._x_r, self._v_r = x_r[0], v_r[0]
 
+        energy = self.sent.add(u_r, dt)
+        # the feedback carries the last measurement and this tick's port output, nothing the
+        # actuation below changes: it can leave before the servo and the backend run
+        feedback = self._feedback(now_s, u_r[0], y_r[0], energy[0], mode, encoder)
+        self.seq += 1
+        if send is not None:
+            send(feedback)
+
         speed, steer = self._actuate(x_r, wave and matched, dt)
         self.measurement = self.backend.apply(speed, steer, dt)
         self.applied = (speed, steer)
-        energy = self.sent.add(u_r, dt)
-
-        feedback = self._feedback(now_s, u_r[0], y_r[0], energy[0], mode, encoder)
-        self.seq += 1
         status = None
         if now_s >= self._next_status_s:
             self._next_status_s = now_s + self.cfg.status_period_s

@@ -302,3 +302,20 @@ def test_the_loop_phase_locks_so_the_forward_delay_is_exact(lock: bool) -> None:
     else:
         assert np.abs(late - 0.5).min() == pytest.approx(0.0021, abs=1e-6)
         assert not any(shifts)
+
+
+def test_the_feedback_is_sent_before_the_backend_runs() -> None:
+    bench = Bench()
+    order: list[str] = []
+    apply = bench.backend.apply
+
+    def logged_apply(speed: float, steer: float, dt: float):  # type: ignore[no-untyped-def]
+        order.append("apply")
+        return apply(speed, steer, dt)
+
+    bench.backend.apply = logged_apply  # type: ignore[method-assign]
+    sent: list[object] = []
+    bench.c.submit_command(bench.cmd((0.3, 0.0), PULSE))
+    r = bench.c.tick(bench.now, lambda fb: (order.append("send"), sent.append(fb)))
+    assert order == ["send", "apply"]
+    assert sent == [r.feedback]
