@@ -23,7 +23,7 @@ from pydantic import ValidationError
 
 from station.runtime import StationRuntime
 from station.settings import StationSettings
-from teleop_runtime.realtime import apply_switch_interval
+from teleop_runtime.realtime import apply_switch_interval, freeze_heap
 
 log = logging.getLogger(__name__)
 
@@ -144,6 +144,7 @@ def serve(settings: StationSettings) -> None:
     apply_switch_interval(settings.switch_interval_s)
     runtime = StationRuntime(settings)
     app = create_app(settings, runtime)
+    freeze_heap()  # before the loop starts: the collection it does takes tens of ms
     config = uvicorn.Config(
         app,
         host=settings.host,

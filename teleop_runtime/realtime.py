@@ -1,7 +1,7 @@
-"""Scheduling for the control loops: a real-time priority for the loop thread, and a short
-GIL switch interval for the process.
+"""Scheduling for the control loops: a real-time priority for the loop thread, the GIL switch
+interval, and a frozen start-up heap.
 
-Two things delay a Python control loop's tick on a busy machine, and neither is the loop's own
+Three things delay a Python control loop's tick on a busy machine, and none is the loop's own
 work:
 
 - **The CPU.** Other processes (a browser, a flood of requests, a test suite) are runnable when
@@ -17,15 +17,23 @@ work:
   for the tick to end instead of cutting it into 0.2 ms slices. A short interval throughout
   meets the jitter goal but stretches each tick, its hand-off to zenoh and its CPU time (the
   live benchmark: added latency p50 0.45 against 0.27 ms, docs/performance.md).
+- **The garbage collector.** A cyclic collection holds the GIL while it scans, and after
+  start-up the heap holds the imports of numpy, FastAPI, pydantic and zenoh (65 000 objects
+  in the station). :func:`freeze_heap` moves everything alive once start-up is done into the
+  permanent generation (``gc.freeze``), so later collections scan only what the running
+  process allocates (a gen-1 collection with the station's modules loaded: 0.17 ms before,
+  0.13 ms after; a small gain, kept because it costs nothing once running).
 
-:func:`apply_switch_interval` runs once at process start, :func:`make_current_thread_realtime`
-in the loop thread (``FixedRateLoop(priority=..., switch_intervals=...)``).
-Without the privilege (``CAP_SYS_NICE``, an rtprio limit, or a container that drops it) the loop
-runs at normal priority and says so once in the log: slower, never broken.
+:func:`apply_switch_interval` runs once at process start, :func:`freeze_heap` once start-up is
+done (before the loop starts), :func:`make_current_thread_realtime` in the loop thread
+(``FixedRateLoop(priority=..., switch_intervals=...)``). Without the privilege
+(``CAP_SYS_NICE``, an rtprio limit, or a container that drops it) the loop runs at normal
+priority and says so once in the log: slower, never broken.
 """
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
 import sys
@@ -45,6 +53,14 @@ def apply_switch_interval(interval_s: float) -> None:
     """Set the process's GIL switch interval (``sys.setswitchinterval``), checked first."""
     check_switch_interval(interval_s)
     sys.setswitchinterval(interval_s)
+
+
+def freeze_heap() -> int:
+    """Collect once, then exempt every object alive now from later collections (``gc.freeze``);
+    returns how many objects were frozen. For the end of a process's start-up."""
+    gc.collect()
+    gc.freeze()
+    return gc.get_freeze_count()
 
 
 def make_current_thread_realtime(priority: int) -> bool:

@@ -18,7 +18,7 @@ from typing import Any
 import zenoh
 from pydantic import ValidationError
 
-from teleop_runtime.realtime import apply_switch_interval
+from teleop_runtime.realtime import apply_switch_interval, freeze_heap
 from vehicle_agent.agent import VehicleAgent, limits_from
 from vehicle_agent.backends import make_backend
 from vehicle_agent.settings import VehicleSettings
@@ -112,6 +112,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     agent = VehicleAgent(settings, backend)
+    freeze_heap()  # before the loop starts: the collection it does takes tens of ms
     try:
         try:
             agent.start()

@@ -114,3 +114,30 @@ def test_stop_from_inside_the_step_does_not_deadlock() -> None:
     assert done.wait(1.0)
     time.sleep(0.05)
     assert not loop.running
+
+
+def test_the_loop_switches_the_gil_interval_around_each_tick() -> None:
+    seen: list[float] = []
+    before = sys.getswitchinterval()
+    try:
+        apply_switch_interval(0.0002)
+        loop = FixedRateLoop(
+            0.01, lambda now: seen.append(sys.getswitchinterval()), switch_intervals=(0.0002, 0.005)
+        )
+        _run(loop, 0.1)
+        assert seen and all(v == pytest.approx(0.005) for v in seen)
+        assert sys.getswitchinterval() == pytest.approx(0.0002)  # asleep, or stopped
+        with pytest.raises(ValueError, match="interval_s"):
+            FixedRateLoop(0.01, lambda now: None, switch_intervals=(0.0002, 0.0))
+    finally:
+        sys.setswitchinterval(before)
+
+
+def test_freeze_heap_exempts_the_start_up_objects() -> None:
+    import gc
+
+    try:
+        assert realtime.freeze_heap() > 1000
+        assert gc.get_freeze_count() > 1000
+    finally:
+        gc.unfreeze()
