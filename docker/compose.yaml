@@ -18,6 +18,9 @@ x-app: &app
   restart: unless-stopped
   init: true
   stop_grace_period: 10s
+  # the control loops ask for SCHED_FIFO (loop_priority); without this capability they run at
+  # normal priority and log a warning (docs/performance.md)
+  cap_add: [SYS_NICE]
 
 x-station-env: &station-env
   # in a container the station must bind 0.0.0.0 to be reachable through the published port;

@@ -1,4 +1,4 @@
-"""``teleop-bench live [--duration S] [--rate HZ] [--json FILE]``: the live performance benchmark.
+"""``teleop-bench live [--duration S] [--rate HZ] [--flood HZ] [--json FILE]``: the live benchmark.
 
 One run on this machine (docs/performance.md):
 
@@ -11,7 +11,10 @@ One run on this machine (docs/performance.md):
    and reads the processes' timing probes (``GET /api/perf``, the vehicle's ``perf`` queryable,
    :mod:`teleop_runtime.perf`) every second.
 3. **phases**: half of ``--duration`` at zero emulated delay (latency), then a quarter each at
-   0.5 s and 1 s (delay accuracy), after the ramp (``LiveLink.DEFAULT_SLEW``) and settling.
+   0.5 s and 1 s (delay accuracy), after the ramp (``LiveLink.DEFAULT_SLEW``) and settling;
+   with ``--flood HZ`` then :data:`FLOOD_S` without and :data:`FLOOD_S` with a flood of that
+   many REST requests per second (:mod:`station.bench.flood`, its own process), for the
+   station loop's jitter under load (not part of the other figures).
 
 Figures (``--json``): ``zenoh_baseline_ms`` p50/p99; ``added_latency_ms`` p50/p99 = the stack's
 age of a sample when it reaches the other process (tick start at the sender -> zenoh callback
@@ -21,7 +24,9 @@ for the receiver's next tick, up to one period); ``loop_jitter_ms`` per loop = `
 T|``; ``delay_error_ms`` = ``|age when acted on - configured delay|``, forward (vehicle) and back
 (station) pooled; ``cpu_pct`` = process CPU time / wall time over the driven part (100 = one
 core); ``rss_growth_mb`` = least-squares slope of RSS (sampled every second after a warm-up of
-a fifth of the run, at most 60 s) times the time after the warm-up.
+a fifth of the run, at most 60 s) times the time after the warm-up; ``flood`` (with ``--flood``)
+= the rate asked and reached, the answers' status counts, and the station loop's jitter p99
+just before and during the flood.
 """
 
 from __future__ import annotations
@@ -50,6 +55,7 @@ import numpy as np
 import psutil
 import zenoh
 
+from station.bench.flood import command as flood_command
 from teleop_core.keys import vehicle_keys
 from teleop_core.livelink import LiveLink
 from teleop_core.modes import Encoder, Mode
@@ -94,6 +100,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=_positive("--rate", 2000),
         default=200.0,
         help="loop rate of both processes, Hz (default 200)",
+    )
+    p.add_argument(
+        "--flood",
+        type=_positive("--flood", 5000),
+        default=None,
+        help="then flood the REST API with this many requests/s and measure the loop under it",
     )
     p.add_argument("--json", type=Path, help="write the figures to this file")
     return p
@@ -401,7 +413,42 @@ def machine() -> dict[str, str]:
     }
 
 
-def run_live(duration_s: float, rate_hz: float) -> dict[str, Any]:
+FLOOD_S = 10.0
+"""Length of each flood phase (before, during), s."""
+
+
+def flood_phase(stack: Stack, rate_hz: float) -> dict[str, Any]:
+    """The station loop's jitter for :data:`FLOOD_S` quiet, then :data:`FLOOD_S` under a REST
+    flood of ``rate_hz`` requests/s from a separate process."""
+    before, during = Collected(), Collected()
+    measure(stack, FLOOD_S, before)
+    proc = subprocess.Popen(
+        flood_command(stack.base, rate_hz, FLOOD_S),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    measure(stack, FLOOD_S, during)
+    out, err = proc.communicate(timeout=FLOOD_S + 30)
+    if proc.returncode != 0:
+        raise RuntimeError(f"the flood failed: {err[-2000:]}")
+    result = json.loads(out)
+    p99 = {
+        name: pct(c.station.get("loop_jitter_s", []), 99)
+        for name, c in (("before", before), ("during", during))
+    }
+    return {
+        "rate_hz_asked": rate_hz,
+        "rate_hz": result["rate"],
+        "status": result["status"],
+        "seconds": FLOOD_S,
+        "station_loop_jitter_p99_ms": p99,
+        "rise_ms": p99["during"] - p99["before"],
+        "station_loop_jitter_max_ms": pct(during.station.get("loop_jitter_s", []), 100),
+    }
+
+
+def run_live(duration_s: float, rate_hz: float, flood_hz: float | None = None) -> dict[str, Any]:
     size = command_size()
     baseline_s = min(max(2.0, 0.1 * duration_s), 20.0)
     baseline = zenoh_baseline(rate_hz, baseline_s, size)
@@ -431,13 +478,14 @@ def run_live(duration_s: float, rate_hz: float) -> dict[str, Any]:
                 previous = d
             cpu1, t_cpu1 = stack.cpu_seconds(), time.monotonic()
             final_state = stack.http("GET", "/api/state")
+            flood = flood_phase(stack, flood_hz) if flood_hz else None
         finally:
             stack.close()
     wall = t_cpu1 - t_cpu0
     cpu = {k: 100.0 * (cpu1[k] - cpu0[k]) / wall for k in cpu0}
     warmup = min(60.0, 0.2 * (zero_s + len(DELAYS_S) * delay_s))
     rss = {k: growth_mb(v, warmup) for k, v in stack.rss.items()}
-    return figures(
+    fig = figures(
         baseline=baseline,
         zero=zero,
         delayed=delayed,
@@ -465,6 +513,9 @@ def run_live(duration_s: float, rate_hz: float) -> dict[str, Any]:
             "machine": machine(),
         },
     )
+    if flood is not None:
+        fig["flood"] = flood
+    return fig
 
 
 def figures(
@@ -543,6 +594,13 @@ def report(fig: dict[str, Any]) -> Iterator[str]:
     yield f"  zenoh baseline p50 {b['p50']:.3f} p99 {b['p99']:.3f} ms"
     yield f"  added latency  p50 {a['p50']:.3f} p99 {a['p99']:.3f} ms"
     yield f"  delay error    p50 {e['p50']:.3f} p99 {e['p99']:.3f} ms"
+    f = fig.get("flood")
+    if f is not None:
+        j99 = f["station_loop_jitter_p99_ms"]
+        yield (
+            f"  flood {f['rate_hz']:.0f} req/s: station loop jitter p99 {j99['before']:.3f} -> "
+            f"{j99['during']:.3f} ms (rise {f['rise_ms']:+.3f} ms)"
+        )
 
 
 def main(argv: Sequence[str]) -> int:
@@ -550,7 +608,7 @@ def main(argv: Sequence[str]) -> int:
     if args.json is not None and not args.json.parent.exists():
         print(f"teleop-bench live: --json: no directory {args.json.parent}", file=sys.stderr)
         return 2
-    fig = run_live(args.duration, args.rate)
+    fig = run_live(args.duration, args.rate, args.flood)
     for line in report(fig):
         print(line)
     if args.json is not None:

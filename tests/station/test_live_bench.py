@@ -30,7 +30,7 @@ PAIRS = {
 def test_short_live_run_writes_every_figure(tmp_path: Path) -> None:
     out = tmp_path / "out.json"
     proc = subprocess.run(
-        [*BENCH, "--duration", "5", "--json", str(out)],
+        [*BENCH, "--duration", "5", "--flood", "300", "--json", str(out)],
         capture_output=True,
         text=True,
         timeout=120,
@@ -54,6 +54,12 @@ def test_short_live_run_writes_every_figure(tmp_path: Path) -> None:
         series = fig["rss_mb"]["every_30_s"][loop]
         assert series[0][0] == 0.0 and series[0][1] > 10  # MB of a Python process
         assert "SCHED" in fig["settings"]["scheduling"][loop]
+    flood = fig["flood"]
+    assert flood["rate_hz_asked"] == 300.0 and flood["rate_hz"] > 250
+    assert set(flood["status"]) == {"200"}
+    for phase in ("before", "during"):
+        assert math.isfinite(flood["station_loop_jitter_p99_ms"][phase])
+    assert "flood" in proc.stdout
 
 
 def test_rss_series_keeps_one_sample_per_spacing() -> None:
@@ -70,6 +76,8 @@ def test_rss_series_keeps_one_sample_per_spacing() -> None:
         (["--rate", "-5"], "--rate"),
         (["--rate", "nan"], "--rate"),
         (["--rate", "5000"], "--rate"),
+        (["--flood", "0"], "--flood"),
+        (["--flood", "many"], "--flood"),
         (["--json", "/nonexistent-dir/x.json"], "--json"),
         (["--bogus"], "--bogus"),
     ],

@@ -1,11 +1,12 @@
-"""A REST flood at a fixed request rate, run as its own process (test 9).
+"""A REST flood at a fixed request rate, run as its own process (``teleop-bench live --flood``,
+reliability test 9).
 
-``python -m tests.reliability.flood URL RATE SECONDS CONNECTIONS``: ``CONNECTIONS`` threads, each
+``python -m station.bench.flood URL RATE SECONDS CONNECTIONS``: ``CONNECTIONS`` threads, each
 with one keep-alive HTTP/1.1 connection, send paced ``GET`` requests over the station's read
 routes, in turn, for ``SECONDS``; the process prints one JSON line ``{"sent": n, "status":
 {code: count}, "rate": achieved}``. Raw sockets rather than an HTTP client library: the flood
 must cost the machine much less than the server's answers, or it measures itself. A separate
-process, so its interpreter does not share a GIL with the test's zenoh tap.
+process, so its interpreter does not share a GIL with whoever measures.
 """
 
 from __future__ import annotations
@@ -43,6 +44,12 @@ def _read_response(sock: socket.socket, buf: bytearray) -> int:
         rest += chunk
     buf[:] = rest[length:]
     return status
+
+
+def command(url: str, rate: float, seconds: float, connections: int = 4) -> list[str]:
+    """The command line that runs :func:`flood` in its own process."""
+    return [sys.executable, "-m", "station.bench.flood", url, str(rate), str(seconds),
+            str(connections)]  # fmt: skip
 
 
 def flood(url: str, rate: float, seconds: float, connections: int) -> dict[str, object]:
