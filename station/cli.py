@@ -41,6 +41,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--token", help="bearer token (required off loopback)")
     p.add_argument("--input", choices=["g29", "browser", "script", "none"])
     p.add_argument("--rate", type=float, help="operator loop rate, Hz")
+    p.add_argument(
+        "--loop-priority",
+        dest="loop_priority",
+        type=int,
+        help="SCHED_FIFO priority of the loop thread, 0 = normal scheduling (default 20)",
+    )
     p.add_argument("--record-dir", dest="record_dir")
     p.add_argument("--log-level", default=os.environ.get("STATION_LOG_LEVEL", "info"))
     return p

@@ -49,6 +49,12 @@ def _parser() -> argparse.ArgumentParser:
         help="enable zenoh multicast scouting (off by default)",
     )
     p.add_argument("--rate", type=float, help="loop rate, Hz (default 200)")
+    p.add_argument(
+        "--loop-priority",
+        dest="loop_priority",
+        type=int,
+        help="SCHED_FIFO priority of the loop thread, 0 = normal scheduling (default 20)",
+    )
     p.add_argument("--serial", help="VESC serial port (default /dev/ttyACM0)")
     p.add_argument("--watchdog-s", dest="watchdog_s", type=float, help="watchdog timeout, s")
     p.add_argument("--decel", type=float, help="braking deceleration, m/s² (default 5)")

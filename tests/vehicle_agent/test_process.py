@@ -142,6 +142,7 @@ def test_sigterm_exits_cleanly_within_two_seconds(
         (["--rate", "100", "--watchdog-s", "0.01"], {}, "watchdog_s"),
         ([], {"VEHICLE_BACKEND": "warp"}, "backend"),
         ([], {"VEHICLE_LOOP_PRIORITY": "100"}, "loop_priority"),
+        (["--loop-priority", "-1"], {}, "loop_priority"),
         ([], {"VEHICLE_SWITCH_INTERVAL_S": "0"}, "switch_interval_s"),
     ],
 )
