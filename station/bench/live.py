@@ -12,9 +12,9 @@ One run on this machine (docs/performance.md):
    :mod:`teleop_runtime.perf`) every second.
 3. **phases**: half of ``--duration`` at zero emulated delay (latency), then a quarter each at
    0.5 s and 1 s (delay accuracy), after the ramp (``LiveLink.DEFAULT_SLEW``) and settling;
-   with ``--flood HZ`` then :data:`FLOOD_S` without and :data:`FLOOD_S` with a flood of that
-   many REST requests per second (:mod:`station.bench.flood`, its own process), for the
-   station loop's jitter under load (not part of the other figures).
+   with ``--flood HZ`` then :data:`FLOOD_S` (less for runs under a minute) without and as long
+   with a flood of that many REST requests per second (:mod:`station.bench.flood`, its own
+   process), for the station loop's jitter under load (not part of the other figures).
 
 Figures (``--json``): ``zenoh_baseline_ms`` p50/p99; ``added_latency_ms`` p50/p99 = the stack's
 age of a sample when it reaches the other process (tick start at the sender -> zenoh callback
@@ -414,22 +414,26 @@ def machine() -> dict[str, str]:
 
 
 FLOOD_S = 10.0
-"""Length of each flood phase (before, during), s."""
+"""Length of each flood phase (before, during), s; shorter for runs under a minute."""
 
 
-def flood_phase(stack: Stack, rate_hz: float) -> dict[str, Any]:
-    """The station loop's jitter for :data:`FLOOD_S` quiet, then :data:`FLOOD_S` under a REST
-    flood of ``rate_hz`` requests/s from a separate process."""
+def flood_seconds(duration_s: float) -> float:
+    return min(FLOOD_S, max(3.0, duration_s / 6))
+
+
+def flood_phase(stack: Stack, rate_hz: float, seconds: float) -> dict[str, Any]:
+    """The station loop's jitter for ``seconds`` quiet, then ``seconds`` under a REST flood of
+    ``rate_hz`` requests/s from a separate process."""
     before, during = Collected(), Collected()
-    measure(stack, FLOOD_S, before)
+    measure(stack, seconds, before)
     proc = subprocess.Popen(
-        flood_command(stack.base, rate_hz, FLOOD_S),
+        flood_command(stack.base, rate_hz, seconds),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
     )
-    measure(stack, FLOOD_S, during)
-    out, err = proc.communicate(timeout=FLOOD_S + 30)
+    measure(stack, seconds, during)
+    out, err = proc.communicate(timeout=seconds + 30)
     if proc.returncode != 0:
         raise RuntimeError(f"the flood failed: {err[-2000:]}")
     result = json.loads(out)
@@ -441,7 +445,7 @@ def flood_phase(stack: Stack, rate_hz: float) -> dict[str, Any]:
         "rate_hz_asked": rate_hz,
         "rate_hz": result["rate"],
         "status": result["status"],
-        "seconds": FLOOD_S,
+        "seconds": seconds,
         "station_loop_jitter_p99_ms": p99,
         "rise_ms": p99["during"] - p99["before"],
         "station_loop_jitter_max_ms": pct(during.station.get("loop_jitter_s", []), 100),
@@ -478,7 +482,7 @@ def run_live(duration_s: float, rate_hz: float, flood_hz: float | None = None) -
                 previous = d
             cpu1, t_cpu1 = stack.cpu_seconds(), time.monotonic()
             final_state = stack.http("GET", "/api/state")
-            flood = flood_phase(stack, flood_hz) if flood_hz else None
+            flood = flood_phase(stack, flood_hz, flood_seconds(duration_s)) if flood_hz else None
         finally:
             stack.close()
     wall = t_cpu1 - t_cpu0

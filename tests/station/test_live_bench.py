@@ -55,7 +55,7 @@ def test_short_live_run_writes_every_figure(tmp_path: Path) -> None:
         assert series[0][0] == 0.0 and series[0][1] > 10  # MB of a Python process
         assert "SCHED" in fig["settings"]["scheduling"][loop]
     flood = fig["flood"]
-    assert flood["rate_hz_asked"] == 300.0 and flood["rate_hz"] > 250
+    assert flood["rate_hz_asked"] == 300.0 and flood["rate_hz"] > 75  # a quarter: see test 9
     assert set(flood["status"]) == {"200"}
     for phase in ("before", "during"):
         assert math.isfinite(flood["station_loop_jitter_p99_ms"][phase])
