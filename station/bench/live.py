@@ -488,7 +488,9 @@ def run_live(duration_s: float, rate_hz: float, flood_hz: float | None = None) -
     wall = t_cpu1 - t_cpu0
     cpu = {k: 100.0 * (cpu1[k] - cpu0[k]) / wall for k in cpu0}
     warmup = min(60.0, 0.2 * (zero_s + len(DELAYS_S) * delay_s))
-    rss = {k: growth_mb(v, warmup) for k, v in stack.rss.items()}
+    # the driven part only, like the CPU figure: a --flood phase after it has its own memory use
+    driven = {k: [x for x in v if x[0] <= t_cpu1] for k, v in stack.rss.items()}
+    rss = {k: growth_mb(v, warmup) for k, v in driven.items()}
     fig = figures(
         baseline=baseline,
         zero=zero,
@@ -496,7 +498,7 @@ def run_live(duration_s: float, rate_hz: float, flood_hz: float | None = None) -
         ramps=ramps,
         cpu=cpu,
         rss_growth=rss,
-        rss_samples=stack.rss,
+        rss_samples=driven,
         settings={
             "duration_s": duration_s,
             "rate_hz": rate_hz,
