@@ -23,7 +23,7 @@ from pydantic import ValidationError
 
 from station.runtime import StationRuntime
 from station.settings import StationSettings
-from teleop_runtime.realtime import apply_switch_interval, freeze_heap
+from teleop_runtime.realtime import freeze_heap
 
 log = logging.getLogger(__name__)
 
@@ -147,7 +147,6 @@ def serve(settings: StationSettings) -> None:
     """Run uvicorn until SIGINT/SIGTERM; the lifespan stops the car first on the way out."""
     from station.app import create_app
 
-    apply_switch_interval(settings.switch_interval_s)
     runtime = StationRuntime(settings)
     app = create_app(settings, runtime)
     freeze_heap()  # before the loop starts: the collection it does takes tens of ms

@@ -31,7 +31,7 @@ from station.recording import Recorder, export_csv
 from station.runs import Run, RunRegistry, RunRequest, run_metrics
 from station.settings import StationSettings
 from teleop_core.wire import LinkConfig, VehicleFeedback
-from teleop_runtime.loop import FixedRateLoop
+from teleop_runtime.loop import FixedRateLoop, control_loop
 from teleop_runtime.perf import PerfProbe
 
 log = logging.getLogger(__name__)
@@ -119,13 +119,8 @@ class StationRuntime:
         self.link = StationLink(settings, self.controller, self.perf)
         self.faults = FaultBoard(settings.vehicle_id)
         self._faults_applied = -1
-        self.loop = FixedRateLoop(
-            settings.period_s,
-            self._tick,
-            on_error=self._on_loop_error,
-            name="operator-loop",
-            priority=settings.loop_priority,
-            switch_intervals=(settings.switch_interval_s, settings.tick_switch_interval_s),
+        self.loop = control_loop(
+            settings, settings.period_s, self._tick, self._on_loop_error, "operator-loop"
         )
         self.stats = LoopStats(settings.period_s)
         self.runs = RunRegistry()

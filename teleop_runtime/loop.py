@@ -10,9 +10,10 @@ of bursting to catch up: a control loop wants the present, not a replay.
 
 With ``priority > 0`` the loop's thread asks for ``SCHED_FIFO`` at that priority when it starts
 (:mod:`teleop_runtime.realtime`); ``policy`` then says what it got. With ``switch_intervals =
-(sleeping_s, ticking_s)`` the loop sets the process's GIL switch interval to ``ticking_s`` for
-each step and back to ``sleeping_s`` while it sleeps (see :mod:`teleop_runtime.realtime`): one
-such loop per process.
+(sleeping_s, ticking_s)`` the loop sets the process's GIL switch interval to ``sleeping_s`` when
+it starts, to ``ticking_s`` for each step and back to ``sleeping_s`` after it (see
+:mod:`teleop_runtime.realtime`): one such loop per process. :func:`control_loop` builds the
+loop a process's settings describe.
 """
 
 from __future__ import annotations
@@ -23,13 +24,17 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 from teleop_runtime.realtime import (
-    MAX_PRIORITY,
+    check_priority,
     check_switch_interval,
     current_thread_policy,
     make_current_thread_realtime,
 )
+
+if TYPE_CHECKING:
+    from teleop_runtime.settings import ZenohSettings
 
 log = logging.getLogger(__name__)
 
@@ -53,8 +58,7 @@ class FixedRateLoop:
     ) -> None:
         if not math.isfinite(period_s) or period_s <= 0:
             raise ValueError("require period_s > 0")
-        if not 0 <= priority <= MAX_PRIORITY:
-            raise ValueError(f"require 0 <= priority <= {MAX_PRIORITY}")
+        check_priority(priority)
         self.priority = priority
         if switch_intervals is not None:
             for v in switch_intervals:
@@ -100,6 +104,8 @@ class FixedRateLoop:
     def _run(self) -> None:
         make_current_thread_realtime(self.priority)
         self.policy = current_thread_policy()
+        if self.switch_intervals is not None:
+            sys.setswitchinterval(self.switch_intervals[0])
         self._t0 = self._clock()
         k = 0
         while not self._stop.is_set():
@@ -127,3 +133,22 @@ class FixedRateLoop:
             if behind > 0:
                 self.overruns += behind
                 k += behind
+
+
+def control_loop(
+    settings: ZenohSettings,
+    period_s: float,
+    step: Callable[[float], None],
+    on_error: Callable[[BaseException], None],
+    name: str,
+) -> FixedRateLoop:
+    """A process's control loop, scheduled as its settings say (``loop_priority``,
+    ``switch_interval_s`` while it sleeps, ``tick_switch_interval_s`` while it ticks)."""
+    return FixedRateLoop(
+        period_s,
+        step,
+        on_error=on_error,
+        name=name,
+        priority=settings.loop_priority,
+        switch_intervals=(settings.switch_interval_s, settings.tick_switch_interval_s),
+    )

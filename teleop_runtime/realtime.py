@@ -24,9 +24,9 @@ work:
   process allocates (a gen-1 collection with the station's modules loaded: 0.17 ms before,
   0.13 ms after; a small gain, kept because it costs nothing once running).
 
-:func:`apply_switch_interval` runs once at process start, :func:`freeze_heap` once start-up is
-done (before the loop starts), :func:`make_current_thread_realtime` in the loop thread
-(``FixedRateLoop(priority=..., switch_intervals=...)``). Without the privilege
+:func:`freeze_heap` runs once start-up is done (before the loop starts); the loop thread itself
+takes its priority (:func:`make_current_thread_realtime`) and sets the switch interval, from
+its first sleep on (``FixedRateLoop(priority=..., switch_intervals=...)``). Without the privilege
 (``CAP_SYS_NICE``, an rtprio limit, or a container that drops it) the loop runs at normal
 priority and says so once in the log: slower, never broken.
 """
@@ -36,7 +36,6 @@ from __future__ import annotations
 import gc
 import logging
 import os
-import sys
 
 log = logging.getLogger(__name__)
 
@@ -49,10 +48,9 @@ def check_switch_interval(interval_s: float) -> None:
         raise ValueError(f"require 0 < interval_s <= 0.1, got {interval_s!r}")
 
 
-def apply_switch_interval(interval_s: float) -> None:
-    """Set the process's GIL switch interval (``sys.setswitchinterval``), checked first."""
-    check_switch_interval(interval_s)
-    sys.setswitchinterval(interval_s)
+def check_priority(priority: int) -> None:
+    if not 0 <= priority <= MAX_PRIORITY:
+        raise ValueError(f"require 0 <= priority <= {MAX_PRIORITY}, got {priority!r}")
 
 
 def freeze_heap() -> int:
@@ -69,8 +67,7 @@ def make_current_thread_realtime(priority: int) -> bool:
     Returns whether the thread now runs real-time. Refusal by the OS (no privilege) is logged as
     a warning and returns False; a priority outside 0..99 is the caller's error (ValueError).
     """
-    if not 0 <= priority <= MAX_PRIORITY:
-        raise ValueError(f"require 0 <= priority <= {MAX_PRIORITY}, got {priority!r}")
+    check_priority(priority)
     if priority == 0:
         return False
     if not hasattr(os, "sched_setscheduler"):

@@ -18,7 +18,7 @@ import zenoh
 from teleop_core.keys import VehicleKeys, vehicle_keys
 from teleop_core.wire import TimeReply, VehicleFeedback, encode, peek_stamp
 from teleop_runtime.closing import ClosesOnExit
-from teleop_runtime.loop import FixedRateLoop
+from teleop_runtime.loop import control_loop
 from teleop_runtime.perf import PerfProbe
 from teleop_runtime.zenoh_io import (
     declare_control_publisher,
@@ -87,13 +87,8 @@ class VehicleAgent(ClosesOnExit):
         self.keys: VehicleKeys = vehicle_keys(settings.vehicle_id)
         rng = np.random.default_rng(settings.seed)
         self.controller = VehicleController(controller_config(settings), backend, rng)
-        self.loop = FixedRateLoop(
-            settings.period_s,
-            self._tick,
-            on_error=self._loop_failed,
-            name="vehicle-loop",
-            priority=settings.loop_priority,
-            switch_intervals=(settings.switch_interval_s, settings.tick_switch_interval_s),
+        self.loop = control_loop(
+            settings, settings.period_s, self._tick, self._loop_failed, "vehicle-loop"
         )
         self.perf = PerfProbe(settings.period_s)
         """Timing samples for ``teleop-bench live``, served on the ``perf`` queryable."""
@@ -202,26 +197,25 @@ class VehicleAgent(ClosesOnExit):
         perf.tick_start_s = now_s
         c.overruns = self.loop.overruns
         acting = c.acting
-        feedback_pub, status_pub = self._feedback_pub, self._status_pub
-        if feedback_pub is None or status_pub is None:
-            raise RuntimeError("the loop runs only between start() and close()")
-
-        def send(feedback: VehicleFeedback) -> None:
-            data = encode(feedback)
-            perf.handed_off()
-            self._put(feedback_pub, data)
-
-        result = c.tick(now_s, send)
+        result = c.tick(now_s, self._send_feedback)
         if c.acting is not acting and c.acting is not None:
             perf.release_s.add(now_s - c.acting.stamp_s)
         if result.status is not None:
-            self._put(status_pub, result.status.to_json())
+            self._put(self._status_pub, result.status.to_json())
         c.finish_tick()
         if result.phase_shift_s:
             self.loop.shift(result.phase_shift_s)
         perf.loop.tick(now_s, time.monotonic())
 
-    def _put(self, publisher: zenoh.Publisher, data: bytes) -> None:
+    def _send_feedback(self, feedback: VehicleFeedback) -> None:
+        """The controller's ``send``: called mid-tick, as soon as the feedback is built."""
+        data = encode(feedback)
+        self.perf.handed_off()
+        self._put(self._feedback_pub, data)
+
+    def _put(self, publisher: zenoh.Publisher | None, data: bytes) -> None:
+        if publisher is None:
+            raise RuntimeError("the loop runs only between start() and close()")
         try:
             publisher.put(data)
         except zenoh.ZError as e:

@@ -18,7 +18,7 @@ from typing import Any
 import zenoh
 from pydantic import ValidationError
 
-from teleop_runtime.realtime import apply_switch_interval, freeze_heap
+from teleop_runtime.realtime import freeze_heap
 from vehicle_agent.agent import VehicleAgent, limits_from
 from vehicle_agent.backends import make_backend
 from vehicle_agent.settings import VehicleSettings
@@ -104,7 +104,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         stream=sys.stderr,
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
     )
-    apply_switch_interval(settings.switch_interval_s)
     done = threading.Event()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:

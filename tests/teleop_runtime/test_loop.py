@@ -12,7 +12,7 @@ import pytest
 
 from teleop_runtime import realtime
 from teleop_runtime.loop import FixedRateLoop
-from teleop_runtime.realtime import apply_switch_interval, make_current_thread_realtime
+from teleop_runtime.realtime import make_current_thread_realtime
 
 
 def _run(loop: FixedRateLoop, seconds: float) -> None:
@@ -91,11 +91,13 @@ def test_a_priority_outside_0_99_is_refused(priority: int) -> None:
 def test_switch_interval_is_applied_and_checked() -> None:
     before = sys.getswitchinterval()
     try:
-        apply_switch_interval(0.0002)
+        sys.setswitchinterval(0.005)
+        loop = FixedRateLoop(0.01, lambda now: None, switch_intervals=(0.0002, 0.005))
+        _run(loop, 0.05)
         assert sys.getswitchinterval() == pytest.approx(0.0002)
         for bad in (0.0, -1.0, 0.5, float("nan")):
             with pytest.raises(ValueError, match="interval_s"):
-                apply_switch_interval(bad)
+                FixedRateLoop(0.01, lambda now: None, switch_intervals=(bad, 0.005))
         assert sys.getswitchinterval() == pytest.approx(0.0002)
     finally:
         sys.setswitchinterval(before)
@@ -120,7 +122,7 @@ def test_the_loop_switches_the_gil_interval_around_each_tick() -> None:
     seen: list[float] = []
     before = sys.getswitchinterval()
     try:
-        apply_switch_interval(0.0002)
+        sys.setswitchinterval(0.005)
         loop = FixedRateLoop(
             0.01, lambda now: seen.append(sys.getswitchinterval()), switch_intervals=(0.0002, 0.005)
         )
