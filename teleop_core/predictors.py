@@ -180,7 +180,7 @@ class MinimumJerkPredictor(HoldPredictor):
         min_duration_s: float = 0.2,
         max_duration_s: float = 2.0,
         max_lead_s: float = 0.3,
-        n_durations: int = 16,
+        n_durations: int = 4,
         n_leads: int = 8,
         defer_fit: bool = False,
     ) -> None:
@@ -191,12 +191,15 @@ class MinimumJerkPredictor(HoldPredictor):
             raise ValueError("require 0 < min_duration_s <= max_duration_s and max_lead_s >= 0")
         self.rest_s, self.rest_tol, self.min_samples = rest_s, rest_tol, min_samples
         self.max_lead_s = max_lead_s
+        self.min_duration_s, self.max_duration_s = min_duration_s, max_duration_s
         durations = np.geomspace(min_duration_s, max_duration_s, n_durations)
         leads = np.linspace(0.0, max_lead_s, n_leads)
         self._n_leads = n_leads
         self._dur_ratio = float(durations[1] / durations[0]) if n_durations > 1 else 1.0
         self._dur = np.repeat(durations, n_leads)  # (J,)
         self._lead = np.tile(leads, n_durations)
+        local = np.linspace(-1.0, 1.0, 5)
+        self._local_lead, self._local_dur = (g.ravel() for g in np.meshgrid(local, local))
         self.origin_t = np.full((n, channels), -np.inf)
         self.origin_x = np.zeros((n, channels))
         self.quiet = np.zeros((n, channels), dtype=np.int64)
@@ -269,20 +272,21 @@ class MinimumJerkPredictor(HoldPredictor):
         dur = np.broadcast_to(self._dur, (k, self._dur.size))
         a, resid = self._least_squares(t_used, d, x1, t0, dur, bound)
         pick = np.arange(k)
+        lo_t0 = (t1 - self.max_lead_s)[:, None]
         lead_step = self.max_lead_s / max(self._n_leads - 1, 1)
         log_ratio = np.log(self._dur_ratio)
-        f0, f1 = (g.ravel() for g in np.meshgrid(np.linspace(-1, 1, 5), np.linspace(-1, 1, 5)))
+        f0, f1 = self._local_lead, self._local_dur
         for _ in range(self.REFINEMENTS):
+            # the grid's centre is the incumbent pair, so a refinement never makes the fit worse
             best = np.argmin(resid, axis=1)
             c0, c1 = t0[pick, best], dur[pick, best]
-            t0 = np.minimum(c0[:, None] + f0[None, :] * lead_step, t1[:, None])
-            dur = c1[:, None] * np.exp(f1[None, :] * log_ratio)
-            a_new, r_new = self._least_squares(t_used, d, x1, t0, dur, bound)
-            # keep the incumbent as a candidate so a refinement never makes the fit worse
-            t0 = np.concatenate([t0, c0[:, None]], axis=1)
-            dur = np.concatenate([dur, c1[:, None]], axis=1)
-            a = np.concatenate([a_new, a[pick, best][:, None]], axis=1)
-            resid = np.concatenate([r_new, resid[pick, best][:, None]], axis=1)
+            t0 = np.clip(c0[:, None] + f0[None, :] * lead_step, lo_t0, t1[:, None])
+            dur = np.clip(
+                c1[:, None] * np.exp(f1[None, :] * log_ratio),
+                self.min_duration_s,
+                self.max_duration_s,
+            )
+            a, resid = self._least_squares(t_used, d, x1, t0, dur, bound)
             lead_step /= 2.5
             log_ratio /= 2.5
         best = np.argmin(resid, axis=1)

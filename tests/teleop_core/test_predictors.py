@@ -114,3 +114,23 @@ def test_a_deferred_fit_is_the_same_fit_used_one_sample_later() -> None:
         h = tk + 0.5
         assert np.array_equal(later.predict(np.array([h])), now_fit.predict(np.array([h])))
     assert fits > 50  # the movement was fitted, not held
+
+
+@settings(max_examples=6, deadline=None)
+@given(st.integers(0, 2**31))
+def test_every_fit_stays_inside_the_searched_ranges(seed: int) -> None:
+    """The local rounds move around the best coarse pair but never out of the ranges MATH.md
+    names: start at most ``max_lead_s`` before the origin and not after it, duration in
+    ``[min_duration_s, max_duration_s]``."""
+    dt = 0.002
+    x = maneuver_command(6.0, dt, ManeuverParams(max_amplitude=1.0), np.random.default_rng(seed))
+    pred = MinimumJerkPredictor(1, 1, 1.0)
+    fitted = 0
+    for k, xk in enumerate(x):
+        pred.observe(np.array([True]), np.array([k * dt]), np.array([[xk]]))
+        if pred.moving[0, 0]:
+            fitted += 1
+            t1, t0, d = pred.origin_t[0, 0], pred.fit_t0[0, 0], pred.fit_d[0, 0]
+            assert t1 - pred.max_lead_s - 1e-12 <= t0 <= t1, (k, t0, t1)
+            assert pred.min_duration_s <= d <= pred.max_duration_s, (k, d)
+    assert fitted > 100  # the maneuver was fitted, not held
