@@ -609,8 +609,15 @@ def report(fig: dict[str, Any]) -> Iterator[str]:
         )
 
 
+def _exit_on_sigterm(signum: int, _frame: object) -> None:
+    """SIGTERM (``timeout``, a CI runner, ``kill``) unwinds like Ctrl-C: the ``finally`` that
+    stops the station and vehicle processes runs, instead of leaving them orphaned."""
+    raise SystemExit(128 + signum)
+
+
 def main(argv: Sequence[str]) -> int:
     args = build_parser().parse_args(argv)
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
     if args.json is not None and not args.json.parent.exists():
         print(f"teleop-bench live: --json: no directory {args.json.parent}", file=sys.stderr)
         return 2

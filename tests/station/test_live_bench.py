@@ -1,5 +1,6 @@
 """``teleop-bench live`` end to end with real processes: a short run writes every documented
-figure as a finite number with the run's settings; bad arguments exit 2 naming the argument.
+figure as a finite number with the run's settings; bad arguments exit 2 naming the argument;
+SIGTERM stops the station and vehicle it started.
 
 The performance goals themselves are measured by the benchmark (docs/performance.md), not
 asserted here."""
@@ -8,10 +9,13 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
+import psutil
 import pytest
 
 from station.bench import live
@@ -60,6 +64,36 @@ def test_short_live_run_writes_every_figure(tmp_path: Path) -> None:
     for phase in ("before", "during"):
         assert math.isfinite(flood["station_loop_jitter_p99_ms"][phase])
     assert "flood" in proc.stdout
+
+
+def test_sigterm_stops_the_stack_it_started() -> None:
+    """``timeout 600 teleop-bench live ...`` ending early must not leave the station and the
+    vehicle running (they did: SIGTERM skipped the bench's cleanup)."""
+    proc = subprocess.Popen(
+        [*BENCH, "--duration", "600"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
+    stack: list[psutil.Process] = []
+    try:
+        bench = psutil.Process(proc.pid)
+        deadline = time.monotonic() + 60.0
+        while len(stack) < 2 and time.monotonic() < deadline:
+            time.sleep(0.2)
+            stack = [
+                c for c in bench.children()
+                if any(m in " ".join(c.cmdline()) for m in ("vehicle_agent.cli", "-m station"))
+            ]  # fmt: skip
+        assert len(stack) == 2, "the bench did not start its station and vehicle in 60 s"
+        time.sleep(2.0)  # both up and driven
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(30.0) == 128 + signal.SIGTERM
+        _, alive = psutil.wait_procs(stack, timeout=5.0)
+        assert not alive, [p.cmdline() for p in alive]
+    finally:
+        for p in [proc_ for proc_ in stack if proc_.is_running()]:
+            p.kill()  # a failed run must not leave its stack behind for the rest of the suite
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
 
 
 def test_rss_series_keeps_one_sample_per_spacing() -> None:
