@@ -200,6 +200,7 @@ class MinimumJerkPredictor(HoldPredictor):
         self._lead = np.tile(leads, n_durations)
         local = np.linspace(-1.0, 1.0, 5)
         self._local_lead, self._local_dur = (g.ravel() for g in np.meshgrid(local, local))
+        self._scratch = np.empty((3, n * channels * window * max(self._dur.size, local.size**2)))
         self.origin_t = np.full((n, channels), -np.inf)
         self.origin_x = np.zeros((n, channels))
         self.quiet = np.zeros((n, channels), dtype=np.int64)
@@ -296,9 +297,18 @@ class MinimumJerkPredictor(HoldPredictor):
         self.fit_d[rows, chans] = np.where(ok, dur[pick, best], 1.0)
         self.moving[rows, chans] = ok
 
-    @staticmethod
+    def _work(self, k: int, w: int, j: int) -> tuple[Array, Array, Array]:
+        """Three ``(k, w, j)`` scratch arrays, views of buffers allocated once: the fit runs at
+        every recorded sample for the life of the process, and fresh temporaries of this size
+        (tens of kB each) fragment the allocator's heap."""
+        size = k * w * j
+        if size > self._scratch.shape[1]:
+            self._scratch = np.empty((3, size))
+        g, s, p = (buf[:size].reshape(k, w, j) for buf in self._scratch)
+        return g, s, p
+
     def _least_squares(
-        t: Array, d: Array, x1: Array, t0: Array, dur: Array, bound: Array
+        self, t: Array, d: Array, x1: Array, t0: Array, dur: Array, bound: Array
     ) -> tuple[Array, Array]:
         """Amplitude (closed form) and residual of ``d ≈ A s((t - t0)/D)`` per candidate.
 
@@ -306,14 +316,15 @@ class MinimumJerkPredictor(HoldPredictor):
         ``(k, J)`` candidates. Candidates whose end
         point ``x1 + A`` leaves the range get an infinite residual.
         """
+        g, s, p = self._work(t.shape[0], t.shape[1], t0.shape[1])
         # min_jerk_profile(clip(g, 0, 1)) in place, the same operations in the same order
-        g = np.subtract(t[:, :, None], t0[:, None, :])
+        np.subtract(t[:, :, None], t0[:, None, :], out=g)
         g /= dur[:, None, :]
         np.maximum(g, 0.0, out=g)
         np.minimum(g, 1.0, out=g)
-        s = g * g
+        np.multiply(g, g, out=s)
         s *= g
-        p = np.multiply(g, 6.0)
+        np.multiply(g, 6.0, out=p)
         p += -15.0
         p *= g
         p += 10.0
