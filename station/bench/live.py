@@ -24,9 +24,10 @@ for the receiver's next tick, up to one period); ``loop_jitter_ms`` per loop = `
 T|``; ``delay_error_ms`` = ``|age when acted on - configured delay|``, forward (vehicle) and back
 (station) pooled; ``cpu_pct`` = process CPU time / wall time over the driven part (100 = one
 core); ``rss_growth_mb`` = least-squares slope of RSS (sampled every second after a warm-up of
-a fifth of the run, at most 60 s) times the time after the warm-up; ``flood`` (with ``--flood``)
-= the rate asked and reached, the answers' status counts, and the station loop's jitter p99
-just before and during the flood.
+a fifth of the run, at most 60 s) times the time after the warm-up, and
+``rss_growth_by_phase_mb`` the same within each phase (zero delay, 0.5 s, 1 s); ``flood``
+(with ``--flood``) = the rate asked and reached, the answers' status counts, and the station
+loop's jitter p99 just before and during the flood.
 """
 
 from __future__ import annotations
@@ -153,6 +154,24 @@ def growth_mb(samples: Sequence[tuple[float, int]], warmup_s: float) -> float:
     r = np.array([k[1] for k in kept], dtype=np.float64) / 2**20
     slope = float(np.polyfit(t - t[0], r, 1)[0])
     return slope * float(t[-1] - t[0])
+
+
+def phase_growth(
+    samples: dict[str, list[tuple[float, int]]],
+    windows: dict[str, tuple[float, float]],
+    warmup_s: float,
+) -> dict[str, dict[str, float]]:
+    """RSS growth within each phase (label -> process -> MB, as :func:`growth_mb`), the same
+    warm-up from the first sample applied: a leak shows within a phase, while the working set
+    that follows the emulated delay (samples in flight) only steps between phases."""
+    out: dict[str, dict[str, float]] = {}
+    for label, (start, end) in windows.items():
+        out[label] = {}
+        for name, series in samples.items():
+            after = series[0][0] + warmup_s if series else 0.0
+            kept = [x for x in series if max(start, after) <= x[0] <= end]
+            out[label][name] = growth_mb(kept, 0.0)
+    return out
 
 
 # zenoh baseline ---------------------------------------------------------------------------------
@@ -468,6 +487,7 @@ def run_live(duration_s: float, rate_hz: float, flood_hz: float | None = None) -
             cpu0, t_cpu0 = stack.cpu_seconds(), time.monotonic()
             zero = Collected()
             measure(stack, zero_s, zero)
+            windows = {"0": (t_cpu0, time.monotonic())}
             delayed: dict[float, Collected] = {}
             ramps = Collected()
             previous = 0.0
@@ -478,7 +498,9 @@ def run_live(duration_s: float, rate_hz: float, flood_hz: float | None = None) -
                 time.sleep(settle)
                 stack.drain(ramps)  # loop timing keeps counting; latencies of the ramp do not
                 delayed[d] = Collected()
+                t_phase = time.monotonic()
                 measure(stack, delay_s, delayed[d])
+                windows[f"{d:g}"] = (t_phase, time.monotonic())
                 previous = d
             cpu1, t_cpu1 = stack.cpu_seconds(), time.monotonic()
             final_state = stack.http("GET", "/api/state")
@@ -491,6 +513,7 @@ def run_live(duration_s: float, rate_hz: float, flood_hz: float | None = None) -
     # the driven part only, like the CPU figure: a --flood phase after it has its own memory use
     driven = {k: [x for x in v if x[0] <= t_cpu1] for k, v in stack.rss.items()}
     rss = {k: growth_mb(v, warmup) for k, v in driven.items()}
+    by_phase = phase_growth(driven, windows, warmup)
     fig = figures(
         baseline=baseline,
         zero=zero,
@@ -498,6 +521,7 @@ def run_live(duration_s: float, rate_hz: float, flood_hz: float | None = None) -
         ramps=ramps,
         cpu=cpu,
         rss_growth=rss,
+        rss_by_phase=by_phase,
         rss_samples=driven,
         settings={
             "duration_s": duration_s,
@@ -532,6 +556,7 @@ def figures(
     ramps: Collected,
     cpu: dict[str, float],
     rss_growth: dict[str, float],
+    rss_by_phase: dict[str, dict[str, float]],
     rss_samples: dict[str, list[tuple[float, int]]],
     settings: dict[str, Any],
 ) -> dict[str, Any]:
@@ -575,6 +600,7 @@ def figures(
         "delay_error_detail_ms": detail,
         "cpu_pct": cpu,
         "rss_growth_mb": rss_growth,
+        "rss_growth_by_phase_mb": rss_by_phase,
         "rss_mb": {"first": first, "last": last, f"every_{RSS_SERIES_S:g}_s": series},
         "samples": {
             "baseline": len(baseline),
@@ -594,7 +620,9 @@ def report(fig: dict[str, Any]) -> Iterator[str]:
         yield (
             f"  {w} loop jitter p50 {j[w]['p50']:.3f} p99 {j[w]['p99']:.3f} "
             f"max {j[w]['max']:.3f} ms; cpu {fig['cpu_pct'][w]:.1f}% of a core; "
-            f"rss growth {fig['rss_growth_mb'][w]:+.2f} MB"
+            f"rss growth {fig['rss_growth_mb'][w]:+.2f} MB (within phases "
+            + " / ".join(f"{v[w]:+.2f}" for v in fig["rss_growth_by_phase_mb"].values())
+            + ")"
         )
     b, a, e = fig["zenoh_baseline_ms"], fig["added_latency_ms"], fig["delay_error_ms"]
     yield f"  zenoh baseline p50 {b['p50']:.3f} p99 {b['p99']:.3f} ms"

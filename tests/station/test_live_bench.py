@@ -58,6 +58,10 @@ def test_short_live_run_writes_every_figure(tmp_path: Path) -> None:
         series = fig["rss_mb"]["every_30_s"][loop]
         assert series[0][0] == 0.0 and series[0][1] > 10  # MB of a Python process
         assert "SCHED" in fig["settings"]["scheduling"][loop]
+    assert set(fig["rss_growth_by_phase_mb"]) == {"0", "0.5", "1"}
+    for phase in fig["rss_growth_by_phase_mb"].values():
+        assert set(phase) == {"station", "vehicle"}
+        assert all(math.isfinite(v) for v in phase.values())
     flood = fig["flood"]
     assert flood["rate_hz_asked"] == 300.0 and flood["rate_hz"] > 75  # a quarter: see test 9
     assert set(flood["status"]) == {"200"}
@@ -94,6 +98,20 @@ def test_sigterm_stops_the_stack_it_started() -> None:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_growth_by_phase_sees_a_leak_and_not_a_step_between_phases() -> None:
+    mb = 2**20
+    # 1 sample/s: flat at 80 MB, a 2 MB step at t = 100 (more samples in flight), flat again
+    step = [(float(t), 80 * mb + (2 * mb if t >= 100 else 0)) for t in range(200)]
+    # the same, plus 10 kB/s from t = 100 on (a leak in the second phase)
+    leak = [(t, r + (10_000 * int(t - 100) if t >= 100 else 0)) for t, r in step]
+    windows = {"0": (10.0, 95.0), "0.5": (105.0, 199.0)}
+    out = live.phase_growth({"station": step, "vehicle": leak}, windows, warmup_s=20.0)
+    assert abs(out["0"]["station"]) < 1e-9 and abs(out["0.5"]["station"]) < 1e-9
+    assert abs(out["0"]["vehicle"]) < 1e-9
+    assert math.isclose(out["0.5"]["vehicle"], 94 * 10_000 / mb, rel_tol=1e-6)
+    assert live.growth_mb(step, 20.0) > 1.0  # the whole-run figure counts the step
 
 
 def test_rss_series_keeps_one_sample_per_spacing() -> None:
