@@ -127,7 +127,13 @@ class FaultCounters:
     delay_step: int = 0
 
     def as_dict(self) -> dict[str, int]:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+        # the names once, not dataclasses.fields() per call: it builds its tuple from a
+        # generator (a resized tuple), and the vehicle calls this with every status message,
+        # which filled CPython's free list of 5-tuples by one per call for minutes
+        return {name: getattr(self, name) for name in _COUNTER_NAMES}
+
+
+_COUNTER_NAMES = tuple(f.name for f in fields(FaultCounters))
 
 
 @dataclass

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import gc
 import math
+import sys
 from dataclasses import replace
 
 import numpy as np
@@ -319,3 +321,18 @@ def test_the_feedback_is_sent_before_the_backend_runs() -> None:
     r = bench.c.tick(bench.now, lambda fb: (order.append("send"), sent.append(fb)))
     assert order == ["send", "apply"]
     assert sent == [r.feedback]
+
+
+def test_status_messages_leave_no_memory_behind() -> None:
+    """The vehicle builds a status message 10 times a second for as long as it runs: building
+    one must not leave a block allocated. (It did: a resized tuple per message went to
+    CPython's free list of 5-tuples, 2000 of them, for the first minutes of every run.)"""
+    bench = Bench()
+    bench.run(0.1, (0.3, 0.0), PULSE)
+    gc.collect()  # a full collection also empties CPython's free lists...
+    for i in range(200):  # ...which the same work then refills to their working size
+        bench.c.status(bench.now, i).to_json()
+    before = sys.getallocatedblocks()
+    for i in range(2000):
+        bench.c.status(bench.now, i).to_json()
+    assert sys.getallocatedblocks() - before < 100
