@@ -17,16 +17,7 @@ import urllib.request
 from collections.abc import Sequence
 from types import FrameType
 
-
-def _die_with_parent() -> None:
-    """In the child: ask Linux to SIGTERM it when the demo dies, even by SIGKILL, so the car
-    and the station never outlive the demo (the station then stops the car on its way out)."""
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        libc = ctypes.CDLL("libc.so.6", use_errno=True)
-        pr_set_pdeathsig = 1
-        libc.prctl(pr_set_pdeathsig, signal.SIGTERM)
+from teleop_runtime.closing import die_with_parent
 
 
 def free_port() -> int:
@@ -87,7 +78,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             endpoint,
         ],
         env=env,
-        preexec_fn=_die_with_parent,
+        preexec_fn=die_with_parent,
     )
     station = subprocess.Popen(
         [
@@ -104,7 +95,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             endpoint,
         ],
         env=env,
-        preexec_fn=_die_with_parent,
+        preexec_fn=die_with_parent,
     )
     procs = [station, vehicle]
     stopping = False

@@ -1,7 +1,10 @@
-"""``with resource:`` for the objects that hold a device, a file or a session."""
+"""``with resource:`` for the objects that hold a device, a file or a session, and child
+processes that do not outlive their parent."""
 
 from __future__ import annotations
 
+import signal
+import sys
 from types import TracebackType
 from typing import Self
 
@@ -23,3 +26,15 @@ class ClosesOnExit:
         tb: TracebackType | None,
     ) -> None:
         self.close()
+
+
+def die_with_parent() -> None:
+    """``preexec_fn`` for a child process: ask Linux to SIGTERM it when its parent dies, even by
+    SIGKILL, so a station or a car never outlives the demo or the benchmark that started it (the
+    station then stops the car on its way out)."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        pr_set_pdeathsig = 1
+        libc.prctl(pr_set_pdeathsig, signal.SIGTERM)

@@ -61,6 +61,7 @@ from teleop_core.keys import vehicle_keys
 from teleop_core.livelink import LiveLink
 from teleop_core.modes import Encoder, Mode
 from teleop_core.wire import OperatorCommand, encode
+from teleop_runtime.closing import die_with_parent
 from teleop_runtime.loop import FixedRateLoop
 from teleop_runtime.zenoh_io import declare_control_publisher, zenoh_config
 
@@ -299,7 +300,9 @@ class Stack:
 
     def _spawn(self, name: str, argv: list[str]) -> None:
         log = (self.workdir / f"{name}.log").open("wb")
-        self.procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT)
+        self.procs[name] = subprocess.Popen(
+            argv, stdout=log, stderr=subprocess.STDOUT, preexec_fn=die_with_parent
+        )
 
     def _check_alive(self) -> None:
         for name, p in self.procs.items():
@@ -450,6 +453,7 @@ def flood_phase(stack: Stack, rate_hz: float, seconds: float) -> dict[str, Any]:
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=die_with_parent,
     )
     measure(stack, seconds, during)
     out, err = proc.communicate(timeout=seconds + 30)
