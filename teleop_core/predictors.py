@@ -298,12 +298,11 @@ class MinimumJerkPredictor(HoldPredictor):
         self.moving[rows, chans] = ok
 
     def _work(self, k: int, w: int, j: int) -> tuple[Array, Array, Array]:
-        """Three ``(k, w, j)`` scratch arrays, views of buffers allocated once: the fit runs at
+        """Three ``(k, w, j)`` scratch arrays, views of buffers allocated once (``__init__`` sizes
+        them for the largest fit: every channel, a full window, the larger grid): the fit runs at
         every recorded sample for the life of the process, and fresh temporaries of this size
         (tens of kB each) fragment the allocator's heap."""
         size = k * w * j
-        if size > self._scratch.shape[1]:
-            self._scratch = np.empty((3, size))
         g, s, p = (buf[:size].reshape(k, w, j) for buf in self._scratch)
         return g, s, p
 
