@@ -330,10 +330,8 @@ class OperatorController:
         ours = fb is not None and fb.has_ack and fb.session == self.session
         rtt = (stamp_s - fb.ack_stamp_s) if (fb is not None and ours) else math.nan
         v_o = u_recv
-        yhat = np.zeros((1, 2))
         if self.smith is not None:
             v_o = self.smith.correct(u_recv, np.array([rtt]))
-            yhat = self.smith.model_output()
         if mode.uses_waves:
             if fb is not None:
                 v_o = self.guard.deliver(v_o, np.array([fb.energy]), self.period_s)
@@ -366,7 +364,10 @@ class OperatorController:
         )
         self.publish(encode(cmd))
         self.seq += 1
+        # what the command does not need waits until it has left
+        yhat = np.zeros((1, 2))
         if self.smith is not None:
+            yhat = self.smith.model_output()
             self._advance_smith(u_o, now_s)
 
         dt = self.period_s

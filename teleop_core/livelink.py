@@ -42,12 +42,14 @@ T = TypeVar("T")
 @dataclass(frozen=True)
 class Released(Generic[T]):
     """A sample the emulator released: its sequence number, sender stamp on the receiver's clock
-    (s), payload, and the time it fell due (s, receiver clock; ``-inf`` for "at once")."""
+    (s), payload, the time it fell due (s, receiver clock; ``-inf`` for "at once") and the time
+    it reached the receiver (s, receiver clock)."""
 
     seq: int
     sent_s: float
     payload: T
     due_s: float
+    arrived_s: float
 
 
 @dataclass
@@ -115,7 +117,7 @@ class LiveLink(Generic[T]):
         self.delay_s = self.jitter_s = self.loss = 0.0
         self.configure(delay_s, jitter_s, loss)
         self.counters = LinkCounters()
-        self._heap: list[tuple[float, int, float, T]] = []
+        self._heap: list[tuple[float, int, float, float, T]] = []
         self._pending: set[int] = set()
         self.latest_seq: int | None = None
         """Sequence number of the newest released sample (None before the first)."""
@@ -154,10 +156,14 @@ class LiveLink(Generic[T]):
     def in_flight(self) -> int:
         return len(self._heap)
 
-    def push(self, seq: int, sent_s: float, payload: T, now_s: float) -> bool:
-        """Receive a sample at ``now_s``; returns whether it is now in flight (not dropped)."""
+    def push(
+        self, seq: int, sent_s: float, payload: T, now_s: float, arrived_s: float | None = None
+    ) -> bool:
+        """Take a sample at ``now_s`` (the injected faults' time) that reached the receiver at
+        ``arrived_s`` (default ``now_s``); returns whether it is now in flight (not dropped)."""
+        arrived = now_s if arrived_s is None else arrived_s
         if self.faults is None or not self.faults.faults:
-            return self._push(seq, sent_s, payload, 0.0)
+            return self._push(seq, sent_s, arrived, payload, 0.0)
         copies = self.faults.apply(now_s)
         if not copies:
             self.counters.pushed += 1
@@ -165,10 +171,10 @@ class LiveLink(Generic[T]):
             return False
         ok = False
         for extra in copies:
-            ok = self._push(seq, sent_s, payload, extra) or ok
+            ok = self._push(seq, sent_s, arrived, payload, extra) or ok
         return ok
 
-    def _push(self, seq: int, sent_s: float, payload: T, extra_s: float) -> bool:
+    def _push(self, seq: int, sent_s: float, arrived_s: float, payload: T, extra_s: float) -> bool:
         c = self.counters
         c.pushed += 1
         if seq in self._pending or seq == self.latest_seq:
@@ -189,10 +195,10 @@ class LiveLink(Generic[T]):
             z = min(max(z, -JITTER_TAIL_SIGMAS), JITTER_TAIL_SIGMAS)
             due = sent_s + max(0.0, delay + self.jitter_s * z) + extra_s
         if len(self._heap) >= self.capacity:
-            _, dropped, _, _ = heapq.heappop(self._heap)
+            _, dropped, _, _, _ = heapq.heappop(self._heap)
             self._pending.discard(dropped)
             c.overflow += 1
-        heapq.heappush(self._heap, (due, seq, sent_s, payload))
+        heapq.heappush(self._heap, (due, seq, sent_s, arrived_s, payload))
         self._pending.add(seq)
         return True
 
@@ -202,7 +208,7 @@ class LiveLink(Generic[T]):
         release each sample on the tick *nearest* its due time rather than the next one."""
         if lead_s < 0:
             raise ValueError("require lead_s >= 0")
-        best: tuple[float, int, float, T] | None = None
+        best: tuple[float, int, float, float, T] | None = None
         limit = now_s + lead_s
         while self._heap and self._heap[0][0] <= limit:
             item = heapq.heappop(self._heap)
@@ -220,4 +226,6 @@ class LiveLink(Generic[T]):
             return None
         self.latest_seq = best[1]
         self.counters.released += 1
-        return Released(seq=best[1], sent_s=best[2], payload=best[3], due_s=best[0])
+        return Released(
+            seq=best[1], sent_s=best[2], payload=best[4], due_s=best[0], arrived_s=best[3]
+        )

@@ -158,9 +158,10 @@ class MinimumJerkPredictor(HoldPredictor):
     With ``defer_fit`` the least-squares fit (milliseconds, the bulk of the work) runs at
     :meth:`fit_pending` instead of inside :meth:`observe`: a live loop observes, predicts with
     the fit it has (from the previous recorded sample, one record period old), sends its output,
-    and only then refits, so the fit never delays what the loop sends. The newest value itself is
-    used at once either way. Without it (the bench) each fit is used from the sample it was
-    made at.
+    and only then refits, so the fit never delays what the loop sends; the rest bookkeeping of a
+    recorded sample waits with it (it changes nothing the prediction reads until the fit). The
+    newest value itself is used at once either way. Without it (the bench) each fit is used
+    from the sample it was made at.
     """
 
     REFINEMENTS = 4
@@ -186,6 +187,7 @@ class MinimumJerkPredictor(HoldPredictor):
     ) -> None:
         super().__init__(n, channels, scale, record_period_s, window, max_horizon_s)
         self.defer_fit = defer_fit
+        self._unbooked: NDArray[np.int64] | None = None
         self._pending: tuple[NDArray[np.int64], NDArray[np.bool_]] | None = None
         if not 0 < min_duration_s <= max_duration_s or max_lead_s < 0:
             raise ValueError("require 0 < min_duration_s <= max_duration_s and max_lead_s >= 0")
@@ -218,9 +220,28 @@ class MinimumJerkPredictor(HoldPredictor):
         self.fit_t0[...] = 0.0
         self.fit_d[...] = 1.0
         self.moving[...] = False
+        self._unbooked = None
         self._pending = None
 
+    def observe(self, new: ArrayLike, stamp_s: ArrayLike, value: ArrayLike) -> NDArray[np.bool_]:
+        self._book_pending()  # a deferred record's bookkeeping reads the history as it was
+        return super().observe(new, stamp_s, value)
+
     def _recorded(self, idx: NDArray[np.int64]) -> None:
+        if self.defer_fit:
+            # nothing here changes this tick's prediction: the rest bookkeeping waits too
+            self._unbooked = idx
+        else:
+            self._apply_fit(idx, self._book(idx))
+
+    def _book_pending(self) -> None:
+        idx, self._unbooked = self._unbooked, None
+        if idx is not None:
+            self._pending = (idx, self._book(idx))  # a newer sample supersedes an unfitted one
+
+    def _book(self, idx: NDArray[np.int64]) -> NDArray[np.bool_]:
+        """Rest bookkeeping for the newly recorded samples of elements ``idx``: their quiet
+        count and origin; returns which channels move enough to fit."""
         slot = (self.count[idx] - 1) % self.window
         prev = (self.count[idx] - 2) % self.window
         t_new = self.t[idx, slot]
@@ -237,12 +258,11 @@ class MinimumJerkPredictor(HoldPredictor):
         amplitude = np.abs(self.latest_x[idx] - self.origin_x[idx])
         moving = (~at_rest) & (n_in >= self.min_samples)
         moving &= amplitude > self.rest_tol * self.scale[idx]
-        if self.defer_fit:
-            self._pending = (idx, moving)  # a newer sample supersedes an unfitted one
-        else:
-            self._apply_fit(idx, moving)
+        out: NDArray[np.bool_] = moving
+        return out
 
     def fit_pending(self) -> None:
+        self._book_pending()
         pending, self._pending = self._pending, None
         if pending is not None:
             self._apply_fit(*pending)

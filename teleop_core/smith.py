@@ -107,8 +107,10 @@ class SmithPredictor:
         (or the last :meth:`settle`) give the model's rest value then."""
         age = np.asarray(age_s, dtype=np.float64)
         unknown = ~np.isfinite(age)
-        steps = np.clip(
-            np.where(unknown, 0.0, age) / self.dt, 0.0, float(min(self.step, self.size - 1))
+        # minimum/maximum, not np.clip: the same values at a fraction of the call's cost
+        steps = np.minimum(
+            np.maximum(np.where(unknown, 0.0, age) / self.dt, 0.0),
+            float(min(self.step, self.size - 1)),
         )
         lo = np.floor(steps).astype(np.int64)
         frac = (steps - lo)[:, None]

@@ -70,6 +70,7 @@ def controller_config(settings: VehicleSettings) -> ControllerConfig:
         bumpless_s=settings.bumpless_s,
         status_period_s=1.0 / settings.status_rate,
         phase_lock=settings.phase_lock,
+        arrival_margin_s=settings.phase_lock_margin_s,
     )
 
 
@@ -162,7 +163,7 @@ class VehicleAgent(ClosesOnExit):
         stamp = peek_stamp(data)
         if stamp is not None:
             self.perf.arrival_s.add(t - stamp)
-        self.controller.submit_command(data)
+        self.controller.submit_command(data, t)
 
     def _on_config(self, sample: zenoh.Sample) -> None:
         self.controller.submit_config(sample.payload.to_bytes())

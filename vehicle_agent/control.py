@@ -110,14 +110,23 @@ class ControllerConfig:
     bumpless_s: float = 0.2
     status_period_s: float = 0.1
     phase_lock: bool = True
-    """Lock the loop's phase onto the due times of delayed commands (``TickResult.phase_shift_s``;
+    """Lock the loop's phase onto the commands: ticks fall on the due times of delayed commands,
+    and ``arrival_margin_s`` after undelayed ones arrive (``TickResult.phase_shift_s``;
     ``teleop_core.phaselock``)."""
+    arrival_margin_s: float = 3e-4
+    """How long after an undelayed command arrives the locked loop ticks, s: room for the
+    arrival's own jitter, so a command rarely lands while the tick runs (it would wait a
+    period)."""
 
     def __post_init__(self) -> None:
         _check("period_s", self.period_s)
         _check("watchdog_s", self.watchdog_s)
         _check("bumpless_s", self.bumpless_s)
         _check("status_period_s", self.status_period_s)
+        if not (math.isfinite(self.arrival_margin_s) and self.arrival_margin_s >= 0):
+            raise ValueError("arrival_margin_s: require arrival_margin_s >= 0 and finite")
+        if not self.arrival_margin_s < 0.5 * self.period_s:
+            raise ValueError("arrival_margin_s: require arrival_margin_s < period_s / 2")
 
 
 class BumplessServo:
@@ -197,7 +206,7 @@ class VehicleController:
         self.link_config = link_config or LinkConfig(vehicle_id=config.vehicle_id)
         self._config_heard = False
         self._apply_link_config(self.link_config)
-        self._inbox: deque[OperatorCommand | LinkConfig | WireError] = deque()
+        self._inbox: deque[tuple[OperatorCommand, float] | LinkConfig | WireError] = deque()
         self.dropped = dict.fromkeys(DROP_REASONS, 0)
         self.received = 0
         self.session: int | None = None
@@ -232,9 +241,11 @@ class VehicleController:
     # Decoding happens here, in the receiving (zenoh) thread, while the loop sleeps; the tick
     # only acts on what was decoded and counts what was refused (the counters have one writer).
 
-    def submit_command(self, data: bytes) -> None:
+    def submit_command(self, data: bytes, arrived_s: float) -> None:
+        """A command's bytes, received at ``arrived_s`` (this side's clock: the phase lock ticks
+        ``arrival_margin_s`` after undelayed commands arrive)."""
         try:
-            self._inbox.append(decode_command(data, self.vehicle_id))
+            self._inbox.append((decode_command(data, self.vehicle_id), arrived_s))
         except WireError as e:
             self._inbox.append(e)
 
@@ -281,10 +292,8 @@ class VehicleController:
 
         self._drain(now_s)
         released = self.link.release(now_s, lead_s=0.5 * period)
-        shift = 0.0
         if released is not None:
             self._act_on(released, now_s)
-            shift = self._phase_shift(released, now_s)
         was_armed = self.safety.armed
         self.safety.check(now_s)
         if was_armed and not self.safety.armed:
@@ -323,6 +332,7 @@ class VehicleController:
         self.seq += 1
         if send is not None:
             send(feedback)
+        shift = self._phase_shift(released, now_s) if released is not None else 0.0
 
         speed, steer = self._actuate(x_r, wave and matched, dt)
         self.measurement = self.backend.apply(speed, steer, dt)
@@ -357,12 +367,12 @@ class VehicleController:
             item = self._inbox.popleft()
             if isinstance(item, WireError):
                 self.dropped[item.reason] += 1
-            elif isinstance(item, OperatorCommand):
-                self._receive_command(item, now_s)
+            elif isinstance(item, tuple):
+                self._receive_command(item[0], now_s, item[1])
             else:
                 self._receive_config(item)
 
-    def _receive_command(self, cmd: OperatorCommand, now_s: float) -> None:
+    def _receive_command(self, cmd: OperatorCommand, now_s: float, arrived_s: float) -> None:
         if cmd.estop:
             was_armed = self.safety.armed
             self.safety.emergency_stop(now_s)
@@ -384,7 +394,7 @@ class VehicleController:
         self._session_seen_s = now_s
         self.received += 1
         sent_s = cmd.stamp_s + cmd.clock_offset_s - self.clock_offset_s
-        self.link.push(cmd.seq, sent_s, cmd, now_s)
+        self.link.push(cmd.seq, sent_s, cmd, now_s, arrived_s)
 
     def _receive_faults(self, data: bytes, now_s: float) -> None:
         """Faults already known by id keep their end time; new ones start now."""
@@ -433,14 +443,16 @@ class VehicleController:
             pred.observe(np.array([True]), np.array([rel.sent_s]), np.array([cmd.u_o]))
 
     def _phase_shift(self, rel: Released[OperatorCommand], now_s: float) -> float:
-        """The phase lock's shift for this release: only for samples the emulator held for
-        at least two periods (a real delay; at zero delay a command is acted on at the first
-        tick after it arrives, and locking onto that would only make it wait longer)."""
-        held = rel.due_s - rel.sent_s
-        if not self.cfg.phase_lock or not held >= 2.0 * self.cfg.period_s:
+        """The phase lock's shift for this release. The tick should come when the command is
+        ready: at its due time if the emulator holds it (a delay), else ``arrival_margin_s``
+        after it arrived, so that it is acted on at once rather than up to a period later, and
+        never arrives while the tick holds the interpreter (its callback would wait for the
+        tick's end)."""
+        if not self.cfg.phase_lock:
             self.phase.reset()
             return 0.0
-        return self.phase.update(now_s - rel.due_s)
+        ready = max(rel.due_s, rel.arrived_s + self.cfg.arrival_margin_s)
+        return self.phase.update(now_s - ready)
 
     def _ensure_predictor(self) -> HoldPredictor | None:
         """The predictor for the active mode, rebuilt (empty) when its setup changes."""

@@ -46,7 +46,12 @@ class VehicleSettings(ZenohSettings):
     or a re-arm, s (the actuator command stays continuous)."""
     phase_lock: bool = True
     """Shift the loop's phase so that delayed commands fall due on a tick (teleop_core.phaselock):
-    the emulated forward delay is then exact instead of up to half a period off."""
+    the emulated forward delay is then exact instead of up to half a period off. Undelayed
+    commands: the loop ticks ``phase_lock_margin_s`` after they arrive, so they are acted on at
+    once (not up to a period later) and never wait for a tick in progress."""
+    phase_lock_margin_s: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 3e-4
+    """How long after an undelayed command arrives the phase-locked loop ticks, s (room for the
+    arrival's own jitter); less than half a period."""
 
     v_max: Positive = 7.5
     """Speed at full command and servo clamp, m/s (MATH.md)."""
@@ -72,6 +77,8 @@ class VehicleSettings(ZenohSettings):
     def _consistent(self) -> VehicleSettings:
         if self.watchdog_s < 2.0 / self.rate:
             raise ValueError("watchdog_s: require watchdog_s >= two loop periods")
+        if not self.phase_lock_margin_s < 0.5 / self.rate:
+            raise ValueError("phase_lock_margin_s: require less than half a loop period")
         if self.vesc_servo_min >= self.vesc_servo_max:
             raise ValueError("vesc_servo_min: require vesc_servo_min < vesc_servo_max")
         if not math.isfinite(self.max_speed * self.max_accel):

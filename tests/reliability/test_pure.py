@@ -116,7 +116,7 @@ def test_5_a_clock_offset_changes_no_decision_of_the_vehicle(offset: float) -> N
             now = 50.0 + i * DT
             flags = CommandFlags.ARM | (CommandFlags.ARM_PULSE if i < 20 else CommandFlags.NONE)
             if i % 97 != 50:  # some gaps
-                c.submit_command(_command(i, now, skew, flags))
+                c.submit_command(_command(i, now, skew, flags), now)
             r = c.tick(now)
             c.finish_tick()
             out.append((r.speed_setpoint_mps, r.feedback.ack_seq, r.feedback.flags))
@@ -142,7 +142,7 @@ def test_braking_follows_real_time_after_a_stalled_loop() -> None:
     now = 10.0
     for i in range(300):
         flags = CommandFlags.ARM | (CommandFlags.ARM_PULSE if i < 20 else CommandFlags.NONE)
-        c.submit_command(_command(i, now, 0.0, flags))
+        c.submit_command(_command(i, now, 0.0, flags), now)
         c.tick(now)
         now += DT
     v0 = c.applied[0]

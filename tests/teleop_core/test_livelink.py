@@ -21,6 +21,18 @@ def test_zero_delay_releases_at_once_whatever_the_stamp() -> None:
     assert link.release(0.0) is None
 
 
+def test_a_released_sample_says_when_it_arrived() -> None:
+    """``arrived_s`` (the receiver's phase lock goes by it) is the time given at the push,
+    else the push's own time."""
+    link = _link(delay_s=0.01)
+    link.push(1, 0.0, "a", now_s=0.004, arrived_s=0.0015)
+    r = link.release(0.01)
+    assert r is not None and (r.seq, r.arrived_s) == (1, 0.0015)
+    link.push(2, 0.005, "b", now_s=0.006)
+    r = link.release(0.02)
+    assert r is not None and (r.seq, r.arrived_s) == (2, 0.006)
+
+
 @given(
     st.floats(1e-3, 2.0),
     st.floats(0.0, 0.5),

@@ -55,7 +55,7 @@ class Bench:
         out = []
         for _ in range(round(seconds / DT)):
             if x is not None:
-                self.c.submit_command(self.cmd(x, flags))
+                self.c.submit_command(self.cmd(x, flags), self.now)
             r = self.c.tick(self.now)
             self.c.finish_tick()
             out.append(r)
@@ -106,11 +106,11 @@ def test_watchdog_brakes_at_decel_centres_steering_and_latches() -> None:
 def test_only_a_pulse_sent_after_the_latch_clears_it() -> None:
     bench = Bench()
     bench.run(0.05, (0.0, 0.0), PULSE)
-    bench.c.submit_command(bench.cmd((0.0, 0.0), CommandFlags.ARM | CommandFlags.ESTOP))
+    bench.c.submit_command(bench.cmd((0.0, 0.0), CommandFlags.ARM | CommandFlags.ESTOP), bench.now)
     bench.run(0.01)
     assert bench.c.safety.estop
     old_pulse = bench.cmd((0.0, 0.0), PULSE, stamp_s=bench.now - 1.0)
-    bench.c.submit_command(old_pulse)
+    bench.c.submit_command(old_pulse, bench.now)
     bench.run(0.01)
     assert bench.c.safety.estop, "a pulse stamped before the latch must not clear it"
     bench.run(0.05, (0.0, 0.0), PULSE)
@@ -124,7 +124,7 @@ def test_estop_acts_on_arrival_not_after_the_emulated_delay() -> None:
     bench.run(1.2, (0.5, 0.0), PULSE)
     bench.run(3.0, (0.5, 0.0))
     assert bench.c.safety.armed
-    bench.c.submit_command(bench.cmd((0.5, 0.0), CommandFlags.ARM | CommandFlags.ESTOP))
+    bench.c.submit_command(bench.cmd((0.5, 0.0), CommandFlags.ARM | CommandFlags.ESTOP), bench.now)
     t = bench.run(DT)[0]
     assert not t.feedback.armed
     assert t.feedback.estop
@@ -136,10 +136,10 @@ def test_stale_and_duplicate_commands_are_ignored() -> None:
     c = bench.c
     first = bench.cmd((0.1, 0.0), PULSE)
     newer = bench.cmd((0.2, 0.0), PULSE)
-    c.submit_command(newer)
+    c.submit_command(newer, bench.now)
     bench.run(DT)
-    c.submit_command(first)
-    c.submit_command(newer)
+    c.submit_command(first, bench.now)
+    c.submit_command(newer, bench.now)
     r = bench.run(DT)[0]
     assert r.feedback.ack_seq == 2
     d = c.drop_counts()
@@ -154,9 +154,9 @@ def test_malformed_foreign_and_wrong_version_are_counted() -> None:
     wrong_version = bytearray(good)
     wrong_version[2] += 1
     for data in (b"", b"garbage", bytes(wrong_version), bench.cmd((0, 0), vehicle_id="car9")):
-        c.submit_command(data)
+        c.submit_command(data, bench.now)
     c.submit_config(b"{not json")
-    c.submit_command(good)
+    c.submit_command(good, bench.now)
     bench.run(DT)
     d = c.drop_counts()
     assert (d["malformed"], d["version"], d["vehicle"]) == (3, 1, 1)
@@ -170,7 +170,7 @@ def test_clock_offset_maps_stamps_to_the_vehicle_clock() -> None:
     for _ in range(100):
         # station clock 1000 s behind the vehicle, and it knows it
         bench.c.submit_command(bench.cmd((0.1, 0.0), stamp_s=bench.now - 1000.0,
-                                         clock_offset_s=1000.0))  # fmt: skip
+                                         clock_offset_s=1000.0), bench.now)  # fmt: skip
         r = bench.run(DT)[0]
     assert r.feedback.forward_delay_s == pytest.approx(0.25, abs=DT / 2 + 1e-9)
     assert r.feedback.ack_stamp_s == pytest.approx(bench.now - DT - 0.25 - 1000.0, abs=DT)
@@ -290,7 +290,7 @@ def test_the_loop_phase_locks_so_the_forward_delay_is_exact(lock: bool) -> None:
     offset, delays, shifts = 0.0, [], []
     for k in range(800):
         stamp = 100.0 + k * DT - 0.0021
-        bench.c.submit_command(bench.cmd((0.1, 0.0), ARMED, stamp_s=stamp))
+        bench.c.submit_command(bench.cmd((0.1, 0.0), ARMED, stamp_s=stamp), 100.0 + k * DT)
         r = bench.c.tick(100.0 + k * DT + offset)
         bench.c.finish_tick()
         offset += r.phase_shift_s
@@ -306,6 +306,42 @@ def test_the_loop_phase_locks_so_the_forward_delay_is_exact(lock: bool) -> None:
         assert not any(shifts)
 
 
+@pytest.mark.parametrize("lock", [True, False])
+def test_at_zero_delay_the_loop_locks_to_tick_just_after_commands_arrive(lock: bool) -> None:
+    """No emulated delay, commands arriving 2.1 ms after the vehicle's ticks: each waits 2.9 ms
+    for the next tick. Locked, the loop moves its ticks to ``arrival_margin_s`` after the
+    arrivals, so each command is acted on that soon after it arrives (and never lands while a
+    tick runs); unlocked, nothing moves."""
+    bench = Bench()
+    bench.c.cfg = replace(bench.c.cfg, phase_lock=lock)
+    margin = bench.c.cfg.arrival_margin_s
+    offset, waits, shifts = 0.0, [], []
+    arrivals = [100.0 + k * DT + 0.0021 for k in range(1000)]
+    i = 0
+    for k in range(999):
+        now = 100.0 + (k + 1) * DT + offset
+        acted = None
+        while i < len(arrivals) and arrivals[i] <= now:
+            bench.c.submit_command(
+                bench.cmd((0.1, 0.0), ARMED, stamp_s=arrivals[i] - 3e-4), arrivals[i]
+            )
+            acted = arrivals[i]
+            i += 1
+        r = bench.c.tick(now)
+        bench.c.finish_tick()
+        offset += r.phase_shift_s
+        shifts.append(r.phase_shift_s)
+        if acted is not None:
+            waits.append(now - acted)
+    late = np.array(waits[-200:])
+    if lock:
+        assert np.abs(late - margin).max() < 5e-5
+        assert max(abs(s) for s in shifts) <= bench.c.phase.max_step_s
+    else:
+        assert np.abs(late - (DT - 0.0021)).max() < 1e-9
+        assert not any(shifts)
+
+
 def test_the_feedback_is_sent_before_the_backend_runs() -> None:
     bench = Bench()
     order: list[str] = []
@@ -317,7 +353,7 @@ def test_the_feedback_is_sent_before_the_backend_runs() -> None:
 
     bench.backend.apply = logged_apply  # type: ignore[method-assign]
     sent: list[object] = []
-    bench.c.submit_command(bench.cmd((0.3, 0.0), PULSE))
+    bench.c.submit_command(bench.cmd((0.3, 0.0), PULSE), bench.now)
     r = bench.c.tick(bench.now, lambda fb: (order.append("send"), sent.append(fb)))
     assert order == ["send", "apply"]
     assert sent == [r.feedback]

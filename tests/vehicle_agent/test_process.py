@@ -144,6 +144,8 @@ def test_sigterm_exits_cleanly_within_two_seconds(
         ([], {"VEHICLE_LOOP_PRIORITY": "100"}, "loop_priority"),
         (["--loop-priority", "-1"], {}, "loop_priority"),
         ([], {"VEHICLE_SWITCH_INTERVAL_S": "0"}, "switch_interval_s"),
+        ([], {"VEHICLE_PHASE_LOCK_MARGIN_S": "0.0025"}, "phase_lock_margin_s"),
+        ([], {"VEHICLE_PHASE_LOCK_MARGIN_S": "-1e-4"}, "phase_lock_margin_s"),
     ],
 )
 def test_invalid_settings_exit_2_naming_the_setting(
