@@ -17,6 +17,10 @@ overshoot.
 Only the forward direction can be locked this way: the sender's loop keeps its phase, and the
 back direction then errs by ``(delay_forward + delay_back) mod T``, zero whenever the round trip
 is a whole number of periods (equal delays in whole milliseconds at 200 Hz).
+
+The estimator only sees errors ``tick - target``; what the target is belongs to its user. The
+vehicle (``vehicle_agent.control``) takes a command's due time when the emulator holds it, and a
+margin after its arrival when it does not (zero delay), so it ticks just after commands arrive.
 """
 
 from __future__ import annotations

@@ -29,7 +29,7 @@ import json
 import math
 import struct
 from dataclasses import dataclass, field
-from enum import IntEnum, IntFlag
+from enum import Enum, IntEnum, IntFlag
 from typing import Any, Literal
 
 from teleop_core.keys import validate_vehicle_id
@@ -88,6 +88,19 @@ class FeedbackFlags(IntFlag):
     ESTOP = 2
     WATCHDOG = 4
     HAS_ACK = 8
+
+
+_COMMAND_FLAG_BITS = int(CommandFlags.ARM | CommandFlags.ESTOP | CommandFlags.ARM_PULSE)
+_FEEDBACK_FLAG_BITS = int(
+    FeedbackFlags.ARMED | FeedbackFlags.ESTOP | FeedbackFlags.WATCHDOG | FeedbackFlags.HAS_ACK
+)
+
+
+def _member(enum: type[Enum], value: object) -> None:
+    """Refuse a value that is not one of ``enum``'s (a member already is: no lookup, which is
+    most of a message's validation time otherwise)."""
+    if type(value) is not enum:
+        enum(value)
 
 
 MODE_CODES: dict[Mode, int] = {m: i for i, m in enumerate(Mode)}
@@ -186,9 +199,9 @@ class OperatorCommand:
         if min(self.energy) < 0:
             raise ValueError("require energy >= 0")
         _b(self.b)
-        Mode(self.mode)
-        Encoder(self.encoder)
-        if int(self.flags) & ~int(CommandFlags.ARM | CommandFlags.ESTOP | CommandFlags.ARM_PULSE):
+        _member(Mode, self.mode)
+        _member(Encoder, self.encoder)
+        if int(self.flags) & ~_COMMAND_FLAG_BITS:
             raise ValueError(f"unknown command flags {int(self.flags):#x}")
 
     @property
@@ -279,10 +292,9 @@ class VehicleFeedback:
         _pair("energy", self.energy)
         if min(self.energy) < 0:
             raise ValueError("require energy >= 0")
-        Mode(self.mode)
-        Encoder(self.encoder)
-        known = FeedbackFlags.ARMED | FeedbackFlags.ESTOP | FeedbackFlags.WATCHDOG
-        if int(self.flags) & ~int(known | FeedbackFlags.HAS_ACK):
+        _member(Mode, self.mode)
+        _member(Encoder, self.encoder)
+        if int(self.flags) & ~_FEEDBACK_FLAG_BITS:
             raise ValueError(f"unknown feedback flags {int(self.flags):#x}")
         if self.has_ack:
             _finite("ack_stamp_s", self.ack_stamp_s)
@@ -615,9 +627,9 @@ class LinkConfig:
         if not 0 <= self.loss < 1:
             raise ValueError("require 0 <= loss < 1")
         _b(self.b)
-        Mode(self.mode)
-        Encoder(self.encoder)
-        Predictor(self.predictor)
+        _member(Mode, self.mode)
+        _member(Encoder, self.encoder)
+        _member(Predictor, self.predictor)
         if not isinstance(self.energy_guard, bool):
             raise ValueError("require energy_guard true or false")
 

@@ -176,6 +176,21 @@ class TickResult:
 
 Active = tuple[Mode, Encoder, tuple[float, float]]
 
+_FEEDBACK_FLAGS = {
+    (armed, estop, watchdog, ack): (
+        (FeedbackFlags.ARMED if armed else FeedbackFlags.NONE)
+        | (FeedbackFlags.ESTOP if estop else FeedbackFlags.NONE)
+        | (FeedbackFlags.WATCHDOG if watchdog else FeedbackFlags.NONE)
+        | (FeedbackFlags.HAS_ACK if ack else FeedbackFlags.NONE)
+    )
+    for armed in (False, True)
+    for estop in (False, True)
+    for watchdog in (False, True)
+    for ack in (False, True)
+}
+"""The feedback's flags for each (armed, e-stop, watchdog tripped, has ack): built once, since
+combining enum flags costs microseconds each time, before the feedback leaves."""
+
 
 class VehicleController:
     """The vehicle's per-tick logic (module docstring). ``submit_*`` may be called from any
@@ -207,6 +222,8 @@ class VehicleController:
         self._config_heard = False
         self._apply_link_config(self.link_config)
         self._inbox: deque[tuple[OperatorCommand, float] | LinkConfig | WireError] = deque()
+        self._active_of: OperatorCommand | LinkConfig | None = None
+        self._active: Active = (Mode.WAVE, Encoder.MATCHED, (1.0, 1.0))
         self.dropped = dict.fromkeys(DROP_REASONS, 0)
         self.received = 0
         self.session: int | None = None
@@ -264,7 +281,14 @@ class VehicleController:
     def active(self) -> Active:
         """Mode, encoder and ``b`` in effect: the acted-on command's, else the config's."""
         src = self.acting if self.acting is not None else self.link_config
-        return (Mode(src.mode), Encoder(src.encoder), (float(src.b[0]), float(src.b[1])))
+        if src is not self._active_of:  # both are frozen: one conversion per new source
+            self._active_of = src
+            self._active = (
+                Mode(src.mode),
+                Encoder(src.encoder),
+                (float(src.b[0]), float(src.b[1])),
+            )
+        return self._active
 
     def link_ok(self, now_s: float) -> bool:
         return self.safety.watchdog.ok(now_s)
@@ -519,16 +543,8 @@ class VehicleController:
         encoder: Encoder,
     ) -> VehicleFeedback:
         s = self.safety
-        flags = FeedbackFlags.NONE
-        if s.armed:
-            flags |= FeedbackFlags.ARMED
-        if s.estop:
-            flags |= FeedbackFlags.ESTOP
-        if s.watchdog_tripped:
-            flags |= FeedbackFlags.WATCHDOG
         cmd = self.acting
-        if cmd is not None:
-            flags |= FeedbackFlags.HAS_ACK
+        flags = _FEEDBACK_FLAGS[s.armed, s.estop, s.watchdog_tripped, cmd is not None]
         return VehicleFeedback(
             vehicle_id=self.vehicle_id,
             session=cmd.session if cmd is not None else 0,

@@ -81,6 +81,25 @@ def test_measured_forward_delay_matches_the_configured_one(
     assert sorted(delays)[len(delays) * 9 // 10] <= delay_s + 0.010
 
 
+def test_at_zero_delay_the_loop_locks_onto_the_commands_arrival(
+    start_agent: StartAgent, station: Station
+) -> None:
+    """The phase lock goes by each command's arrival as zenoh's callback stamped it: at zero
+    delay its estimate of ``tick - (arrival + margin)`` settles at zero (the loop ticks just
+    after commands arrive). Fed the tick's own time instead, it would stay near ``-margin``;
+    before the zero-delay lock there was no estimate at all."""
+    agent = start_agent()
+    station()
+    margin = agent.settings.phase_lock_margin_s
+    time.sleep(1.5)  # a shift of at most 20 us per tick covers any phase within 0.7 s
+    estimates = []
+    for _ in range(40):
+        estimates.append(agent.controller.phase.phase_s)
+        time.sleep(0.025)
+    assert None not in estimates
+    assert abs(statistics.median(e for e in estimates if e is not None)) < margin / 3
+
+
 def test_estop_latches_until_an_explicit_arm(start_agent: StartAgent, station: Station) -> None:
     start_agent(time_constant_s=0.05)
     peer = station()
