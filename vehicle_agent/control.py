@@ -176,6 +176,11 @@ class TickResult:
 
 Active = tuple[Mode, Encoder, tuple[float, float]]
 
+
+def _active_from(src: OperatorCommand | LinkConfig) -> Active:
+    return (Mode(src.mode), Encoder(src.encoder), (float(src.b[0]), float(src.b[1])))
+
+
 _FEEDBACK_FLAGS = {
     (armed, estop, watchdog, ack): (
         (FeedbackFlags.ARMED if armed else FeedbackFlags.NONE)
@@ -222,8 +227,8 @@ class VehicleController:
         self._config_heard = False
         self._apply_link_config(self.link_config)
         self._inbox: deque[tuple[OperatorCommand, float] | LinkConfig | WireError] = deque()
-        self._active_of: OperatorCommand | LinkConfig | None = None
-        self._active: Active = (Mode.WAVE, Encoder.MATCHED, (1.0, 1.0))
+        self._active_of: OperatorCommand | LinkConfig = self.link_config
+        self._active = _active_from(self.link_config)
         self.dropped = dict.fromkeys(DROP_REASONS, 0)
         self.received = 0
         self.session: int | None = None
@@ -282,12 +287,7 @@ class VehicleController:
         """Mode, encoder and ``b`` in effect: the acted-on command's, else the config's."""
         src = self.acting if self.acting is not None else self.link_config
         if src is not self._active_of:  # both are frozen: one conversion per new source
-            self._active_of = src
-            self._active = (
-                Mode(src.mode),
-                Encoder(src.encoder),
-                (float(src.b[0]), float(src.b[1])),
-            )
+            self._active_of, self._active = src, _active_from(src)
         return self._active
 
     def link_ok(self, now_s: float) -> bool:
