@@ -123,10 +123,8 @@ class ControllerConfig:
         _check("watchdog_s", self.watchdog_s)
         _check("bumpless_s", self.bumpless_s)
         _check("status_period_s", self.status_period_s)
-        if not (math.isfinite(self.arrival_margin_s) and self.arrival_margin_s >= 0):
-            raise ValueError("arrival_margin_s: require arrival_margin_s >= 0 and finite")
-        if not self.arrival_margin_s < 0.5 * self.period_s:
-            raise ValueError("arrival_margin_s: require arrival_margin_s < period_s / 2")
+        if not 0 <= self.arrival_margin_s < 0.5 * self.period_s:  # NaN fails it too
+            raise ValueError("require 0 <= arrival_margin_s < period_s / 2")
 
 
 class BumplessServo:
