@@ -205,6 +205,8 @@ class OperatorController:
         self.smith: SmithPredictor | None = None
         self._smith_t0 = 0.0
         self._active: LiveConfig | None = None
+        self._b = np.ones((1, 2))
+        """The active configuration's ``b``, ``(1, 2)`` (set with it)."""
         self._t0: float | None = None
         self._last_y_o = np.zeros((1, 2))
         self.snapshot = Snapshot(t=0.0, tick=0)
@@ -267,7 +269,7 @@ class OperatorController:
         old = self._active
         self.back.configure(cfg.back_delay_s, cfg.jitter_s, cfg.loss)
         matched = cfg.encoder is Encoder.MATCHED
-        b = np.array([cfg.b_pair])
+        b = self._b = np.array([cfg.b_pair])
         self.guard.enabled[...] = cfg.energy_guard and cfg.mode.uses_waves
         if cfg.mode.uses_smith:
             need_new = (
@@ -322,7 +324,7 @@ class OperatorController:
         fb = self.feedback
 
         mode, matched = cfg.mode, cfg.encoder is Encoder.MATCHED
-        b = np.array([cfg.b_pair])
+        b = self._b  # the active configuration's, ``(1, 2)``
         inp = self.inputs.read(now_s)
         self._disarm_on_disconnect(inp.connected)
         x_o = np.array([[inp.throttle, inp.steering]])

@@ -103,6 +103,11 @@ class EnergyGuard:
         want = 0.5 * v * v * dt
         room = np.maximum(np.asarray(budget, dtype=np.float64) - self.delivered, 0.0)
         over = self.enabled & (want > room * (1.0 + 1e-12) + 1e-15)
+        # the common case, in a live tick before its sample leaves (count_nonzero: a quarter of
+        # the cost of over.any())
+        if not np.count_nonzero(over):
+            self.delivered += want
+            return v.copy()
         out = np.where(over, np.sign(v) * np.sqrt(2.0 * room / dt), v)
         self.scaled += over
         self.delivered += 0.5 * out * out * dt

@@ -84,18 +84,20 @@ class HoldPredictor:
         """Take the newest received sample of the elements in mask ``new``; returns the mask of
         those recorded into the history (at most one per ``record_period_s``)."""
         new = np.asarray(new, dtype=bool)
-        if not new.any():
+        # count_nonzero, not any()/all(): a quarter of the cost, in a live tick before its send
+        n_new = np.count_nonzero(new)
+        if not n_new:
             return new
         stamp = np.asarray(stamp_s, dtype=np.float64)
         val = np.asarray(value, dtype=np.float64)
-        if new.all():
+        if n_new == new.size:
             self.latest_t = stamp.copy()
             self.latest_x = val.copy()
         else:
             self.latest_t = np.where(new, stamp, self.latest_t)
             self.latest_x = np.where(new[:, None], val, self.latest_x)
         rec = new & (stamp >= self._next_record)
-        if rec.any():
+        if np.count_nonzero(rec):
             self._next_record = np.where(
                 rec, stamp + self.record_period_s * (1 - 1e-9), self._next_record
             )
@@ -363,7 +365,7 @@ class MinimumJerkPredictor(HoldPredictor):
             g = np.minimum(np.maximum((t - self.fit_t0) / self.fit_d, 0.0), 1.0)
             return self.fit_a * min_jerk_profile(g)
 
-        if not self.moving.any():
+        if not np.count_nonzero(self.moving):
             return self._clip(self.latest_x)
         with np.errstate(invalid="ignore"):
             increment = np.where(self.moving, model(t_last + h) - model(t_last), 0.0)

@@ -105,20 +105,25 @@ class SmithPredictor:
     def delayed(self, age_s: ArrayLike) -> Array:
         """``yhat(t - age)``: ``(B, 2)``; NaN ages (nothing received yet) and ages before the start
         (or the last :meth:`settle`) give the model's rest value then."""
-        age = np.asarray(age_s, dtype=np.float64)
-        unknown = ~np.isfinite(age)
+        # Few array operations: this runs in the station's tick before its command leaves.
+        steps = np.asarray(age_s, dtype=np.float64) / self.dt
+        # NaN fails both comparisons; -inf fails the second, +inf the first
+        known = (steps <= self.step - self._settled_at) & (steps > -np.inf)
+        n_known = np.count_nonzero(known)  # not known.any(): a quarter of its cost
+        if not n_known:
+            return self._rest.copy()
         # minimum/maximum, not np.clip: the same values at a fraction of the call's cost
         steps = np.minimum(
-            np.maximum(np.where(unknown, 0.0, age) / self.dt, 0.0),
-            float(min(self.step, self.size - 1)),
+            np.maximum(np.where(known, steps, 0.0), 0.0), float(min(self.step, self.size - 1))
         )
-        lo = np.floor(steps).astype(np.int64)
+        lo = steps.astype(np.int64)  # steps >= 0: truncation is the floor
         frac = (steps - lo)[:, None]
         i0 = (self.step - lo) % self.size
-        i1 = (self.step - lo - 1) % self.size
-        val = (1.0 - frac) * self._history[i0, self._cols] + frac * self._history[i1, self._cols]
-        before = (age / self.dt > self.step - self._settled_at) | unknown
-        return np.where(before[:, None], self._rest, val)
+        # i0 - 1 is (step - lo - 1) % size, with -1 the last row
+        val = (1.0 - frac) * self._history[i0, self._cols] + frac * self._history[
+            i0 - 1, self._cols
+        ]
+        return val if n_known == known.size else np.where(known[:, None], val, self._rest)
 
     def correct(self, v_received: ArrayLike, rtt_s: ArrayLike) -> Array:
         """Eq. 9: the predicted incoming wave ``v_o`` for this step."""

@@ -86,7 +86,10 @@ def remote_reflecting(v_r: ArrayLike, y_r: ArrayLike, b: ArrayLike) -> tuple[Arr
 def operator_port(
     x_o: ArrayLike, v_o: ArrayLike, b: ArrayLike, matched: ArrayLike
 ) -> tuple[Array, Array]:
-    """Operator port of either encoder; ``matched`` is a boolean mask broadcasting like ``b``."""
+    """Operator port of either encoder; ``matched`` is a boolean mask broadcasting like ``b``,
+    or one ``bool`` for all (then only that encoder is computed: a live tick's case)."""
+    if matched is True or matched is False:
+        return operator_matched(x_o, v_o, b) if matched else operator_reflecting(x_o, v_o, b)
     ym, um = operator_matched(x_o, v_o, b)
     yr, ur = operator_reflecting(x_o, v_o, b)
     m = np.asarray(matched, dtype=bool)
@@ -96,7 +99,10 @@ def operator_port(
 def remote_port(
     v_r: ArrayLike, y_r: ArrayLike, b: ArrayLike, matched: ArrayLike
 ) -> tuple[Array, Array]:
-    """Vehicle port of either encoder; ``matched`` is a boolean mask broadcasting like ``b``."""
+    """Vehicle port of either encoder; ``matched`` is a boolean mask broadcasting like ``b``,
+    or one ``bool`` for all (then only that encoder is computed: a live tick's case)."""
+    if matched is True or matched is False:
+        return remote_matched(v_r, y_r, b) if matched else remote_reflecting(v_r, y_r, b)
     xm, um = remote_matched(v_r, y_r, b)
     xr, ur = remote_reflecting(v_r, y_r, b)
     m = np.asarray(matched, dtype=bool)

@@ -227,6 +227,8 @@ class VehicleController:
         self._inbox: deque[tuple[OperatorCommand, float] | LinkConfig | WireError] = deque()
         self._active_of: OperatorCommand | LinkConfig = self.link_config
         self._active = _active_from(self.link_config)
+        self._b_arr = np.array([self._active[2]])
+        """``b`` of :attr:`active`, ``(1, 2)`` (converted with it)."""
         self.dropped = dict.fromkeys(DROP_REASONS, 0)
         self.received = 0
         self.session: int | None = None
@@ -286,6 +288,7 @@ class VehicleController:
         src = self.acting if self.acting is not None else self.link_config
         if src is not self._active_of:  # both are frozen: one conversion per new source
             self._active_of, self._active = src, _active_from(src)
+            self._b_arr = np.array([self._active[2]])
         return self._active
 
     def link_ok(self, now_s: float) -> bool:
@@ -321,10 +324,10 @@ class VehicleController:
         if was_armed and not self.safety.armed:
             self._start_braking()
 
-        mode, encoder, b = self.active
+        mode, encoder, _ = self.active
         wave = mode.uses_waves
         matched = encoder is Encoder.MATCHED
-        b_arr = np.array([b])
+        b_arr = self._b_arr
         cmd = self.acting
         v_recv = np.array([cmd.u_o]) if cmd is not None else np.zeros((1, 2))
         self.forward_delay_s = now_s - self.acting_sent_s if cmd is not None else None

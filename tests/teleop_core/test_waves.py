@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -99,6 +100,21 @@ def test_selectors_pick_each_encoder() -> None:
     xr, ur = remote_port(v, x, b, matched)
     assert np.allclose(xr[0], remote_matched(v[0], x[0], b[0])[0])
     assert np.allclose(ur[1], remote_reflecting(v[1], x[1], b[1])[1])
+
+
+@pytest.mark.parametrize("matched", [True, False])
+def test_one_bool_for_all_gives_what_the_mask_gives(matched: bool) -> None:
+    """The live ticks pass one ``bool`` (only that encoder is computed): the same arrays, to the
+    bit, as a mask of that value."""
+    rng = np.random.default_rng(3)
+    x, v = rng.normal(size=(2, 1, 2))
+    b = rng.uniform(0.5, 10.0, size=(1, 2))
+    mask = np.array([[matched]])
+    for port in (operator_port, remote_port):
+        got, want = port(x, v, b, matched), port(x, v, b, mask)
+        for g, w in zip(got, want, strict=True):
+            assert g.shape == w.shape and g.dtype == w.dtype
+            assert np.array_equal(g, w)
 
 
 @given(num, imp, st.booleans())
