@@ -112,10 +112,11 @@ class SmithPredictor:
         n_known = np.count_nonzero(known)  # not known.any(): a quarter of its cost
         if not n_known:
             return self._rest.copy()
+        every = n_known == known.size
+        if not every:
+            steps = np.where(known, steps, 0.0)
         # minimum/maximum, not np.clip: the same values at a fraction of the call's cost
-        steps = np.minimum(
-            np.maximum(np.where(known, steps, 0.0), 0.0), float(min(self.step, self.size - 1))
-        )
+        steps = np.minimum(np.maximum(steps, 0.0), float(min(self.step, self.size - 1)))
         lo = steps.astype(np.int64)  # steps >= 0: truncation is the floor
         frac = (steps - lo)[:, None]
         i0 = (self.step - lo) % self.size
@@ -123,7 +124,7 @@ class SmithPredictor:
         val = (1.0 - frac) * self._history[i0, self._cols] + frac * self._history[
             i0 - 1, self._cols
         ]
-        return val if n_known == known.size else np.where(known[:, None], val, self._rest)
+        return val if every else np.where(known[:, None], val, self._rest)
 
     def correct(self, v_received: ArrayLike, rtt_s: ArrayLike) -> Array:
         """Eq. 9: the predicted incoming wave ``v_o`` for this step."""
