@@ -270,6 +270,7 @@ class OperatorController:
         self.back.configure(cfg.back_delay_s, cfg.jitter_s, cfg.loss)
         matched = cfg.encoder is Encoder.MATCHED
         b = self._b = np.array([cfg.b_pair])
+        b.flags.writeable = False  # shared by every tick until the next configuration
         self.guard.enabled[...] = cfg.energy_guard and cfg.mode.uses_waves
         if cfg.mode.uses_smith:
             need_new = (

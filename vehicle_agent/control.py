@@ -179,6 +179,14 @@ def _active_from(src: OperatorCommand | LinkConfig) -> Active:
     return (Mode(src.mode), Encoder(src.encoder), (float(src.b[0]), float(src.b[1])))
 
 
+def _b_array(active: Active) -> Array:
+    """``b`` of ``active`` as the ``(1, 2)`` array the port takes, read-only: every tick until
+    the next change shares it."""
+    b = np.array([active[2]])
+    b.flags.writeable = False
+    return b
+
+
 _FEEDBACK_FLAGS = {
     (armed, estop, watchdog, ack): (
         (FeedbackFlags.ARMED if armed else FeedbackFlags.NONE)
@@ -227,8 +235,8 @@ class VehicleController:
         self._inbox: deque[tuple[OperatorCommand, float] | LinkConfig | WireError] = deque()
         self._active_of: OperatorCommand | LinkConfig = self.link_config
         self._active = _active_from(self.link_config)
-        self._b_arr = np.array([self._active[2]])
-        """``b`` of :attr:`active`, ``(1, 2)`` (converted with it)."""
+        self._b_arr = _b_array(self._active)
+        """``b`` of :attr:`active`, ``(1, 2)``, read-only (converted with it)."""
         self.dropped = dict.fromkeys(DROP_REASONS, 0)
         self.received = 0
         self.session: int | None = None
@@ -288,7 +296,7 @@ class VehicleController:
         src = self.acting if self.acting is not None else self.link_config
         if src is not self._active_of:  # both are frozen: one conversion per new source
             self._active_of, self._active = src, _active_from(src)
-            self._b_arr = np.array([self._active[2]])
+            self._b_arr = _b_array(self._active)
         return self._active
 
     def link_ok(self, now_s: float) -> bool:
