@@ -37,7 +37,7 @@ from teleop_core.livelink import LiveLink
 from teleop_core.modes import Encoder
 from teleop_core.smith import SmithPredictor
 from teleop_core.vehicle import VehicleBatch, VehicleParams
-from teleop_core.waves import operator_port, wave_power
+from teleop_core.waves import impedance_row, operator_port, wave_power
 from teleop_core.wire import (
     DROP_REASONS,
     CommandFlags,
@@ -205,8 +205,8 @@ class OperatorController:
         self.smith: SmithPredictor | None = None
         self._smith_t0 = 0.0
         self._active: LiveConfig | None = None
-        self._b = np.ones((1, 2))
-        """The active configuration's ``b``, ``(1, 2)`` (set with it)."""
+        self._b = impedance_row(config.current.b_pair)
+        """The active configuration's ``b`` (set with it)."""
         self._t0: float | None = None
         self._last_y_o = np.zeros((1, 2))
         self.snapshot = Snapshot(t=0.0, tick=0)
@@ -269,8 +269,7 @@ class OperatorController:
         old = self._active
         self.back.configure(cfg.back_delay_s, cfg.jitter_s, cfg.loss)
         matched = cfg.encoder is Encoder.MATCHED
-        b = self._b = np.array([cfg.b_pair])
-        b.flags.writeable = False  # shared by every tick until the next configuration
+        b = self._b = impedance_row(cfg.b_pair)
         self.guard.enabled[...] = cfg.energy_guard and cfg.mode.uses_waves
         if cfg.mode.uses_smith:
             need_new = (

@@ -48,7 +48,7 @@ from teleop_core.modes import Encoder, Mode, Predictor
 from teleop_core.phaselock import PhaseLock
 from teleop_core.predictors import HoldPredictor, LinearPredictor, MinimumJerkPredictor
 from teleop_core.vehicle import VehicleBatch, VehicleParams, servo_step
-from teleop_core.waves import remote_port, wave_from_command
+from teleop_core.waves import impedance_row, remote_port, wave_from_command
 from teleop_core.wire import (
     DROP_REASONS,
     FeedbackFlags,
@@ -179,14 +179,6 @@ def _active_from(src: OperatorCommand | LinkConfig) -> Active:
     return (Mode(src.mode), Encoder(src.encoder), (float(src.b[0]), float(src.b[1])))
 
 
-def _b_array(active: Active) -> Array:
-    """``b`` of ``active`` as the ``(1, 2)`` array the port takes, read-only: every tick until
-    the next change shares it."""
-    b = np.array([active[2]])
-    b.flags.writeable = False
-    return b
-
-
 _FEEDBACK_FLAGS = {
     (armed, estop, watchdog, ack): (
         (FeedbackFlags.ARMED if armed else FeedbackFlags.NONE)
@@ -235,7 +227,7 @@ class VehicleController:
         self._inbox: deque[tuple[OperatorCommand, float] | LinkConfig | WireError] = deque()
         self._active_of: OperatorCommand | LinkConfig = self.link_config
         self._active = _active_from(self.link_config)
-        self._b_arr = _b_array(self._active)
+        self._b_arr = impedance_row(self._active[2])
         """``b`` of :attr:`active`, ``(1, 2)``, read-only (converted with it)."""
         self.dropped = dict.fromkeys(DROP_REASONS, 0)
         self.received = 0
@@ -293,11 +285,15 @@ class VehicleController:
     @property
     def active(self) -> Active:
         """Mode, encoder and ``b`` in effect: the acted-on command's, else the config's."""
+        return self._current()[0]
+
+    def _current(self) -> tuple[Active, Array]:
+        """:attr:`active` and its ``b`` as the port's read-only ``(1, 2)`` array."""
         src = self.acting if self.acting is not None else self.link_config
         if src is not self._active_of:  # both are frozen: one conversion per new source
             self._active_of, self._active = src, _active_from(src)
-            self._b_arr = _b_array(self._active)
-        return self._active
+            self._b_arr = impedance_row(self._active[2])
+        return self._active, self._b_arr
 
     def link_ok(self, now_s: float) -> bool:
         return self.safety.watchdog.ok(now_s)
@@ -332,10 +328,9 @@ class VehicleController:
         if was_armed and not self.safety.armed:
             self._start_braking()
 
-        mode, encoder, _ = self.active
+        (mode, encoder, _), b_arr = self._current()
         wave = mode.uses_waves
         matched = encoder is Encoder.MATCHED
-        b_arr = self._b_arr
         cmd = self.acting
         v_recv = np.array([cmd.u_o]) if cmd is not None else np.zeros((1, 2))
         self.forward_delay_s = now_s - self.acting_sent_s if cmd is not None else None
