@@ -15,8 +15,7 @@ from typing import Annotated, Any
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from station.settings import InputName
-from teleop_core.modes import Encoder, Mode, Predictor
-from teleop_core.sim import check_mode_encoder
+from teleop_core.modes import Encoder, Mode, Predictor, check_mode_encoder
 from teleop_core.wire import MAX_DELAY_S
 
 Delay = Annotated[float, Field(ge=0, le=MAX_DELAY_S)]

@@ -20,10 +20,10 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from station.bench.cases import ManeuverSpec, OperatorSpec
 from station.inputs.script import ScriptedInput, ScriptSpec
 from station.recording import Recorder
 from teleop_core.metrics import ResponseMetrics, response_metrics
+from teleop_runtime.specs import ManeuverSpec, OperatorSpec
 
 
 class _Strict(BaseModel):

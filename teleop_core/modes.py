@@ -40,3 +40,11 @@ class Predictor(StrEnum):
     MJ = "mj"
     ZOH = "zoh"
     LINEAR = "linear"
+
+
+def check_mode_encoder(mode: Mode, encoder: Encoder) -> None:
+    """The Smith predictor's eq. 10 is built on the matched port of eq. 8; with the reflecting
+    port the model's wave feeds straight back into ``u_o`` (an algebraic loop), so the
+    combination is refused rather than run approximately."""
+    if mode.uses_smith and encoder is not Encoder.MATCHED:
+        raise ValueError(f"require encoder 'matched' for mode '{mode}' (eq. 10 builds on eq. 8)")

@@ -26,7 +26,7 @@ from teleop_core import SPEED, STEERING
 from teleop_core.energy import ChannelEnergy, EnergyGuard, EnergySent, PortDissipation
 from teleop_core.link import JITTER_TAIL_SIGMAS, DelayLink
 from teleop_core.metrics import ResponseMetrics, response_metrics
-from teleop_core.modes import Encoder, Mode, Predictor
+from teleop_core.modes import Encoder, Mode, Predictor, check_mode_encoder
 from teleop_core.operators import ManeuverParams, PITracker, maneuver_command
 from teleop_core.predictors import HoldPredictor, LinearPredictor, MinimumJerkPredictor
 from teleop_core.smith import SmithPredictor
@@ -43,14 +43,6 @@ Array = NDArray[np.float64]
 
 SCENARIOS = ("step", "tracking", "maneuver")
 PLOT_PERIOD_S = 0.01
-
-
-def check_mode_encoder(mode: Mode, encoder: Encoder) -> None:
-    """The Smith predictor's eq. 10 is built on the matched port of eq. 8; with the reflecting
-    port the model's wave feeds straight back into ``u_o`` (an algebraic loop), so the
-    combination is refused rather than run approximately."""
-    if mode.uses_smith and encoder is not Encoder.MATCHED:
-        raise ValueError(f"require encoder 'matched' for mode '{mode}' (eq. 10 builds on eq. 8)")
 
 
 @dataclass(frozen=True)

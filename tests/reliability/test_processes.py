@@ -17,7 +17,7 @@ import psutil
 import pytest
 from websockets.sync.client import connect
 
-from station.bench.flood import command as flood_command
+from teleop_bench.flood import command as flood_command
 from tests.reliability.helpers import (
     DECEL,
     PLANT_SETTLE_S,

@@ -168,13 +168,23 @@ def test_dependencies_point_one_way() -> None:
 
     stdlib = set(sys.stdlib_module_names)
     for f in (ROOT / "teleop_core").rglob("*.py"):
-        extra = _imports(f) - stdlib - {"numpy", "teleop_core"}
+        extra = _imports(f) - stdlib - {"numpy", "numba", "teleop_core"}
         assert not extra, f"{f.name} imports {extra}"
     forbidden = {
-        "station": {"vehicle_agent"},
-        "vehicle_agent": {"station"},
-        "teleop_runtime": {"station", "vehicle_agent"},
+        "station": {"vehicle_agent", "teleop_bench"},
+        "vehicle_agent": {"station", "teleop_bench"},
+        "teleop_runtime": {"station", "vehicle_agent", "teleop_bench"},
     }
     for pkg, others in forbidden.items():
         for f in (ROOT / pkg).rglob("*.py"):
             assert not _imports(f) & others, f"{f} imports {_imports(f) & others}"
+
+
+def test_rest_validation_imports_no_simulator() -> None:
+    """The station's configuration (the REST validation) must not pull in the bench's simulator."""
+    for name in ("config.py", "api/routes.py"):
+        tree = ast.parse((ROOT / "station" / name).read_text(encoding="utf-8"))
+        modules = {
+            n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module
+        }
+        assert "teleop_core.sim" not in modules, name

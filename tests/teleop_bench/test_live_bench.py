@@ -18,9 +18,9 @@ from pathlib import Path
 import psutil
 import pytest
 
-from station.bench import live
+from teleop_bench import live
 
-BENCH = [sys.executable, "-c", "from station.bench.cli import main; main()", "live"]
+BENCH = [sys.executable, "-c", "from teleop_bench.cli import main; main()", "live"]
 PAIRS = {
     "loop_jitter_p99_ms": ("station", "vehicle"),
     "added_latency_ms": ("p50", "p99"),

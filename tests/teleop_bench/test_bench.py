@@ -12,8 +12,8 @@ from typing import Any
 import pytest
 from matplotlib import image
 
-from station.bench.cases import PAPER_CASES, builtin_cases
-from station.bench.cli import run
+from teleop_bench.cases import PAPER_CASES, builtin_cases
+from teleop_bench.cli import run
 
 ROOT = Path(__file__).resolve().parents[2]
 SHARED_CASES = ROOT.parent / "shared" / "bench" / "paper_cases.json"
@@ -78,7 +78,7 @@ def test_report_lists_claims_and_cases(paper_run: dict[str, Any]) -> None:
 
 def test_packaged_matrix_is_the_shared_one() -> None:
     assert SHARED_CASES.exists(), "shared/ must be beside the checkout (as on CI)"
-    ours = json.loads((ROOT / "station" / "bench" / "cases" / PAPER_CASES).read_text())
+    ours = json.loads((ROOT / "teleop_bench" / "cases" / PAPER_CASES).read_text())
     assert ours == json.loads(SHARED_CASES.read_text())
 
 
@@ -140,7 +140,7 @@ def test_bad_case_exits_2_naming_case_and_field(
     f = tmp_path / "bad.json"
     f.write_text(json.dumps({"cases": [{"name": "fine"}, case]}))
     proc = subprocess.run(
-        [sys.executable, "-m", "station.bench", str(f), "--out", str(tmp_path / "o")],
+        [sys.executable, "-m", "teleop_bench", str(f), "--out", str(tmp_path / "o")],
         capture_output=True,
         text=True,
         timeout=60,
@@ -154,7 +154,7 @@ def test_nan_is_refused(tmp_path: Path) -> None:
     f = tmp_path / "nan.json"
     f.write_text('{"cases": [{"name": "n", "delay_s": NaN}]}')
     proc = subprocess.run(
-        [sys.executable, "-m", "station.bench", str(f)], capture_output=True, text=True, timeout=60
+        [sys.executable, "-m", "teleop_bench", str(f)], capture_output=True, text=True, timeout=60
     )
     assert proc.returncode == 2 and "NaN" in proc.stderr
 

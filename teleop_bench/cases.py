@@ -13,55 +13,23 @@ from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import Field, ValidationError
 
 from teleop_core.modes import Encoder, Mode, Predictor
-from teleop_core.operators import ManeuverParams
 from teleop_core.sim import SimCase
-from teleop_core.vehicle import VehicleParams
-
-Positive = Annotated[float, Field(gt=0)]
-NonNegative = Annotated[float, Field(ge=0)]
+from teleop_runtime.specs import (
+    ManeuverSpec,
+    OperatorSpec,
+    Positive,
+    Strict,
+    VehicleSpec,
+)
 
 PAPER_CASES = "paper_cases.json"
 ROBUSTNESS_CASES = "robustness_cases.json"
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
-
-
-class OperatorSpec(_Strict):
-    kp: NonNegative = 0.15
-    ki: NonNegative = 0.25
-
-
-class VehicleSpec(_Strict):
-    v_max: Positive = 7.5
-    time_constant_s: Positive = 0.5
-    servo_gain: Positive = 15.0
-    wheelbase_m: Positive = 0.33
-    max_steer_rad: Positive = 0.4189
-    steer_time_constant_s: Positive = 0.1
-    steer_gain: Positive = 2.0
-
-    def to_core(self) -> VehicleParams:
-        return VehicleParams(**self.model_dump())
-
-
-class ManeuverSpec(_Strict):
-    min_duration_s: Positive = 0.4
-    max_duration_s: Positive = 1.2
-    max_amplitude: Annotated[float, Field(gt=0, le=1)] = 0.8
-    min_rest_s: Positive = 0.2
-    max_rest_s: Positive = 1.0
-    sample_s: Positive = 0.01
-
-    def to_core(self) -> ManeuverParams:
-        return ManeuverParams(**self.model_dump())
-
-
-class CaseSpec(_Strict):
+class CaseSpec(Strict):
     """One bench case, as BENCH.md documents it."""
 
     name: Annotated[str, Field(min_length=1)]
@@ -172,7 +140,7 @@ def load_cases(path: Path) -> list[CaseSpec]:
 
 def builtin_cases(name: str) -> list[CaseSpec]:
     """A case file shipped with the package (:data:`PAPER_CASES`, :data:`ROBUSTNESS_CASES`)."""
-    text = resources.files("station.bench").joinpath("cases", name).read_text(encoding="utf-8")
+    text = resources.files("teleop_bench").joinpath("cases", name).read_text(encoding="utf-8")
     return parse_cases(_check_finite_json(text, name), name)
 
 

@@ -9,8 +9,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from station.bench.cases import CaseSpec
-from station.bench.claims import Claim
+from teleop_bench.cases import CaseSpec
+from teleop_bench.claims import Claim
 from teleop_core.metrics import ResponseMetrics
 from teleop_core.sim import CaseOutcome
 

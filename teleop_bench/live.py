@@ -13,7 +13,7 @@ One run on this machine (docs/performance.md):
 3. **phases**: half of ``--duration`` at zero emulated delay (latency), then a quarter each at
    0.5 s and 1 s (delay accuracy), after the ramp (``LiveLink.DEFAULT_SLEW``) and settling;
    with ``--flood HZ`` then :data:`FLOOD_S` (less for runs under a minute) without and as long
-   with a flood of that many REST requests per second (:mod:`station.bench.flood`, its own
+   with a flood of that many REST requests per second (:mod:`teleop_bench.flood`, its own
    process), for the station loop's jitter under load (not part of the other figures).
 
 Figures (``--json``): ``zenoh_baseline_ms`` p50/p99; ``added_latency_ms`` p50/p99 = the stack's
@@ -56,7 +56,7 @@ import numpy as np
 import psutil
 import zenoh
 
-from station.bench.flood import command as flood_command
+from teleop_bench.flood import command as flood_command
 from teleop_core.keys import vehicle_keys
 from teleop_core.livelink import LiveLink
 from teleop_core.modes import Encoder, Mode

@@ -1,7 +1,7 @@
 """A REST flood at a fixed request rate, run as its own process (``teleop-bench live --flood``,
 reliability test 9).
 
-``python -m station.bench.flood URL RATE SECONDS CONNECTIONS``: ``CONNECTIONS`` threads, each
+``python -m teleop_bench.flood URL RATE SECONDS CONNECTIONS``: ``CONNECTIONS`` threads, each
 with one keep-alive HTTP/1.1 connection, send paced ``GET`` requests over the station's read
 routes, in turn, for ``SECONDS``; the process prints one JSON line ``{"sent": n, "status":
 {code: count}, "rate": achieved}``. Raw sockets rather than an HTTP client library: the flood
@@ -17,6 +17,7 @@ import sys
 import threading
 import time
 from collections import Counter
+from collections.abc import Sequence
 from urllib.parse import urlsplit
 
 PATHS = ("/api/health", "/api/state", "/api/config", "/api/faults")
@@ -48,7 +49,7 @@ def _read_response(sock: socket.socket, buf: bytearray) -> int:
 
 def command(url: str, rate: float, seconds: float, connections: int = 4) -> list[str]:
     """The command line that runs :func:`flood` in its own process."""
-    return [sys.executable, "-m", "station.bench.flood", url, str(rate), str(seconds),
+    return [sys.executable, "-m", "teleop_bench.flood", url, str(rate), str(seconds),
             str(connections)]  # fmt: skip
 
 
@@ -93,6 +94,23 @@ def flood(url: str, rate: float, seconds: float, connections: int) -> dict[str, 
     return {"sent": sent, "status": dict(status), "rate": sent / (time.monotonic() - t0)}
 
 
+def main(argv: Sequence[str]) -> int:
+    """``teleop-bench flood URL RATE SECONDS [CONNECTIONS]``: prints the result as JSON."""
+    if len(argv) not in (3, 4):
+        print("usage: teleop-bench flood URL RATE SECONDS [CONNECTIONS]", file=sys.stderr)
+        return 2
+    try:
+        rate, seconds = float(argv[1]), float(argv[2])
+        connections = int(argv[3]) if len(argv) == 4 else 4
+    except ValueError as exc:
+        print(f"teleop-bench flood: {exc}", file=sys.stderr)
+        return 2
+    if not (rate > 0 and seconds > 0 and connections > 0):
+        print("teleop-bench flood: require RATE, SECONDS and CONNECTIONS > 0", file=sys.stderr)
+        return 2
+    print(json.dumps(flood(argv[0], rate, seconds, connections)), flush=True)
+    return 0
+
+
 if __name__ == "__main__":
-    url, rate, seconds, connections = sys.argv[1:5]
-    print(json.dumps(flood(url, float(rate), float(seconds), int(connections))), flush=True)
+    raise SystemExit(main(sys.argv[1:]))

@@ -14,10 +14,10 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from station.bench.cases import CaseError, CaseSpec, default_cases, load_cases
-from station.bench.claims import evaluate
-from station.bench.plots import groups, plot_group
-from station.bench.report import (
+from teleop_bench.cases import CaseError, CaseSpec, default_cases, load_cases
+from teleop_bench.claims import evaluate
+from teleop_bench.plots import groups, plot_group
+from teleop_bench.report import (
     CaseResult,
     claims_section,
     report_markdown,
@@ -25,11 +25,11 @@ from station.bench.report import (
     table,
     write_results,
 )
-from station.bench.run import default_workers, run_cases, total_steps
+from teleop_bench.run import default_workers, run_cases, total_steps
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="teleop-bench", description=__doc__.split("\n\n")[1])
+    p = argparse.ArgumentParser(prog="teleop-bench run", description=__doc__.split("\n\n")[1])
     p.add_argument("cases", nargs="?", type=Path, help="case file (default: the paper matrix)")
     p.add_argument("--out", type=Path, default=Path("bench-out"), help="output directory")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots (for sweeps)")
@@ -82,9 +82,29 @@ def run(argv: Sequence[str]) -> int:
     return 0
 
 
-def main() -> None:
-    if len(sys.argv) > 1 and sys.argv[1] == "live":
-        from station.bench.live import main as live_main
+USAGE = """usage: teleop-bench {run,live,flood} ...
 
-        raise SystemExit(live_main(sys.argv[2:]))
-    raise SystemExit(run(sys.argv[1:]))
+  teleop-bench run [CASES.json] [--out DIR] ...   the paper matrix or a case file (simulated)
+  teleop-bench live [--duration S] ...            the live benchmark: station and vehicle over zenoh
+  teleop-bench flood URL RATE SECONDS [CONNS]     a REST flood of the station (used by live)
+
+A bare ``teleop-bench [CASES.json] [--out DIR]`` is ``teleop-bench run``."""
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    args = list(sys.argv[1:] if argv is None else argv)
+    sub = args[0] if args else ""
+    if sub in ("-h", "--help"):
+        print(USAGE)
+        raise SystemExit(0)
+    if sub == "live":
+        from teleop_bench.live import main as live_main
+
+        raise SystemExit(live_main(args[1:]))
+    if sub == "flood":
+        from teleop_bench.flood import main as flood_main
+
+        raise SystemExit(flood_main(args[1:]))
+    if sub == "run":
+        args = args[1:]
+    raise SystemExit(run(args))

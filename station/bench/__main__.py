@@ -1,3 +1,0 @@
-from station.bench.cli import main
-
-main()

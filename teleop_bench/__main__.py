@@ -1,0 +1,3 @@
+from teleop_bench.cli import main
+
+main()
