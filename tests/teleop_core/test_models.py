@@ -184,7 +184,5 @@ def test_rest_validation_imports_no_simulator() -> None:
     """The station's configuration (the REST validation) must not pull in the bench's simulator."""
     for name in ("config.py", "api/routes.py"):
         tree = ast.parse((ROOT / "station" / name).read_text(encoding="utf-8"))
-        modules = {
-            n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module
-        }
+        modules = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
         assert "teleop_core.sim" not in modules, name
