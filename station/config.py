@@ -16,7 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from station.settings import InputName
 from teleop_core.modes import Encoder, Mode, Predictor, check_mode_encoder
-from teleop_core.wire import MAX_DELAY_S
+from teleop_core.wire import MAX_DELAY_S, MAX_JITTER_S
 
 Delay = Annotated[float, Field(ge=0, le=MAX_DELAY_S)]
 Impedance = Annotated[float, Field(gt=0, le=100)]
@@ -45,7 +45,7 @@ class LiveConfig(_Strict):
     """One-way forward delay (station to vehicle), s."""
     delay_back_s: Delay | None = None
     """One-way back delay, s; null means the same as ``delay_s``."""
-    jitter_s: Annotated[float, Field(ge=0, le=0.5)] = 0.0
+    jitter_s: Annotated[float, Field(ge=0, le=MAX_JITTER_S)] = 0.0
     loss: Annotated[float, Field(ge=0, le=0.9)] = 0.0
     mode: Annotated[Mode, Field(strict=False)] = Mode.WAVE_PREDICTORS
     encoder: Annotated[Encoder, Field(strict=False)] = Encoder.MATCHED
@@ -77,7 +77,7 @@ class ConfigPatch(_Strict):
 
     delay_s: Delay | None = None
     delay_back_s: Delay | None = None
-    jitter_s: Annotated[float, Field(ge=0, le=0.5)] | None = None
+    jitter_s: Annotated[float, Field(ge=0, le=MAX_JITTER_S)] | None = None
     loss: Annotated[float, Field(ge=0, le=0.9)] | None = None
     mode: Annotated[Mode, Field(strict=False)] | None = None
     encoder: Annotated[Encoder, Field(strict=False)] | None = None

@@ -31,15 +31,23 @@ from station.config import ConfigStore, LiveConfig
 from station.inputs.manager import InputManager
 from teleop_core import SPEED, STEERING
 from teleop_core.clocksync import ClockSync
-from teleop_core.energy import EnergyGuard, EnergySent
 from teleop_core.faults import FaultModel
+from teleop_core.law import (
+    OperatorParams,
+    operator_out,
+    operator_state,
+    operator_step,
+    smith_settle,
+    vehicle_rows,
+)
 from teleop_core.livelink import LiveLink
 from teleop_core.modes import Encoder
-from teleop_core.smith import SmithPredictor
+from teleop_core.sim import smith_history_steps
 from teleop_core.vehicle import VehicleBatch, VehicleParams
-from teleop_core.waves import impedance_row, operator_port, wave_power
 from teleop_core.wire import (
     DROP_REASONS,
+    MAX_DELAY_S,
+    MAX_JITTER_S,
     CommandFlags,
     OperatorCommand,
     VehicleFeedback,
@@ -192,23 +200,24 @@ class OperatorController:
         self._armed = False
         self._estop = False
         self._arm_until = -math.inf
-        self.sent = EnergySent((1, 2))
-        self.guard = EnergyGuard((1, 2))
-        self._energy_in = np.zeros((1, 2))
-        """Σ (u_o²/2 - v_o²/2) dt at the operator end, as delivered to the port (terminal)."""
-        self._energy_in_channel = np.zeros((1, 2))
-        """Σ (u_o²/2 - v_recv²/2) dt: the channel's side of the balance, before predictors."""
-        self._dissipation = np.zeros((1, 2))
+        self.law = operator_state(1, smith_history_steps(2 * MAX_DELAY_S, MAX_JITTER_S, period_s))
+        """The control law's state (:func:`teleop_core.law.operator_step` at batch 1)."""
+        self._law_out = operator_out(1)
+        self._law_params = self._params_for(config.current)
+        self._x_o = np.zeros((1, 2))
+        self._u_recv = np.zeros((1, 2))
+        self._budget = np.zeros((1, 2))
+        self._rtt = np.zeros(1)
+        self._advance = np.ones(1, dtype=np.int64)
+        self.smith_on = False
+        """The Smith predictor is on (the active mode uses it)."""
+        self._smith_step0 = 0
         self.feedback: VehicleFeedback | None = None
         self.feedback_at = -math.inf
         self.on_arrival: Callable[[VehicleFeedback, float], None] | None = None
-        self.smith: SmithPredictor | None = None
         self._smith_t0 = 0.0
         self._active: LiveConfig | None = None
-        self._b = impedance_row(config.current.b_pair)
-        """The active configuration's ``b`` (set with it)."""
         self._t0: float | None = None
-        self._last_y_o = np.zeros((1, 2))
         self.snapshot = Snapshot(t=0.0, tick=0)
 
     # any thread -------------------------------------------------------------------------
@@ -265,34 +274,31 @@ class OperatorController:
 
     # the tick -----------------------------------------------------------------------------
 
+    def _params_for(self, cfg: LiveConfig) -> OperatorParams:
+        matched = cfg.encoder is Encoder.MATCHED
+        wave = cfg.mode.uses_waves
+        return OperatorParams(
+            b=np.array([cfg.b_pair], dtype=np.float64),
+            matched=np.array([matched]),
+            wave=np.array([wave]),
+            smith=np.array([cfg.mode.uses_smith]),
+            guard=np.array([cfg.energy_guard and wave]),
+            model=vehicle_rows(VehicleBatch.of([self.model])),
+            model_integrating=np.array([matched and wave]),
+        )
+
     def _apply_config(self, cfg: LiveConfig, now_s: float) -> None:
+        """A new configuration at the tick boundary. Switching the Smith predictor on (or
+        changing its encoder) settles its model on the car's last measured response."""
         old = self._active
         self.back.configure(cfg.back_delay_s, cfg.jitter_s, cfg.loss)
-        matched = cfg.encoder is Encoder.MATCHED
-        b = self._b = impedance_row(cfg.b_pair)
-        self.guard.enabled[...] = cfg.energy_guard and cfg.mode.uses_waves
-        if cfg.mode.uses_smith:
-            need_new = (
-                self.smith is None
-                or old is None
-                or old.encoder != cfg.encoder
-                or not old.mode.uses_smith
-            )
-            if need_new:
-                history = 2 * 5.0 + 1.0
-                self.smith = SmithPredictor(
-                    VehicleBatch.of([self.model]), b, matched, matched, self.period_s, history
-                )
-                y_r = (
-                    np.array([self.feedback.y_r]) if self.feedback is not None else np.zeros((1, 2))
-                )
-                self.smith.settle(y_r)
-                self._smith_t0 = now_s
-            else:
-                assert self.smith is not None
-                self.smith.b[...] = b
-        else:
-            self.smith = None
+        self._law_params = self._params_for(cfg)
+        self.smith_on = cfg.mode.uses_smith
+        if self.smith_on and (old is None or old.encoder != cfg.encoder or not old.mode.uses_smith):
+            y_r = np.array([self.feedback.y_r]) if self.feedback is not None else np.zeros((1, 2))
+            smith_settle(self.law, self._law_params, y_r)
+            self._smith_t0 = now_s
+            self._smith_step0 = int(self.law.step[0])
         self._active = cfg
 
     def _drain(self, now_s: float, offset: float) -> None:
@@ -323,24 +329,37 @@ class OperatorController:
             self.feedback_at = now_s
         fb = self.feedback
 
-        mode, matched = cfg.mode, cfg.encoder is Encoder.MATCHED
-        b = self._b  # the active configuration's, ``(1, 2)``
+        mode = cfg.mode
         inp = self.inputs.read(now_s)
         self._disarm_on_disconnect(inp.connected)
-        x_o = np.array([[inp.throttle, inp.steering]])
-        u_recv = np.array([fb.u_r]) if fb is not None else np.zeros((1, 2))
+        x_o = self._x_o
+        x_o[0, 0], x_o[0, 1] = inp.throttle, inp.steering
+        if fb is not None:
+            self._u_recv[0] = fb.u_r
+            self._budget[0] = fb.energy
         ours = fb is not None and fb.has_ack and fb.session == self.session
         rtt = (stamp_s - fb.ack_stamp_s) if (fb is not None and ours) else math.nan
-        v_o = u_recv
-        if self.smith is not None:
-            v_o = self.smith.correct(u_recv, np.array([rtt]))
-        if mode.uses_waves:
-            if fb is not None:
-                v_o = self.guard.deliver(v_o, np.array([fb.energy]), self.period_s)
-            y_o, u_o = operator_port(x_o, v_o, b, matched)
-        else:
-            y_o, u_o = u_recv, x_o
-        energy = self.sent.add(u_o, self.period_s)
+        self._rtt[0] = rtt
+        if self.smith_on:
+            # model steps for the loop periods elapsed (more than one after an overrun), so the
+            # model's time-stamped history stays on the station clock
+            target = round((now_s - self._smith_t0) / self.period_s) + 1
+            done = int(self.law.step[0]) - self._smith_step0
+            self._advance[0] = min(max(1, target - done), MAX_CATCH_UP)
+        out = self._law_out
+        operator_step(
+            self.law,
+            self._law_params,
+            x_o,
+            self._u_recv,
+            self._budget,
+            self._rtt,
+            self._advance,
+            self.period_s,
+            out,
+        )
+        u_o, y_o, v_o = out.u_o, out.y_o, out.v_o
+        energy = out.energy
 
         with self._lock:
             flags = CommandFlags.NONE
@@ -366,28 +385,13 @@ class OperatorController:
         )
         self.publish(encode(cmd))
         self.seq += 1
-        # what the command does not need waits until it has left
-        yhat = np.zeros((1, 2))
-        if self.smith is not None:
-            yhat = self.smith.model_output()
-            self._advance_smith(u_o, now_s)
-
-        dt = self.period_s
-        if mode.uses_waves:
-            self._energy_in += wave_power(u_o, v_o) * dt
-            self._energy_in_channel += wave_power(u_o, u_recv) * dt
-        else:
-            self._energy_in += x_o * y_o * dt
-            self._energy_in_channel += x_o * y_o * dt
-        if mode.uses_waves:
-            self._dissipation += (x_o * y_o - wave_power(u_o, v_o)) * dt
+        yhat = out.yhat
         torque = float(np.clip(y_o[0, STEERING] / cfg.b.steering, -1.0, 1.0))
         self.inputs.feedback(torque)
         source = self.inputs.source
         observe = getattr(source, "observe", None)
         if callable(observe):
             observe(float(y_o[0, SPEED]))
-        self._last_y_o = y_o
         self.tick_count += 1
         self.snapshot = self._snapshot(
             now_s, x_o, y_o, u_o, v_o, yhat, fb, rtt, offset, armed, estop, inp, torque
@@ -407,14 +411,6 @@ class OperatorController:
                 if self._armed:
                     self._armed = False
                     self.input_disarms += 1
-
-    def _advance_smith(self, u_o: Array, now_s: float) -> None:
-        """Advance the model by the loop periods elapsed (more than one after an overrun), so
-        its time-stamped history stays on the station clock."""
-        assert self.smith is not None
-        target = round((now_s - self._smith_t0) / self.period_s) + 1
-        for _ in range(min(max(1, target - self.smith.step), MAX_CATCH_UP)):
-            self.smith.advance(u_o)
 
     def _snapshot(
         self,
@@ -458,13 +454,13 @@ class OperatorController:
             input_connected=inp.connected,
             input_warning=inp.warning,
             torque=torque,
-            dissipation_operator=_pair(self._dissipation[0]),
+            dissipation_operator=_pair(self.law.dissipation[0]),
         )
         if fb is None:
             return replace(
                 base,
-                channel_energy=_pair(self._energy_in_channel[0]),
-                terminal_energy=_pair(self._energy_in[0]),
+                channel_energy=_pair(self.law.in_channel[0]),
+                terminal_energy=_pair(self.law.in_terminal[0]),
             )
         # the vehicle end's net power in, Σ(u_r² - v_r²)/2 dt, is known as of its latest feedback
         sent_r = np.array(fb.energy)
@@ -476,8 +472,8 @@ class OperatorController:
             y_r=fb.y_r,
             u_r=fb.u_r,
             v_r=fb.v_r,
-            channel_energy=_pair(self._energy_in_channel[0] + vehicle_channel),
-            terminal_energy=_pair(self._energy_in[0] + vehicle_terminal),
+            channel_energy=_pair(self.law.in_channel[0] + vehicle_channel),
+            terminal_energy=_pair(self.law.in_terminal[0] + vehicle_terminal),
             dissipation_vehicle=fb.dissipation,
             vehicle_armed=fb.armed,
             vehicle_estop=fb.estop,

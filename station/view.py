@@ -290,7 +290,7 @@ class LiveView:
         )
         self._last_t = s.t
         self.pose.step(s.y_r[0], s.y_r[1], dt)
-        if self.runtime.controller.smith is not None:
+        if self.runtime.controller.smith_on:
             self.ghost_pose.step(s.yhat[0], s.yhat[1], dt)
         else:
             self.ghost_pose.x, self.ghost_pose.y, self.ghost_pose.heading = (
@@ -330,7 +330,7 @@ class LiveView:
             self.plots["delay"].data = (t, np.nan_to_num(delays[0]), np.nan_to_num(delays[1]))
             self.car.position = (self.pose.x, self.pose.y, 0.075)
             self.car.wxyz = self.pose.wxyz()
-            self.ghost.visible = self.runtime.controller.smith is not None
+            self.ghost.visible = self.runtime.controller.smith_on
             self.ghost.position = (self.ghost_pose.x, self.ghost_pose.y, 0.075)
             self.ghost.wxyz = self.ghost_pose.wxyz()
             self.status.content = self._status_text()

@@ -20,24 +20,31 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from teleop_core import SPEED, STEERING
-from teleop_core.energy import ChannelEnergy, EnergyGuard, EnergySent, PortDissipation
+from teleop_core.law import (
+    PRED_LINEAR,
+    PRED_MJ,
+    PRED_NONE,
+    PRED_ZOH,
+    OperatorParams,
+    VehicleLawParams,
+    operator_out,
+    operator_state,
+    operator_step,
+    smith_settle,
+    vehicle_out,
+    vehicle_rows,
+    vehicle_state,
+    vehicle_step,
+)
 from teleop_core.link import JITTER_TAIL_SIGMAS, DelayLink
 from teleop_core.metrics import ResponseMetrics, response_metrics
 from teleop_core.modes import Encoder, Mode, Predictor, check_mode_encoder
 from teleop_core.operators import ManeuverParams, PITracker, maneuver_command
-from teleop_core.predictors import HoldPredictor, LinearPredictor, MinimumJerkPredictor
-from teleop_core.smith import SmithPredictor
-from teleop_core.vehicle import Vehicle, VehicleBatch, VehicleParams
-from teleop_core.waves import (
-    command_from_wave,
-    operator_port,
-    remote_port,
-    wave_from_command,
-    wave_power,
-)
+from teleop_core.vehicle import VehicleBatch, VehicleParams, plant_step, yaw_rate
+from teleop_core.waves import command_from_wave, wave_from_command
 
 Array = NDArray[np.float64]
 
@@ -141,8 +148,29 @@ def _batch_params(cases: Sequence[SimCase], attr: str) -> VehicleBatch:
     return VehicleBatch.of([getattr(c, attr) for c in cases])
 
 
+PREDICTOR_CODES = {Predictor.ZOH: PRED_ZOH, Predictor.LINEAR: PRED_LINEAR, Predictor.MJ: PRED_MJ}
+
+
+def predictor_code(mode: Mode, predictor: Predictor) -> int:
+    """The law's predictor code for a mode and the configured vehicle-side predictor."""
+    return PREDICTOR_CODES[predictor] if mode.uses_vehicle_predictor else PRED_NONE
+
+
+def smith_history_steps(round_trip_max_s: float, jitter_max_s: float, dt: float) -> int:
+    """Smith history length (model steps) for the longest round trip, with the jitter tail."""
+    return int(np.ceil((round_trip_max_s + 2 * JITTER_TAIL_SIGMAS * jitter_max_s + 4 * dt) / dt))
+
+
+def predictor_horizon_s(delay_s: ArrayLike, jitter_s: ArrayLike, dt: float) -> Array:
+    """The vehicle-side predictor's horizon cap: the configured forward delay with the jitter
+    tail and two loop periods (a sample can be acted on up to a period late at each end)."""
+    d = np.asarray(delay_s, dtype=np.float64)
+    return d + JITTER_TAIL_SIGMAS * np.asarray(jitter_s, dtype=np.float64) + 2.0 * dt
+
+
 class ClosedLoop:
-    """All ``cases`` (one shared ``dt``) as one batch; :meth:`tick` advances them together."""
+    """All ``cases`` (one shared ``dt``) as one batch: the link model plus the law's two steps
+    (:mod:`teleop_core.law`) and the plant; :meth:`tick` advances them together."""
 
     def __init__(self, cases: Sequence[SimCase]) -> None:
         if not cases:
@@ -155,11 +183,11 @@ class ClosedLoop:
         B = self.batch = len(cases)
         col = np.array
         self.b = col([[c.b, c.b_steering] for c in cases], dtype=np.float64)
-        self.matched = col([c.encoder is Encoder.MATCHED for c in cases])
-        self.wave = col([c.mode.uses_waves for c in cases])
-        self.integrating = self.wave & self.matched
-        self.matched2 = self.matched[:, None]
-        self.wave2 = self.wave[:, None]
+        matched = col([c.encoder is Encoder.MATCHED for c in cases])
+        wave = col([c.mode.uses_waves for c in cases])
+        integrating = wave & matched
+        self.matched2 = matched[:, None]
+        self.wave2 = wave[:, None]
         self.scenario = col([c.scenario for c in cases])
         self.step_cmd = col([c.step for c in cases], dtype=np.float64)
         self.tracking = self.scenario == "tracking"
@@ -177,7 +205,10 @@ class ClosedLoop:
         self.fwd.set_delay(d_f)
         self.back.set_delay(d_b)
 
-        self.vehicle = Vehicle(_batch_params(cases, "vehicle"), self.integrating)
+        self.plant = VehicleBatch.of([c.vehicle for c in cases])
+        self.plant_rows = vehicle_rows(self.plant)
+        self.speed = np.zeros(B)
+        self.steer = np.zeros(B)
         self.pi = PITracker(
             col([c.kp for c in cases]),
             col([c.ki for c in cases]),
@@ -192,46 +223,40 @@ class ClosedLoop:
                 )
                 self.maneuver[i, : m.size] = m
 
-        self.smith_idx = np.flatnonzero([c.mode.uses_smith for c in cases])
-        rtt_max = float((d_f + d_b).max() + 2 * JITTER_TAIL_SIGMAS * jitter.max() + 4 * dt)
-        si = self.smith_idx
-        self.smith = (
-            SmithPredictor(
-                VehicleBatch.of([cases[int(i)].model for i in si]),
-                self.b[si],
-                self.matched[si],
-                self.integrating[si],
-                dt,
-                rtt_max,
-            )
-            if si.size
-            else None
+        guard = col([c.energy_guard for c in cases]) & wave
+        self.op_params = OperatorParams(
+            b=self.b,
+            matched=matched,
+            wave=wave,
+            smith=col([c.mode.uses_smith for c in cases]),
+            guard=guard,
+            model=vehicle_rows(VehicleBatch.of([c.model for c in cases])),
+            model_integrating=integrating,
         )
+        history = smith_history_steps(float((d_f + d_b).max()), float(jitter.max()), dt)
+        self.op = operator_state(B, history)
+        smith_settle(self.op, self.op_params, np.zeros((B, 2)))
+        self.op_out = operator_out(B)
+        self.veh_params = VehicleLawParams(
+            b=self.b,
+            matched=matched,
+            wave=wave,
+            guard=guard,
+            predictor=col([predictor_code(c.mode, c.predictor) for c in cases], dtype=np.int64),
+            horizon_cap_s=predictor_horizon_s(d_f, jitter, dt),
+            scale=wave_from_command(1.0, self.b, self.matched2),
+            servo=self.plant_rows,
+            integrating=integrating,
+        )
+        self.veh = vehicle_state(B)
+        self.veh_out = vehicle_out(B)
+        self._advance = np.ones(B, dtype=np.int64)
+        self._rtt = np.zeros(B)
 
-        scale = wave_from_command(1.0, self.b, self.matched2)
-        self.predictors: list[tuple[NDArray[np.int64], HoldPredictor]] = []
-        kinds: dict[Predictor, type[HoldPredictor]] = {
-            Predictor.ZOH: HoldPredictor,
-            Predictor.LINEAR: LinearPredictor,
-            Predictor.MJ: MinimumJerkPredictor,
-        }
-        horizon = d_f + JITTER_TAIL_SIGMAS * jitter + dt
-        for kind, cls in kinds.items():
-            idx = np.flatnonzero(
-                [c.mode.uses_vehicle_predictor and c.predictor is kind for c in cases]
-            )
-            if idx.size:
-                self.predictors.append(
-                    (idx, cls(idx.size, 2, scale[idx], max_horizon_s=horizon[idx]))
-                )
-
-        guard = col([c.energy_guard for c in cases])[:, None] & self.wave2
-        self.sent_o, self.sent_r = EnergySent((B, 2)), EnergySent((B, 2))
-        self.guard_o, self.guard_r = EnergyGuard((B, 2), guard), EnergyGuard((B, 2), guard)
-        self.energy = ChannelEnergy((B, 2))
-        self.terminal = ChannelEnergy((B, 2))
-        self.dissipation = PortDissipation((B, 2))
-
+        self.energy_min = np.zeros((B, 2))
+        self.terminal_min = np.zeros((B, 2))
+        self.dissipation_min = np.zeros((B, 2))
+        self.channel_energy = np.zeros((B, 2))
         self.n = 0
         self.y_o = np.zeros((B, 2))
         self.x_o = np.zeros((B, 2))
@@ -248,61 +273,55 @@ class ClosedLoop:
 
     def tick(self) -> None:
         n, dt = self.n, self.dt
-        # operator side
+        now = n * dt
+        # operator side: stamps are times in seconds (n·dt), as the live loops' clocks give them
         self.back.receive(n)
         held = self.back.held
         u_r_recv, e_r_recv, kf_tag = held[:, 0:2], held[:, 2:4], held[:, 4]
         x_o = self.operator_command()
-        v_o = u_r_recv.copy()
-        if self.smith is not None:
-            si = self.smith_idx
-            rtt = np.where(self.back.latest[si] >= 0, (n - kf_tag[si]) * dt, np.nan)
-            v_o[si] = self.smith.correct(u_r_recv[si], rtt)
-        v_o = self.guard_o.deliver(v_o, e_r_recv, dt)
-        y_w, u_w = operator_port(x_o, v_o, self.b, self.matched2)
-        y_o = np.where(self.wave2, y_w, u_r_recv)
-        u_o = np.where(self.wave2, u_w, x_o)
-        e_o = self.sent_o.add(u_o, dt)
-        self.fwd.send(n, np.concatenate([u_o, e_o], axis=1))
-        if self.smith is not None:
-            self.smith.advance(u_o[self.smith_idx])
+        np.subtract(now, kf_tag * dt, out=self._rtt)
+        self._rtt[self.back.latest < 0] = np.nan
+        o = self.op_out
+        operator_step(
+            self.op, self.op_params, x_o, u_r_recv, e_r_recv, self._rtt, self._advance, dt, o
+        )
+        self.fwd.send(n, np.concatenate([o.u_o, o.energy], axis=1))
 
         # vehicle side
         new = self.fwd.receive(n)
         v_recv, e_o_recv = self.fwd.held[:, 0:2], self.fwd.held[:, 2:4]
-        v_r = v_recv.copy()
-        for idx, pred in self.predictors:
-            pred.observe(new[idx], self.fwd.latest[idx] * dt, v_recv[idx])
-            v_r[idx] = pred.predict(np.full(idx.size, n * dt))
-        self.v_r = v_r
-        v_r = self.guard_r.deliver(v_r, e_o_recv, dt)
-        y_r = self.vehicle.output()
-        x_w, u_w = remote_port(v_r, y_r, self.b, self.matched2)
-        x_r = np.where(self.wave2, x_w, v_recv)
-        u_r = np.where(self.wave2, u_w, y_r)
-        e_r = self.sent_r.add(u_r, dt)
+        stamp = self.fwd.latest.astype(np.float64) * dt
+        y_r = np.stack(
+            [self.speed, yaw_rate(self.speed, self.steer, self.plant.wheelbase_m)], axis=-1
+        )
+        v = self.veh_out
+        vehicle_step(self.veh, self.veh_params, new, stamp, v_recv, e_o_recv, y_r, now, dt, v)
         kf = self.fwd.latest.astype(np.float64)[:, None]
-        self.back.send(n, np.concatenate([u_r, e_r, kf], axis=1))
-        self.vehicle.step(x_r, dt)
+        self.back.send(n, np.concatenate([v.u_r, v.energy, kf], axis=1))
+        sp = self.veh.setpoint
+        self.speed, self.steer = plant_step(
+            self.speed, self.steer, sp[:, 0], sp[:, 1] * self.plant.max_steer_rad, self.plant, dt
+        )
 
-        # observers
-        p_raw_o, p_raw_r = x_o * y_o, x_r * y_r
-        self.energy.add(
-            np.where(self.wave2, wave_power(u_o, u_r_recv), p_raw_o),
-            np.where(self.wave2, wave_power(v_recv, u_r), p_raw_r),
-            dt,
+        # observers: each end's balance, combined (the passivity observer)
+        op, veh = self.op, self.veh
+        out_channel = np.where(self.wave2, veh.received - veh.sent, veh.raw_power)
+        out_terminal = np.where(self.wave2, veh.delivered_total - veh.sent, veh.raw_power)
+        self.channel_energy = op.in_channel - out_channel
+        np.minimum(self.energy_min, self.channel_energy, out=self.energy_min)
+        np.minimum(self.terminal_min, op.in_terminal - out_terminal, out=self.terminal_min)
+        np.minimum(
+            self.dissipation_min,
+            np.minimum(op.dissipation, veh.dissipation),
+            out=self.dissipation_min,
         )
-        self.terminal.add(
-            np.where(self.wave2, wave_power(u_o, v_o), p_raw_o),
-            np.where(self.wave2, wave_power(v_r, u_r), p_raw_r),
-            dt,
-        )
-        self.dissipation.add(x_o, y_o, u_o, v_o, x_r, y_r, u_r, v_r, dt)
-        self.x_o, self.y_o, self.x_r, self.y_r = x_o, y_o, x_r, y_r
+        self.x_o, self.y_o, self.x_r, self.y_r = x_o, o.y_o.copy(), v.x_r.copy(), y_r
+        self.v_r = v.v_pred.copy()
         self.n += 1
 
     def predicted_command(self) -> Array:
-        """The command the vehicle is acting on, in command units (prediction or held sample)."""
+        """The command the vehicle's predictor gives, in command units (prediction or held
+        sample, before the energy guard)."""
         wave = command_from_wave(self.v_r, self.b, self.matched2)
         return np.where(self.wave2, wave, self.v_r)
 
@@ -356,7 +375,7 @@ def _simulate_batch(
                 loop.x_r,
                 loop.y_r,
             )
-            rec["ec"][j] = loop.energy.energy
+            rec["ec"][j] = loop.channel_energy
             rec["cmd"][j] = cmd
         if progress is not None and (n + 1) % report == 0:
             progress(report)
@@ -381,9 +400,9 @@ def _simulate_batch(
                 case=c,
                 vehicle=vehicle,
                 operator=operator,
-                channel_energy_min=float(loop.energy.minimum[i].min()),
-                terminal_energy_min=float(loop.terminal.minimum[i].min()),
-                port_dissipation_min=float(loop.dissipation.minimum[i].min()) if wave else None,
+                channel_energy_min=float(loop.energy_min[i].min()),
+                terminal_energy_min=float(loop.terminal_min[i].min()),
+                port_dissipation_min=float(loop.dissipation_min[i].min()) if wave else None,
                 prediction_rms=float(np.sqrt(err_sq[i] / n_i)) if maneuver else None,
                 prediction_max_abs=float(err_max[i]) if maneuver else None,
                 trace=trace,

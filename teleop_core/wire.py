@@ -42,6 +42,8 @@ JSON_SCHEMA = 1
 MAGIC = b"TW"
 MAX_DELAY_S = 5.0
 """Largest one-way delay a :class:`LinkConfig` may ask for, s."""
+MAX_JITTER_S = 0.5
+"""Largest jitter (standard deviation of the extra per-sample delay) it may ask for, s."""
 
 Reason = Literal["malformed", "version", "vehicle"]
 
@@ -622,8 +624,8 @@ class LinkConfig:
         _finite("delay_s", self.delay_s, self.jitter_s, self.loss)
         if not 0 <= self.delay_s <= MAX_DELAY_S:
             raise ValueError(f"require 0 <= delay_s <= {MAX_DELAY_S}")
-        if not 0 <= self.jitter_s <= MAX_DELAY_S:
-            raise ValueError(f"require 0 <= jitter_s <= {MAX_DELAY_S}")
+        if not 0 <= self.jitter_s <= MAX_JITTER_S:
+            raise ValueError(f"require 0 <= jitter_s <= {MAX_JITTER_S}")
         if not 0 <= self.loss < 1:
             raise ValueError("require 0 <= loss < 1")
         _b(self.b)

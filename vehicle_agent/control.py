@@ -40,15 +40,22 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from teleop_core.energy import EnergyGuard, EnergySent
 from teleop_core.faults import FAULT_LEASE_S, FaultConfig, FaultModel
-from teleop_core.link import JITTER_TAIL_SIGMAS
+from teleop_core.law import (
+    VehicleLawParams,
+    reset_guard,
+    reset_predictor,
+    vehicle_out,
+    vehicle_rows,
+    vehicle_state,
+    vehicle_step,
+)
 from teleop_core.livelink import LiveLink, Released
 from teleop_core.modes import Encoder, Mode, Predictor
 from teleop_core.phaselock import PhaseLock
-from teleop_core.predictors import HoldPredictor, LinearPredictor, MinimumJerkPredictor
-from teleop_core.vehicle import VehicleBatch, VehicleParams, servo_step
-from teleop_core.waves import impedance_row, remote_port, wave_from_command
+from teleop_core.sim import predictor_code, predictor_horizon_s
+from teleop_core.vehicle import VehicleBatch, VehicleParams
+from teleop_core.waves import wave_from_command
 from teleop_core.wire import (
     DROP_REASONS,
     FeedbackFlags,
@@ -63,12 +70,6 @@ from vehicle_agent.backends.base import DriveBackend, Measurement
 from vehicle_agent.watchdog import SafetyLatch, Watchdog
 
 Array = NDArray[np.float64]
-
-_PREDICTORS: dict[Predictor, type[HoldPredictor]] = {
-    Predictor.MJ: MinimumJerkPredictor,
-    Predictor.ZOH: HoldPredictor,
-    Predictor.LINEAR: LinearPredictor,
-}
 
 
 def _check(name: str, value: float, positive: bool = True) -> None:
@@ -127,38 +128,28 @@ class ControllerConfig:
             raise ValueError("require 0 <= arrival_margin_s < period_s / 2")
 
 
-class BumplessServo:
-    """:func:`teleop_core.vehicle.servo_step` for one vehicle, kept continuous across changes.
+class Bumpless:
+    """Keeps the applied setpoint continuous across a mode, encoder or ``b`` change and across
+    arming. An integrating servo simply continues from the applied setpoint (the law's servo
+    state, settled to it every tick); a proportional one gets the jump ``applied - new`` added as
+    an offset that decays with time constant ``bumpless_s``."""
 
-    Its state is the setpoint actually applied (after the limits), so an integrating servo never
-    winds up past a limit. After :meth:`transfer` (a mode, encoder or ``b`` change, or arming),
-    an integrating servo simply continues from that state, and a proportional one adds the jump
-    ``applied - new`` as an offset that decays with time constant ``bumpless_s``.
-    """
-
-    def __init__(self, params: VehicleParams, bumpless_s: float) -> None:
-        self.params = params
-        self._p = VehicleBatch.of([params])
+    def __init__(self, bumpless_s: float) -> None:
         self.bumpless_s = bumpless_s
-        self.state = np.zeros((1, 2))
-        """Applied setpoint: [speed m/s, steering normalized]."""
-        self.offset = np.zeros((1, 2))
+        self.offset = np.zeros(2)
         self._transfer = True
 
     def transfer(self) -> None:
         self._transfer = True
 
-    def step(self, x_r: Array, integrating: bool, dt: float) -> Array:
-        raw = servo_step(self.state, x_r, self._p, np.array([integrating]), dt)
+    def apply(self, before: Array, raw: Array, integrating: bool, dt: float) -> Array:
+        """``before``: the applied setpoint of the last tick; ``raw``: the servo's new one."""
         if self._transfer:
-            self.offset = np.zeros((1, 2)) if integrating else self.state - raw
+            self.offset = np.zeros(2) if integrating else before - raw
             self._transfer = False
         out: Array = raw + self.offset
         self.offset = self.offset * math.exp(-dt / self.bumpless_s)
         return out
-
-    def settle(self, speed_mps: float, steer_norm: float) -> None:
-        self.state = np.array([[speed_mps, steer_norm]])
 
 
 @dataclass(frozen=True)
@@ -220,15 +211,25 @@ class VehicleController:
         self.clock_offset_s = 0.0
         """Injected offset of this side's clock: added to every stamp it sends, s."""
         self.safety = SafetyLatch(Watchdog(config.watchdog_s))
-        self.servo = BumplessServo(config.params, config.bumpless_s)
+        self.servo = Bumpless(config.bumpless_s)
+        self.law = vehicle_state(1)
+        """The control law's state (:func:`teleop_core.law.vehicle_step` at batch 1)."""
+        self._law_out = vehicle_out(1)
+        self._servo_rows = vehicle_rows(VehicleBatch.of([config.params]))
+        self._law_key: tuple[object, ...] | None = None
+        self._law_params: VehicleLawParams | None = None
+        self._new = np.zeros(1, dtype=bool)
+        self._stamp = np.zeros(1)
+        self._v_recv = np.zeros((1, 2))
+        self._budget = np.zeros((1, 2))
+        self._y_r = np.zeros((1, 2))
+        self._sp_before = np.zeros(2)
         self.link_config = link_config or LinkConfig(vehicle_id=config.vehicle_id)
         self._config_heard = False
         self._apply_link_config(self.link_config)
         self._inbox: deque[tuple[OperatorCommand, float] | LinkConfig | WireError] = deque()
         self._active_of: OperatorCommand | LinkConfig = self.link_config
         self._active = _active_from(self.link_config)
-        self._b_arr = impedance_row(self._active[2])
-        """``b`` of :attr:`active`, ``(1, 2)``, read-only (converted with it)."""
         self.dropped = dict.fromkeys(DROP_REASONS, 0)
         self.received = 0
         self.session: int | None = None
@@ -238,15 +239,6 @@ class VehicleController:
         self.acting_sent_s = math.nan
         """Its stamp on the vehicle clock, s."""
         self.forward_delay_s: float | None = None
-        self.predictor: HoldPredictor | None = None
-        self._predictor_key: tuple[object, ...] | None = None
-        self.guard = EnergyGuard((1, 2))
-        self.sent = EnergySent((1, 2))
-        self.energy_received = np.zeros(2)
-        self.energy_delivered = np.zeros(2)
-        self.dissipation = np.zeros(2)
-        self._x_r: Array = np.zeros(2)
-        self._v_r: Array = np.zeros(2)
         self.measurement = Measurement(0.0, 0.0, 0.0)
         self.applied = (0.0, 0.0)
         """Setpoints applied at the last tick: speed m/s, steering rad."""
@@ -285,15 +277,50 @@ class VehicleController:
     @property
     def active(self) -> Active:
         """Mode, encoder and ``b`` in effect: the acted-on command's, else the config's."""
-        return self._current()[0]
-
-    def _current(self) -> tuple[Active, Array]:
-        """:attr:`active` and its ``b`` as the port's read-only ``(1, 2)`` array."""
         src = self.acting if self.acting is not None else self.link_config
         if src is not self._active_of:  # both are frozen: one conversion per new source
             self._active_of, self._active = src, _active_from(src)
-            self._b_arr = impedance_row(self._active[2])
-        return self._active, self._b_arr
+        return self._active
+
+    @property
+    def predictor(self) -> Predictor | None:
+        """The vehicle-side predictor in effect (None: the held sample is used)."""
+        return self.link_config.predictor if self.active[0].uses_vehicle_predictor else None
+
+    def _params(self) -> VehicleLawParams:
+        """The law's parameters for the active mode and link configuration; a change of the
+        predictor's setup (mode, encoder, ``b``, kind, horizon) starts it empty."""
+        mode, encoder, b = self.active
+        lc = self.link_config
+        key = (mode, encoder, b, lc.predictor, lc.delay_s, lc.jitter_s, lc.energy_guard)
+        if key == self._law_key and self._law_params is not None:
+            return self._law_params
+        old = self._law_params
+        matched = encoder is Encoder.MATCHED
+        wave = mode.uses_waves
+        b_row = np.array([b], dtype=np.float64)
+        params = VehicleLawParams(
+            b=b_row,
+            matched=np.array([matched]),
+            wave=np.array([wave]),
+            guard=np.array([lc.energy_guard and wave]),
+            predictor=np.array([predictor_code(mode, lc.predictor)], dtype=np.int64),
+            horizon_cap_s=predictor_horizon_s(
+                np.array([lc.delay_s]), np.array([lc.jitter_s]), self.cfg.period_s
+            ),
+            scale=wave_from_command(1.0, b_row, matched),
+            servo=self._servo_rows,
+            integrating=np.array([matched and wave]),
+        )
+        if old is None or any(
+            not np.array_equal(getattr(old, f), getattr(params, f))
+            for f in ("predictor", "matched", "b", "horizon_cap_s")
+        ):
+            reset_predictor(self.law, 0)
+        if params.guard[0] and (old is None or not old.guard[0]):
+            reset_guard(self.law, 0)
+        self._law_key, self._law_params = key, params
+        return params
 
     def link_ok(self, now_s: float) -> bool:
         return self.safety.watchdog.ok(now_s)
@@ -328,32 +355,37 @@ class VehicleController:
         if was_armed and not self.safety.armed:
             self._start_braking()
 
-        (mode, encoder, _), b_arr = self._current()
+        mode, encoder, _ = self.active
+        params = self._params()
         wave = mode.uses_waves
         matched = encoder is Encoder.MATCHED
         cmd = self.acting
-        v_recv = np.array([cmd.u_o]) if cmd is not None else np.zeros((1, 2))
+        self._new[0] = released is not None
+        if cmd is not None:
+            self._v_recv[0] = cmd.u_o
+            self._budget[0] = cmd.energy
+            self._stamp[0] = self.acting_sent_s
         self.forward_delay_s = now_s - self.acting_sent_s if cmd is not None else None
-        v_r = v_recv
-        if cmd is not None and wave:
-            pred = self._ensure_predictor()
-            if pred is not None:
-                v_r = pred.predict(np.array([now_s]))
-            if self.link_config.energy_guard:
-                v_r = self.guard.deliver(v_r, np.array([cmd.energy]), dt)
-        y_r = np.array([[self.measurement.speed_mps, self.measurement.yaw_rate_rps]])
-        if wave:
-            x_r, u_r = remote_port(v_r, y_r, b_arr, matched)
-        else:
-            x_r, u_r = v_recv, y_r
-
-        if wave:
-            self.energy_received += 0.5 * v_recv[0] ** 2 * dt
-            self.energy_delivered += 0.5 * v_r[0] ** 2 * dt
-            self.dissipation += (0.5 * (v_r[0] ** 2 - u_r[0] ** 2) - x_r[0] * y_r[0]) * dt
-        self._x_r, self._v_r = x_r[0], v_r[0]
-
-        energy = self.sent.add(u_r, dt)
+        y_r = self._y_r
+        y_r[0, 0], y_r[0, 1] = self.measurement.speed_mps, self.measurement.yaw_rate_rps
+        self._sp_before[:] = self.law.setpoint[0]
+        out = self._law_out
+        # the law runs at the nominal period: a late tick is an overrun (counted), not a
+        # longer step of the controller
+        vehicle_step(
+            self.law,
+            params,
+            self._new,
+            self._stamp,
+            self._v_recv,
+            self._budget,
+            y_r,
+            now_s,
+            period,
+            out,
+        )
+        u_r = out.u_r
+        energy = out.energy
         # the feedback carries the last measurement and this tick's port output, nothing the
         # actuation below changes: it can leave before the servo and the backend run
         feedback = self._feedback(now_s, u_r[0], y_r[0], energy[0], mode, encoder)
@@ -362,7 +394,7 @@ class VehicleController:
             send(feedback)
         shift = self._phase_shift(released, now_s) if released is not None else 0.0
 
-        speed, steer = self._actuate(x_r, wave and matched, dt)
+        speed, steer = self._actuate(wave and matched, dt)
         self.measurement = self.backend.apply(speed, steer, dt)
         self.applied = (speed, steer)
         status = None
@@ -372,10 +404,8 @@ class VehicleController:
         return TickResult(feedback, status, speed, steer, shift)
 
     def finish_tick(self) -> None:
-        """The tick's deferred work, once its feedback is on the wire: the minimum-jerk fit
-        to the command released this tick (used from the next tick on)."""
-        if self.predictor is not None:
-            self.predictor.fit_pending()
+        """The tick's deferred work, once its feedback is on the wire (none: the compiled law
+        fits the minimum-jerk predictor within the tick)."""
 
     def stop(self) -> None:
         """Disarm and command the backend to stop at once (exit path)."""
@@ -416,9 +446,8 @@ class VehicleController:
             self.session = cmd.session
             self.link.reset()
             self.phase.reset()
-            self.guard = EnergyGuard((1, 2))
-            if self.predictor is not None:
-                self.predictor.reset()
+            reset_guard(self.law, 0)
+            reset_predictor(self.law, 0)
         self._session_seen_s = now_s
         self.received += 1
         sent_s = cmd.stamp_s + cmd.clock_offset_s - self.clock_offset_s
@@ -448,8 +477,6 @@ class VehicleController:
 
     def _apply_link_config(self, cfg: LinkConfig) -> None:
         self.link.configure(cfg.delay_s, cfg.jitter_s, cfg.loss)
-        if cfg.energy_guard and not self.link_config.energy_guard:
-            self.guard = EnergyGuard((1, 2))
         self.link_config = cfg
 
     def _act_on(self, rel: Released[OperatorCommand], now_s: float) -> None:
@@ -466,9 +493,6 @@ class VehicleController:
             self.servo.transfer()
         if was_armed and not self.safety.armed:
             self._start_braking()
-        pred = self._ensure_predictor()
-        if pred is not None:
-            pred.observe(np.array([True]), np.array([rel.sent_s]), np.array([cmd.u_o]))
 
     def _phase_shift(self, rel: Released[OperatorCommand], now_s: float) -> float:
         """The phase lock's shift for this release. The tick should come when the command is
@@ -482,28 +506,6 @@ class VehicleController:
         ready = max(rel.due_s, rel.arrived_s + self.cfg.arrival_margin_s)
         return self.phase.update(now_s - ready)
 
-    def _ensure_predictor(self) -> HoldPredictor | None:
-        """The predictor for the active mode, rebuilt (empty) when its setup changes."""
-        mode, encoder, b = self.active
-        if not mode.uses_vehicle_predictor:
-            self.predictor, self._predictor_key = None, None
-            return None
-        lc = self.link_config
-        horizon = lc.delay_s + JITTER_TAIL_SIGMAS * lc.jitter_s + 2.0 * self.cfg.period_s
-        key = (encoder, b, lc.predictor, horizon)
-        if key != self._predictor_key or self.predictor is None:
-            scale = wave_from_command(1.0, np.array([b]), encoder is Encoder.MATCHED)
-            cls = _PREDICTORS[lc.predictor]
-            if cls is MinimumJerkPredictor:
-                # the fit runs after the feedback is sent (finish_tick), never before it
-                self.predictor = MinimumJerkPredictor(
-                    1, 2, scale, max_horizon_s=horizon, defer_fit=True
-                )
-            else:
-                self.predictor = cls(1, 2, scale, max_horizon_s=horizon)
-            self._predictor_key = key
-        return self.predictor
-
     def _start_braking(self) -> None:
         """Begin a stop from the lesser of the applied setpoint and the measured speed, so the
         brake ramp never asks for more speed than the car has."""
@@ -515,16 +517,19 @@ class VehicleController:
         self.applied = (s, self.applied[1])
         self._braking = True
 
-    def _actuate(self, x_r: Array, integrating: bool, dt: float) -> tuple[float, float]:
+    def _actuate(self, integrating: bool, dt: float) -> tuple[float, float]:
+        """The law's servo setpoints through the actuator limits (armed), or the brake ramp;
+        the law's servo state is then settled to what was applied, so it never winds up past a
+        limit."""
         lim = self.cfg.limits
         full_steer = self.cfg.params.max_steer_rad
         prev_speed = self.applied[0]
         if self.safety.armed:
-            sp = self.servo.step(x_r, integrating, dt)
-            speed = min(max(float(sp[0, 0]), -lim.max_speed_mps), lim.max_speed_mps)
+            sp = self.servo.apply(self._sp_before, self.law.setpoint[0], integrating, dt)
+            speed = min(max(float(sp[0]), -lim.max_speed_mps), lim.max_speed_mps)
             step = lim.max_accel_mps2 * dt
             speed = min(max(speed, prev_speed - step), prev_speed + step)
-            steer = float(sp[0, 1]) * full_steer
+            steer = float(sp[1]) * full_steer
             steer = min(max(steer, lim.steer_min_rad), lim.steer_max_rad)
             self._braking = False
         else:
@@ -534,7 +539,8 @@ class VehicleController:
             brake_dt = max(dt, self._brake_dt)
             speed = math.copysign(max(abs(prev_speed) - lim.decel_mps2 * brake_dt, 0.0), prev_speed)
             steer = 0.0
-        self.servo.settle(speed, steer / full_steer)
+        self.law.setpoint[0, 0] = speed
+        self.law.setpoint[0, 1] = steer / full_steer
         return speed, steer
 
     def _feedback(
@@ -548,6 +554,7 @@ class VehicleController:
     ) -> VehicleFeedback:
         s = self.safety
         cmd = self.acting
+        law, law_out = self.law, self._law_out
         flags = _FEEDBACK_FLAGS[s.armed, s.estop, s.watchdog_tripped, cmd is not None]
         return VehicleFeedback(
             vehicle_id=self.vehicle_id,
@@ -564,11 +571,11 @@ class VehicleController:
             encoder=encoder,
             config_version=self.link_config.version,
             flags=flags,
-            x_r=(float(self._x_r[0]), float(self._x_r[1])),
-            v_r=(float(self._v_r[0]), float(self._v_r[1])),
-            energy_received=(float(self.energy_received[0]), float(self.energy_received[1])),
-            energy_delivered=(float(self.energy_delivered[0]), float(self.energy_delivered[1])),
-            dissipation=(float(self.dissipation[0]), float(self.dissipation[1])),
+            x_r=(float(law_out.x_r[0, 0]), float(law_out.x_r[0, 1])),
+            v_r=(float(law_out.v_r[0, 0]), float(law_out.v_r[0, 1])),
+            energy_received=(float(law.received[0, 0]), float(law.received[0, 1])),
+            energy_delivered=(float(law.delivered_total[0, 0]), float(law.delivered_total[0, 1])),
+            dissipation=(float(law.dissipation[0, 0]), float(law.dissipation[0, 1])),
         )
 
     def status(self, now_s: float, seq: int) -> Status:

@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 from teleop_core.modes import Encoder, Mode, Predictor
 from teleop_core.wire import (
     DROP_REASONS,
+    MAX_JITTER_S,
     WIRE_VERSION,
     CommandFlags,
     FeedbackFlags,
@@ -187,7 +188,7 @@ configs = st.builds(
     vehicle_id=ids,
     version=st.integers(0, 2**32 - 1),
     delay_s=st.floats(0, 5),
-    jitter_s=st.floats(0, 5),
+    jitter_s=st.floats(0, MAX_JITTER_S),
     loss=st.floats(0, 0.999),
     mode=st.sampled_from(Mode),
     encoder=st.sampled_from(Encoder),

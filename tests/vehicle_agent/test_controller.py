@@ -10,7 +10,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from teleop_core.modes import Encoder, Mode
+from teleop_core.modes import Encoder, Mode, Predictor
 from teleop_core.waves import wave_from_command
 from teleop_core.wire import CommandFlags, LinkConfig, OperatorCommand, encode
 from vehicle_agent.backends import SimBackend
@@ -257,10 +257,10 @@ def test_predictor_follows_the_mode() -> None:
     bench.c.submit_config(LinkConfig("car0", version=1, delay_s=0.2).to_json())
     bench.mode = Mode.WAVE_MJ
     bench.run(0.5, (0.1, 0.0), PULSE)
-    assert type(bench.c.predictor).__name__ == "MinimumJerkPredictor"
+    assert bench.c.predictor is Predictor.MJ
     bench.c.submit_config(LinkConfig("car0", version=2, delay_s=0.2, predictor="linear").to_json())
     bench.run(0.5, (0.1, 0.0))
-    assert type(bench.c.predictor).__name__ == "LinearPredictor"
+    assert bench.c.predictor is Predictor.LINEAR
     bench.mode = Mode.WAVE
     bench.run(0.5, (0.1, 0.0))
     assert bench.c.predictor is None

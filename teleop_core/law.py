@@ -1,0 +1,759 @@
+"""The control law of each end, as one pure, compiled transition per end (MATH.md).
+
+:func:`operator_step` is everything the station computes from the operator's command ``x_o``
+and the newest vehicle sample it holds: Smith correction (eq. 9, 10) with the measured round
+trip, energy guard, operator port (eq. 8 or 3), energy sent, the channel and terminal energy at
+this end and the port's dissipation, and the Smith model's own step. :func:`vehicle_step` is
+everything the vehicle computes from the newest operator sample it holds and its measurement
+``y_r``: the predictor over the forward delay (hold, linear or bounded minimum jerk), energy
+guard, vehicle port (eq. 8 or 4), energy accounting, and the speed/steering servo.
+
+Both take a state, inputs and parameters, all arrays with a leading batch axis, and write their
+outputs into preallocated arrays; the state is updated in place (its arrays are the state: the
+functions keep nothing else). The batched simulator (:mod:`teleop_core.sim`) is a link model
+plus these two steps; the live loops call them at batch 1. Everything is compiled with numba
+(``cache=True``: a second start loads the machine code from disk).
+
+Channels: index 0 = longitudinal (speed), 1 = steering (yaw rate), as everywhere in the core.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from teleop_core.vehicle import VehicleBatch
+
+Array = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
+
+_jit = numba.njit(cache=True, nogil=True)
+
+# Columns of a vehicle parameter row (``VehicleParams`` order).
+V_MAX, T_V, K_I, WHEELBASE, MAX_STEER, T_STEER, K_S = range(7)
+N_VEHICLE_PARAMS = 7
+
+# Vehicle-side predictors.
+PRED_NONE, PRED_ZOH, PRED_LINEAR, PRED_MJ = 0, 1, 2, 3
+
+# Bounded minimum-jerk predictor (MATH.md): samples recorded at most every RECORD_PERIOD_S of
+# sender time into a ring of WINDOW; a channel is at rest while it moves less than
+# REST_TOL·scale per record for REST_S; a movement's start is searched up to MAX_LEAD_S before
+# the rest was seen to end and its duration in [MIN_DURATION_S, MAX_DURATION_S], on a coarse grid
+# of N_DURATIONS x N_LEADS candidates and then REFINEMENTS rounds of a local 5 x 5 grid (each
+# 2.5 times finer).
+RECORD_PERIOD_S = 0.01
+WINDOW = 160
+REST_S = 0.05
+REST_TOL = 5e-4
+MIN_SAMPLES = 3
+MIN_DURATION_S = 0.2
+MAX_DURATION_S = 2.0
+MAX_LEAD_S = 0.3
+N_DURATIONS = 4
+N_LEADS = 8
+REFINEMENTS = 4
+LOCAL = 5
+
+# The candidate grids, built once with numpy (the compiled fit reads them as constants).
+_DURATIONS = np.geomspace(MIN_DURATION_S, MAX_DURATION_S, N_DURATIONS)
+_LEADS = np.linspace(0.0, MAX_LEAD_S, N_LEADS)
+_LOCAL = np.linspace(-1.0, 1.0, LOCAL)
+_LEAD_STEP = MAX_LEAD_S / max(N_LEADS - 1, 1)
+_LOG_RATIO = float(np.log(_DURATIONS[1] / _DURATIONS[0]))
+
+
+def vehicle_rows(params: VehicleBatch) -> Array:
+    """``(B, 7)`` parameter rows (columns :data:`V_MAX` ... :data:`K_S`) of a vehicle batch."""
+    return np.stack(
+        [
+            params.v_max,
+            params.time_constant_s,
+            params.servo_gain,
+            params.wheelbase_m,
+            params.max_steer_rad,
+            params.steer_time_constant_s,
+            params.steer_gain,
+        ],
+        axis=1,
+    ).astype(np.float64)
+
+
+# ------------------------------------------------------------------------------------------
+# shared pieces
+
+
+@_jit
+def _yaw_rate(speed: float, steer: float, wheelbase: float) -> float:
+    return speed * math.tan(steer) / wheelbase
+
+
+@_jit
+def _remote_port(
+    v_r: float, y_r: float, b: float, matched: bool
+) -> tuple[float, float]:  # pragma: no cover - compiled
+    """Vehicle port: ``(x_r, u_r)`` of eq. 8 (matched) or eq. 4 solved causally."""
+    if matched:
+        inv = 1.0 / math.sqrt(2.0 * b)
+        return -y_r / (2.0 * b) + inv * v_r, inv * y_r
+    k = math.sqrt(2.0 / b)
+    return k * v_r - y_r / b, -v_r + k * y_r
+
+
+@_jit
+def _operator_port(
+    x_o: float, v_o: float, b: float, matched: bool
+) -> tuple[float, float]:  # pragma: no cover - compiled
+    """Operator port: ``(y_o, u_o)`` of eq. 8 (matched) or eq. 3 solved causally."""
+    if matched:
+        beta = math.sqrt(b / 2.0)
+        return 0.5 * b * x_o + beta * v_o, beta * x_o
+    k = math.sqrt(2.0 * b)
+    return b * x_o + k * v_o, k * x_o + v_o
+
+
+@_jit
+def _guard(
+    v: float, budget: float, delivered: NDArray[np.float64], i: int, c: int, dt: float
+) -> tuple[float, bool]:  # pragma: no cover - compiled
+    """Energy guard: deliver ``v`` unless it overdraws the sender's budget, then scale it to
+    what is left. Updates ``delivered[i, c]``; returns the wave and whether it was scaled."""
+    want = 0.5 * v * v * dt
+    room = max(budget - delivered[i, c], 0.0)
+    if want > room * (1.0 + 1e-12) + 1e-15:
+        out = math.copysign(math.sqrt(2.0 * room / dt), v) if v != 0.0 else 0.0
+        delivered[i, c] += 0.5 * out * out * dt
+        return out, True
+    delivered[i, c] += want
+    return v, False
+
+
+@_jit
+def servo_plant_row(
+    sp: NDArray[np.float64],
+    speed: NDArray[np.float64],
+    steer: NDArray[np.float64],
+    i: int,
+    x0: float,
+    x1: float,
+    p: NDArray[np.float64],
+    integrating: bool,
+    dt: float,
+) -> None:  # pragma: no cover - compiled
+    """Servo then plant of vehicle ``i`` over ``dt`` (explicit Euler, :mod:`teleop_core.vehicle`):
+    the setpoints ``sp[i]`` [m/s, normalized steering], speed and steering angle in place."""
+    _servo_row(sp, i, x0, x1, p, integrating, dt)
+    v, d = speed[i], steer[i]
+    speed[i] = v + dt / p[i, T_V] * (sp[i, 0] - v)
+    steer[i] = d + dt / p[i, T_STEER] * (sp[i, 1] * p[i, MAX_STEER] - d)
+
+
+@_jit
+def _servo_row(
+    sp: NDArray[np.float64],
+    i: int,
+    x0: float,
+    x1: float,
+    p: NDArray[np.float64],
+    integrating: bool,
+    dt: float,
+) -> None:  # pragma: no cover - compiled
+    vmax = p[i, V_MAX]
+    if integrating:
+        s = sp[i, 0] + p[i, K_I] * x0 * dt
+        sig = sp[i, 1] + p[i, K_S] * x1 * dt
+    else:
+        s = vmax * x0
+        sig = x1
+    sp[i, 0] = min(max(s, -vmax), vmax)
+    sp[i, 1] = min(max(sig, -1.0), 1.0)
+
+
+# ------------------------------------------------------------------------------------------
+# the operator end
+
+
+class OperatorParams(NamedTuple):
+    """Per-element parameters of the operator end (``B`` elements)."""
+
+    b: Array
+    """Wave impedance ``(B, 2)``."""
+    matched: BoolArray
+    """``(B,)`` matched (eq. 8) or reflecting (eq. 3/4) encoder."""
+    wave: BoolArray
+    """``(B,)`` wave modes (else raw power variables cross the channel)."""
+    smith: BoolArray
+    """``(B,)`` Smith predictor on."""
+    guard: BoolArray
+    """``(B,)`` energy guard on the delivered wave."""
+    model: Array
+    """``(B, 7)`` the Smith model's vehicle rows (:func:`vehicle_rows`)."""
+    model_integrating: BoolArray
+    """``(B,)`` the model's servo integrates (matched wave modes)."""
+
+
+class OperatorState(NamedTuple):
+    """The operator end's state; :func:`operator_state` allocates it."""
+
+    hist: Array
+    """``(B, H, 2)`` the Smith model's outgoing wave, a ring indexed by model step."""
+    m_sp: Array
+    """``(B, 2)`` model servo setpoints."""
+    m_speed: Array
+    m_steer: Array
+    last_u: Array
+    """``(B, 2)`` the previous outgoing wave (the reflecting model port's input)."""
+    step: IntArray
+    settled: IntArray
+    """Model step of the last settle (older history is the rest value)."""
+    current: Array
+    """``(B, 2)`` the model's wave now."""
+    rest: Array
+    """``(B, 2)`` the model's wave at the last settle."""
+    delivered: Array
+    """``(B, 2)`` energy guard: wave energy delivered so far."""
+    scaled: IntArray
+    """``(B, 2)`` times the guard scaled the wave down."""
+    sent: Array
+    """``(B, 2)`` ``Σ u_o²/2 dt``: stamped on every sample as the receiver's budget."""
+    in_channel: Array
+    """``(B, 2)`` energy into the channel at this end, as the channel sees it."""
+    in_terminal: Array
+    """``(B, 2)`` the same as the port sees it (after Smith and guard)."""
+    dissipation: Array
+    """``(B, 2)`` energy the operator port dissipated."""
+
+
+class OperatorOut(NamedTuple):
+    y_o: Array
+    u_o: Array
+    v_o: Array
+    energy: Array
+    """Sent energy to stamp on this sample."""
+    yhat: Array
+    """The Smith model's response before this step (speed, yaw rate), zeros without Smith."""
+
+
+def operator_state(batch: int, history_steps: int) -> OperatorState:
+    """A zero state; ``history_steps`` sizes the Smith history (the longest round trip / dt)."""
+    z2 = np.zeros((batch, 2))
+    return OperatorState(
+        np.zeros((batch, history_steps + 2, 2)),
+        z2.copy(),
+        np.zeros(batch),
+        np.zeros(batch),
+        z2.copy(),
+        np.zeros(batch, dtype=np.int64),
+        np.zeros(batch, dtype=np.int64),
+        z2.copy(),
+        z2.copy(),
+        z2.copy(),
+        np.zeros((batch, 2), dtype=np.int64),
+        z2.copy(),
+        z2.copy(),
+        z2.copy(),
+        z2.copy(),
+    )
+
+
+def operator_out(batch: int) -> OperatorOut:
+    return OperatorOut(*(np.zeros((batch, 2)) for _ in range(5)))
+
+
+@_jit
+def _model_wave(st: OperatorState, p: OperatorParams, i: int) -> None:  # pragma: no cover
+    """``current[i]``: the wave ``u_r`` the model's vehicle port sends now."""
+    m = p.model
+    y0 = st.m_speed[i]
+    y1 = _yaw_rate(st.m_speed[i], st.m_steer[i], m[i, WHEELBASE])
+    _, u0 = _remote_port(st.last_u[i, 0], y0, p.b[i, 0], p.matched[i])
+    _, u1 = _remote_port(st.last_u[i, 1], y1, p.b[i, 1], p.matched[i])
+    st.current[i, 0] = u0
+    st.current[i, 1] = u1
+
+
+@_jit
+def smith_settle(st: OperatorState, p: OperatorParams, y: Array) -> None:  # pragma: no cover
+    """Put every element's model at rest at the measured response ``y`` ``(B, 2)`` [speed,
+    yaw rate], with a history that has always been so: switching the predictor on while the car
+    moves then changes nothing until the command does (bumpless)."""
+    m = p.model
+    for i in range(st.m_speed.shape[0]):
+        speed = y[i, 0]
+        steer = 0.0
+        if abs(speed) > 1e-6:
+            steer = math.atan(y[i, 1] * m[i, WHEELBASE] / speed)
+        steer = min(max(steer, -m[i, MAX_STEER]), m[i, MAX_STEER])
+        st.m_sp[i, 0] = speed
+        st.m_sp[i, 1] = steer / m[i, MAX_STEER]
+        st.m_speed[i] = speed
+        st.m_steer[i] = steer
+        st.last_u[i, 0] = 0.0
+        st.last_u[i, 1] = 0.0
+        _model_wave(st, p, i)
+        for k in range(st.hist.shape[1]):
+            st.hist[i, k, 0] = st.current[i, 0]
+            st.hist[i, k, 1] = st.current[i, 1]
+        st.rest[i, 0] = st.current[i, 0]
+        st.rest[i, 1] = st.current[i, 1]
+        st.settled[i] = st.step[i]
+
+
+@_jit
+def _smith_delayed(
+    st: OperatorState, i: int, age_s: float, dt: float
+) -> tuple[float, float]:  # pragma: no cover - compiled
+    """``yhat(t - age)``, linearly interpolated between model steps; unknown ages (NaN: nothing
+    received yet) and ages before the last settle give the rest value."""
+    steps = age_s / dt
+    if not (steps <= st.step[i] - st.settled[i]) or not (steps > -np.inf):
+        return st.rest[i, 0], st.rest[i, 1]
+    size = st.hist.shape[1]
+    steps = min(max(steps, 0.0), float(min(st.step[i], size - 1)))
+    lo = int(steps)
+    frac = steps - lo
+    i0 = (st.step[i] - lo) % size
+    i1 = (i0 - 1) % size
+    h = st.hist
+    return (
+        (1.0 - frac) * h[i, i0, 0] + frac * h[i, i1, 0],
+        (1.0 - frac) * h[i, i0, 1] + frac * h[i, i1, 1],
+    )
+
+
+@_jit
+def _smith_advance(
+    st: OperatorState, p: OperatorParams, i: int, u0: float, u1: float, dt: float
+) -> None:  # pragma: no cover - compiled
+    """Feed the outgoing wave to the model and move it one step."""
+    m = p.model
+    y0 = st.m_speed[i]
+    y1 = _yaw_rate(st.m_speed[i], st.m_steer[i], m[i, WHEELBASE])
+    x0, _ = _remote_port(u0, y0, p.b[i, 0], p.matched[i])
+    x1, _ = _remote_port(u1, y1, p.b[i, 1], p.matched[i])
+    servo_plant_row(st.m_sp, st.m_speed, st.m_steer, i, x0, x1, m, p.model_integrating[i], dt)
+    st.last_u[i, 0] = u0
+    st.last_u[i, 1] = u1
+    st.step[i] += 1
+    _model_wave(st, p, i)
+    k = st.step[i] % st.hist.shape[1]
+    st.hist[i, k, 0] = st.current[i, 0]
+    st.hist[i, k, 1] = st.current[i, 1]
+
+
+@_jit
+def operator_step(
+    st: OperatorState,
+    p: OperatorParams,
+    x_o: Array,
+    u_recv: Array,
+    budget: Array,
+    rtt_s: Array,
+    advance: IntArray,
+    dt: float,
+    out: OperatorOut,
+) -> None:  # pragma: no cover - compiled
+    """One operator tick for every element.
+
+    Args:
+        x_o: ``(B, 2)`` the operator's command (normalized).
+        u_recv: ``(B, 2)`` the newest vehicle wave ``u_r`` received (raw: ``y_r``), zeros
+            before the first.
+        budget: ``(B, 2)`` the vehicle's sent energy stamped on that sample (0 before it).
+        rtt_s: ``(B,)`` measured round trip of that sample, s (NaN when unknown).
+        advance: ``(B,)`` Smith model steps to take after this tick (1; more to catch up after
+            the loop ran late).
+        dt: loop period, s.
+        out: written with ``y_o, u_o, v_o``, the sent energy and the model's response.
+    """
+    for i in range(x_o.shape[0]):
+        smith = p.smith[i]
+        wave = p.wave[i]
+        for c in range(2):
+            out.yhat[i, c] = 0.0
+        if smith:
+            out.yhat[i, 0] = st.m_speed[i]
+            out.yhat[i, 1] = _yaw_rate(st.m_speed[i], st.m_steer[i], p.model[i, WHEELBASE])
+            d0, d1 = _smith_delayed(st, i, rtt_s[i], dt)
+        for c in range(2):
+            v = u_recv[i, c]
+            if smith:
+                v = v + st.current[i, c] - (d0 if c == 0 else d1)
+            if wave:
+                if p.guard[i]:
+                    v, scaled = _guard(v, budget[i, c], st.delivered, i, c, dt)
+                    if scaled:
+                        st.scaled[i, c] += 1
+                y, u = _operator_port(x_o[i, c], v, p.b[i, c], p.matched[i])
+            else:
+                y, u = u_recv[i, c], x_o[i, c]
+            out.y_o[i, c] = y
+            out.u_o[i, c] = u
+            out.v_o[i, c] = v
+            st.sent[i, c] += 0.5 * u * u * dt
+            out.energy[i, c] = st.sent[i, c]
+            power = x_o[i, c] * y
+            if wave:
+                st.in_terminal[i, c] += 0.5 * (u * u - v * v) * dt
+                st.in_channel[i, c] += 0.5 * (u * u - u_recv[i, c] * u_recv[i, c]) * dt
+                st.dissipation[i, c] += (power - 0.5 * (u * u - v * v)) * dt
+            else:
+                st.in_terminal[i, c] += power * dt
+                st.in_channel[i, c] += power * dt
+        if smith:
+            for _ in range(advance[i]):
+                _smith_advance(st, p, i, out.u_o[i, 0], out.u_o[i, 1], dt)
+
+
+# ------------------------------------------------------------------------------------------
+# the vehicle end
+
+
+class VehicleLawParams(NamedTuple):
+    """Per-element parameters of the vehicle end (``B`` elements)."""
+
+    b: Array
+    """Wave impedance ``(B, 2)``."""
+    matched: BoolArray
+    wave: BoolArray
+    guard: BoolArray
+    predictor: IntArray
+    """``(B,)`` :data:`PRED_NONE` (hold the received sample), :data:`PRED_ZOH`,
+    :data:`PRED_LINEAR` or :data:`PRED_MJ`."""
+    horizon_cap_s: Array
+    """``(B,)`` the predictor's longest horizon, s."""
+    scale: Array
+    """``(B, 2)`` the predicted wave's range (full command in wave units)."""
+    servo: Array
+    """``(B, 7)`` the vehicle's servo rows (:func:`vehicle_rows`)."""
+    integrating: BoolArray
+    """``(B,)`` the servo integrates (matched wave modes)."""
+
+
+class VehicleLawState(NamedTuple):
+    """The vehicle end's state; :func:`vehicle_state` allocates it."""
+
+    latest_t: Array
+    """``(B,)`` sender stamp of the newest sample, s (-inf before the first)."""
+    latest_x: Array
+    rec_t: Array
+    """``(B, W)`` recorded stamps (a ring), -inf where empty."""
+    rec_x: Array
+    """``(B, W, 2)`` recorded values."""
+    n_rec: IntArray
+    next_record: Array
+    origin_t: Array
+    """``(B, 2)`` minimum-jerk: start of the current movement (last rest), s."""
+    origin_x: Array
+    quiet: IntArray
+    fit_a: Array
+    fit_t0: Array
+    fit_d: Array
+    moving: BoolArray
+    delivered: Array
+    """``(B, 2)`` energy guard: wave energy delivered so far."""
+    scaled: IntArray
+    sent: Array
+    """``(B, 2)`` ``Σ u_r²/2 dt`` (waves; raw: of ``y_r``)."""
+    received: Array
+    """``(B, 2)`` ``Σ v²/2 dt`` of the held received wave, before prediction (waves)."""
+    delivered_total: Array
+    """``(B, 2)`` ``Σ v_r²/2 dt`` into the port (waves)."""
+    raw_power: Array
+    """``(B, 2)`` ``Σ x_r y_r dt`` (raw mode's energy out of the channel)."""
+    dissipation: Array
+    """``(B, 2)`` energy the vehicle port dissipated (waves)."""
+    setpoint: Array
+    """``(B, 2)`` servo setpoints: speed m/s, steering normalized."""
+
+
+class VehicleOut(NamedTuple):
+    x_r: Array
+    u_r: Array
+    v_r: Array
+    """The wave delivered to the port (after the guard)."""
+    v_pred: Array
+    """The predictor's output (before the guard; the held sample without a predictor)."""
+    energy: Array
+    """Sent energy to stamp on this sample."""
+
+
+def vehicle_state(batch: int) -> VehicleLawState:
+    z2 = np.zeros((batch, 2))
+    st = VehicleLawState(
+        np.full(batch, -np.inf),
+        z2.copy(),
+        np.full((batch, WINDOW), -np.inf),
+        np.zeros((batch, WINDOW, 2)),
+        np.zeros(batch, dtype=np.int64),
+        np.full(batch, -np.inf),
+        np.full((batch, 2), -np.inf),
+        z2.copy(),
+        np.zeros((batch, 2), dtype=np.int64),
+        z2.copy(),
+        z2.copy(),
+        np.ones((batch, 2)),
+        np.zeros((batch, 2), dtype=bool),
+        z2.copy(),
+        np.zeros((batch, 2), dtype=np.int64),
+        z2.copy(),
+        z2.copy(),
+        z2.copy(),
+        z2.copy(),
+        z2.copy(),
+        z2.copy(),
+    )
+    return st
+
+
+def vehicle_out(batch: int) -> VehicleOut:
+    return VehicleOut(*(np.zeros((batch, 2)) for _ in range(5)))
+
+
+def reset_predictor(st: VehicleLawState, i: int) -> None:
+    """Forget element ``i``'s received history (a new session, a new predictor setup)."""
+    st.latest_t[i] = -np.inf
+    st.latest_x[i] = 0.0
+    st.rec_t[i] = -np.inf
+    st.rec_x[i] = 0.0
+    st.n_rec[i] = 0
+    st.next_record[i] = -np.inf
+    st.origin_t[i] = -np.inf
+    st.origin_x[i] = 0.0
+    st.quiet[i] = 0
+    st.fit_a[i] = 0.0
+    st.fit_t0[i] = 0.0
+    st.fit_d[i] = 1.0
+    st.moving[i] = False
+
+
+def reset_guard(st: VehicleLawState, i: int) -> None:
+    st.delivered[i] = 0.0
+
+
+@_jit
+def _profile(g: float) -> float:
+    """``s(γ) = 10γ³ - 15γ⁴ + 6γ⁵`` (Flash & Hogan 1985; the paper's eq. mj)."""
+    return g * g * g * (10.0 + g * (-15.0 + 6.0 * g))
+
+
+@_jit
+def _mj_book(st: VehicleLawState, p: VehicleLawParams, i: int) -> None:  # pragma: no cover
+    """Rest bookkeeping after element ``i`` recorded a sample, then the fit of the channels that
+    move enough."""
+    slot = (st.n_rec[i] - 1) % WINDOW
+    prev = (st.n_rec[i] - 2) % WINDOW
+    t_new = st.rec_t[i, slot]
+    for c in range(2):
+        x_new = st.rec_x[i, slot, c]
+        x_prev = st.rec_x[i, prev, c] if st.n_rec[i] >= 2 else x_new
+        tol = REST_TOL * p.scale[i, c]
+        if abs(x_new - x_prev) <= tol:
+            st.quiet[i, c] += 1
+        else:
+            st.quiet[i, c] = 0
+        first = not math.isfinite(st.origin_t[i, c])
+        at_rest = st.quiet[i, c] * RECORD_PERIOD_S >= REST_S - 1e-12 or first
+        if at_rest:
+            st.origin_t[i, c] = t_new
+            st.origin_x[i, c] = x_new
+        t1 = st.origin_t[i, c]
+        n_in = 0
+        for k in range(WINDOW):
+            if st.rec_t[i, k] > t1:
+                n_in += 1
+        amplitude = abs(st.latest_x[i, c] - st.origin_x[i, c])
+        moving = (not at_rest) and n_in >= MIN_SAMPLES and amplitude > tol
+        st.moving[i, c] = moving
+        if moving:
+            _mj_fit(st, p, i, c)
+
+
+@_jit
+def _mj_lsq(
+    tt: Array, dd_: Array, m: int, x1: float, t0: float, dur: float, bound: float
+) -> tuple[float, float]:  # pragma: no cover - compiled
+    """Amplitude (closed form) and residual of ``d ≈ A s((t - t0)/D)``; an end point ``x1 + A``
+    outside the range gives an infinite residual."""
+    ss = 0.0
+    sd = 0.0
+    dd = 0.0
+    for k in range(m):
+        g = (tt[k] - t0) / dur
+        g = min(max(g, 0.0), 1.0)
+        s = g * g * g * ((g * 6.0 + -15.0) * g + 10.0)
+        ss += s * s
+        sd += s * dd_[k]
+        dd += dd_[k] * dd_[k]
+    a = sd / max(ss, 1e-300)
+    if ss > 0 and abs(x1 + a) <= bound:
+        return a, dd - a * sd
+    return a, np.inf
+
+
+@_jit
+def _mj_fit(st: VehicleLawState, p: VehicleLawParams, i: int, c: int) -> None:  # pragma: no cover
+    """Least-squares fit of the movement since the last rest of channel ``c``: start and
+    duration on a coarse grid, then local refinements around the best pair."""
+    t1 = st.origin_t[i, c]
+    x1 = st.origin_x[i, c]
+    lo_t0 = t1 - MAX_LEAD_S
+    tt = np.empty(WINDOW)
+    d = np.empty(WINDOW)
+    m = 0
+    for j in range(WINDOW):  # newest first
+        k = (st.n_rec[i] - 1 - j) % WINDOW
+        t = st.rec_t[i, k]
+        if math.isfinite(t) and t > lo_t0:
+            tt[m] = t
+            d[m] = st.rec_x[i, k, c] - x1
+            m += 1
+    bound = p.scale[i, c] * (1 + 1e-9)
+    best_r = np.inf
+    best_a = 0.0
+    best_t0 = 0.0
+    best_d = 0.0
+    first = True
+    for jd in range(N_DURATIONS):
+        dur = _DURATIONS[jd]
+        for jl in range(N_LEADS):
+            t0 = t1 - _LEADS[jl]
+            a, r = _mj_lsq(tt, d, m, x1, t0, dur, bound)
+            if first or r < best_r:
+                best_r, best_a, best_t0, best_d = r, a, t0, dur
+                first = False
+    lead_step = _LEAD_STEP
+    log_ratio = _LOG_RATIO
+    for _ in range(REFINEMENTS):
+        c0, c1 = best_t0, best_d
+        first = True
+        for j in range(LOCAL * LOCAL):
+            f0 = _LOCAL[j % LOCAL]
+            f1 = _LOCAL[j // LOCAL]
+            t0 = min(max(c0 + f0 * lead_step, lo_t0), t1)
+            dur = min(max(c1 * math.exp(f1 * log_ratio), MIN_DURATION_S), MAX_DURATION_S)
+            a, r = _mj_lsq(tt, d, m, x1, t0, dur, bound)
+            if first or r < best_r:
+                best_r, best_a, best_t0, best_d = r, a, t0, dur
+                first = False
+        lead_step /= 2.5
+        log_ratio /= 2.5
+    ok = math.isfinite(best_r)
+    st.fit_a[i, c] = best_a if ok else 0.0
+    st.fit_t0[i, c] = best_t0 if ok else t1
+    st.fit_d[i, c] = best_d if ok else 1.0
+    st.moving[i, c] = ok
+
+
+@_jit
+def _observe(
+    st: VehicleLawState, p: VehicleLawParams, i: int, stamp: float, v0: float, v1: float
+) -> None:  # pragma: no cover - compiled
+    """Take element ``i``'s newest received sample; record it (at most one per record period)
+    and, for the minimum-jerk predictor, refit."""
+    st.latest_t[i] = stamp
+    st.latest_x[i, 0] = v0
+    st.latest_x[i, 1] = v1
+    if stamp >= st.next_record[i]:
+        st.next_record[i] = stamp + RECORD_PERIOD_S * (1 - 1e-9)
+        slot = st.n_rec[i] % WINDOW
+        st.rec_t[i, slot] = stamp
+        st.rec_x[i, slot, 0] = v0
+        st.rec_x[i, slot, 1] = v1
+        st.n_rec[i] += 1
+        if p.predictor[i] == PRED_MJ:
+            _mj_book(st, p, i)
+
+
+@_jit
+def _predict(
+    st: VehicleLawState, p: VehicleLawParams, i: int, now_s: float, c: int
+) -> float:  # pragma: no cover - compiled
+    """The predicted wave of channel ``c`` now."""
+    kind = p.predictor[i]
+    x: float = st.latest_x[i, c]
+    if kind == PRED_ZOH:
+        return x
+    h = now_s - st.latest_t[i]
+    h = min(max(h, 0.0), p.horizon_cap_s[i]) if math.isfinite(h) else 0.0
+    scale: float = p.scale[i, c]
+    if kind == PRED_LINEAR:
+        i1 = (st.n_rec[i] - 1) % WINDOW
+        i0 = (st.n_rec[i] - 2) % WINDOW
+        ta, tb = st.rec_t[i, i0], st.rec_t[i, i1]
+        slope = 0.0
+        if st.n_rec[i] >= 2 and math.isfinite(ta) and tb > ta:
+            slope = (st.rec_x[i, i1, c] - st.rec_x[i, i0, c]) / (tb - ta)
+        return min(max(x + slope * h, -scale), scale)
+    increment = 0.0
+    if st.moving[i, c]:
+        t_last = st.latest_t[i]
+        g1 = min(max((t_last + h - st.fit_t0[i, c]) / st.fit_d[i, c], 0.0), 1.0)
+        g0 = min(max((t_last - st.fit_t0[i, c]) / st.fit_d[i, c], 0.0), 1.0)
+        increment = st.fit_a[i, c] * _profile(g1) - st.fit_a[i, c] * _profile(g0)
+    return min(max(x + increment, -scale), scale)
+
+
+@_jit
+def vehicle_step(
+    st: VehicleLawState,
+    p: VehicleLawParams,
+    new: BoolArray,
+    stamp_s: Array,
+    v_recv: Array,
+    budget: Array,
+    y_r: Array,
+    now_s: float,
+    dt: float,
+    out: VehicleOut,
+) -> None:  # pragma: no cover - compiled
+    """One vehicle tick for every element.
+
+    Args:
+        new: ``(B,)`` a newer operator sample was released this tick.
+        stamp_s: ``(B,)`` its sender stamp on this clock, s.
+        v_recv: ``(B, 2)`` the newest operator wave held (raw: ``x_o``), zeros before the first.
+        budget: ``(B, 2)`` the operator's sent energy stamped on it (0 before it).
+        y_r: ``(B, 2)`` the measurement [speed m/s, yaw rate rad/s].
+        now_s: this tick's time, s (the predictors' horizon is ``now - stamp``).
+        dt: loop period, s.
+        out: written with ``x_r, u_r``, the predicted and the delivered wave and the sent
+            energy; the servo
+            setpoints in ``st.setpoint`` are advanced with ``x_r``.
+    """
+    for i in range(v_recv.shape[0]):
+        wave = p.wave[i]
+        kind = p.predictor[i] if wave else PRED_NONE
+        if new[i] and kind != PRED_NONE:
+            _observe(st, p, i, stamp_s[i], v_recv[i, 0], v_recv[i, 1])
+        for c in range(2):
+            v = v_recv[i, c]
+            if kind != PRED_NONE:
+                v = _predict(st, p, i, now_s, c)
+            out.v_pred[i, c] = v
+            if wave:
+                if p.guard[i]:
+                    v, scaled = _guard(v, budget[i, c], st.delivered, i, c, dt)
+                    if scaled:
+                        st.scaled[i, c] += 1
+                x, u = _remote_port(v, y_r[i, c], p.b[i, c], p.matched[i])
+            else:
+                x, u = v_recv[i, c], y_r[i, c]
+            out.x_r[i, c] = x
+            out.u_r[i, c] = u
+            out.v_r[i, c] = v
+            st.sent[i, c] += 0.5 * u * u * dt
+            out.energy[i, c] = st.sent[i, c]
+            power = x * y_r[i, c]
+            st.raw_power[i, c] += power * dt
+            if wave:
+                vr = v_recv[i, c]
+                st.received[i, c] += 0.5 * vr * vr * dt
+                st.delivered_total[i, c] += 0.5 * v * v * dt
+                st.dissipation[i, c] += (0.5 * (v * v - u * u) - power) * dt
+        _servo_row(st.setpoint, i, out.x_r[i, 0], out.x_r[i, 1], p.servo, p.integrating[i], dt)
