@@ -271,14 +271,24 @@ class ClosedLoop:
         x[:, STEERING] = self.maneuver[:, min(self.n, self.maneuver.shape[1] - 1)]
         return x
 
-    def tick(self) -> None:
+    def set_delay(self, delay_s: ArrayLike, delay_back_s: ArrayLike) -> None:
+        """Change every case's one-way delays (s) from this tick on: the links, and the vehicle
+        predictor's horizon cap, as a live configuration change does."""
+        self.fwd.set_delay(delay_s)
+        self.back.set_delay(delay_back_s)
+        self.veh_params.horizon_cap_s[:] = predictor_horizon_s(
+            self.fwd.delay_s, self.fwd.jitter_s, self.dt
+        )
+
+    def tick(self, x_o: Array | None = None) -> None:
+        """One step; ``x_o`` ``(B, 2)``, if given, replaces the operator model's command."""
         n, dt = self.n, self.dt
         now = n * dt
         # operator side: stamps are times in seconds (n·dt), as the live loops' clocks give them
         self.back.receive(n)
         held = self.back.held
         u_r_recv, e_r_recv, kf_tag = held[:, 0:2], held[:, 2:4], held[:, 4]
-        x_o = self.operator_command()
+        x_o = self.operator_command() if x_o is None else x_o
         np.subtract(now, kf_tag * dt, out=self._rtt)
         self._rtt[self.back.latest < 0] = np.nan
         o = self.op_out

@@ -289,7 +289,8 @@ class VehicleController:
 
     def _params(self) -> VehicleLawParams:
         """The law's parameters for the active mode and link configuration; a change of the
-        predictor's setup (mode, encoder, ``b``, kind, horizon) starts it empty."""
+        predictor's setup (its kind, the encoder or ``b``, which set its range) starts it
+        empty; a delay change only moves its horizon cap."""
         mode, encoder, b = self.active
         lc = self.link_config
         key = (mode, encoder, b, lc.predictor, lc.delay_s, lc.jitter_s, lc.energy_guard)
@@ -314,7 +315,7 @@ class VehicleController:
         )
         if old is None or any(
             not np.array_equal(getattr(old, f), getattr(params, f))
-            for f in ("predictor", "matched", "b", "horizon_cap_s")
+            for f in ("predictor", "matched", "b")
         ):
             reset_predictor(self.law, 0)
         if params.guard[0] and (old is None or not old.guard[0]):
@@ -529,8 +530,11 @@ class VehicleController:
             speed = min(max(float(sp[0]), -lim.max_speed_mps), lim.max_speed_mps)
             step = lim.max_accel_mps2 * dt
             speed = min(max(speed, prev_speed - step), prev_speed + step)
-            steer = float(sp[1]) * full_steer
-            steer = min(max(steer, lim.steer_min_rad), lim.steer_max_rad)
+            steer_norm = float(sp[1])
+            steer = steer_norm * full_steer
+            if not lim.steer_min_rad <= steer <= lim.steer_max_rad:
+                steer = min(max(steer, lim.steer_min_rad), lim.steer_max_rad)
+                steer_norm = steer / full_steer
             self._braking = False
         else:
             if not self._braking:
@@ -538,9 +542,11 @@ class VehicleController:
                 prev_speed = self.applied[0]
             brake_dt = max(dt, self._brake_dt)
             speed = math.copysign(max(abs(prev_speed) - lim.decel_mps2 * brake_dt, 0.0), prev_speed)
-            steer = 0.0
+            steer = steer_norm = 0.0
+        # the servo continues from what was applied (exactly the law's own output when no limit
+        # or offset changed it)
         self.law.setpoint[0, 0] = speed
-        self.law.setpoint[0, 1] = steer / full_steer
+        self.law.setpoint[0, 1] = steer_norm
         return speed, steer
 
     def _feedback(
