@@ -757,3 +757,58 @@ def vehicle_step(
                 st.delivered_total[i, c] += 0.5 * v * v * dt
                 st.dissipation[i, c] += (0.5 * (v * v - u * u) - power) * dt
         _servo_row(st.setpoint, i, out.x_r[i, 0], out.x_r[i, 1], p.servo, p.integrating[i], dt)
+
+
+# ------------------------------------------------------------------------------------------
+# the law's pieces one at a time, for tests and tools (the steps above call the same code)
+
+
+@_jit
+def predictor_observe(
+    st: VehicleLawState, p: VehicleLawParams, new: BoolArray, stamp_s: Array, value: Array
+) -> None:  # pragma: no cover - compiled
+    """Give the vehicle-side predictor of the elements in ``new`` their newest sample."""
+    for i in range(new.shape[0]):
+        if new[i]:
+            _observe(st, p, i, stamp_s[i], value[i, 0], value[i, 1])
+
+
+@_jit
+def predictor_predict(
+    st: VehicleLawState, p: VehicleLawParams, now_s: float, out: Array
+) -> None:  # pragma: no cover - compiled
+    """The predicted wave of every element now, into ``out`` ``(B, 2)``."""
+    for i in range(out.shape[0]):
+        for c in range(2):
+            out[i, c] = _predict(st, p, i, now_s, c)
+
+
+@_jit
+def smith_delayed(
+    st: OperatorState, age_s: Array, dt: float, out: Array
+) -> None:  # pragma: no cover - compiled
+    """``yhat(t - age)`` of every element into ``out`` ``(B, 2)``."""
+    for i in range(out.shape[0]):
+        out[i, 0], out[i, 1] = _smith_delayed(st, i, age_s[i], dt)
+
+
+@_jit
+def smith_advance(
+    st: OperatorState, p: OperatorParams, u_o: Array, dt: float
+) -> None:  # pragma: no cover - compiled
+    """Feed every element's model its outgoing wave ``u_o`` ``(B, 2)`` and step it."""
+    for i in range(u_o.shape[0]):
+        _smith_advance(st, p, i, u_o[i, 0], u_o[i, 1], dt)
+
+
+@_jit
+def energy_guard(
+    delivered: Array, scaled: IntArray, v: Array, budget: Array, dt: float, out: Array
+) -> None:  # pragma: no cover - compiled
+    """The energy guard on its own: deliver each ``v`` ``(B, C)`` against ``budget``, into
+    ``out``; ``delivered`` and ``scaled`` are its state."""
+    for i in range(v.shape[0]):
+        for c in range(v.shape[1]):
+            out[i, c], s = _guard(v[i, c], budget[i, c], delivered, i, c, dt)
+            if s:
+                scaled[i, c] += 1

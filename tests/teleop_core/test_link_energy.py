@@ -7,9 +7,27 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from teleop_core.energy import ChannelEnergy, EnergyGuard, EnergySent
+from teleop_core import law
+from teleop_core.energy import ChannelEnergy, EnergySent
 from teleop_core.link import DelayLink
 from teleop_core.waves import wave_power
+
+
+class Guard:
+    """The law's energy guard for one channel (``enabled=False``: delivers everything)."""
+
+    def __init__(self, enabled: bool = True) -> None:
+        self.enabled = enabled
+        self.delivered = np.zeros((1, 1))
+        self.scaled = np.zeros((1, 1), dtype=np.int64)
+
+    def deliver(self, v: np.ndarray, budget: np.ndarray, dt: float) -> np.ndarray:
+        if not self.enabled:
+            self.delivered += 0.5 * v * v * dt
+            return v.copy()
+        out = np.zeros_like(v)
+        law.energy_guard(self.delivered, self.scaled, v, budget, dt, out)
+        return out
 
 
 def _rngs(n: int, seed: int = 0) -> list[np.random.Generator]:
@@ -110,8 +128,8 @@ def test_constant_delay_channel_is_passive(n_f: int, n_b: int, seed: int) -> Non
 def test_hold_through_a_gap_generates_energy_and_the_guard_stops_it() -> None:
     dt = 0.01
     sent = EnergySent((1, 1))
-    guard = EnergyGuard((1, 1), enabled=True)
-    off = EnergyGuard((1, 1), enabled=False)
+    guard = Guard()
+    off = Guard(enabled=False)
     budget = sent.add(np.ones((1, 1)), dt)  # one sample of energy 0.005 arrives ...
     for _ in range(10):  # ... and is held for ten steps
         out = guard.deliver(np.ones((1, 1)), budget, dt)
@@ -124,7 +142,7 @@ def test_hold_through_a_gap_generates_energy_and_the_guard_stops_it() -> None:
 def test_guard_passes_a_clean_delay_untouched() -> None:
     dt = 0.001
     sent = EnergySent((1, 1))
-    guard = EnergyGuard((1, 1))
+    guard = Guard()
     rng = np.random.default_rng(1)
     history = []
     budgets = []

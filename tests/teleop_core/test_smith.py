@@ -7,16 +7,55 @@ import math
 
 import numpy as np
 
-from teleop_core.smith import SmithPredictor
+from teleop_core import law
 from teleop_core.vehicle import VehicleBatch, VehicleParams
 
 DT = 0.01
 
 
+class SmithPredictor:
+    """The law's Smith model and history for ``B`` operators, one piece at a time."""
+
+    def __init__(self, model: VehicleBatch, b: float, dt: float, history_s: float) -> None:
+        batch = len(model)
+        ones = np.ones(batch, dtype=bool)
+        self.p = law.OperatorParams(
+            b=np.full((batch, 2), b),
+            matched=ones,
+            wave=ones,
+            smith=ones,
+            guard=~ones,
+            model=law.vehicle_rows(model),
+            model_integrating=ones,
+        )
+        self.st = law.operator_state(batch, int(np.ceil(history_s / dt)))
+        self.size = self.st.hist.shape[1]
+        self.dt = dt
+
+    @property
+    def step(self) -> int:
+        return int(self.st.step[0])
+
+    @property
+    def current(self) -> np.ndarray:
+        return self.st.current
+
+    def advance(self, u: np.ndarray) -> None:
+        law.smith_advance(self.st, self.p, u, self.dt)
+
+    def settle(self, y: np.ndarray) -> None:
+        law.smith_settle(self.st, self.p, y)
+
+    def delayed(self, ages: np.ndarray) -> np.ndarray:
+        out = np.zeros((ages.shape[0], 2))
+        law.smith_delayed(self.st, ages, self.dt, out)
+        return out
+
+
 def _driven(batch: int, steps: int, history_s: float) -> tuple[SmithPredictor, list[np.ndarray]]:
     """A predictor driven by a random wave for ``steps`` steps, and its ``current`` after each
     (index k: after k steps)."""
-    sp = SmithPredictor(VehicleBatch.of([VehicleParams()] * batch), 5.0, True, True, DT, history_s)
+    sp = SmithPredictor(VehicleBatch.of([VehicleParams()] * batch), 5.0, DT, history_s)
     rng = np.random.default_rng(11)
     seen = [sp.current.copy()]
     for _ in range(steps):
