@@ -12,15 +12,70 @@ replays bit for bit whatever else shares its batch.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import NamedTuple
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 Array = NDArray[np.float64]
+IntArray = NDArray[np.int64]
 
 JITTER_TAIL_SIGMAS = 6.0
 """Per-sample jitter is cut at this many standard deviations (probability ~2e-9) so the ring
 buffer has a finite size; the cut is documented rather than silent."""
+
+
+class LinkState(NamedTuple):
+    """One direction's state for ``B`` cases (:class:`DelayLink` owns it; the simulator's
+    compiled loop steps it with :func:`link_send` and :func:`link_receive`)."""
+
+    payload: Array
+    """``(capacity, B, width)`` samples by send step (a ring)."""
+    arrivals: IntArray
+    """``(capacity, B)`` newest send step arriving at each step (a ring), -1 for none."""
+    latest: IntArray
+    """``(B,)`` send step of the newest sample received, -1 before the first."""
+    held: Array
+    """``(B, width)`` its payload (zeros before the first)."""
+    received: IntArray
+    dropped_stale: IntArray
+    delay_s: Array
+    """``(B,)`` one-way delay for samples sent from now on, s."""
+    min_steps: int
+
+
+@numba.njit(cache=True, nogil=True)
+def link_send(
+    ls: LinkState, step: int, payload: Array, jitter_s: Array, kept: NDArray[np.bool_], dt: float
+) -> None:  # pragma: no cover - compiled
+    """Send one sample per case at ``step`` with this step's extra delay and kept mask."""
+    cap = ls.arrivals.shape[0]
+    for i in range(payload.shape[0]):
+        lag = int(np.rint((ls.delay_s[i] + jitter_s[i]) / dt))
+        lag = min(max(lag, ls.min_steps), cap - 1)
+        slot = (step + lag) % cap
+        if kept[i]:
+            ls.arrivals[slot, i] = max(ls.arrivals[slot, i], step)
+        ls.payload[step % cap, i, :] = payload[i, :]
+
+
+@numba.njit(cache=True, nogil=True)
+def link_receive(ls: LinkState, step: int, new: NDArray[np.bool_]) -> None:  # pragma: no cover
+    """Deliver what arrives at ``step``; ``new`` is set where a case got a newer sample."""
+    cap = ls.arrivals.shape[0]
+    row = step % cap
+    for i in range(new.shape[0]):
+        arriving = ls.arrivals[row, i]
+        ls.arrivals[row, i] = -1
+        newer = arriving > ls.latest[i]
+        new[i] = newer
+        if newer:
+            ls.held[i, :] = ls.payload[arriving % cap, i, :]
+            ls.latest[i] = arriving
+            ls.received[i] += 1
+        elif arriving >= 0:
+            ls.dropped_stale[i] += 1
 
 
 def _per_case(value: ArrayLike, batch: int, name: str) -> Array:
@@ -75,20 +130,43 @@ class DelayLink:
         spread = max_delay_s + JITTER_TAIL_SIGMAS * float(self.jitter_s.max(initial=0.0))
         self.capacity = int(np.ceil(spread / dt)) + self.min_steps + 2
         self._rngs = list(rngs)
-        self._block = block
-        self._cols = np.arange(batch)
-        self._payload = np.zeros((self.capacity, batch, width))
-        self._arrivals = np.full((self.capacity, batch), -1, dtype=np.int64)
-        self.delay_s = np.zeros(batch)
-        self.latest = np.full(batch, -1, dtype=np.int64)
-        """Sequence number (= send step) of the newest sample received, -1 before the first."""
-        self.held = np.zeros((batch, width))
-        """Payload of the newest sample received (zeros before the first)."""
-        self.received = np.zeros(batch, dtype=np.int64)
-        self.dropped_stale = np.zeros(batch, dtype=np.int64)
+        self.block = block
+        self.state = LinkState(
+            np.zeros((self.capacity, batch, width)),
+            np.full((self.capacity, batch), -1, dtype=np.int64),
+            np.full(batch, -1, dtype=np.int64),
+            np.zeros((batch, width)),
+            np.zeros(batch, dtype=np.int64),
+            np.zeros(batch, dtype=np.int64),
+            np.zeros(batch),
+            self.min_steps,
+        )
         self._z = np.zeros((0, batch))
         self._p = np.zeros((0, batch), dtype=bool)
         self._k = 0
+        self._new = np.zeros(batch, dtype=bool)
+
+    @property
+    def latest(self) -> IntArray:
+        """Sequence number (= send step) of the newest sample received, -1 before the first."""
+        return self.state.latest
+
+    @property
+    def held(self) -> Array:
+        """Payload of the newest sample received (zeros before the first)."""
+        return self.state.held
+
+    @property
+    def received(self) -> IntArray:
+        return self.state.received
+
+    @property
+    def dropped_stale(self) -> IntArray:
+        return self.state.dropped_stale
+
+    @property
+    def delay_s(self) -> Array:
+        return self.state.delay_s
 
     def set_delay(self, delay_s: ArrayLike) -> None:
         """Set the one-way delay of every case, s; takes effect for samples sent from now on."""
@@ -97,18 +175,23 @@ class DelayLink:
             raise ValueError("require delay_s >= 0")
         if np.any(d > self.max_delay_s + 1e-12):
             raise ValueError(f"require delay_s <= max_delay_s = {self.max_delay_s}")
-        self.delay_s = d
+        self.state.delay_s[:] = d
+
+    def draw_block(self) -> tuple[Array, NDArray[np.bool_]]:
+        """The next ``block`` steps' extra delay (s) and kept mask per case, ``(block, B)``:
+        each case's generator draws its normals, then its uniforms, a block at a time."""
+        z = np.empty((self.block, self.batch))
+        p = np.empty((self.block, self.batch))
+        for i, rng in enumerate(self._rngs):
+            z[:, i] = rng.standard_normal(self.block)
+            p[:, i] = rng.random(self.block)
+        return np.clip(z, -JITTER_TAIL_SIGMAS, JITTER_TAIL_SIGMAS) * self.jitter_s, p >= self.loss
 
     def _draw(self) -> tuple[Array, NDArray[np.bool_]]:
-        """This step's extra delay (s) and kept mask per case, drawn a block at a time."""
+        """This step's extra delay (s) and kept mask per case."""
         if self._k >= self._z.shape[0]:
-            z = np.empty((self._block, self.batch))
-            p = np.empty((self._block, self.batch))
-            for i, rng in enumerate(self._rngs):
-                z[:, i] = rng.standard_normal(self._block)
-                p[:, i] = rng.random(self._block)
-            z = np.clip(z, -JITTER_TAIL_SIGMAS, JITTER_TAIL_SIGMAS) * self.jitter_s
-            self._z, self._p, self._k = z, p >= self.loss, 0
+            self._z, self._p = self.draw_block()
+            self._k = 0
         z, p = self._z[self._k], self._p[self._k]
         self._k += 1
         return z, p
@@ -116,26 +199,13 @@ class DelayLink:
     def send(self, step: int, payload: ArrayLike) -> None:
         """Send one sample per case at ``step`` (steps must increase by one per call)."""
         jitter, kept = self._draw()
-        lag = np.rint((self.delay_s + jitter) / self.dt).astype(np.int64)
-        lag = np.minimum(np.maximum(lag, self.min_steps), self.capacity - 1)
-        slot = (step + lag) % self.capacity
-        current = self._arrivals[slot, self._cols]
-        self._arrivals[slot, self._cols] = np.where(kept, np.maximum(current, step), current)
-        self._payload[step % self.capacity] = payload
+        data = np.broadcast_to(np.asarray(payload, dtype=np.float64), (self.batch, self.width))
+        link_send(self.state, step, np.ascontiguousarray(data), jitter, kept, self.dt)
 
     def receive(self, step: int) -> NDArray[np.bool_]:
         """Deliver what arrives at ``step``; returns the mask of cases that got a newer sample."""
-        row = step % self.capacity
-        arriving = self._arrivals[row].copy()
-        self._arrivals[row] = -1
-        newer: NDArray[np.bool_] = arriving > self.latest
-        self.dropped_stale += (arriving >= 0) & ~newer
-        if np.any(newer):
-            idx = np.flatnonzero(newer)
-            self.held[idx] = self._payload[arriving[idx] % self.capacity, idx]
-            self.latest[idx] = arriving[idx]
-            self.received += newer
-        return newer
+        link_receive(self.state, step, self._new)
+        return self._new.copy()
 
     def age_s(self, step: int) -> Array:
         """Measured one-way delay of the held sample: receive step minus its stamp, s (NaN before

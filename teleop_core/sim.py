@@ -16,20 +16,30 @@ order, not emulated delay. Metrics are BENCH.md's (:mod:`teleop_core.metrics`).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from teleop_core import SPEED, STEERING
 from teleop_core.law import (
+    MAX_STEER,
     PRED_LINEAR,
     PRED_MJ,
     PRED_NONE,
     PRED_ZOH,
+    T_STEER,
+    T_V,
+    WHEELBASE,
+    OperatorOut,
     OperatorParams,
+    OperatorState,
     VehicleLawParams,
+    VehicleLawState,
+    VehicleOut,
     operator_out,
     operator_state,
     operator_step,
@@ -39,14 +49,16 @@ from teleop_core.law import (
     vehicle_state,
     vehicle_step,
 )
-from teleop_core.link import JITTER_TAIL_SIGMAS, DelayLink
+from teleop_core.link import JITTER_TAIL_SIGMAS, DelayLink, LinkState, link_receive, link_send
 from teleop_core.metrics import ResponseMetrics, response_metrics
 from teleop_core.modes import Encoder, Mode, Predictor, check_mode_encoder
-from teleop_core.operators import ManeuverParams, PITracker, maneuver_command
-from teleop_core.vehicle import VehicleBatch, VehicleParams, plant_step, yaw_rate
-from teleop_core.waves import command_from_wave, wave_from_command
+from teleop_core.operators import ManeuverParams, maneuver_command
+from teleop_core.vehicle import VehicleBatch, VehicleParams
+from teleop_core.waves import wave_from_command
 
 Array = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
 
 SCENARIOS = ("step", "tracking", "maneuver")
 PLOT_PERIOD_S = 0.01
@@ -144,10 +156,6 @@ class CaseOutcome:
     trace: Trace
 
 
-def _batch_params(cases: Sequence[SimCase], attr: str) -> VehicleBatch:
-    return VehicleBatch.of([getattr(c, attr) for c in cases])
-
-
 PREDICTOR_CODES = {Predictor.ZOH: PRED_ZOH, Predictor.LINEAR: PRED_LINEAR, Predictor.MJ: PRED_MJ}
 
 
@@ -168,9 +176,197 @@ def predictor_horizon_s(delay_s: ArrayLike, jitter_s: ArrayLike, dt: float) -> A
     return d + JITTER_TAIL_SIGMAS * np.asarray(jitter_s, dtype=np.float64) + 2.0 * dt
 
 
+class Scenario(NamedTuple):
+    """The operator models of a batch (BENCH.md's scenarios) and their state."""
+
+    tracking: BoolArray
+    """``(B,)`` the PI speed tracker drives the speed channel (else the constant step)."""
+    step_cmd: Array
+    maneuver: Array
+    """``(B, M)`` the steering channel's command at every step (zeros but in maneuvers)."""
+    kp: Array
+    ki: Array
+    target: Array
+    integral: Array
+    """``(B,)`` the PI tracker's integral."""
+
+
+class Observed(NamedTuple):
+    """What the simulator records: the last tick's signals, the energy observers' running
+    minima, the speed responses, the prediction error and the plot samples."""
+
+    x_o: Array
+    y_o: Array
+    x_r: Array
+    y_r: Array
+    """``(B, 2)`` the measurement the vehicle used in the last tick."""
+    cmd: Array
+    """``(B, 2)`` the vehicle predictor's output in command units."""
+    channel_energy: Array
+    energy_min: Array
+    terminal_min: Array
+    dissipation_min: Array
+    y_o_speed: Array
+    """``(T, B)`` the operator's speed feedback at every step."""
+    y_r_speed: Array
+    n_steps: IntArray
+    err_sq: Array
+    err_max: Array
+    plots: NDArray[np.float32]
+    """``(6, n_plot, B, 2)``: x_o, y_o, x_r, y_r, channel energy, cmd every ``every`` steps."""
+    every: int
+
+
+PLOT_KEYS = ("x_o", "y_o", "x_r", "y_r", "ec", "cmd")
+
+
+class Buffers(NamedTuple):
+    """Scratch arrays of the compiled loop (contiguous, so every call of the law's steps has
+    the one signature the live loops use)."""
+
+    x_o: Array
+    u_recv: Array
+    budget_o: Array
+    rtt: Array
+    advance: IntArray
+    new_b: BoolArray
+    new_f: BoolArray
+    v_recv: Array
+    budget_r: Array
+    stamp: Array
+    y_r: Array
+    send_f: Array
+    send_b: Array
+
+
+@numba.njit(cache=True, nogil=True)
+def run_steps(
+    n0: int,
+    n1: int,
+    k0: int,
+    dt: float,
+    op: OperatorState,
+    opp: OperatorParams,
+    opo: OperatorOut,
+    veh: VehicleLawState,
+    vehp: VehicleLawParams,
+    veho: VehicleOut,
+    fwd: LinkState,
+    back: LinkState,
+    z_f: Array,
+    kept_f: BoolArray,
+    z_b: Array,
+    kept_b: BoolArray,
+    speed: Array,
+    steer: Array,
+    plant: Array,
+    sc: Scenario,
+    obs: Observed,
+    buf: Buffers,
+    x_in: Array,
+) -> None:  # pragma: no cover - compiled
+    """Steps ``n0 .. n1-1`` of the closed loop (the class docstring's order); ``k0`` is step
+    ``n0``'s row in the links' draw blocks ``z_*, kept_*``. ``x_in`` ``(B, n1 - n0, 2)``, if not
+    empty, replaces the operator models' commands."""
+    B = speed.shape[0]
+    M = sc.maneuver.shape[1]
+    T = obs.y_o_speed.shape[0]
+    for n in range(n0, n1):
+        k = k0 + n - n0
+        now = n * dt
+        # operator side: the newest vehicle sample, the operator's command, the operator step
+        link_receive(back, n, buf.new_b)
+        for i in range(B):
+            for c in range(2):
+                buf.u_recv[i, c] = back.held[i, c]
+                buf.budget_o[i, c] = back.held[i, 2 + c]
+            buf.rtt[i] = now - back.held[i, 4] * dt if back.latest[i] >= 0 else np.nan
+            if x_in.shape[1] > 0:
+                buf.x_o[i, 0] = x_in[i, n - n0, 0]
+                buf.x_o[i, 1] = x_in[i, n - n0, 1]
+                continue
+            e = sc.target[i] - obs.y_o[i, 0]
+            trial = sc.integral[i] + e * dt
+            x = sc.kp[i] * e + sc.ki[i] * trial
+            if not ((x > 1.0 and e > 0) or (x < -1.0 and e < 0)):
+                sc.integral[i] = trial
+            pi = min(max(sc.kp[i] * e + sc.ki[i] * sc.integral[i], -1.0), 1.0)
+            buf.x_o[i, 0] = pi if sc.tracking[i] else sc.step_cmd[i]
+            buf.x_o[i, 1] = sc.maneuver[i, min(n, M - 1)]
+        operator_step(op, opp, buf.x_o, buf.u_recv, buf.budget_o, buf.rtt, buf.advance, dt, opo)
+        for i in range(B):
+            for c in range(2):
+                buf.send_f[i, c] = opo.u_o[i, c]
+                buf.send_f[i, 2 + c] = opo.energy[i, c]
+        link_send(fwd, n, buf.send_f, z_f[k], kept_f[k], dt)
+
+        # vehicle side: the newest operator sample, the measurement, the vehicle step
+        link_receive(fwd, n, buf.new_f)
+        for i in range(B):
+            for c in range(2):
+                buf.v_recv[i, c] = fwd.held[i, c]
+                buf.budget_r[i, c] = fwd.held[i, 2 + c]
+            buf.stamp[i] = float(fwd.latest[i]) * dt
+            buf.y_r[i, 0] = speed[i]
+            buf.y_r[i, 1] = speed[i] * math.tan(steer[i]) / plant[i, WHEELBASE]
+        vehicle_step(
+            veh, vehp, buf.new_f, buf.stamp, buf.v_recv, buf.budget_r, buf.y_r, now, dt, veho
+        )
+        for i in range(B):
+            for c in range(2):
+                buf.send_b[i, c] = veho.u_r[i, c]
+                buf.send_b[i, 2 + c] = veho.energy[i, c]
+            buf.send_b[i, 4] = float(fwd.latest[i])
+        link_send(back, n, buf.send_b, z_b[k], kept_b[k], dt)
+        for i in range(B):  # the plant, over dt, from the servo's setpoints
+            v, d = speed[i], steer[i]
+            speed[i] = v + dt / plant[i, T_V] * (veh.setpoint[i, 0] - v)
+            steer[i] = d + dt / plant[i, T_STEER] * (veh.setpoint[i, 1] * plant[i, MAX_STEER] - d)
+
+        # observers: each end's balance combined (the passivity observer), responses, plots
+        j = n // obs.every
+        plot = n % obs.every == 0 and j < obs.plots.shape[1]
+        for i in range(B):
+            wave = opp.wave[i]
+            for c in range(2):
+                out_ch = veh.received[i, c] - veh.sent[i, c] if wave else veh.raw_power[i, c]
+                out_te = veh.delivered_total[i, c] - veh.sent[i, c] if wave else veh.raw_power[i, c]
+                ec = op.in_channel[i, c] - out_ch
+                obs.channel_energy[i, c] = ec
+                obs.energy_min[i, c] = min(obs.energy_min[i, c], ec)
+                obs.terminal_min[i, c] = min(obs.terminal_min[i, c], op.in_terminal[i, c] - out_te)
+                obs.dissipation_min[i, c] = min(
+                    obs.dissipation_min[i, c], min(op.dissipation[i, c], veh.dissipation[i, c])
+                )
+                vp = veho.v_pred[i, c]
+                b = opp.b[i, c]
+                if wave:
+                    vp = vp / math.sqrt(b / 2.0) if opp.matched[i] else vp / math.sqrt(2.0 * b)
+                obs.cmd[i, c] = vp
+                obs.x_o[i, c] = buf.x_o[i, c]
+                obs.y_o[i, c] = opo.y_o[i, c]
+                obs.x_r[i, c] = veho.x_r[i, c]
+                obs.y_r[i, c] = buf.y_r[i, c]
+                if plot:
+                    obs.plots[0, j, i, c] = buf.x_o[i, c]
+                    obs.plots[1, j, i, c] = opo.y_o[i, c]
+                    obs.plots[2, j, i, c] = veho.x_r[i, c]
+                    obs.plots[3, j, i, c] = buf.y_r[i, c]
+                    obs.plots[4, j, i, c] = ec
+                    obs.plots[5, j, i, c] = vp
+            if n < T:
+                obs.y_o_speed[n, i] = opo.y_o[i, 0]
+                obs.y_r_speed[n, i] = buf.y_r[i, 0]
+            if n < obs.n_steps[i]:
+                err = abs(obs.cmd[i, 1] - buf.x_o[i, 1])
+                obs.err_sq[i] += err * err
+                obs.err_max[i] = max(obs.err_max[i], err)
+
+
 class ClosedLoop:
     """All ``cases`` (one shared ``dt``) as one batch: the link model plus the law's two steps
-    (:mod:`teleop_core.law`) and the plant; :meth:`tick` advances them together."""
+    (:mod:`teleop_core.law`) and the plant, stepped by the compiled :func:`run_steps`;
+    :meth:`run` advances them to the end, :meth:`tick` by one step."""
 
     def __init__(self, cases: Sequence[SimCase]) -> None:
         if not cases:
@@ -186,12 +382,8 @@ class ClosedLoop:
         matched = col([c.encoder is Encoder.MATCHED for c in cases])
         wave = col([c.mode.uses_waves for c in cases])
         integrating = wave & matched
-        self.matched2 = matched[:, None]
-        self.wave2 = wave[:, None]
-        self.scenario = col([c.scenario for c in cases])
-        self.step_cmd = col([c.step for c in cases], dtype=np.float64)
-        self.tracking = self.scenario == "tracking"
-        self.n_steps = col([round(c.duration_s / dt) for c in cases])
+        self.n_steps = col([round(c.duration_s / dt) for c in cases], dtype=np.int64)
+        self.total = int(self.n_steps.max())
 
         seeds = [np.random.SeedSequence(c.seed).spawn(3) for c in cases]
         fwd_rngs = [np.random.default_rng(s[0]) for s in seeds]
@@ -204,24 +396,30 @@ class ClosedLoop:
         self.back = DelayLink(B, 5, dt, float(d_b.max()), back_rngs, jitter, loss, min_steps=1)
         self.fwd.set_delay(d_f)
         self.back.set_delay(d_b)
+        self._block = -1
+        self._draws = (np.zeros((0, B)), np.zeros((0, B), bool), np.zeros((0, B)))
+        self._draws_b = np.zeros((0, B), bool)
 
         self.plant = VehicleBatch.of([c.vehicle for c in cases])
         self.plant_rows = vehicle_rows(self.plant)
         self.speed = np.zeros(B)
         self.steer = np.zeros(B)
-        self.pi = PITracker(
-            col([c.kp for c in cases]),
-            col([c.ki for c in cases]),
-            col([c.target_speed for c in cases]),
-            B,
-        )
-        self.maneuver = np.zeros((B, int(self.n_steps.max())))
+        maneuver = np.zeros((B, self.total))
         for i, c in enumerate(cases):
             if c.scenario == "maneuver":
                 m = maneuver_command(
                     c.duration_s, dt, c.maneuver, np.random.default_rng(seeds[i][2])
                 )
-                self.maneuver[i, : m.size] = m
+                maneuver[i, : m.size] = m
+        self.scenario = Scenario(
+            tracking=col([c.scenario == "tracking" for c in cases]),
+            step_cmd=col([c.step for c in cases], dtype=np.float64),
+            maneuver=maneuver,
+            kp=col([c.kp for c in cases], dtype=np.float64),
+            ki=col([c.ki for c in cases], dtype=np.float64),
+            target=col([c.target_speed for c in cases], dtype=np.float64),
+            integral=np.zeros(B),
+        )
 
         guard = col([c.energy_guard for c in cases]) & wave
         self.op_params = OperatorParams(
@@ -244,32 +442,66 @@ class ClosedLoop:
             guard=guard,
             predictor=col([predictor_code(c.mode, c.predictor) for c in cases], dtype=np.int64),
             horizon_cap_s=predictor_horizon_s(d_f, jitter, dt),
-            scale=wave_from_command(1.0, self.b, self.matched2),
+            scale=wave_from_command(1.0, self.b, matched[:, None]),
             servo=self.plant_rows,
             integrating=integrating,
         )
         self.veh = vehicle_state(B)
         self.veh_out = vehicle_out(B)
-        self._advance = np.ones(B, dtype=np.int64)
-        self._rtt = np.zeros(B)
 
-        self.energy_min = np.zeros((B, 2))
-        self.terminal_min = np.zeros((B, 2))
-        self.dissipation_min = np.zeros((B, 2))
-        self.channel_energy = np.zeros((B, 2))
+        every = max(1, round(PLOT_PERIOD_S / dt))
+        z2 = np.zeros((B, 2))
+        self.obs = Observed(
+            z2.copy(),
+            z2.copy(),
+            z2.copy(),
+            z2.copy(),
+            z2.copy(),
+            z2.copy(),
+            z2.copy(),
+            z2.copy(),
+            z2.copy(),
+            np.zeros((self.total, B)),
+            np.zeros((self.total, B)),
+            self.n_steps,
+            np.zeros(B),
+            np.zeros(B),
+            np.zeros((6, (self.total + every - 1) // every, B, 2), dtype=np.float32),
+            every,
+        )
+        self.buf = Buffers(
+            z2.copy(),
+            z2.copy(),
+            z2.copy(),
+            np.zeros(B),
+            np.ones(B, dtype=np.int64),
+            np.zeros(B, dtype=bool),
+            np.zeros(B, dtype=bool),
+            z2.copy(),
+            z2.copy(),
+            np.zeros(B),
+            z2.copy(),
+            np.zeros((B, 4)),
+            np.zeros((B, 5)),
+        )
+        self._no_input = np.zeros((B, 0, 2))
         self.n = 0
-        self.y_o = np.zeros((B, 2))
-        self.x_o = np.zeros((B, 2))
-        self.x_r = np.zeros((B, 2))
-        self.y_r = np.zeros((B, 2))
-        self.v_r = np.zeros((B, 2))
 
-    def operator_command(self) -> Array:
-        x = np.zeros((self.batch, 2))
-        pi = self.pi.command(self.y_o[:, SPEED], self.dt)
-        x[:, SPEED] = np.where(self.tracking, pi, self.step_cmd)
-        x[:, STEERING] = self.maneuver[:, min(self.n, self.maneuver.shape[1] - 1)]
-        return x
+    @property
+    def x_o(self) -> Array:
+        return self.obs.x_o
+
+    @property
+    def y_o(self) -> Array:
+        return self.obs.y_o
+
+    @property
+    def x_r(self) -> Array:
+        return self.obs.x_r
+
+    @property
+    def y_r(self) -> Array:
+        return self.obs.y_r
 
     def set_delay(self, delay_s: ArrayLike, delay_back_s: ArrayLike) -> None:
         """Change every case's one-way delays (s) from this tick on: the links, and the vehicle
@@ -280,60 +512,56 @@ class ClosedLoop:
             self.fwd.delay_s, self.fwd.jitter_s, self.dt
         )
 
+    def _run(self, n1: int, x_in: Array) -> None:
+        """Steps up to ``n1``, a draw block of the links at a time."""
+        block = self.fwd.block
+        while self.n < n1:
+            b, k0 = divmod(self.n, block)
+            if b != self._block:
+                z_f, kept_f = self.fwd.draw_block()
+                z_b, kept_b = self.back.draw_block()
+                self._draws, self._draws_b, self._block = (z_f, kept_f, z_b), kept_b, b
+            z_f, kept_f, z_b = self._draws
+            end = min(n1, (b + 1) * block)
+            run_steps(
+                self.n,
+                end,
+                k0,
+                self.dt,
+                self.op,
+                self.op_params,
+                self.op_out,
+                self.veh,
+                self.veh_params,
+                self.veh_out,
+                self.fwd.state,
+                self.back.state,
+                z_f,
+                kept_f,
+                z_b,
+                self._draws_b,
+                self.speed,
+                self.steer,
+                self.plant_rows,
+                self.scenario,
+                self.obs,
+                self.buf,
+                x_in if x_in.shape[1] else self._no_input,
+            )
+            self.n = end
+
     def tick(self, x_o: Array | None = None) -> None:
-        """One step; ``x_o`` ``(B, 2)``, if given, replaces the operator model's command."""
-        n, dt = self.n, self.dt
-        now = n * dt
-        # operator side: stamps are times in seconds (n·dt), as the live loops' clocks give them
-        self.back.receive(n)
-        held = self.back.held
-        u_r_recv, e_r_recv, kf_tag = held[:, 0:2], held[:, 2:4], held[:, 4]
-        x_o = self.operator_command() if x_o is None else x_o
-        np.subtract(now, kf_tag * dt, out=self._rtt)
-        self._rtt[self.back.latest < 0] = np.nan
-        o = self.op_out
-        operator_step(
-            self.op, self.op_params, x_o, u_r_recv, e_r_recv, self._rtt, self._advance, dt, o
-        )
-        self.fwd.send(n, np.concatenate([o.u_o, o.energy], axis=1))
+        """One step; ``x_o`` ``(B, 2)``, if given, replaces the operator models' command."""
+        x_in = self._no_input if x_o is None else np.ascontiguousarray(x_o[:, None, :])
+        self._run(self.n + 1, x_in)
 
-        # vehicle side
-        new = self.fwd.receive(n)
-        v_recv, e_o_recv = self.fwd.held[:, 0:2], self.fwd.held[:, 2:4]
-        stamp = self.fwd.latest.astype(np.float64) * dt
-        y_r = np.stack(
-            [self.speed, yaw_rate(self.speed, self.steer, self.plant.wheelbase_m)], axis=-1
-        )
-        v = self.veh_out
-        vehicle_step(self.veh, self.veh_params, new, stamp, v_recv, e_o_recv, y_r, now, dt, v)
-        kf = self.fwd.latest.astype(np.float64)[:, None]
-        self.back.send(n, np.concatenate([v.u_r, v.energy, kf], axis=1))
-        sp = self.veh.setpoint
-        self.speed, self.steer = plant_step(
-            self.speed, self.steer, sp[:, 0], sp[:, 1] * self.plant.max_steer_rad, self.plant, dt
-        )
-
-        # observers: each end's balance, combined (the passivity observer)
-        op, veh = self.op, self.veh
-        out_channel = np.where(self.wave2, veh.received - veh.sent, veh.raw_power)
-        out_terminal = np.where(self.wave2, veh.delivered_total - veh.sent, veh.raw_power)
-        self.channel_energy = op.in_channel - out_channel
-        np.minimum(self.energy_min, self.channel_energy, out=self.energy_min)
-        np.minimum(self.terminal_min, op.in_terminal - out_terminal, out=self.terminal_min)
-        np.minimum(
-            self.dissipation_min,
-            np.minimum(op.dissipation, veh.dissipation),
-            out=self.dissipation_min,
-        )
-        self.x_o, self.y_o, self.x_r, self.y_r = x_o, o.y_o.copy(), v.x_r.copy(), y_r
-        self.v_r = v.v_pred.copy()
-        self.n += 1
-
-    def predicted_command(self) -> Array:
-        """The command the vehicle's predictor gives, in command units (prediction or held
-        sample, before the energy guard)."""
-        wave = command_from_wave(self.v_r, self.b, self.matched2)
-        return np.where(self.wave2, wave, self.v_r)
+    def run(self, progress: Callable[[int], None] | None = None) -> None:
+        """To the end of the longest case; ``progress`` gets the steps done, per block."""
+        while self.n < self.total:
+            before = self.n
+            self._run(min(self.total, self.n + self.fwd.block), self._no_input)
+            if progress is not None:
+                progress(self.n - before)
 
 
 def simulate(
@@ -357,64 +585,31 @@ def _simulate_batch(
     cases: Sequence[SimCase], progress: Callable[[int], None] | None
 ) -> list[CaseOutcome]:
     loop = ClosedLoop(cases)
-    dt, B = loop.dt, loop.batch
-    total = int(loop.n_steps.max())
-    every = max(1, round(PLOT_PERIOD_S / dt))
-    y_o_full = np.zeros((total, B))
-    y_r_full = np.zeros((total, B))
-    n_plot = (total + every - 1) // every
-    keys = ("x_o", "y_o", "x_r", "y_r", "ec", "cmd")
-    rec = {k: np.zeros((n_plot, B, 2), dtype=np.float32) for k in keys}
-    err_sq = np.zeros(B)
-    err_max = np.zeros(B)
-    report = max(1, total // 200)
-    for n in range(total):
-        loop.tick()
-        y_o_full[n] = loop.y_o[:, SPEED]
-        y_r_full[n] = loop.y_r[:, SPEED]
-        active = n < loop.n_steps
-        cmd = loop.predicted_command()
-        err = np.abs(cmd[:, STEERING] - loop.x_o[:, STEERING])
-        err_sq += np.where(active, err * err, 0.0)
-        err_max = np.where(active, np.maximum(err_max, err), err_max)
-        if n % every == 0:
-            j = n // every
-            rec["x_o"][j], rec["y_o"][j], rec["x_r"][j], rec["y_r"][j] = (
-                loop.x_o,
-                loop.y_o,
-                loop.x_r,
-                loop.y_r,
-            )
-            rec["ec"][j] = loop.channel_energy
-            rec["cmd"][j] = cmd
-        if progress is not None and (n + 1) % report == 0:
-            progress(report)
-    if progress is not None and total % report:
-        progress(total % report)
-
+    loop.run(progress)
+    dt, obs, every = loop.dt, loop.obs, loop.obs.every
     outcomes = []
     for i, c in enumerate(cases):
         n_i = int(loop.n_steps[i])
         m_plot = (n_i + every - 1) // every
-        vehicle = response_metrics(y_r_full[:n_i, i], dt, c.target)
-        operator = response_metrics(y_o_full[:n_i, i], dt, c.target)
+        vehicle = response_metrics(obs.y_r_speed[:n_i, i], dt, c.target)
+        operator = response_metrics(obs.y_o_speed[:n_i, i], dt, c.target)
         wave = c.mode.uses_waves
         maneuver = c.scenario == "maneuver"
         trace = Trace(
             every * dt,
             np.arange(m_plot, dtype=np.float64) * (every * dt),
-            *(rec[k][:m_plot, i].astype(np.float64) for k in keys),
+            *(obs.plots[k, :m_plot, i].astype(np.float64) for k in range(len(PLOT_KEYS))),
         )
         outcomes.append(
             CaseOutcome(
                 case=c,
                 vehicle=vehicle,
                 operator=operator,
-                channel_energy_min=float(loop.energy_min[i].min()),
-                terminal_energy_min=float(loop.terminal_min[i].min()),
-                port_dissipation_min=float(loop.dissipation_min[i].min()) if wave else None,
-                prediction_rms=float(np.sqrt(err_sq[i] / n_i)) if maneuver else None,
-                prediction_max_abs=float(err_max[i]) if maneuver else None,
+                channel_energy_min=float(obs.energy_min[i].min()),
+                terminal_energy_min=float(obs.terminal_min[i].min()),
+                port_dissipation_min=float(obs.dissipation_min[i].min()) if wave else None,
+                prediction_rms=float(np.sqrt(obs.err_sq[i] / n_i)) if maneuver else None,
+                prediction_max_abs=float(obs.err_max[i]) if maneuver else None,
                 trace=trace,
             )
         )

@@ -111,10 +111,8 @@ def run_bench() -> Recorded:
             loop.set_delay(d, d)
         x_o[:] = operator_input(n)
         last_f = loop.fwd.latest.copy()
-        rec.y_r.append(
-            np.stack([loop.speed, loop.speed * np.tan(loop.steer) / loop.plant.wheelbase_m], -1)
-        )
         loop.tick(x_o)
+        rec.y_r.append(loop.y_r.copy())  # the measurement the vehicle step used
         new_b = loop.back.latest != last_b
         new_f = loop.fwd.latest != last_f
         rec.back.append(
