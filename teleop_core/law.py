@@ -371,7 +371,26 @@ def operator_step(
         dt: loop period, s.
         out: written with ``y_o, u_o, v_o``, the sent energy and the model's response.
     """
-    for i in range(x_o.shape[0]):
+    operator_steps(st, p, x_o, u_recv, budget, rtt_s, advance, dt, out, 0, x_o.shape[0])
+
+
+@_jit
+def operator_steps(
+    st: OperatorState,
+    p: OperatorParams,
+    x_o: Array,
+    u_recv: Array,
+    budget: Array,
+    rtt_s: Array,
+    advance: IntArray,
+    dt: float,
+    out: OperatorOut,
+    lo: int,
+    hi: int,
+) -> None:  # pragma: no cover - compiled
+    """:func:`operator_step` for elements ``lo .. hi-1`` (the simulator steps its cases in
+    cache-sized groups)."""
+    for i in range(lo, hi):
         smith = p.smith[i]
         wave = p.wave[i]
         for c in range(2):
@@ -575,25 +594,41 @@ def _mj_book(st: VehicleLawState, p: VehicleLawParams, i: int) -> None:  # pragm
 
 
 @_jit
-def _mj_lsq(
-    tt: Array, dd_: Array, m: int, x1: float, t0: float, dur: float, bound: float
-) -> tuple[float, float]:  # pragma: no cover - compiled
-    """Amplitude (closed form) and residual of ``d ≈ A s((t - t0)/D)``; an end point ``x1 + A``
-    outside the range gives an infinite residual."""
-    ss = 0.0
-    sd = 0.0
-    dd = 0.0
+def _mj_grid(
+    tt: Array,
+    d: Array,
+    m: int,
+    dd: float,
+    x1: float,
+    t0: Array,
+    dur: Array,
+    bound: float,
+    ss: Array,
+    sd: Array,
+) -> tuple[int, float, float]:  # pragma: no cover - compiled
+    """Least squares of ``d ≈ A s((t - t0)/D)`` for every candidate ``(t0[j], dur[j])``:
+    the amplitude in closed form; an end point ``x1 + A`` outside the range disqualifies a
+    candidate. Returns the best candidate's index (the first of equals), amplitude and residual
+    (infinite when none qualifies). The samples are the outer loop, so the candidates' sums are
+    independent (and vectorize); each sum still adds its terms in sample order."""
+    J = t0.shape[0]
+    ss[:J] = 0.0
+    sd[:J] = 0.0
     for k in range(m):
-        g = (tt[k] - t0) / dur
-        g = min(max(g, 0.0), 1.0)
-        s = g * g * g * ((g * 6.0 + -15.0) * g + 10.0)
-        ss += s * s
-        sd += s * dd_[k]
-        dd += dd_[k] * dd_[k]
-    a = sd / max(ss, 1e-300)
-    if ss > 0 and abs(x1 + a) <= bound:
-        return a, dd - a * sd
-    return a, np.inf
+        t = tt[k]
+        dk = d[k]
+        for j in range(J):
+            g = min(max((t - t0[j]) / dur[j], 0.0), 1.0)
+            sv = g * g * g * ((g * 6.0 + -15.0) * g + 10.0)
+            ss[j] += sv * sv
+            sd[j] += sv * dk
+    best, best_a, best_r = 0, 0.0, np.inf
+    for j in range(J):
+        a = sd[j] / max(ss[j], 1e-300)
+        r = dd - a * sd[j] if ss[j] > 0 and abs(x1 + a) <= bound else np.inf
+        if j == 0 or r < best_r:
+            best, best_a, best_r = j, a, r
+    return best, best_a, best_r
 
 
 @_jit
@@ -606,41 +641,39 @@ def _mj_fit(st: VehicleLawState, p: VehicleLawParams, i: int, c: int) -> None:  
     tt = np.empty(WINDOW)
     d = np.empty(WINDOW)
     m = 0
+    dd = 0.0
     for j in range(WINDOW):  # newest first
         k = (st.n_rec[i] - 1 - j) % WINDOW
         t = st.rec_t[i, k]
         if math.isfinite(t) and t > lo_t0:
             tt[m] = t
             d[m] = st.rec_x[i, k, c] - x1
+            dd += d[m] * d[m]
             m += 1
     bound = p.scale[i, c] * (1 + 1e-9)
-    best_r = np.inf
-    best_a = 0.0
-    best_t0 = 0.0
-    best_d = 0.0
-    first = True
+    J = N_DURATIONS * N_LEADS
+    t0 = np.empty(J)
+    dur = np.empty(J)
+    ss = np.empty(J)
+    sd = np.empty(J)
     for jd in range(N_DURATIONS):
-        dur = _DURATIONS[jd]
         for jl in range(N_LEADS):
-            t0 = t1 - _LEADS[jl]
-            a, r = _mj_lsq(tt, d, m, x1, t0, dur, bound)
-            if first or r < best_r:
-                best_r, best_a, best_t0, best_d = r, a, t0, dur
-                first = False
+            t0[jd * N_LEADS + jl] = t1 - _LEADS[jl]
+            dur[jd * N_LEADS + jl] = _DURATIONS[jd]
+    best, best_a, best_r = _mj_grid(tt, d, m, dd, x1, t0, dur, bound, ss, sd)
+    best_t0, best_d = t0[best], dur[best]
     lead_step = _LEAD_STEP
     log_ratio = _LOG_RATIO
+    L = LOCAL * LOCAL
     for _ in range(REFINEMENTS):
-        c0, c1 = best_t0, best_d
-        first = True
-        for j in range(LOCAL * LOCAL):
-            f0 = _LOCAL[j % LOCAL]
-            f1 = _LOCAL[j // LOCAL]
-            t0 = min(max(c0 + f0 * lead_step, lo_t0), t1)
-            dur = min(max(c1 * math.exp(f1 * log_ratio), MIN_DURATION_S), MAX_DURATION_S)
-            a, r = _mj_lsq(tt, d, m, x1, t0, dur, bound)
-            if first or r < best_r:
-                best_r, best_a, best_t0, best_d = r, a, t0, dur
-                first = False
+        for j in range(L):
+            t0[j] = min(max(best_t0 + _LOCAL[j % LOCAL] * lead_step, lo_t0), t1)
+            dur[j] = min(
+                max(best_d * math.exp(_LOCAL[j // LOCAL] * log_ratio), MIN_DURATION_S),
+                MAX_DURATION_S,
+            )
+        best, best_a, best_r = _mj_grid(tt, d, m, dd, x1, t0[:L], dur[:L], bound, ss, sd)
+        best_t0, best_d = t0[best], dur[best]
         lead_step /= 2.5
         log_ratio /= 2.5
     ok = math.isfinite(best_r)
@@ -726,7 +759,27 @@ def vehicle_step(
             energy; the servo
             setpoints in ``st.setpoint`` are advanced with ``x_r``.
     """
-    for i in range(v_recv.shape[0]):
+    vehicle_steps(st, p, new, stamp_s, v_recv, budget, y_r, now_s, dt, out, 0, v_recv.shape[0])
+
+
+@_jit
+def vehicle_steps(
+    st: VehicleLawState,
+    p: VehicleLawParams,
+    new: BoolArray,
+    stamp_s: Array,
+    v_recv: Array,
+    budget: Array,
+    y_r: Array,
+    now_s: float,
+    dt: float,
+    out: VehicleOut,
+    lo: int,
+    hi: int,
+) -> None:  # pragma: no cover - compiled
+    """:func:`vehicle_step` for elements ``lo .. hi-1`` (the simulator steps its cases in
+    cache-sized groups)."""
+    for i in range(lo, hi):
         wave = p.wave[i]
         kind = p.predictor[i] if wave else PRED_NONE
         if new[i] and kind != PRED_NONE:

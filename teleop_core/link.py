@@ -31,9 +31,10 @@ class LinkState(NamedTuple):
     compiled loop steps it with :func:`link_send` and :func:`link_receive`)."""
 
     payload: Array
-    """``(capacity, B, width)`` samples by send step (a ring)."""
+    """``(B, capacity, width)`` samples by send step (a ring per case: each case's steps are
+    contiguous, so a step touches one cache line per case, not one per case and ring row)."""
     arrivals: IntArray
-    """``(capacity, B)`` newest send step arriving at each step (a ring), -1 for none."""
+    """``(B, capacity)`` newest send step arriving at each step (a ring), -1 for none."""
     latest: IntArray
     """``(B,)`` send step of the newest sample received, -1 before the first."""
     held: Array
@@ -47,31 +48,41 @@ class LinkState(NamedTuple):
 
 @numba.njit(cache=True, nogil=True)
 def link_send(
-    ls: LinkState, step: int, payload: Array, jitter_s: Array, kept: NDArray[np.bool_], dt: float
+    ls: LinkState,
+    step: int,
+    payload: Array,
+    jitter_s: Array,
+    kept: NDArray[np.bool_],
+    dt: float,
+    lo: int,
+    hi: int,
 ) -> None:  # pragma: no cover - compiled
-    """Send one sample per case at ``step`` with this step's extra delay and kept mask."""
-    cap = ls.arrivals.shape[0]
-    for i in range(payload.shape[0]):
+    """Send one sample for each of cases ``lo .. hi-1`` at ``step``, with this step's extra
+    delay ``jitter_s`` and kept mask (``(B,)``)."""
+    cap = ls.arrivals.shape[1]
+    for i in range(lo, hi):
         lag = int(np.rint((ls.delay_s[i] + jitter_s[i]) / dt))
         lag = min(max(lag, ls.min_steps), cap - 1)
         slot = (step + lag) % cap
         if kept[i]:
-            ls.arrivals[slot, i] = max(ls.arrivals[slot, i], step)
-        ls.payload[step % cap, i, :] = payload[i, :]
+            ls.arrivals[i, slot] = max(ls.arrivals[i, slot], step)
+        ls.payload[i, step % cap, :] = payload[i, :]
 
 
 @numba.njit(cache=True, nogil=True)
-def link_receive(ls: LinkState, step: int, new: NDArray[np.bool_]) -> None:  # pragma: no cover
-    """Deliver what arrives at ``step``; ``new`` is set where a case got a newer sample."""
-    cap = ls.arrivals.shape[0]
+def link_receive(
+    ls: LinkState, step: int, new: NDArray[np.bool_], lo: int, hi: int
+) -> None:  # pragma: no cover - compiled
+    """Deliver what arrives at ``step`` for cases ``lo .. hi-1``; ``new`` is set where a case
+    got a newer sample."""
+    cap = ls.arrivals.shape[1]
     row = step % cap
-    for i in range(new.shape[0]):
-        arriving = ls.arrivals[row, i]
-        ls.arrivals[row, i] = -1
-        newer = arriving > ls.latest[i]
-        new[i] = newer
-        if newer:
-            ls.held[i, :] = ls.payload[arriving % cap, i, :]
+    for i in range(lo, hi):
+        arriving = ls.arrivals[i, row]
+        ls.arrivals[i, row] = -1
+        new[i] = arriving > ls.latest[i]
+        if new[i]:
+            ls.held[i, :] = ls.payload[i, arriving % cap, :]
             ls.latest[i] = arriving
             ls.received[i] += 1
         elif arriving >= 0:
@@ -132,8 +143,8 @@ class DelayLink:
         self._rngs = list(rngs)
         self.block = block
         self.state = LinkState(
-            np.zeros((self.capacity, batch, width)),
-            np.full((self.capacity, batch), -1, dtype=np.int64),
+            np.zeros((batch, self.capacity, width)),
+            np.full((batch, self.capacity), -1, dtype=np.int64),
             np.full(batch, -1, dtype=np.int64),
             np.zeros((batch, width)),
             np.zeros(batch, dtype=np.int64),
@@ -185,7 +196,8 @@ class DelayLink:
         for i, rng in enumerate(self._rngs):
             z[:, i] = rng.standard_normal(self.block)
             p[:, i] = rng.random(self.block)
-        return np.clip(z, -JITTER_TAIL_SIGMAS, JITTER_TAIL_SIGMAS) * self.jitter_s, p >= self.loss
+        z = np.clip(z, -JITTER_TAIL_SIGMAS, JITTER_TAIL_SIGMAS) * self.jitter_s
+        return z, p >= self.loss
 
     def _draw(self) -> tuple[Array, NDArray[np.bool_]]:
         """This step's extra delay (s) and kept mask per case."""
@@ -200,11 +212,13 @@ class DelayLink:
         """Send one sample per case at ``step`` (steps must increase by one per call)."""
         jitter, kept = self._draw()
         data = np.broadcast_to(np.asarray(payload, dtype=np.float64), (self.batch, self.width))
-        link_send(self.state, step, np.ascontiguousarray(data), jitter, kept, self.dt)
+        link_send(
+            self.state, step, np.ascontiguousarray(data), jitter, kept, self.dt, 0, self.batch
+        )
 
     def receive(self, step: int) -> NDArray[np.bool_]:
         """Deliver what arrives at ``step``; returns the mask of cases that got a newer sample."""
-        link_receive(self.state, step, self._new)
+        link_receive(self.state, step, self._new, 0, self.batch)
         return self._new.copy()
 
     def age_s(self, step: int) -> Array:

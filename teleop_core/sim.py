@@ -42,14 +42,20 @@ from teleop_core.law import (
     VehicleOut,
     operator_out,
     operator_state,
-    operator_step,
+    operator_steps,
     smith_settle,
     vehicle_out,
     vehicle_rows,
     vehicle_state,
-    vehicle_step,
+    vehicle_steps,
 )
-from teleop_core.link import JITTER_TAIL_SIGMAS, DelayLink, LinkState, link_receive, link_send
+from teleop_core.link import (
+    JITTER_TAIL_SIGMAS,
+    DelayLink,
+    LinkState,
+    link_receive,
+    link_send,
+)
 from teleop_core.metrics import ResponseMetrics, response_metrics
 from teleop_core.modes import Encoder, Mode, Predictor, check_mode_encoder
 from teleop_core.operators import ManeuverParams, maneuver_command
@@ -207,13 +213,13 @@ class Observed(NamedTuple):
     terminal_min: Array
     dissipation_min: Array
     y_o_speed: Array
-    """``(T, B)`` the operator's speed feedback at every step."""
+    """``(B, T)`` the operator's speed feedback at every step."""
     y_r_speed: Array
     n_steps: IntArray
     err_sq: Array
     err_max: Array
     plots: NDArray[np.float32]
-    """``(6, n_plot, B, 2)``: x_o, y_o, x_r, y_r, channel energy, cmd every ``every`` steps."""
+    """``(B, 6, n_plot, 2)``: x_o, y_o, x_r, y_r, channel energy, cmd every ``every`` steps."""
     every: int
 
 
@@ -237,6 +243,11 @@ class Buffers(NamedTuple):
     y_r: Array
     send_f: Array
     send_b: Array
+
+
+GROUP = 64
+"""Cases stepped together by :func:`run_steps`: few enough that their ring buffers stay in
+cache through a block of steps, enough that each call of the law's steps serves several."""
 
 
 @numba.njit(cache=True, nogil=True)
@@ -266,101 +277,128 @@ def run_steps(
     x_in: Array,
 ) -> None:  # pragma: no cover - compiled
     """Steps ``n0 .. n1-1`` of the closed loop (the class docstring's order); ``k0`` is step
-    ``n0``'s row in the links' draw blocks ``z_*, kept_*``. ``x_in`` ``(B, n1 - n0, 2)``, if not
-    empty, replaces the operator models' commands."""
+    ``n0``'s row in the links' draw blocks ``z_*, kept_*`` ``(block, B)``. ``x_in``
+    ``(B, n1 - n0, 2)``, if not empty, replaces the operator models' commands.
+
+    The cases are independent, so they run :data:`GROUP` at a time through all the steps: a
+    group's ring buffers stay in cache (all cases at every step would stream every ring through
+    memory at every step).
+    """
     B = speed.shape[0]
     M = sc.maneuver.shape[1]
-    T = obs.y_o_speed.shape[0]
-    for n in range(n0, n1):
-        k = k0 + n - n0
-        now = n * dt
-        # operator side: the newest vehicle sample, the operator's command, the operator step
-        link_receive(back, n, buf.new_b)
-        for i in range(B):
-            for c in range(2):
-                buf.u_recv[i, c] = back.held[i, c]
-                buf.budget_o[i, c] = back.held[i, 2 + c]
-            buf.rtt[i] = now - back.held[i, 4] * dt if back.latest[i] >= 0 else np.nan
-            if x_in.shape[1] > 0:
-                buf.x_o[i, 0] = x_in[i, n - n0, 0]
-                buf.x_o[i, 1] = x_in[i, n - n0, 1]
-                continue
-            e = sc.target[i] - obs.y_o[i, 0]
-            trial = sc.integral[i] + e * dt
-            x = sc.kp[i] * e + sc.ki[i] * trial
-            if not ((x > 1.0 and e > 0) or (x < -1.0 and e < 0)):
-                sc.integral[i] = trial
-            pi = min(max(sc.kp[i] * e + sc.ki[i] * sc.integral[i], -1.0), 1.0)
-            buf.x_o[i, 0] = pi if sc.tracking[i] else sc.step_cmd[i]
-            buf.x_o[i, 1] = sc.maneuver[i, min(n, M - 1)]
-        operator_step(op, opp, buf.x_o, buf.u_recv, buf.budget_o, buf.rtt, buf.advance, dt, opo)
-        for i in range(B):
-            for c in range(2):
-                buf.send_f[i, c] = opo.u_o[i, c]
-                buf.send_f[i, 2 + c] = opo.energy[i, c]
-        link_send(fwd, n, buf.send_f, z_f[k], kept_f[k], dt)
+    for lo in range(0, B, GROUP):
+        hi = min(lo + GROUP, B)
+        for n in range(n0, n1):
+            k = k0 + n - n0
+            now = n * dt
+            # operator side: the newest vehicle sample, the operator's command, the step
+            link_receive(back, n, buf.new_b, lo, hi)
+            for i in range(lo, hi):
+                for c in range(2):
+                    buf.u_recv[i, c] = back.held[i, c]
+                    buf.budget_o[i, c] = back.held[i, 2 + c]
+                buf.rtt[i] = now - back.held[i, 4] * dt if back.latest[i] >= 0 else np.nan
+                if x_in.shape[1] > 0:
+                    buf.x_o[i, 0] = x_in[i, n - n0, 0]
+                    buf.x_o[i, 1] = x_in[i, n - n0, 1]
+                    continue
+                e = sc.target[i] - obs.y_o[i, 0]
+                trial = sc.integral[i] + e * dt
+                x = sc.kp[i] * e + sc.ki[i] * trial
+                if not ((x > 1.0 and e > 0) or (x < -1.0 and e < 0)):
+                    sc.integral[i] = trial
+                pi = min(max(sc.kp[i] * e + sc.ki[i] * sc.integral[i], -1.0), 1.0)
+                buf.x_o[i, 0] = pi if sc.tracking[i] else sc.step_cmd[i]
+                buf.x_o[i, 1] = sc.maneuver[i, min(n, M - 1)]
+            operator_steps(
+                op, opp, buf.x_o, buf.u_recv, buf.budget_o, buf.rtt, buf.advance, dt, opo, lo, hi
+            )
+            for i in range(lo, hi):
+                for c in range(2):
+                    buf.send_f[i, c] = opo.u_o[i, c]
+                    buf.send_f[i, 2 + c] = opo.energy[i, c]
+            link_send(fwd, n, buf.send_f, z_f[k], kept_f[k], dt, lo, hi)
 
-        # vehicle side: the newest operator sample, the measurement, the vehicle step
-        link_receive(fwd, n, buf.new_f)
-        for i in range(B):
-            for c in range(2):
-                buf.v_recv[i, c] = fwd.held[i, c]
-                buf.budget_r[i, c] = fwd.held[i, 2 + c]
-            buf.stamp[i] = float(fwd.latest[i]) * dt
-            buf.y_r[i, 0] = speed[i]
-            buf.y_r[i, 1] = speed[i] * math.tan(steer[i]) / plant[i, WHEELBASE]
-        vehicle_step(
-            veh, vehp, buf.new_f, buf.stamp, buf.v_recv, buf.budget_r, buf.y_r, now, dt, veho
-        )
-        for i in range(B):
-            for c in range(2):
-                buf.send_b[i, c] = veho.u_r[i, c]
-                buf.send_b[i, 2 + c] = veho.energy[i, c]
-            buf.send_b[i, 4] = float(fwd.latest[i])
-        link_send(back, n, buf.send_b, z_b[k], kept_b[k], dt)
-        for i in range(B):  # the plant, over dt, from the servo's setpoints
-            v, d = speed[i], steer[i]
-            speed[i] = v + dt / plant[i, T_V] * (veh.setpoint[i, 0] - v)
-            steer[i] = d + dt / plant[i, T_STEER] * (veh.setpoint[i, 1] * plant[i, MAX_STEER] - d)
-
-        # observers: each end's balance combined (the passivity observer), responses, plots
-        j = n // obs.every
-        plot = n % obs.every == 0 and j < obs.plots.shape[1]
-        for i in range(B):
-            wave = opp.wave[i]
-            for c in range(2):
-                out_ch = veh.received[i, c] - veh.sent[i, c] if wave else veh.raw_power[i, c]
-                out_te = veh.delivered_total[i, c] - veh.sent[i, c] if wave else veh.raw_power[i, c]
-                ec = op.in_channel[i, c] - out_ch
-                obs.channel_energy[i, c] = ec
-                obs.energy_min[i, c] = min(obs.energy_min[i, c], ec)
-                obs.terminal_min[i, c] = min(obs.terminal_min[i, c], op.in_terminal[i, c] - out_te)
-                obs.dissipation_min[i, c] = min(
-                    obs.dissipation_min[i, c], min(op.dissipation[i, c], veh.dissipation[i, c])
+            # vehicle side: the newest operator sample, the measurement, the step
+            link_receive(fwd, n, buf.new_f, lo, hi)
+            for i in range(lo, hi):
+                for c in range(2):
+                    buf.v_recv[i, c] = fwd.held[i, c]
+                    buf.budget_r[i, c] = fwd.held[i, 2 + c]
+                buf.stamp[i] = float(fwd.latest[i]) * dt
+                buf.y_r[i, 0] = speed[i]
+                buf.y_r[i, 1] = speed[i] * math.tan(steer[i]) / plant[i, WHEELBASE]
+            vehicle_steps(
+                veh, vehp, buf.new_f, buf.stamp, buf.v_recv, buf.budget_r, buf.y_r, now, dt,
+                veho, lo, hi,
+            )  # fmt: skip
+            for i in range(lo, hi):
+                for c in range(2):
+                    buf.send_b[i, c] = veho.u_r[i, c]
+                    buf.send_b[i, 2 + c] = veho.energy[i, c]
+                buf.send_b[i, 4] = float(fwd.latest[i])
+            link_send(back, n, buf.send_b, z_b[k], kept_b[k], dt, lo, hi)
+            for i in range(lo, hi):  # the plant, over dt, from the servo's setpoints
+                v, d = speed[i], steer[i]
+                speed[i] = v + dt / plant[i, T_V] * (veh.setpoint[i, 0] - v)
+                steer[i] = d + dt / plant[i, T_STEER] * (
+                    veh.setpoint[i, 1] * plant[i, MAX_STEER] - d
                 )
-                vp = veho.v_pred[i, c]
-                b = opp.b[i, c]
-                if wave:
-                    vp = vp / math.sqrt(b / 2.0) if opp.matched[i] else vp / math.sqrt(2.0 * b)
-                obs.cmd[i, c] = vp
-                obs.x_o[i, c] = buf.x_o[i, c]
-                obs.y_o[i, c] = opo.y_o[i, c]
-                obs.x_r[i, c] = veho.x_r[i, c]
-                obs.y_r[i, c] = buf.y_r[i, c]
-                if plot:
-                    obs.plots[0, j, i, c] = buf.x_o[i, c]
-                    obs.plots[1, j, i, c] = opo.y_o[i, c]
-                    obs.plots[2, j, i, c] = veho.x_r[i, c]
-                    obs.plots[3, j, i, c] = buf.y_r[i, c]
-                    obs.plots[4, j, i, c] = ec
-                    obs.plots[5, j, i, c] = vp
-            if n < T:
-                obs.y_o_speed[n, i] = opo.y_o[i, 0]
-                obs.y_r_speed[n, i] = buf.y_r[i, 0]
-            if n < obs.n_steps[i]:
-                err = abs(obs.cmd[i, 1] - buf.x_o[i, 1])
-                obs.err_sq[i] += err * err
-                obs.err_max[i] = max(obs.err_max[i], err)
+            _observe(n, lo, hi, op, opp, opo, veh, veho, obs, buf)
+
+
+@numba.njit(cache=True, nogil=True)
+def _observe(
+    n: int,
+    lo: int,
+    hi: int,
+    op: OperatorState,
+    opp: OperatorParams,
+    opo: OperatorOut,
+    veh: VehicleLawState,
+    veho: VehicleOut,
+    obs: Observed,
+    buf: Buffers,
+) -> None:  # pragma: no cover - compiled
+    """Observers after step ``n``: each end's balance combined (the passivity observer), the
+    responses, the prediction error and the plot samples."""
+    j = n // obs.every
+    plot = n % obs.every == 0 and j < obs.plots.shape[2]
+    for i in range(lo, hi):
+        wave = opp.wave[i]
+        for c in range(2):
+            out_ch = veh.received[i, c] - veh.sent[i, c] if wave else veh.raw_power[i, c]
+            out_te = veh.delivered_total[i, c] - veh.sent[i, c] if wave else veh.raw_power[i, c]
+            ec = op.in_channel[i, c] - out_ch
+            obs.channel_energy[i, c] = ec
+            obs.energy_min[i, c] = min(obs.energy_min[i, c], ec)
+            obs.terminal_min[i, c] = min(obs.terminal_min[i, c], op.in_terminal[i, c] - out_te)
+            obs.dissipation_min[i, c] = min(
+                obs.dissipation_min[i, c], min(op.dissipation[i, c], veh.dissipation[i, c])
+            )
+            vp = veho.v_pred[i, c]
+            b = opp.b[i, c]
+            if wave:
+                vp = vp / math.sqrt(b / 2.0) if opp.matched[i] else vp / math.sqrt(2.0 * b)
+            obs.cmd[i, c] = vp
+            obs.x_o[i, c] = buf.x_o[i, c]
+            obs.y_o[i, c] = opo.y_o[i, c]
+            obs.x_r[i, c] = veho.x_r[i, c]
+            obs.y_r[i, c] = buf.y_r[i, c]
+            if plot:
+                obs.plots[i, 0, j, c] = buf.x_o[i, c]
+                obs.plots[i, 1, j, c] = opo.y_o[i, c]
+                obs.plots[i, 2, j, c] = veho.x_r[i, c]
+                obs.plots[i, 3, j, c] = buf.y_r[i, c]
+                obs.plots[i, 4, j, c] = ec
+                obs.plots[i, 5, j, c] = vp
+        if n < obs.y_o_speed.shape[1]:
+            obs.y_o_speed[i, n] = opo.y_o[i, 0]
+            obs.y_r_speed[i, n] = buf.y_r[i, 0]
+        if n < obs.n_steps[i]:
+            err = abs(obs.cmd[i, 1] - buf.x_o[i, 1])
+            obs.err_sq[i] += err * err
+            obs.err_max[i] = max(obs.err_max[i], err)
 
 
 class ClosedLoop:
@@ -461,12 +499,12 @@ class ClosedLoop:
             z2.copy(),
             z2.copy(),
             z2.copy(),
-            np.zeros((self.total, B)),
-            np.zeros((self.total, B)),
+            np.zeros((B, self.total)),
+            np.zeros((B, self.total)),
             self.n_steps,
             np.zeros(B),
             np.zeros(B),
-            np.zeros((6, (self.total + every - 1) // every, B, 2), dtype=np.float32),
+            np.zeros((B, 6, (self.total + every - 1) // every, 2), dtype=np.float32),
             every,
         )
         self.buf = Buffers(
@@ -591,14 +629,14 @@ def _simulate_batch(
     for i, c in enumerate(cases):
         n_i = int(loop.n_steps[i])
         m_plot = (n_i + every - 1) // every
-        vehicle = response_metrics(obs.y_r_speed[:n_i, i], dt, c.target)
-        operator = response_metrics(obs.y_o_speed[:n_i, i], dt, c.target)
+        vehicle = response_metrics(obs.y_r_speed[i, :n_i], dt, c.target)
+        operator = response_metrics(obs.y_o_speed[i, :n_i], dt, c.target)
         wave = c.mode.uses_waves
         maneuver = c.scenario == "maneuver"
         trace = Trace(
             every * dt,
             np.arange(m_plot, dtype=np.float64) * (every * dt),
-            *(obs.plots[k, :m_plot, i].astype(np.float64) for k in range(len(PLOT_KEYS))),
+            *(obs.plots[i, k, :m_plot].astype(np.float64) for k in range(len(PLOT_KEYS))),
         )
         outcomes.append(
             CaseOutcome(
