@@ -1,0 +1,79 @@
+"""The car's planar pose in the world, integrated from its speed and yaw rate (docs/course.md).
+
+The vehicle model (:mod:`teleop_core.vehicle`) gives the speed ``v`` (m/s) and, through the
+kinematic bicycle, the yaw rate ``ω = v tan(δ)/L`` (rad/s) of the rear-axle reference point.
+The pose follows the same explicit Euler over the same ``dt``:
+
+    x' = x + v cos(ψ) dt,   y' = y + v sin(ψ) dt,   ψ' = ψ + ω dt
+
+with ``v``, ``ω`` and ``ψ`` all taken at the start of the step, i.e. from
+:func:`teleop_core.vehicle.vehicle_output` of the state *before* ``vehicle_step``. The heading is
+not wrapped (it counts turns), so a lap's net rotation is readable from it.
+
+The same integration applied to delayed feedback ``(speed, yaw rate)`` gives the pose an
+operator *sees*: :func:`integrate_path` does it for a whole series at once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Pose:
+    """Poses of ``B`` cars: ``x``, ``y`` (m) and ``heading`` (rad, unwrapped, 0 along +x,
+    counter-clockwise positive), each ``(B,)``."""
+
+    x: Array
+    y: Array
+    heading: Array
+
+    @staticmethod
+    def of(x: ArrayLike, y: ArrayLike, heading: ArrayLike, batch: int | None = None) -> Pose:
+        """Poses from scalars or ``(B,)`` arrays, broadcast to ``batch`` if given."""
+        arrs = [np.atleast_1d(np.asarray(v, dtype=np.float64)) for v in (x, y, heading)]
+        b = batch if batch is not None else max(a.shape[0] for a in arrs)
+        x_, y_, h_ = (np.broadcast_to(a, (b,)).copy() for a in arrs)
+        return Pose(x_, y_, h_)
+
+    def __len__(self) -> int:
+        return int(self.x.shape[0])
+
+    def as_array(self) -> Array:
+        """``(B, 3)`` = [x, y, heading]."""
+        return np.stack([self.x, self.y, self.heading], axis=-1)
+
+
+def pose_step(pose: Pose, speed: ArrayLike, yaw_rate: ArrayLike, dt: float) -> Pose:
+    """Advance ``B`` poses by ``dt`` (s) at ``speed`` (m/s) and ``yaw_rate`` (rad/s), each
+    ``(B,)``, explicit Euler from the start of the step."""
+    v = np.asarray(speed, dtype=np.float64)
+    w = np.asarray(yaw_rate, dtype=np.float64)
+    return Pose(
+        pose.x + v * np.cos(pose.heading) * dt,
+        pose.y + v * np.sin(pose.heading) * dt,
+        pose.heading + w * dt,
+    )
+
+
+def integrate_path(pose0: Pose, speed: ArrayLike, yaw_rate: ArrayLike, dt: float) -> Array:
+    """The poses after each of ``T`` steps of :func:`pose_step`, all at once.
+
+    ``speed`` and ``yaw_rate`` are ``(T, B)`` (m/s, rad/s); returns ``(T + 1, B, 3)`` =
+    [x, y, heading] with row 0 the start ``pose0``. Equal to looping :func:`pose_step` (up to
+    the summation order of floating point).
+    """
+    v = np.asarray(speed, dtype=np.float64)
+    w = np.asarray(yaw_rate, dtype=np.float64)
+    if v.ndim != 2 or v.shape != w.shape or v.shape[1] != len(pose0):
+        raise ValueError(f"require speed and yaw_rate of shape (T, {len(pose0)})")
+    zeros = np.zeros((1, v.shape[1]))
+    heading = pose0.heading + np.concatenate([zeros, np.cumsum(w * dt, axis=0)])
+    x = pose0.x + np.concatenate([zeros, np.cumsum(v * np.cos(heading[:-1]) * dt, axis=0)])
+    y = pose0.y + np.concatenate([zeros, np.cumsum(v * np.sin(heading[:-1]) * dt, axis=0)])
+    return np.stack([x, y, heading], axis=-1)
