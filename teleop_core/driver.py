@@ -148,6 +148,24 @@ def pure_pursuit_steer(p: DriverBatch, pose: Pose, goal: ArrayLike) -> Array:
     return out
 
 
+def delay_margin_s(p: DriverBatch, speed: ArrayLike) -> Array:
+    """Delay margin (s, ``(B,)``) of pure pursuit's lateral loop at ``speed`` (m/s, > 0).
+
+    Linearized about a straight (lateral error ``e``, heading error ``ψ``, goal offset
+    ``y_g ≈ -e - L_d ψ``): ``ë = -(2v²/L_d²) e - (2v/L_d) ė``, a second-order loop with
+    ``ω_n = √2 v / L_d`` and ``ζ = 1/√2``. With a delay ``τ`` in the loop, the open loop
+    ``(ω_n² + 2ζω_n s) e^{-sτ} / s²`` crosses unit gain at ``ω_c = ω_n sqrt(1 + √2)`` with a phase
+    margin of ``atan(√2 sqrt(1 + √2)) = 1.1437`` rad, so the loop is unstable once the total
+    delay (network, reaction, steering lag) exceeds ``1.1437 / ω_c ≈ 0.52 L_d / v``.
+    """
+    v = np.asarray(speed, dtype=np.float64)
+    wn = math.sqrt(2.0) * v / lookahead_m(p, v)
+    wc = wn * math.sqrt(1 + math.sqrt(2.0))
+    pm = math.atan(math.sqrt(2.0) * math.sqrt(1 + math.sqrt(2.0)))
+    out: Array = pm / wc
+    return out
+
+
 def speed_target(p: DriverBatch, track: Track, s: ArrayLike, lookahead: ArrayLike) -> Array:
     """Speed target (m/s, ``(B,)``) at progress ``s`` (m, ``(B,)``).
 
