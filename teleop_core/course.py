@@ -110,7 +110,7 @@ def drive_lap(
 
     ``dt`` s (the live loops' 5 ms by default), ``margin_m`` the car's half width for the
     off-track test (m; an F1TENTH chassis is about 0.3 m wide), ``record_every`` the trace
-    decimation in steps.
+    decimation in steps (the last step is always recorded).
     """
     if not cases:
         raise ValueError("require at least one case")
@@ -170,7 +170,8 @@ def drive_lap(
         lost = active & (lat > abandon_m)
         active &= ~(done | lost)
 
-        if k % record_every == 0:
+        last = k == steps - 1 or not active.any()
+        if k % record_every == 0 or last:
             rec["t"].append(np.array((k + 1) * dt))
             rec["pose"].append(pose.as_array())
             rec["speed"].append(y[:, 0].copy())
@@ -178,7 +179,7 @@ def drive_lap(
             rec["lat"].append(proj.lateral.copy())
             rec["cmd"].append(cmd.copy())
             rec["act"].append(active.copy())
-        if not active.any():
+        if last:
             break
 
     n = np.maximum(n_active, 1)
