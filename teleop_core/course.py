@@ -126,7 +126,7 @@ def drive_lap(
     driver = Driver(DriverBatch.of([c.driver for c in cases]), track, dt)
     start = track.point_at(np.zeros(b))
     pose = Pose(start[:, 0].copy(), start[:, 1].copy(), track.heading_at(np.zeros(b)))
-    driver.reset(pose)
+    driver.reset(pose, s0=np.zeros(b))
 
     delay_steps = np.rint(np.array([c.delay_s for c in cases]) / dt).astype(np.int64)
     size = int(delay_steps.max()) + 1

@@ -209,14 +209,21 @@ class Driver:
         self.integral = np.zeros(b)
         self.steer = np.zeros(b)
 
-    def reset(self, seen: Pose) -> None:
+    def reset(self, seen: Pose, s0: ArrayLike | None = None) -> None:
         """Start over from the seen pose ``seen``: no pending decisions (commands 0 for the
-        reaction time), PI and steering at 0, progress from a global projection."""
+        reaction time), PI and steering at 0. Progress from ``s0`` ``(B,)`` (m) if given, else
+        from a global projection (give it when the start may be near a crossing)."""
         self._buffer[:] = 0.0
         self._head = 0
         self.integral = np.zeros(len(self.params))
         self.steer = np.zeros(len(self.params))
-        self.s_seen = project(self.track, seen.x, seen.y, seen.heading).s
+        if s0 is None:
+            self.s_seen = project(self.track, seen.x, seen.y, seen.heading).s
+        else:
+            self.s_seen = np.broadcast_to(np.asarray(s0, dtype=np.float64), (len(self.params),))
+            self.s_seen = project(
+                self.track, seen.x, seen.y, seen.heading, s_prev=self.s_seen, window_m=self.window_m
+            ).s
 
     def decide(self, seen: Pose, seen_speed: ArrayLike) -> Array:
         """What the driver would command now from what it sees, ``(B, 2)`` [throttle, steering]

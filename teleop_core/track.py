@@ -52,6 +52,7 @@ class Track:
 
     Derived on construction: ``s`` ``(N,)`` arc length at each vertex (``s[0] = 0``, m),
     ``length`` (m), ``seg_len`` ``(N,)`` length of the segment from vertex ``i`` to ``i + 1`` (m),
+    ``seg_dir`` ``(N, 2)`` its unit direction,
     ``tangent`` ``(N,)`` heading of the centreline at each vertex (rad, the mean direction of the
     two adjacent segments), ``curvature`` ``(N,)`` at each vertex (1/m, the heading change across
     the vertex over the mean of the two adjacent segment lengths).
@@ -209,12 +210,18 @@ def project(
         i0, _ = track._locate(sp)
         k = min(math.ceil(window_m / float(track.seg_len.min())), (n - 1) // 2)
         seg = np.mod(i0[:, None] + np.arange(-k, k + 1), n)
+        # On unevenly spaced vertices the index window can reach further than window_m.
+        ahead = np.mod(track.s[seg] - np.mod(sp, track.length)[:, None], track.length)
+        behind = track.length - ahead
+        beyond = np.minimum(ahead, np.maximum(behind - track.seg_len[seg], 0.0)) > window_m
     a = track.xy[seg]
     u = track.seg_dir[seg]
     rel = np.stack([px[:, None] - a[..., 0], py[:, None] - a[..., 1]], axis=-1)
     along = np.clip((rel * u).sum(-1), 0.0, track.seg_len[seg])
     foot = a + along[..., None] * u
     dist2 = ((np.stack([px, py], axis=-1)[:, None, :] - foot) ** 2).sum(-1)
+    if s_prev is not None:
+        dist2 = np.where(beyond, np.inf, dist2)
     best = np.argmin(dist2, axis=1)
     rows = np.arange(px.shape[0])
     i = seg[rows, best]
@@ -377,9 +384,9 @@ def oval(
 
 def figure_eight(a_m: float = 12.0, width_m: float = 2.0, spacing_m: float = 0.1) -> Track:
     """A lemniscate of Gerono ``x = a sin t``, ``y = (a/2) sin 2t``: two lobes ``a`` long and
-    ``a`` high, crossing at the origin at right angles; smallest turn radius ``a/2`` ... ``a`` at
-    the lobe ends (``a`` at the tips). Starts at the tip of the right lobe, ``(a, 0)``, heading
-    down, so the start is far from the crossing."""
+    ``a`` high, crossing at the origin at right angles. Turn radius ``a`` at the tips and about
+    ``a / 4.8`` (2.5 m by default) where each lobe turns back towards the crossing. Starts at the
+    tip of the right lobe, ``(a, 0)``, heading down, far from the crossing."""
     if min(a_m, width_m, spacing_m) <= 0:
         raise ValueError("require positive dimensions")
     t = np.linspace(0, 2 * np.pi, 20001)
@@ -390,8 +397,9 @@ def figure_eight(a_m: float = 12.0, width_m: float = 2.0, spacing_m: float = 0.1
 
 
 def _periodic_bspline(ctrl: Array, samples: int) -> Array:
-    """Closed uniform cubic B-spline through-less approximation of the control polygon ``ctrl``
-    ``(M, 2)``: ``samples`` points per control span (de Boor 1978, uniform basis)."""
+    """Closed uniform cubic B-spline of the control polygon ``ctrl`` ``(M, 2)`` (it approximates
+    the polygon, passing near but not through the points): ``samples`` points per span, uniform
+    cubic basis (de Boor 1978). Curvature is continuous."""
     u = np.arange(samples) / samples
     basis = (
         np.stack(

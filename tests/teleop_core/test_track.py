@@ -254,27 +254,38 @@ def test_progress_is_monotone_and_unwrapped_over_laps(tr: Track) -> None:
     assert prog[-1] == pytest.approx(s[-1], abs=0.7)
 
 
-def test_figure_eight_crossing_does_not_jump_branches() -> None:
+def uneven(tr: Track) -> Track:
+    """``tr`` with an extra vertex 1 mm after the first: a tiny segment makes the index window
+    span the whole loop, so only the arc-length limit keeps the search local."""
+    extra = tr.xy[0] + 1e-3 * tr.seg_dir[0]
+    xy = np.concatenate([tr.xy[:1], extra[None], tr.xy[1:]])
+    wr = np.concatenate([tr.w_right[:1], tr.w_right])
+    wl = np.concatenate([tr.w_left[:1], tr.w_left])
+    return Track(tr.name, xy, wr, wl)
+
+
+@pytest.mark.parametrize("tr", [EIGHT, uneven(EIGHT)], ids=["even", "uneven"])
+def test_figure_eight_crossing_does_not_jump_branches(tr: Track) -> None:
     """Through the crossing, 0.8 m left of the centreline (on the track): the windowed projection
     follows the branch driven; the global nearest-point search jumps to the other branch there,
     which is why the hint exists."""
     s_cross = np.array(
-        [s for s in np.arange(0, EIGHT.length, 0.05) if np.hypot(*EIGHT.point_at(s)) < 0.05]
+        [s for s in np.arange(0, tr.length, 0.05) if np.hypot(*tr.point_at(s)) < 0.05]
     )
     s0 = float(s_cross[0])
     s = np.linspace(s0 - 3.0, s0 + 3.0, 241)
-    h = EIGHT.heading_at(s)
-    p = EIGHT.point_at(s) + 0.8 * np.stack([-np.sin(h), np.cos(h)], axis=-1)
+    h = tr.heading_at(s)
+    p = tr.point_at(s) + 0.8 * np.stack([-np.sin(h), np.cos(h)], axis=-1)
     prev = np.array([s[0]])
     windowed = []
     for k in range(len(s)):
-        prev = project(EIGHT, p[k : k + 1, 0], p[k : k + 1, 1], h[k : k + 1], s_prev=prev).s
+        prev = project(tr, p[k : k + 1, 0], p[k : k + 1, 1], h[k : k + 1], s_prev=prev).s
         windowed.append(prev[0])
     step = s[1] - s[0]
     assert np.abs(np.diff(windowed)).max() < 3 * step
     assert np.abs(np.array(windowed) - s).max() < 0.5
-    global_s = project(EIGHT, p[:, 0], p[:, 1], h).s
-    gap = np.abs(np.mod(global_s - s + EIGHT.length / 2, EIGHT.length) - EIGHT.length / 2)
+    global_s = project(tr, p[:, 0], p[:, 1], h).s
+    gap = np.abs(np.mod(global_s - s + tr.length / 2, tr.length) - tr.length / 2)
     assert gap.max() > 10.0
 
 
