@@ -214,22 +214,19 @@ def project(
         ahead = np.mod(track.s[seg] - np.mod(sp, track.length)[:, None], track.length)
         behind = track.length - ahead
         beyond = np.minimum(ahead, np.maximum(behind - track.seg_len[seg], 0.0)) > window_m
-    a = track.xy[seg]
-    u = track.seg_dir[seg]
-    rel = np.stack([px[:, None] - a[..., 0], py[:, None] - a[..., 1]], axis=-1)
-    along = np.clip((rel * u).sum(-1), 0.0, track.seg_len[seg])
-    foot = a + along[..., None] * u
-    dist2 = ((np.stack([px, py], axis=-1)[:, None, :] - foot) ** 2).sum(-1)
+    ux, uy = track.seg_dir[seg, 0], track.seg_dir[seg, 1]
+    rx = px[:, None] - track.xy[seg, 0]
+    ry = py[:, None] - track.xy[seg, 1]
+    along = np.clip(rx * ux + ry * uy, 0.0, track.seg_len[seg])
+    dist2 = (rx - along * ux) ** 2 + (ry - along * uy) ** 2
     if s_prev is not None:
         dist2 = np.where(beyond, np.inf, dist2)
     best = np.argmin(dist2, axis=1)
     rows = np.arange(px.shape[0])
     i = seg[rows, best]
     s_local = track.s[i] + along[rows, best]
-    r = rel[rows, best]
-    ui = track.seg_dir[i]
     # Signed distance to the nearest foot point: its sign from the segment's left normal.
-    side = np.sign(ui[:, 0] * r[:, 1] - ui[:, 1] * r[:, 0])
+    side = np.sign(ux[rows, best] * ry[rows, best] - uy[rows, best] * rx[rows, best])
     lateral = np.where(side == 0, 1.0, side) * np.sqrt(dist2[rows, best])
     if s_prev is None:
         s_out = s_local
