@@ -497,11 +497,12 @@ def load_track(name_or_path: str | pathlib.Path) -> Track:
 
 
 def write_shipped_tracks(directory: str | pathlib.Path = TRACKS_DIR) -> None:
-    """Write the shipped tracks' CSV files (4 decimals: 0.1 mm) into ``directory``."""
+    """Write the shipped tracks' CSV files into ``directory``, 6 decimals (1 µm: the rounding
+    changes the vertex curvature by about 0.1%; 4 decimals would change it by 10%)."""
     d = pathlib.Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     for name, build in SHIPPED.items():
-        write_track_csv(build(), d / f"{name}.csv", decimals=4)
+        write_track_csv(build(), d / f"{name}.csv", decimals=6)
 
 
 if __name__ == "__main__":

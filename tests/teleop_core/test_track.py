@@ -133,8 +133,9 @@ def test_shipped_csv_is_the_builder_output(name: str) -> None:
     shipped = load_track(name)
     built = SHIPPED[name]()
     assert shipped.name == name and len(shipped) == len(built)
-    assert np.abs(shipped.xy - built.xy).max() <= 0.5e-4 + 1e-12
-    assert np.abs(shipped.w_left - built.w_left).max() <= 0.5e-4 + 1e-12
+    assert np.abs(shipped.xy - built.xy).max() <= 0.5e-6 + 1e-12
+    assert np.abs(shipped.w_left - built.w_left).max() <= 0.5e-6 + 1e-12
+    np.testing.assert_allclose(shipped.curvature, built.curvature, atol=1e-3 * 0.5)
     assert load_track(TRACKS_DIR / f"{name}.csv").length == shipped.length
 
 
