@@ -62,6 +62,9 @@ class DriverParams:
     """Lateral acceleration the driver accepts in turns, m/s²."""
     decel_mps2: float = _bounded(2.0, 0.0, 20.0, lo_open=True)
     """Deceleration the driver plans with before a turn, m/s²."""
+    brake_lead_s: float = _bounded(0.7, 0.0, 5.0)
+    """How long before the planned braking point the driver lowers its target, s: its reaction
+    plus the car's speed response (``T_v``), which it has learnt."""
     max_speed_mps: float = _bounded(5.0, 0.0, 30.0, lo_open=True)
     """Speed on straights, m/s."""
     min_speed_mps: float = _bounded(0.8, 0.0, 30.0)
@@ -71,9 +74,9 @@ class DriverParams:
     steer_rate_per_s: float = _bounded(2.5, 0.0, 100.0, lo_open=True)
     """Fastest steering movement, normalized command per second (2.5: centre to full lock in
     0.4 s)."""
-    speed_kp: float = _bounded(0.05, 0.0, 10.0)
+    speed_kp: float = _bounded(0.1, 0.0, 10.0)
     """PI proportional gain, normalized throttle per m/s of speed error."""
-    speed_ki: float = _bounded(0.1, 0.0, 10.0)
+    speed_ki: float = _bounded(0.02, 0.0, 10.0)
     """PI integral gain, normalized throttle per m of integrated speed error."""
     throttle_per_mps: float = _bounded(1 / 7.5, 0.0, 10.0)
     """Feed-forward: normalized throttle per m/s of target speed (``1 / v_max``)."""
@@ -102,6 +105,7 @@ class DriverBatch:
     lookahead_time_s: Array
     lateral_accel_mps2: Array
     decel_mps2: Array
+    brake_lead_s: Array
     max_speed_mps: Array
     min_speed_mps: Array
     reaction_s: Array
@@ -166,18 +170,27 @@ def delay_margin_s(p: DriverBatch, speed: ArrayLike) -> Array:
     return out
 
 
-def speed_target(p: DriverBatch, track: Track, s: ArrayLike, lookahead: ArrayLike) -> Array:
-    """Speed target (m/s, ``(B,)``) at progress ``s`` (m, ``(B,)``).
+def speed_target(
+    p: DriverBatch, track: Track, s: ArrayLike, lookahead: ArrayLike, speed: ArrayLike
+) -> Array:
+    """Speed target (m/s, ``(B,)``) at progress ``s`` (m, ``(B,)``) and seen ``speed`` (m/s).
 
-    Previews the centreline from ``s`` over ``lookahead + max_speed² / (2 decel)`` (the look-ahead
-    plus the braking distance from full speed) and takes ``min_j sqrt(a_lat / |κ_j| + 2 decel d_j)``
-    over the previewed points at distance ``d_j``, clipped to ``[min_speed, max_speed]``.
+    Previews the centreline from ``s`` over ``lookahead + lead + max_speed² / (2 decel)`` (the
+    look-ahead, the lead and the braking distance from full speed) and takes
+    ``min_j sqrt(a_lat / |κ_j| + 2 decel max(d_j - lead, 0))`` over the previewed points at
+    distance ``d_j``, clipped to ``[min_speed, max_speed]``. The lead ``brake_lead_s · v`` is how
+    far the car goes before a change of target shows in its speed, so braking starts that much
+    earlier.
     """
     s_arr = np.asarray(s, dtype=np.float64)
-    horizon = np.asarray(lookahead, dtype=np.float64) + p.max_speed_mps**2 / (2 * p.decel_mps2)
+    lead = p.brake_lead_s * np.maximum(np.asarray(speed, dtype=np.float64), 0.0)
+    horizon = (
+        np.asarray(lookahead, dtype=np.float64) + lead + p.max_speed_mps**2 / (2 * p.decel_mps2)
+    )
     d = horizon[:, None] * np.linspace(0.0, 1.0, PREVIEW_SAMPLES)[None, :]
     kappa = np.abs(track.curvature_at(s_arr[:, None] + d))
-    v2 = p.lateral_accel_mps2[:, None] / np.maximum(kappa, 1e-9) + 2 * p.decel_mps2[:, None] * d
+    brake = 2 * p.decel_mps2[:, None] * np.maximum(d - lead[:, None], 0.0)
+    v2 = p.lateral_accel_mps2[:, None] / np.maximum(kappa, 1e-9) + brake
     out: Array = np.clip(np.sqrt(v2.min(axis=1)), p.min_speed_mps, p.max_speed_mps)
     return out
 
@@ -237,7 +250,7 @@ class Driver:
         self.s_seen = proj.s
         ld = lookahead_m(p, v)
         steer = pure_pursuit_steer(p, seen, self.track.point_at(proj.s + ld)) / p.max_steer_rad
-        target = speed_target(p, self.track, proj.s, ld)
+        target = speed_target(p, self.track, proj.s, ld, v)
         e = target - v
         ff = p.throttle_per_mps * target
         trial = self.integral + e * dt

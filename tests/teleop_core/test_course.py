@@ -24,15 +24,16 @@ def run(name: str) -> tuple[Track, LapRun]:
     """Zero delay (case 0) and a 1 s pure delay (case 1) on one track, in one batch."""
     track = load_track(name)
     cases = [CourseCase(), CourseCase(delay_s=BIG_DELAY_S)]
-    return track, drive_lap(track, cases, dt=DT, time_limit_s=60.0)
+    return track, drive_lap(track, cases, dt=DT, time_limit_s=60.0, record_every=1)
 
 
 def speed_profile(track: Track, p: DriverParams) -> np.ndarray:
-    """The driver's own speed target along the centreline (look-ahead at full speed, the
-    longest preview), every 5 cm."""
+    """The driver's own speed target along the centreline every 5 cm, at the look-ahead and
+    braking lead of full speed (the longest preview: the lowest target)."""
     s = np.arange(0.0, track.length, 0.05)
     b = DriverBatch.of([p] * len(s))
-    return speed_target(b, track, s, lookahead_m(b, np.full(len(s), p.max_speed_mps)))
+    v = np.full(len(s), p.max_speed_mps)
+    return speed_target(b, track, s, lookahead_m(b, v), v)
 
 
 def loop_delay_s(p: DriverParams, v: VehicleParams, network_s: float) -> float:
@@ -60,6 +61,19 @@ def test_zero_delay_lap_on_track_at_the_planned_pace(name: str) -> None:
 
 
 @pytest.mark.parametrize("name", TRACKS)
+def test_zero_delay_lap_keeps_the_planned_limits(name: str) -> None:
+    """The driver plans for a lateral acceleration and a top speed; the closed loop (reaction,
+    speed lag, steering lag) keeps them within 20% and 5%: the braking lead works."""
+    _, lap = run(name)
+    p = DriverParams()
+    act = lap.active[:, 0]
+    v = lap.speed[act, 0]
+    yaw_rate = np.diff(lap.pose[act, 0, 2]) / np.diff(lap.t[act])
+    assert np.abs(v[1:] * yaw_rate).max() < 1.2 * p.lateral_accel_mps2
+    assert v.max() < 1.05 * p.max_speed_mps
+
+
+@pytest.mark.parametrize("name", TRACKS)
 def test_big_pure_delay_without_prediction_leaves_the_track(name: str) -> None:
     """At 1 s the loop delay exceeds pure pursuit's delay margin at every speed the driver
     plans on the track (its slowest is where the margin is largest): the lateral loop is
@@ -75,8 +89,10 @@ def test_big_pure_delay_without_prediction_leaves_the_track(name: str) -> None:
     assert m1["lateral_rms_m"] > 2 * m0["lateral_rms_m"]
 
 
-def test_metrics_are_consistent_with_the_traces() -> None:
-    track, lap = run("oval")
+@pytest.mark.parametrize("name", TRACKS)
+def test_metrics_are_consistent_with_the_traces(name: str) -> None:
+    """Including progress that never falls back, through the figure-eight's crossing too."""
+    track, lap = run(name)
     m = lap.metrics
     for i in range(2):
         assert m.lateral_rms_m[i] <= m.lateral_max_m[i]

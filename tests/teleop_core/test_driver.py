@@ -103,32 +103,42 @@ def test_lookahead_grows_with_speed() -> None:
 # --- speed target ------------------------------------------------------------------------------
 
 
-def test_speed_target_on_straight_arc_and_before_the_arc() -> None:
+@pytest.mark.parametrize("lead_s", [0.0, 0.7])
+def test_speed_target_on_straight_arc_and_before_the_arc(lead_s: float) -> None:
     """On the oval (arcs of radius 6 m after 10 m of straight from the start): the arc's limit
     ``sqrt(a_lat R)`` on the arc, and before it the braking envelope
-    ``sqrt(a_lat R + 2 decel d)``, d the distance to the arc, up to one preview sample."""
-    a_lat, decel, vmax, r = 2.0, 1.5, 6.0, 6.0
+    ``sqrt(a_lat R + 2 decel (d - lead))``, d the distance to the arc and ``lead = lead_s v``,
+    up to one preview sample."""
+    a_lat, decel, vmax, r, v = 2.0, 1.5, 6.0, 6.0, 3.0
     p = DriverBatch.of(
-        [DriverParams(lateral_accel_mps2=a_lat, decel_mps2=decel, max_speed_mps=vmax)]
+        [
+            DriverParams(
+                lateral_accel_mps2=a_lat, decel_mps2=decel, max_speed_mps=vmax, brake_lead_s=lead_s
+            )
+        ]
     )
-    ld = 2.0
-    horizon = ld + vmax**2 / (2 * decel)
+    ld, lead = 2.0, lead_s * v
+    horizon = ld + lead + vmax**2 / (2 * decel)
     on_arc = 10.0 + 0.5 * math.pi * r
-    assert speed_target(p, OVAL, [on_arc], [ld])[0] == pytest.approx(math.sqrt(a_lat * r), rel=1e-3)
+    v_arc = speed_target(p, OVAL, [on_arc], [ld], [v])[0]
+    assert v_arc == pytest.approx(math.sqrt(a_lat * r), rel=1e-3)
     for d in (1.0, 3.0, 6.0):
-        v = speed_target(p, OVAL, [10.0 - d], [ld])[0]
-        lo = math.sqrt(a_lat * r + 2 * decel * (d - 0.1))
+        target = speed_target(p, OVAL, [10.0 - d], [ld], [v])[0]
+        # the polygon's curvature is 1e-5 above 1/R (chord), hence the factor
+        lo = (1 - 1e-4) * math.sqrt(a_lat * r + 2 * decel * max(d - lead - 0.1, 0.0))
         # one preview sample, plus the vertex over which the curvature ramps into the arc
-        hi = math.sqrt(a_lat * r + 2 * decel * (d + horizon / (PREVIEW_SAMPLES - 1) + 0.2))
-        assert lo <= v <= hi
+        hi = math.sqrt(
+            a_lat * r + 2 * decel * max(d - lead + horizon / (PREVIEW_SAMPLES - 1) + 0.2, 0)
+        )
+        assert lo <= target <= hi
     # Far from any turn and well within braking distance: the straight's speed.
     long_oval = oval(straight_m=80.0)
-    assert speed_target(p, long_oval, [1.0], [ld])[0] == vmax
+    assert speed_target(p, long_oval, [1.0], [ld], [v])[0] == vmax
 
 
 def test_speed_target_floor() -> None:
     p = batch(lateral_accel_mps2=0.1, min_speed_mps=1.5)
-    assert speed_target(p, OVAL, [20.0], [1.0])[0] == 1.5
+    assert speed_target(p, OVAL, [20.0], [1.0], [2.0])[0] == 1.5
 
 
 # --- the delay margin --------------------------------------------------------------------------
