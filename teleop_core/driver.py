@@ -6,17 +6,19 @@ ghost in predictor modes) and produces the normalized command ``x_o = [throttle,
 
 Steering: pure pursuit (Coulter 1992, "Implementation of the pure pursuit path tracking
 algorithm", CMU-RI-TR-92-01). The goal point is on the centreline a look-ahead ``L_d`` ahead of
-the seen pose's progress, ``L_d = lookahead_min_m + lookahead_time_s · v`` (growing with speed, as
-in Coulter's and the F1TENTH course's tuning); the arc through the pose tangent to its heading
-and through the goal has curvature ``γ = 2 y_g / d²`` (``y_g`` the goal's lateral offset in the
-car's frame, ``d`` its distance), and the kinematic bicycle turns on it with ``δ = atan(L γ)``.
-The command is ``δ / δ_max``.
+the seen pose's progress, ``L_d = lookahead_min_m + lookahead_time_s · v``: growing with speed;
+longer is smoother and tolerates more delay, shorter follows the path more tightly. The arc
+through the pose, tangent to its heading, and through the goal has curvature ``γ = 2 y_g / d²``
+(``y_g`` the goal's lateral offset in the car's frame, ``d`` its distance), and the kinematic
+bicycle turns on it with ``δ = atan(L γ)``. The command is ``δ / δ_max``.
+:func:`delay_margin_s` is the loop delay at which this loop goes unstable.
 
 Speed: the target is the fastest speed from which the driver can still slow, at ``decel_mps2``,
 to the lateral-acceleration limit ``v = sqrt(a_lat / |κ|)`` of every point of the centreline
 ahead that it previews (a point-mass speed profile, as in minimum-lap-time planners, e.g.
-Heilmeier et al. 2019), clipped to ``[min_speed_mps, max_speed_mps]``. Throttle is a
-feed-forward from the target (the driver's internal map of pedal to speed: with the
+Heilmeier et al. 2019), clipped to ``[min_speed_mps, max_speed_mps]``; braking starts
+``brake_lead_s · v`` early, the distance the car covers before a new target shows in its speed.
+Throttle is a feed-forward from the target (the driver's internal map of pedal to speed: with the
 proportional servo ``s = v_max x``, ``throttle_per_mps = 1 / v_max`` is exact) plus a PI on the
 seen speed error with conditional integration, like :class:`teleop_core.operators.PITracker`.
 
