@@ -167,9 +167,7 @@ def test_figure_eight_crosses_itself_once_with_zero_net_turn() -> None:
     assert np.hypot(*EIGHT.xy[0]) > 10.0
 
 
-@pytest.mark.parametrize("seed", [0, 1, 7, 18])
-def test_generated_circuit_is_a_valid_f1tenth_track(seed: int) -> None:
-    tr = generate_circuit(seed)
+def check_circuit(tr: Track) -> None:
     total = tr.w_left + tr.w_right
     assert total.min() >= 1.6 - 1e-9 and total.max() <= 2.4 + 1e-9
     assert 50.0 < tr.length < 120.0
@@ -178,6 +176,17 @@ def test_generated_circuit_is_a_valid_f1tenth_track(seed: int) -> None:
     assert min_clearance_m(tr.resampled(0.5), arc_m=3 * 2.4) >= 0
     np.testing.assert_array_equal(tr.xy[0], [0.0, 0.0])
     np.testing.assert_allclose(tr.seg_len, 0.1, rtol=1e-3)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 7, 18])
+def test_generated_circuit_is_a_valid_f1tenth_track(seed: int) -> None:
+    check_circuit(generate_circuit(seed))
+
+
+@settings(max_examples=5, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_any_seed_gives_a_valid_track(seed: int) -> None:
+    check_circuit(generate_circuit(seed))
 
 
 def test_generator_is_reproducible_from_its_seed() -> None:
@@ -295,6 +304,15 @@ def test_project_refuses_a_window_that_spans_branches() -> None:
         project(EIGHT, [0.0], [0.0], [0.0], s_prev=[0.0], window_m=EIGHT.length / 2)
     with pytest.raises(ValueError, match="require margin_m >= 0"):
         project(EIGHT, [0.0], [0.0], [0.0], margin_m=-0.1)
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_borders_are_at_the_widths(name: str) -> None:
+    tr = load_track(name)
+    right, left = tr.borders()
+    for border, want in ((left, tr.w_left), (right, -tr.w_right)):
+        pr = project(tr, border[:, 0], border[:, 1], tr.tangent, s_prev=tr.s)
+        np.testing.assert_allclose(pr.lateral, want, atol=2e-3)
 
 
 def test_resampled_keeps_the_shape() -> None:
