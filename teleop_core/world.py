@@ -77,3 +77,28 @@ def integrate_path(pose0: Pose, speed: ArrayLike, yaw_rate: ArrayLike, dt: float
     x = pose0.x + np.concatenate([zeros, np.cumsum(v * np.cos(heading[:-1]) * dt, axis=0)])
     y = pose0.y + np.concatenate([zeros, np.cumsum(v * np.sin(heading[:-1]) * dt, axis=0)])
     return np.stack([x, y, heading], axis=-1)
+
+
+def pose_between(a: Pose, b: Pose) -> Pose:
+    """The motion from ``a`` to ``b`` in ``a``'s frame, ``a⁻¹ ⊕ b`` in SE(2): forward and left
+    offsets (m) and heading change (rad), each ``(B,)``."""
+    dx, dy = b.x - a.x, b.y - a.y
+    c, s = np.cos(a.heading), np.sin(a.heading)
+    return Pose(c * dx + s * dy, -s * dx + c * dy, b.heading - a.heading)
+
+
+def pose_compose(a: Pose, motion: Pose) -> Pose:
+    """``a ⊕ motion`` in SE(2): the pose reached from ``a`` by ``motion`` given in ``a``'s frame
+    (the inverse of :func:`pose_between`: ``pose_compose(a, pose_between(a, b)) == b``).
+
+    The Smith predictor's correction applied to poses: the pose seen at the operator is the last
+    measured pose composed with the model's motion over the round trip,
+    ``pose_compose(p(t - τ_b), pose_between(ĝ(t - rtt), ĝ(t)))``, so a model error does not
+    accumulate in the seen pose beyond one round trip.
+    """
+    c, s = np.cos(a.heading), np.sin(a.heading)
+    return Pose(
+        a.x + c * motion.x - s * motion.y,
+        a.y + s * motion.x + c * motion.y,
+        a.heading + motion.heading,
+    )

@@ -21,7 +21,7 @@ from teleop_core.driver import (
     speed_target,
 )
 from teleop_core.track import oval
-from teleop_core.world import Pose, integrate_path, pose_step
+from teleop_core.world import Pose, integrate_path, pose_between, pose_compose, pose_step
 
 OVAL = oval()
 
@@ -266,3 +266,44 @@ def test_integrate_path_equals_looped_pose_step(steps: int, b: int, seed: int) -
 def test_integrate_path_shapes() -> None:
     with pytest.raises(ValueError, match=r"require speed and yaw_rate of shape \(T, 2\)"):
         integrate_path(Pose.of(0, 0, 0, batch=2), np.zeros((3, 1)), np.zeros((3, 1)), 0.01)
+
+
+finite = st.floats(-50.0, 50.0)
+
+
+@settings(max_examples=50, deadline=None)
+@given(finite, finite, finite, finite, finite, finite)
+def test_pose_between_and_compose_are_inverse(
+    ax: float, ay: float, ah: float, bx: float, by: float, bh: float
+) -> None:
+    a, b = Pose.of(ax, ay, ah), Pose.of(bx, by, bh)
+    back = pose_compose(a, pose_between(a, b))
+    np.testing.assert_allclose(back.as_array(), b.as_array(), atol=1e-9)
+    ident = pose_between(a, a)
+    np.testing.assert_allclose(ident.as_array(), 0.0, atol=1e-12)
+
+
+def test_pose_between_is_in_the_first_pose_frame() -> None:
+    """Heading +90°: a point 1 m up in the world is 1 m forward."""
+    m = pose_between(Pose.of(1.0, 1.0, math.pi / 2), Pose.of(1.0, 2.0, math.pi))
+    np.testing.assert_allclose(m.as_array(), [[1.0, 0.0, math.pi / 2]], atol=1e-12)
+
+
+def test_smith_pose_correction_is_exact_for_a_perfect_model() -> None:
+    """With a model that moves like the car, the corrected seen pose is the car's pose now
+    (the delayed pose plus the model's motion over the delay), for any delay."""
+    v, w, dt, n_delay = 3.0, 0.4, 0.01, 70
+    steps = 300
+    path = integrate_path(
+        Pose.of(2.0, -1.0, 0.3), np.full((steps, 1), v), np.full((steps, 1), w), dt
+    )
+    ghost = integrate_path(
+        Pose.of(0.0, 0.0, 0.0), np.full((steps, 1), v), np.full((steps, 1), w), dt
+    )
+    k = steps
+
+    def at(p: np.ndarray, i: int) -> Pose:
+        return Pose(p[i, :, 0], p[i, :, 1], p[i, :, 2])
+
+    seen = pose_compose(at(path, k - n_delay), pose_between(at(ghost, k - n_delay), at(ghost, k)))
+    np.testing.assert_allclose(seen.as_array(), at(path, k).as_array(), atol=1e-9)
