@@ -289,7 +289,7 @@ def read_track_csv(path: str | pathlib.Path, name: str | None = None) -> Track:
     the file, the line and the field."""
     p = pathlib.Path(path)
     rows: list[list[float]] = []
-    for lineno, raw in enumerate(p.read_text().splitlines(), start=1):
+    for lineno, raw in enumerate(p.read_text(encoding="utf-8-sig").splitlines(), start=1):
         line = raw.strip()
         if not line:
             continue

@@ -77,10 +77,11 @@ def test_csv_layout_and_rounding(tmp_path: pathlib.Path) -> None:
 
 
 def test_csv_tum_variants_read(tmp_path: pathlib.Path) -> None:
-    """No spaces, extra comment lines, blank lines and an explicitly closed loop."""
+    """A byte-order mark, no spaces, extra comment lines, blank lines and an explicitly closed
+    loop."""
     path = tmp_path / "t.csv"
     path.write_text(
-        "# a track from somewhere\n#x_m,y_m,w_tr_right_m,w_tr_left_m\n"
+        "\ufeff# a track from somewhere\n#x_m,y_m,w_tr_right_m,w_tr_left_m\n"
         "0,0,1,1.5\n\n10,0,1,1.5\n10,10,1.2,1.5\n0,10,1,1.5\n0,0,1,1.5\n"
     )
     tr = read_track_csv(path)
