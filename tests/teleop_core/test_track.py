@@ -228,7 +228,10 @@ def test_lateral_offset_and_heading_error(s: float, d: float, dh: float) -> None
     p = OVAL.point_at(sa)[0] + d * np.array([-np.sin(h[0]), np.cos(h[0])])
     pr = project(OVAL, p[:1], p[1:], h + dh, s_prev=sa)
     assert pr.lateral[0] == pytest.approx(d, abs=2e-3)
-    assert pr.heading_error[0] == pytest.approx(dh, abs=2e-3)
+    # the centreline is a polyline: off the line, the projection's heading is that of the
+    # nearest segment, up to half a segment's turn away from heading_at(s)
+    turn = np.abs(np.angle(np.exp(1j * np.diff(np.r_[OVAL.tangent, OVAL.tangent[0]]))))
+    assert pr.heading_error[0] == pytest.approx(dh, abs=float(turn.max()) + 1e-9)
     if abs(abs(d) - 1.1) > 3e-3:
         assert bool(pr.off_track[0]) == (abs(d) > 1.1)
     margin = project(OVAL, p[:1], p[1:], h, s_prev=sa, margin_m=0.15)
