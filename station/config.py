@@ -15,11 +15,13 @@ from typing import Annotated, Any
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from station.settings import InputName
+from teleop_core import params
 from teleop_core.modes import Encoder, Mode, Predictor, check_mode_encoder
-from teleop_core.wire import MAX_DELAY_S, MAX_JITTER_S
+from teleop_runtime.params import limits
 
-Delay = Annotated[float, Field(ge=0, le=MAX_DELAY_S)]
-Impedance = Annotated[float, Field(gt=0, le=100)]
+Delay = Annotated[float, limits(params.DELAY_S)]
+Jitter = Annotated[float, limits(params.JITTER_S)]
+Loss = Annotated[float, limits(params.LOSS)]
 
 
 class _Strict(BaseModel):
@@ -29,13 +31,13 @@ class _Strict(BaseModel):
 class Impedances(_Strict):
     """Wave impedance ``b`` per channel."""
 
-    speed: Impedance = 7.5
-    steering: Impedance = 5.0
+    speed: Annotated[float, limits(params.B_SPEED)] = params.B_SPEED.default
+    steering: Annotated[float, limits(params.B_STEERING)] = params.B_STEERING.default
 
 
 class ImpedancesPatch(_Strict):
-    speed: Impedance | None = None
-    steering: Impedance | None = None
+    speed: Annotated[float, limits(params.B_SPEED)] | None = None
+    steering: Annotated[float, limits(params.B_STEERING)] | None = None
 
 
 class LiveConfig(_Strict):
@@ -45,8 +47,8 @@ class LiveConfig(_Strict):
     """One-way forward delay (station to vehicle), s."""
     delay_back_s: Delay | None = None
     """One-way back delay, s; null means the same as ``delay_s``."""
-    jitter_s: Annotated[float, Field(ge=0, le=MAX_JITTER_S)] = 0.0
-    loss: Annotated[float, Field(ge=0, le=0.9)] = 0.0
+    jitter_s: Jitter = 0.0
+    loss: Loss = 0.0
     mode: Annotated[Mode, Field(strict=False)] = Mode.WAVE_PREDICTORS
     encoder: Annotated[Encoder, Field(strict=False)] = Encoder.MATCHED
     predictor: Annotated[Predictor, Field(strict=False)] = Predictor.MJ
@@ -77,8 +79,8 @@ class ConfigPatch(_Strict):
 
     delay_s: Delay | None = None
     delay_back_s: Delay | None = None
-    jitter_s: Annotated[float, Field(ge=0, le=MAX_JITTER_S)] | None = None
-    loss: Annotated[float, Field(ge=0, le=0.9)] | None = None
+    jitter_s: Jitter | None = None
+    loss: Loss | None = None
     mode: Annotated[Mode, Field(strict=False)] | None = None
     encoder: Annotated[Encoder, Field(strict=False)] | None = None
     predictor: Annotated[Predictor, Field(strict=False)] | None = None

@@ -22,7 +22,9 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from station.inputs.script import ScriptedInput, ScriptSpec
 from station.recording import Recorder
+from teleop_core import params
 from teleop_core.metrics import ResponseMetrics, response_metrics
+from teleop_runtime.params import limits
 from teleop_runtime.specs import ManeuverSpec, OperatorSpec
 
 
@@ -36,8 +38,8 @@ class RunRequest(_Strict):
 
     scenario: Literal["step", "tracking", "maneuver"] = "step"
     duration_s: Annotated[float, Field(gt=1, le=600)] = 15.0
-    step: Annotated[float, Field(ge=-1, le=1)] = 0.5
-    target_speed: Annotated[float, Field(ge=-7.5, le=7.5)] = 3.75
+    step: Annotated[float, limits(params.STEP)] = params.STEP.default
+    target_speed: Annotated[float, limits(params.TARGET_SPEED)] = params.TARGET_SPEED.default
     operator: OperatorSpec = OperatorSpec()
     maneuver: ManeuverSpec = ManeuverSpec()
     seed: Annotated[int, Field(ge=0)] = 0

@@ -15,12 +15,13 @@ from typing import Annotated, Any, Literal
 
 from pydantic import Field, ValidationError
 
+from teleop_core import params
 from teleop_core.modes import Encoder, Mode, Predictor
 from teleop_core.sim import SimCase
+from teleop_runtime.params import limits
 from teleop_runtime.specs import (
     ManeuverSpec,
     OperatorSpec,
-    Positive,
     Strict,
     VehicleSpec,
 )
@@ -36,17 +37,17 @@ class CaseSpec(Strict):
     scenario: Literal["step", "tracking", "maneuver"] = "step"
     mode: Annotated[Mode, Field(strict=False)] = Mode.WAVE
     encoder: Annotated[Encoder, Field(strict=False)] = Encoder.MATCHED
-    delay_s: Annotated[float, Field(ge=0, le=10)] = 0.0
-    delay_back_s: Annotated[float, Field(ge=0, le=10)] | None = None
-    jitter_s: Annotated[float, Field(ge=0, le=1)] = 0.0
-    loss: Annotated[float, Field(ge=0, lt=1)] = 0.0
+    delay_s: Annotated[float, limits(params.DELAY_S)] = params.DELAY_S.default
+    delay_back_s: Annotated[float, limits(params.DELAY_S)] | None = None
+    jitter_s: Annotated[float, limits(params.JITTER_S)] = params.JITTER_S.default
+    loss: Annotated[float, limits(params.LOSS)] = params.LOSS.default
     energy_guard: bool = False
     duration_s: Annotated[float, Field(gt=0, le=3600)] = 30.0
     dt_s: Annotated[float, Field(gt=0, le=0.1)] = 0.001
-    b: Positive = 7.5
-    b_steering: Positive = 5.0
-    step: Annotated[float, Field(ge=-1, le=1)] = 0.5
-    target_speed: float = 3.75
+    b: Annotated[float, limits(params.B_SPEED)] = params.B_SPEED.default
+    b_steering: Annotated[float, limits(params.B_STEERING)] = params.B_STEERING.default
+    step: Annotated[float, limits(params.STEP)] = params.STEP.default
+    target_speed: Annotated[float, limits(params.TARGET_SPEED)] = params.TARGET_SPEED.default
     operator: OperatorSpec = OperatorSpec()
     vehicle: VehicleSpec = VehicleSpec()
     model: VehicleSpec = VehicleSpec()

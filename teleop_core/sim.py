@@ -25,6 +25,7 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from teleop_core import params
 from teleop_core.law import (
     MAX_STEER,
     PRED_LINEAR,
@@ -85,12 +86,12 @@ class SimCase:
     energy_guard: bool = False
     duration_s: float = 30.0
     dt_s: float = 0.001
-    b: float = 7.5
-    b_steering: float = 5.0
-    step: float = 0.5
-    target_speed: float = 3.75
-    kp: float = 0.15
-    ki: float = 0.25
+    b: float = params.B_SPEED.default
+    b_steering: float = params.B_STEERING.default
+    step: float = params.STEP.default
+    target_speed: float = params.TARGET_SPEED.default
+    kp: float = params.TRACKING_KP.default
+    ki: float = params.TRACKING_KI.default
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     model: VehicleParams = field(default_factory=VehicleParams)
     maneuver: ManeuverParams = field(default_factory=ManeuverParams)

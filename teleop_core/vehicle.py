@@ -21,31 +21,42 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from teleop_core import params
+
 Array = NDArray[np.float64]
+
+VEHICLE_PARAMS = {
+    "v_max": params.V_MAX,
+    "time_constant_s": params.TIME_CONSTANT_S,
+    "servo_gain": params.SERVO_GAIN,
+    "wheelbase_m": params.WHEELBASE_M,
+    "max_steer_rad": params.MAX_STEER_RAD,
+    "steer_time_constant_s": params.STEER_TIME_CONSTANT_S,
+    "steer_gain": params.STEER_GAIN,
+}
+"""The parameter table's entry of each :class:`VehicleParams` field."""
 
 
 @dataclass(frozen=True)
 class VehicleParams:
     """Parameters of one vehicle (or of the Smith predictor's model of it). Units in the names."""
 
-    v_max: float = 7.5
+    v_max: float = params.V_MAX.default
     """Speed at full command and the setpoint clamp, m/s."""
-    time_constant_s: float = 0.5
+    time_constant_s: float = params.TIME_CONSTANT_S.default
     """Speed loop time constant ``T_v``, s."""
-    servo_gain: float = 15.0
+    servo_gain: float = params.SERVO_GAIN.default
     """Integrating speed servo gain ``k_i``, m/s per second per unit ``x_r``."""
-    wheelbase_m: float = 0.33
-    max_steer_rad: float = 0.4189
-    steer_time_constant_s: float = 0.1
+    wheelbase_m: float = params.WHEELBASE_M.default
+    max_steer_rad: float = params.MAX_STEER_RAD.default
+    steer_time_constant_s: float = params.STEER_TIME_CONSTANT_S.default
     """Steering actuator time constant ``T_δ``, s."""
-    steer_gain: float = 2.0
+    steer_gain: float = params.STEER_GAIN.default
     """Integrating steering servo gain ``k_s``, per second per unit ``x_r``."""
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            value = getattr(self, f.name)
-            if not np.isfinite(value) or value <= 0:
-                raise ValueError(f"require {f.name} > 0 and finite, got {value!r}")
+            VEHICLE_PARAMS[f.name].check(f.name, getattr(self, f.name))
 
 
 @dataclass(frozen=True)

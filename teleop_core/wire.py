@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 from enum import Enum, IntEnum, IntFlag
 from typing import Any, Literal
 
+from teleop_core import params
 from teleop_core.keys import validate_vehicle_id
 from teleop_core.modes import Encoder, Mode, Predictor
 
@@ -40,9 +41,9 @@ WIRE_VERSION = 1
 JSON_SCHEMA = 1
 """``schema`` field of the JSON messages."""
 MAGIC = b"TW"
-MAX_DELAY_S = 5.0
+MAX_DELAY_S = params.DELAY_S.upper
 """Largest one-way delay a :class:`LinkConfig` may ask for, s."""
-MAX_JITTER_S = 0.5
+MAX_JITTER_S = params.JITTER_S.upper
 """Largest jitter (standard deviation of the extra per-sample delay) it may ask for, s."""
 
 Reason = Literal["malformed", "version", "vehicle"]
@@ -149,8 +150,11 @@ def _uint(name: str, value: int, bits: int) -> None:
 
 def _b(b: Pair) -> None:
     _pair("b", b)
-    if min(b) <= 0:
-        raise ValueError(f"require b > 0, got {b!r}")
+    if not (params.B_SPEED.ok(b[0]) and params.B_STEERING.ok(b[1])):
+        raise ValueError(
+            f"require b {params.B_SPEED.bounds_text()} (speed) and "
+            f"{params.B_STEERING.bounds_text()} (steering), got {b!r}"
+        )
 
 
 @dataclass(frozen=True)
@@ -614,20 +618,16 @@ class LinkConfig:
     loss: float = 0.0
     mode: Mode = Mode.WAVE_PREDICTORS
     encoder: Encoder = Encoder.MATCHED
-    b: Pair = (7.5, 5.0)
+    b: Pair = (params.B_SPEED.default, params.B_STEERING.default)
     energy_guard: bool = False
     predictor: Predictor = Predictor.MJ
 
     def __post_init__(self) -> None:
         validate_vehicle_id(self.vehicle_id)
         _uint("version", self.version, 32)
-        _finite("delay_s", self.delay_s, self.jitter_s, self.loss)
-        if not 0 <= self.delay_s <= MAX_DELAY_S:
-            raise ValueError(f"require 0 <= delay_s <= {MAX_DELAY_S}")
-        if not 0 <= self.jitter_s <= MAX_JITTER_S:
-            raise ValueError(f"require 0 <= jitter_s <= {MAX_JITTER_S}")
-        if not 0 <= self.loss < 1:
-            raise ValueError("require 0 <= loss < 1")
+        params.DELAY_S.check("delay_s", self.delay_s)
+        params.JITTER_S.check("jitter_s", self.jitter_s)
+        params.LOSS.check("loss", self.loss)
         _b(self.b)
         _member(Mode, self.mode)
         _member(Encoder, self.encoder)

@@ -8,8 +8,10 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from teleop_core import params
 from teleop_core.operators import ManeuverParams
 from teleop_core.vehicle import VehicleParams
+from teleop_runtime.params import limits
 
 Positive = Annotated[float, Field(gt=0)]
 NonNegative = Annotated[float, Field(ge=0)]
@@ -20,18 +22,22 @@ class Strict(BaseModel):
 
 
 class OperatorSpec(Strict):
-    kp: NonNegative = 0.15
-    ki: NonNegative = 0.25
+    kp: Annotated[float, limits(params.TRACKING_KP)] = params.TRACKING_KP.default
+    ki: Annotated[float, limits(params.TRACKING_KI)] = params.TRACKING_KI.default
 
 
 class VehicleSpec(Strict):
-    v_max: Positive = 7.5
-    time_constant_s: Positive = 0.5
-    servo_gain: Positive = 15.0
-    wheelbase_m: Positive = 0.33
-    max_steer_rad: Positive = 0.4189
-    steer_time_constant_s: Positive = 0.1
-    steer_gain: Positive = 2.0
+    v_max: Annotated[float, limits(params.V_MAX)] = params.V_MAX.default
+    time_constant_s: Annotated[float, limits(params.TIME_CONSTANT_S)] = (
+        params.TIME_CONSTANT_S.default
+    )
+    servo_gain: Annotated[float, limits(params.SERVO_GAIN)] = params.SERVO_GAIN.default
+    wheelbase_m: Annotated[float, limits(params.WHEELBASE_M)] = params.WHEELBASE_M.default
+    max_steer_rad: Annotated[float, limits(params.MAX_STEER_RAD)] = params.MAX_STEER_RAD.default
+    steer_time_constant_s: Annotated[float, limits(params.STEER_TIME_CONSTANT_S)] = (
+        params.STEER_TIME_CONSTANT_S.default
+    )
+    steer_gain: Annotated[float, limits(params.STEER_GAIN)] = params.STEER_GAIN.default
 
     def to_core(self) -> VehicleParams:
         return VehicleParams(**self.model_dump())

@@ -6,6 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from teleop_core import params
 from teleop_core.modes import Encoder, Mode, Predictor
 from teleop_core.wire import (
     DROP_REASONS,
@@ -27,7 +28,7 @@ from teleop_core.wire import (
 )
 
 fin = st.floats(-1e9, 1e9, allow_nan=False)
-pos = st.floats(1e-6, 1e6)
+pos = st.floats(1e-6, params.B_SPEED.upper)  # the wire refuses b outside the parameter table
 nonneg = st.floats(0, 1e9)
 pair = st.tuples(fin, fin)
 ids = st.from_regex(r"[A-Za-z0-9_-]{1,32}", fullmatch=True)
