@@ -27,7 +27,9 @@ from __future__ import annotations
 
 import json
 import math
+import operator
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum, IntEnum, IntFlag
 from typing import Any, Literal
@@ -115,12 +117,6 @@ _MODES = {i: m for m, i in MODE_CODES.items()}
 _ENCODERS = {i: e for e, i in ENCODER_CODES.items()}
 
 _HEADER = struct.Struct("<2sBBB")
-# session, seq, stamp, clock offset, u_o[2], energy[2], mode, encoder, b[2], flags
-_COMMAND = struct.Struct("<IQdd2d2dBB2dB")
-# session, seq, stamp, u_r[2], y_r[2], energy[2], ack_seq, ack_stamp, forward delay,
-# mode, encoder, config version, flags, x_r[2], v_r[2], energy received[2], energy delivered[2],
-# dissipation[2]
-_FEEDBACK = struct.Struct("<IQd2d2d2dQddBBIB2d2d2d2d2d")
 _TIME = struct.Struct("<d")
 
 Pair = tuple[float, float]
@@ -345,6 +341,98 @@ class TimeReply:
 Message = OperatorCommand | VehicleFeedback | TimeReply
 
 
+@dataclass(frozen=True)
+class _Field:
+    """One field of a binary message body: its ``struct`` code, how many values (1, or 2 for a
+    pair), and the conversion to and from the wire (None: the value as it is)."""
+
+    name: str
+    code: str
+    n: int = 1
+    to_wire: Callable[[Any], Any] | None = None
+    from_wire: Callable[[Any], Any] | None = None
+
+
+def _mode_code(m: Mode) -> int:
+    return MODE_CODES[Mode(m)]
+
+
+def _encoder_code(e: Encoder) -> int:
+    return ENCODER_CODES[Encoder(e)]
+
+
+_COMMAND_FIELDS = (
+    _Field("session", "I"),
+    _Field("seq", "Q"),
+    _Field("stamp_s", "d"),
+    _Field("clock_offset_s", "d"),
+    _Field("u_o", "d", 2),
+    _Field("energy", "d", 2),
+    _Field("mode", "B", 1, _mode_code, _MODES.__getitem__),
+    _Field("encoder", "B", 1, _encoder_code, _ENCODERS.__getitem__),
+    _Field("b", "d", 2),
+    _Field("flags", "B", to_wire=int, from_wire=CommandFlags),
+)
+"""The command's body, in wire order (the layout docs/vehicle_agent.md documents)."""
+
+_FEEDBACK_FIELDS = (
+    _Field("session", "I"),
+    _Field("seq", "Q"),
+    _Field("stamp_s", "d"),
+    _Field("u_r", "d", 2),
+    _Field("y_r", "d", 2),
+    _Field("energy", "d", 2),
+    _Field("ack_seq", "Q"),
+    _Field("ack_stamp_s", "d"),
+    _Field("forward_delay_s", "d"),
+    _Field("mode", "B", 1, _mode_code, _MODES.__getitem__),
+    _Field("encoder", "B", 1, _encoder_code, _ENCODERS.__getitem__),
+    _Field("config_version", "I"),
+    _Field("flags", "B", to_wire=int, from_wire=FeedbackFlags),
+    _Field("x_r", "d", 2),
+    _Field("v_r", "d", 2),
+    _Field("energy_received", "d", 2),
+    _Field("energy_delivered", "d", 2),
+    _Field("dissipation", "d", 2),
+)
+"""The feedback's body, in wire order."""
+
+
+class _Layout:
+    """A binary body built from its field table: one ``struct`` and both directions."""
+
+    def __init__(self, fields: tuple[_Field, ...], cls: type[Any]) -> None:
+        self.fields = fields
+        self.cls = cls
+        self.struct = struct.Struct("<" + "".join(f"{f.n}{f.code}" for f in fields))
+        self._get = operator.attrgetter(*(f.name for f in fields))
+
+    def pack(self, msg: Any) -> bytes:
+        flat: list[Any] = []
+        for f, v in zip(self.fields, self._get(msg), strict=True):
+            if f.n == 2:
+                flat.extend(v)
+            else:
+                flat.append(v if f.to_wire is None else f.to_wire(v))
+        return self.struct.pack(*flat)
+
+    def unpack(self, vehicle_id: str, body: bytes, what: str) -> Any:
+        raw = _unpack(self.struct, body, what)
+        kwargs: dict[str, Any] = {"vehicle_id": vehicle_id}
+        i = 0
+        for f in self.fields:
+            if f.n == 2:
+                kwargs[f.name] = (raw[i], raw[i + 1])
+            else:
+                kwargs[f.name] = raw[i] if f.from_wire is None else f.from_wire(raw[i])
+            i += f.n
+        return self.cls(**kwargs)
+
+
+_COMMAND = _Layout(_COMMAND_FIELDS, OperatorCommand)
+_FEEDBACK = _Layout(_FEEDBACK_FIELDS, VehicleFeedback)
+
+
 def _header(kind: Kind, vehicle_id: str) -> bytes:
     vid = vehicle_id.encode("ascii")
     return _HEADER.pack(MAGIC, WIRE_VERSION, int(kind), len(vid)) + vid
@@ -353,41 +441,9 @@ def _header(kind: Kind, vehicle_id: str) -> bytes:
 def encode(msg: Message) -> bytes:
     """Serialize one binary message (fields were validated when it was constructed)."""
     if isinstance(msg, OperatorCommand):
-        body = _COMMAND.pack(
-            msg.session,
-            msg.seq,
-            msg.stamp_s,
-            msg.clock_offset_s,
-            *msg.u_o,
-            *msg.energy,
-            MODE_CODES[Mode(msg.mode)],
-            ENCODER_CODES[Encoder(msg.encoder)],
-            *msg.b,
-            int(msg.flags),
-        )
-        return _header(Kind.COMMAND, msg.vehicle_id) + body
+        return _header(Kind.COMMAND, msg.vehicle_id) + _COMMAND.pack(msg)
     if isinstance(msg, VehicleFeedback):
-        body = _FEEDBACK.pack(
-            msg.session,
-            msg.seq,
-            msg.stamp_s,
-            *msg.u_r,
-            *msg.y_r,
-            *msg.energy,
-            msg.ack_seq,
-            msg.ack_stamp_s,
-            msg.forward_delay_s,
-            MODE_CODES[Mode(msg.mode)],
-            ENCODER_CODES[Encoder(msg.encoder)],
-            msg.config_version,
-            int(msg.flags),
-            *msg.x_r,
-            *msg.v_r,
-            *msg.energy_received,
-            *msg.energy_delivered,
-            *msg.dissipation,
-        )
-        return _header(Kind.FEEDBACK, msg.vehicle_id) + body
+        return _header(Kind.FEEDBACK, msg.vehicle_id) + _FEEDBACK.pack(msg)
     if isinstance(msg, TimeReply):
         return _header(Kind.TIME, msg.vehicle_id) + _TIME.pack(msg.stamp_s)
     raise TypeError(f"not a wire message: {type(msg).__name__}")
@@ -425,43 +481,11 @@ def _unpack(s: struct.Struct, body: bytes, what: str) -> tuple[Any, ...]:
 
 def _build(kind: Kind, vid: str, body: bytes) -> Message:
     if kind is Kind.COMMAND:
-        f = _unpack(_COMMAND, body, "command")
-        return OperatorCommand(
-            vehicle_id=vid,
-            session=f[0],
-            seq=f[1],
-            stamp_s=f[2],
-            clock_offset_s=f[3],
-            u_o=(f[4], f[5]),
-            energy=(f[6], f[7]),
-            mode=_MODES[f[8]],
-            encoder=_ENCODERS[f[9]],
-            b=(f[10], f[11]),
-            flags=CommandFlags(f[12]),
-        )
+        cmd: OperatorCommand = _COMMAND.unpack(vid, body, "command")
+        return cmd
     if kind is Kind.FEEDBACK:
-        f = _unpack(_FEEDBACK, body, "feedback")
-        return VehicleFeedback(
-            vehicle_id=vid,
-            session=f[0],
-            seq=f[1],
-            stamp_s=f[2],
-            u_r=(f[3], f[4]),
-            y_r=(f[5], f[6]),
-            energy=(f[7], f[8]),
-            ack_seq=f[9],
-            ack_stamp_s=f[10],
-            forward_delay_s=f[11],
-            mode=_MODES[f[12]],
-            encoder=_ENCODERS[f[13]],
-            config_version=f[14],
-            flags=FeedbackFlags(f[15]),
-            x_r=(f[16], f[17]),
-            v_r=(f[18], f[19]),
-            energy_received=(f[20], f[21]),
-            energy_delivered=(f[22], f[23]),
-            dissipation=(f[24], f[25]),
-        )
+        fb: VehicleFeedback = _FEEDBACK.unpack(vid, body, "feedback")
+        return fb
     (stamp,) = _unpack(_TIME, body, "time")
     return TimeReply(vehicle_id=vid, stamp_s=stamp)
 
