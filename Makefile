@@ -11,8 +11,9 @@ $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
+# the demo and the bench run the station and the car on this machine: all three extras
 $(STAMP_RUN): pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e .
+	$(BIN)/python -m pip install --quiet -e '.[station,vehicle,bench]'
 	touch $@
 
 $(STAMP_DEV): pyproject.toml | $(BIN)/python

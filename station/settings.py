@@ -31,12 +31,16 @@ class StationSettings(ZenohSettings):
     """All settings of ``teleop-station``; env ``STATION_<NAME>`` (``STATION_LISTEN`` and
     ``STATION_CONNECT`` take comma-separated endpoints)."""
 
-    model_config = SettingsConfigDict(env_prefix="STATION_", extra="forbid", frozen=True)
+    model_config = SettingsConfigDict(
+        env_prefix="STATION_", extra="forbid", frozen=True, use_attribute_docstrings=True
+    )
 
     host: str = "127.0.0.1"
     """Address the REST API and dashboard bind; anything but loopback requires ``token``."""
     port: Annotated[int, Field(ge=0, le=65535)] = 8000
+    """TCP port of the REST API and dashboard; 0: any free port."""
     viser_port: Annotated[int, Field(ge=0, le=65535)] = 8080
+    """TCP port of the viser live view."""
     viser: bool = True
     """Start the viser live view."""
     token: str | None = None
@@ -65,9 +69,13 @@ class StationSettings(ZenohSettings):
     g29_device: str | None = None
     """Path of the wheel's event device; None: find it by name."""
     g29_deadzone: Annotated[float, Field(ge=0, lt=0.5, allow_inf_nan=False)] = 0.02
+    """Steering dead zone around the wheel's centre, fraction of full lock."""
     g29_invert_steering: bool = False
+    """Invert the wheel's steering axis."""
     g29_ff_gain: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = 0.6
+    """Force-feedback strength, fraction of the wheel's maximum torque."""
     record_dir: Path = Path("recordings")
+    """Directory the MCAP recordings are written to."""
     web_dir: Path | None = None
     """The dashboard's files; None: the repository's ``web/``."""
     seed: int | None = None
@@ -76,11 +84,17 @@ class StationSettings(ZenohSettings):
     model_v_max: Positive = 7.5
     """Smith predictor's vehicle model (separate from the car, MATH.md)."""
     model_time_constant_s: Positive = 0.5
+    """Smith model's speed loop time constant, s."""
     model_servo_gain: Positive = 15.0
+    """Smith model's integrating servo speed gain, m/s²."""
     model_steer_gain: Positive = 2.0
+    """Smith model's integrating servo steering gain, 1/s."""
     model_steer_time_constant_s: Positive = 0.1
+    """Smith model's steering actuator time constant, s."""
     model_wheelbase_m: Positive = 0.33
+    """Smith model's wheelbase, m."""
     model_max_steer_rad: Positive = 0.4189
+    """Smith model's steering angle at full steering command, rad."""
 
     @field_validator("allowed_origins", mode="before")
     @classmethod

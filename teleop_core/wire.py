@@ -722,6 +722,9 @@ class Status:
     dropped: dict[str, int] = field(default_factory=lambda: dict.fromkeys(DROP_REASONS, 0))
     overruns: int = 0
     faults: dict[str, Any] = field(default_factory=dict)
+    backend_health: dict[str, Any] = field(default_factory=dict)
+    """What the backend reports about its own link (the ROS 2 backend: ``odom_stale``,
+    ``odom_age_s``, counters); empty for backends that report nothing. Optional when parsing."""
 
     def to_json(self) -> bytes:
         return json.dumps(
@@ -749,6 +752,7 @@ class Status:
                 "dropped": dict(self.dropped),
                 "overruns": self.overruns,
                 "faults": self.faults,
+                "backend_health": self.backend_health,
             }
         ).encode()
 
@@ -769,6 +773,9 @@ class Status:
         faults = obj.get("faults", {})
         if not isinstance(faults, dict):
             raise WireError("malformed", f"{w}: faults must be an object")
+        backend_health = obj.get("backend_health", {})
+        if not isinstance(backend_health, dict):
+            raise WireError("malformed", f"{w}: backend_health must be an object")
         return Status(
             vehicle_id=_vehicle(obj, w, vehicle_id),
             stamp_s=_num(obj, "stamp_s", w),
@@ -792,4 +799,5 @@ class Status:
             dropped=dict(dropped),
             overruns=_integer(obj, "overruns", w),
             faults=faults,
+            backend_health=backend_health,
         )

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 from pydantic import Field, field_validator, model_validator
-from pydantic_settings import BaseSettings, NoDecode
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from teleop_core.keys import validate_vehicle_id
 
@@ -24,12 +24,17 @@ def split_commas(v: object) -> object:
 
 
 class ZenohSettings(BaseSettings):
+    # attribute docstrings become the fields' descriptions: the command lines' help text
+    model_config = SettingsConfigDict(use_attribute_docstrings=True)
+
     vehicle_id: str = "car0"
+    """Vehicle id in the zenoh keys (``teleop/<vehicle_id>/...``)."""
     listen: Annotated[list[str], NoDecode] = Field(default_factory=list)
     """Zenoh endpoints to listen on, e.g. ``tcp/0.0.0.0:7447``; empty: zenoh's default."""
     connect: Annotated[list[str], NoDecode] = Field(default_factory=list)
     """Zenoh endpoints to connect to (a router in client mode, or a peer)."""
     mode: Literal["peer", "client"] = "peer"
+    """Zenoh mode: peer (the default, no router needed) or client of a router."""
     multicast_scouting: bool = False
     """Zenoh multicast scouting; off unless asked for (explicit endpoints instead)."""
     zenoh_config_file: Path | None = None

@@ -8,6 +8,7 @@ The ``time`` queryable answers from zenoh's thread with ``time.monotonic()`` (pu
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 import time
@@ -25,7 +26,12 @@ from teleop_runtime.zenoh_io import (
     declare_telemetry_publisher,
     zenoh_config,
 )
-from vehicle_agent.backends import DriveBackend, steering_range_rad
+from vehicle_agent.backends import (
+    DriveBackend,
+    ReportsHealth,
+    max_speed_mps,
+    steering_range_rad,
+)
 from vehicle_agent.control import ControllerConfig, Limits, VehicleController
 from vehicle_agent.settings import VehicleSettings
 
@@ -51,8 +57,20 @@ def limits_from(settings: VehicleSettings) -> Limits:
                 settings.backend,
             )
         low, high = max(low, b_low), min(high, b_high)
+    max_speed = settings.max_speed
+    backend_speed = max_speed_mps(settings)
+    if backend_speed is not None:
+        if backend_speed <= 0.0:
+            raise ValueError(
+                f"max_speed: the {settings.backend} ERPM limit allows no speed (offset too large)"
+            )
+        if backend_speed < max_speed:
+            log.info(
+                "speed limited to %.3f m/s by the %s ERPM limit", backend_speed, settings.backend
+            )
+            max_speed = backend_speed
     return Limits(
-        max_speed_mps=settings.max_speed,
+        max_speed_mps=max_speed,
         steer_min_rad=low,
         steer_max_rad=high,
         max_accel_mps2=settings.max_accel,
@@ -202,7 +220,10 @@ class VehicleAgent(ClosesOnExit):
         if c.acting is not acting and c.acting is not None:
             perf.release_s.add(now_s - c.acting.stamp_s)
         if result.status is not None:
-            self._put(self._status_pub, result.status.to_json())
+            status = result.status
+            if isinstance(self.backend, ReportsHealth):
+                status = dataclasses.replace(status, backend_health=self.backend.health())
+            self._put(self._status_pub, status.to_json())
         c.finish_tick()
         if result.phase_shift_s:
             self.loop.shift(result.phase_shift_s)

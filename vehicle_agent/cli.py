@@ -13,15 +13,16 @@ import sys
 import threading
 from collections.abc import Sequence
 from types import FrameType
-from typing import Any
 
 import zenoh
 from pydantic import ValidationError
 
+from teleop_runtime.cli import add_settings_arguments, describe, load
 from teleop_runtime.realtime import freeze_heap
 from vehicle_agent.agent import VehicleAgent, limits_from
 from vehicle_agent.backends import make_backend
 from vehicle_agent.settings import VehicleSettings
+from vehicle_agent.vesc_yaml import apply_vesc_file
 
 log = logging.getLogger("vehicle_agent")
 
@@ -29,67 +30,24 @@ log = logging.getLogger("vehicle_agent")
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="vehicle-agent",
-        description="Vehicle side of the wave-variable teleoperation link. Every option can "
-        "also be set as VEHICLE_<NAME> in the environment (e.g. VEHICLE_WATCHDOG_S=0.3).",
+        description="Vehicle side of the wave-variable teleoperation link. Every setting is a "
+        "flag below and an environment variable VEHICLE_<NAME> (e.g. VEHICLE_WATCHDOG_S=0.3); "
+        "the flag wins.",
     )
-    p.add_argument("--backend", choices=["sim", "vesc"], help="drive backend (default sim)")
-    p.add_argument("--vehicle-id", dest="vehicle_id", help="vehicle id in the keys (car0)")
-    p.add_argument(
-        "--listen", action="append", metavar="ENDPOINT", help="zenoh endpoint to listen on"
-    )
-    p.add_argument(
-        "--connect", action="append", metavar="ENDPOINT", help="zenoh endpoint to connect to"
-    )
-    p.add_argument("--mode", choices=["peer", "client"], help="zenoh mode (default peer)")
-    p.add_argument(
-        "--multicast-scouting",
-        dest="multicast_scouting",
-        action="store_const",
-        const=True,
-        help="enable zenoh multicast scouting (off by default)",
-    )
-    p.add_argument("--rate", type=float, help="loop rate, Hz (default 200)")
-    p.add_argument(
-        "--loop-priority",
-        dest="loop_priority",
-        type=int,
-        help="SCHED_FIFO priority of the loop thread, 0 = normal scheduling (default 20)",
-    )
-    p.add_argument("--serial", help="VESC serial port (default /dev/ttyACM0)")
-    p.add_argument("--watchdog-s", dest="watchdog_s", type=float, help="watchdog timeout, s")
-    p.add_argument("--decel", type=float, help="braking deceleration, m/s² (default 5)")
-    p.add_argument("--max-speed", dest="max_speed", type=float, help="speed limit, m/s")
-    p.add_argument("--max-steer-rad", dest="max_steer_rad", type=float, help="steering limit")
-    p.add_argument("--max-accel", dest="max_accel", type=float, help="acceleration limit")
-    p.add_argument("--seed", type=int, help="seed of the link emulator's random draws")
-    p.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
+    add_settings_arguments(p, VehicleSettings)
+    p.add_argument("--log-level", default="INFO", help="logging level (default: INFO)")
     return p
-
-
-def _setting_error(e: ValidationError) -> str:
-    lines = []
-    for err in e.errors():
-        loc = [str(x) for x in err["loc"]]
-        msg = err["msg"]
-        name = loc[0] if loc else msg.split(":", 1)[0].removeprefix("Value error, ")
-        if not loc and ":" in msg:
-            msg = msg.split(":", 1)[1].strip()
-        option = "--" + name.replace("_", "-")
-        lines.append(f"invalid setting {name} ({option} / VEHICLE_{name.upper()}): {msg}")
-    return "\n".join(lines)
 
 
 def load_settings(argv: Sequence[str] | None = None) -> tuple[VehicleSettings, str]:
     """Parse the command line over the environment; exits 2 naming a bad setting."""
     args = _parser().parse_args(argv)
-    overrides: dict[str, Any] = {
-        k: v for k, v in vars(args).items() if v is not None and k != "log_level"
-    }
+    settings = load(VehicleSettings, args, "vehicle-agent")
     try:
-        settings = VehicleSettings(**overrides)
+        settings = apply_vesc_file(settings)
         limits_from(settings)
     except ValidationError as e:
-        print(f"vehicle-agent: {_setting_error(e)}", file=sys.stderr)
+        print(f"vehicle-agent: {describe(e, VehicleSettings)}", file=sys.stderr)
         raise SystemExit(2) from None
     except (ValueError, ImportError) as e:
         print(f"vehicle-agent: invalid setting {e}", file=sys.stderr)

@@ -4,13 +4,15 @@ command line). Every limit is checked here; an invalid value is an error, never 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 from pydantic_settings import SettingsConfigDict
 
 from teleop_core.vehicle import VehicleParams
 from teleop_runtime.settings import ZenohSettings
+from vehicle_agent.backends.topics import validate_topic
 
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 
@@ -19,9 +21,12 @@ class VehicleSettings(ZenohSettings):
     """All settings of ``vehicle-agent``; env ``VEHICLE_<NAME>`` (``VEHICLE_LISTEN`` and
     ``VEHICLE_CONNECT`` take comma-separated endpoints)."""
 
-    model_config = SettingsConfigDict(env_prefix="VEHICLE_", extra="forbid", frozen=True)
+    model_config = SettingsConfigDict(
+        env_prefix="VEHICLE_", extra="forbid", frozen=True, use_attribute_docstrings=True
+    )
 
-    backend: Literal["sim", "vesc"] = "sim"
+    backend: Literal["sim", "vesc", "ros2"] = "sim"
+    """Drive backend: the simulator, a VESC on a serial port, or a ROS 2 car over rmw_zenoh."""
     rate: Annotated[float, Field(gt=0, le=2000, allow_inf_nan=False)] = 200.0
     """Loop rate, Hz."""
     status_rate: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] = 10.0
@@ -56,22 +61,65 @@ class VehicleSettings(ZenohSettings):
     v_max: Positive = 7.5
     """Speed at full command and servo clamp, m/s (MATH.md)."""
     servo_gain: Positive = 15.0
+    """Integrating servo's speed gain: setpoint rate per unit of speed command, m/s² (MATH.md)."""
     steer_gain: Positive = 2.0
+    """Integrating servo's steering gain: normalized steering rate per unit command, 1/s."""
     time_constant_s: Positive = 0.5
     """Simulated speed loop time constant, s (sim backend)."""
     steer_time_constant_s: Positive = 0.1
     """Simulated steering actuator time constant, s (sim backend)."""
     wheelbase_m: Positive = 0.33
+    """Axle distance of the kinematic bicycle (yaw rate), m."""
     plant_max_steer_rad: Positive = 0.4189
     """Steering angle at full normalized steering command, rad."""
 
     vesc_baudrate: Annotated[int, Field(gt=0)] = 115200
+    """Baud rate of the VESC's serial link (its USB port ignores it), bit/s."""
     vesc_speed_to_erpm_gain: Annotated[float, Field(allow_inf_nan=False)] = 4614.0
+    """ERPM per m/s of wheel speed (f1tenth_system vesc.yaml speed_to_erpm_gain), ERPM/(m/s)."""
     vesc_speed_to_erpm_offset: Annotated[float, Field(allow_inf_nan=False)] = 0.0
+    """ERPM commanded at zero speed (vesc.yaml speed_to_erpm_offset), ERPM."""
     vesc_steering_to_servo_gain: Annotated[float, Field(allow_inf_nan=False)] = -1.2135
+    """Servo position per rad of steering (vesc.yaml steering_angle_to_servo_gain), 1/rad."""
     vesc_steering_to_servo_offset: Annotated[float, Field(allow_inf_nan=False)] = 0.5304
+    """Servo position for straight ahead (vesc.yaml steering_angle_to_servo_offset), 0..1."""
     vesc_servo_min: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = 0.15
+    """Smallest servo position the linkage allows (vesc.yaml servo_min), 0..1."""
     vesc_servo_max: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = 0.85
+    """Largest servo position the linkage allows (vesc.yaml servo_max), 0..1."""
+    vesc_erpm_limit: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None
+    """Largest ERPM magnitude the VESC is commanded (vesc.yaml speed_max / -speed_min), ERPM;
+    None: the speed limit alone. Also narrows max_speed to what it allows."""
+    vesc_config: Path | None = None
+    """An f1tenth_system vesc.yaml whose calibration (speed_to_erpm_gain, ...,
+    servo_min/max, speed_min/max) replaces the VEHICLE_VESC_* values above."""
+
+    ros_router: str = "tcp/127.0.0.1:7447"
+    """Zenoh endpoint of the car's rmw_zenoh router (``--backend ros2``)."""
+    ros_domain_id: Annotated[int, Field(ge=0, le=232)] = 0
+    """ROS_DOMAIN_ID of the car's ROS 2 graph (``--backend ros2``)."""
+    ros_distro: Literal["humble", "jazzy"] = "jazzy"
+    """Type hashes the car's rmw_zenoh uses: humble (TypeHashNotSupported) or jazzy (RIHS01,
+    also Iron, Kilted and Rolling)."""
+    ros_drive_topic: str = "/drive"
+    """Topic of the AckermannDriveStamped commands, e.g. an ackermann_mux input like /teleop."""
+    ros_odom_topic: str = "/odom"
+    """Topic of the car's nav_msgs/Odometry (speed and yaw rate)."""
+    ros_odom_timeout_s: Positive = 0.2
+    """Odometry older than this is reported stale in the status, s."""
+
+    @field_validator("ros_drive_topic", "ros_odom_topic")
+    @classmethod
+    def _topic(cls, v: str) -> str:
+        return validate_topic(v)
+
+    @field_validator("ros_router")
+    @classmethod
+    def _router(cls, v: str) -> str:
+        proto, sep, addr = v.partition("/")
+        if not sep or not proto or not addr:
+            raise ValueError(f"require an endpoint like tcp/127.0.0.1:7447, got {v!r}")
+        return v
 
     @model_validator(mode="after")
     def _consistent(self) -> VehicleSettings:

@@ -1,8 +1,8 @@
 """Drive backends: the vehicle agent's only contact with motors and sensors.
 
 ``sim`` (:mod:`vehicle_agent.backends.sim`) is imported eagerly; ``vesc``
-(:mod:`vehicle_agent.backends.vesc`) only when asked for, so the simulator runs without serial
-hardware or its libraries.
+(:mod:`vehicle_agent.backends.vesc`) and ``ros2`` (:mod:`vehicle_agent.backends.ros2`) only when
+asked for, so the simulator runs without serial hardware, ``rosbags`` or their libraries.
 """
 
 from __future__ import annotations
@@ -10,13 +10,21 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any, cast
 
-from vehicle_agent.backends.base import DriveBackend, Measurement
+from vehicle_agent.backends.base import DriveBackend, Measurement, ReportsHealth
 from vehicle_agent.backends.sim import SimBackend
 
 if TYPE_CHECKING:
     from vehicle_agent.settings import VehicleSettings
 
-__all__ = ["DriveBackend", "Measurement", "SimBackend", "make_backend", "vesc_config"]
+__all__ = [
+    "DriveBackend",
+    "Measurement",
+    "ReportsHealth",
+    "SimBackend",
+    "make_backend",
+    "ros2_config",
+    "vesc_config",
+]
 
 
 def vesc_config(settings: VehicleSettings) -> Any:
@@ -32,6 +40,20 @@ def vesc_config(settings: VehicleSettings) -> Any:
         servo_min=settings.vesc_servo_min,
         servo_max=settings.vesc_servo_max,
         wheelbase_m=settings.wheelbase_m,
+        erpm_limit=settings.vesc_erpm_limit,
+    )
+
+
+def ros2_config(settings: VehicleSettings) -> Any:
+    """The ``Ros2Config`` the settings describe (``VEHICLE_ROS_*``)."""
+    ros2 = importlib.import_module("vehicle_agent.backends.ros2")
+    return ros2.Ros2Config(
+        router=settings.ros_router,
+        domain_id=settings.ros_domain_id,
+        distro=settings.ros_distro,
+        drive_topic=settings.ros_drive_topic,
+        odom_topic=settings.ros_odom_topic,
+        odom_timeout_s=settings.ros_odom_timeout_s,
     )
 
 
@@ -44,9 +66,20 @@ def steering_range_rad(settings: VehicleSettings) -> tuple[float, float] | None:
     return (float(low), float(high))
 
 
+def max_speed_mps(settings: VehicleSettings) -> float | None:
+    """The speed the backend can command, if it restricts it (the VESC's ERPM limit)."""
+    if settings.backend != "vesc":
+        return None
+    limit: float | None = vesc_config(settings).max_speed_mps()
+    return limit
+
+
 def make_backend(settings: VehicleSettings) -> DriveBackend:
     """Open the backend the settings name."""
     if settings.backend == "sim":
         return SimBackend(settings.vehicle_params())
+    if settings.backend == "ros2":
+        ros2 = importlib.import_module("vehicle_agent.backends.ros2")
+        return cast(DriveBackend, ros2.Ros2Backend(ros2_config(settings)))
     vesc = importlib.import_module("vehicle_agent.backends.vesc")
     return cast(DriveBackend, vesc.VescBackend(vesc_config(settings)))

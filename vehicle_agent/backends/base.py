@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol, runtime_checkable
 
 
 @dataclass(frozen=True)
@@ -34,3 +34,11 @@ class DriveBackend(Protocol):
     def stop(self) -> None: ...
 
     def close(self) -> None: ...
+
+
+@runtime_checkable
+class ReportsHealth(Protocol):
+    """A backend whose link to the hardware can degrade on its own (the ROS 2 backend's
+    odometry) reports it; the agent puts the result in its status as ``backend_health``."""
+
+    def health(self) -> dict[str, Any]: ...

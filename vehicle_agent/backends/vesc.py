@@ -248,6 +248,9 @@ class VescConfig:
     """Largest servo position the linkage allows, in [0, 1]."""
     wheelbase_m: float = 0.33
     """Axle distance for the kinematic-bicycle yaw rate, m."""
+    erpm_limit: float | None = None
+    """Largest ERPM magnitude commanded (f1tenth's ``speed_min``/``speed_max``); a speed beyond
+    it is refused. None: only the int32 range."""
     reply_timeout_s: float = 0.003
     """Longest wait for a GetValues reply inside one ``apply``, s (the loop tick is 5 ms)."""
     write_timeout_s: float = 0.01
@@ -284,6 +287,10 @@ class VescConfig:
                 "steering_to_servo_offset: require the centred servo position within "
                 f"[{self.servo_min}, {self.servo_max}], got {self.steering_to_servo_offset}"
             )
+        if self.erpm_limit is not None and not (
+            math.isfinite(self.erpm_limit) and self.erpm_limit > 0.0
+        ):
+            raise ValueError(f"erpm_limit: require > 0, got {self.erpm_limit}")
         if not (math.isfinite(self.wheelbase_m) and self.wheelbase_m > 0.0):
             raise ValueError(f"wheelbase_m: require > 0, got {self.wheelbase_m}")
         for name in ("reply_timeout_s", "write_timeout_s"):
@@ -299,12 +306,26 @@ class VescConfig:
         b = (self.servo_max - self.steering_to_servo_offset) / self.steering_to_servo_gain
         return (min(a, b), max(a, b))
 
+    def max_speed_mps(self) -> float | None:
+        """The largest speed, either direction, whose ERPM is within ``erpm_limit`` (None: no
+        limit); 0 or less when the offset alone exceeds it."""
+        if self.erpm_limit is None:
+            return None
+        forward = (self.erpm_limit - self.speed_to_erpm_offset) / abs(self.speed_to_erpm_gain)
+        backward = (self.erpm_limit + self.speed_to_erpm_offset) / abs(self.speed_to_erpm_gain)
+        return min(forward, backward)
+
 
 def speed_to_erpm(speed_mps: float, config: VescConfig) -> int:
     """ERPM command for a wheel speed, rounded to the int32 the protocol carries."""
     erpm = config.speed_to_erpm_gain * speed_mps + config.speed_to_erpm_offset
     if not (math.isfinite(erpm) and _INT32_MIN <= erpm <= _INT32_MAX):
         raise ValueError(f"require an ERPM representable as int32, got {erpm} for {speed_mps} m/s")
+    if config.erpm_limit is not None and abs(erpm) > config.erpm_limit:
+        raise ValueError(
+            f"speed {speed_mps} m/s maps to {erpm} ERPM, beyond the limit of "
+            f"{config.erpm_limit} ERPM (refused, not clamped)"
+        )
     return round(erpm)
 
 
