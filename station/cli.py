@@ -12,70 +12,44 @@ import logging
 import os
 import signal
 import socket
-import sys
 import threading
 from collections.abc import Generator, Sequence
 from types import FrameType
 
 import uvicorn
 from fastapi import FastAPI
-from pydantic import ValidationError
 
 from station.runtime import StationRuntime
 from station.settings import StationSettings
+from teleop_runtime.cli import add_settings_arguments, load
 from teleop_runtime.realtime import freeze_heap
 
 log = logging.getLogger(__name__)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="teleop-station", description=__doc__.split("\n\n")[0])
-    p.add_argument("--host")
-    p.add_argument("--port", type=int)
-    p.add_argument("--viser-port", type=int, dest="viser_port")
-    p.add_argument("--no-viser", action="store_false", dest="viser", default=None)
-    p.add_argument("--vehicle-id", dest="vehicle_id")
-    p.add_argument("--listen", action="append", help="zenoh endpoint to listen on (repeatable)")
-    p.add_argument("--connect", action="append", help="zenoh endpoint to connect to (repeatable)")
-    p.add_argument("--mode", choices=["peer", "client"], help="zenoh mode")
-    p.add_argument("--token", help="bearer token (required off loopback)")
-    p.add_argument("--input", choices=["g29", "browser", "script", "none"])
-    p.add_argument("--rate", type=float, help="operator loop rate, Hz")
-    p.add_argument(
-        "--loop-priority",
-        dest="loop_priority",
-        type=int,
-        help="SCHED_FIFO priority of the loop thread, 0 = normal scheduling (default 20)",
+    p = argparse.ArgumentParser(
+        prog="teleop-station",
+        description=__doc__.split("\n\n")[0] + " Every setting is a flag below and an "
+        "environment variable STATION_<NAME>; the flag wins.",
     )
-    p.add_argument("--record-dir", dest="record_dir")
-    p.add_argument("--log-level", default=os.environ.get("STATION_LOG_LEVEL", "info"))
+    add_settings_arguments(p, StationSettings)
+    p.add_argument(
+        "--log-level",
+        default=os.environ.get("STATION_LOG_LEVEL", "info"),
+        help="logging level (default: info; env STATION_LOG_LEVEL)",
+    )
     return p
 
 
 def settings_from(args: argparse.Namespace) -> StationSettings:
-    given = {k: v for k, v in vars(args).items() if v is not None and k != "log_level"}
-    return StationSettings(**given)
-
-
-def _describe(exc: ValidationError) -> str:
-    parts = []
-    for e in exc.errors():
-        loc = ".".join(str(p) for p in e["loc"]) or "settings"
-        msg = e["msg"].removeprefix("Value error, ")
-        name, sep, rest = msg.partition(": ")
-        if not e["loc"] and sep and " " not in name:
-            loc, msg = name, rest
-        parts.append(f"{loc}: {msg}")
-    return "; ".join(parts)
+    """The settings the command line gives over the environment; exits 2 naming a bad one."""
+    return load(StationSettings, args, "teleop-station")
 
 
 def main(argv: Sequence[str] | None = None) -> None:
     args = build_parser().parse_args(argv)
-    try:
-        settings = settings_from(args)
-    except ValidationError as exc:
-        print(f"teleop-station: invalid setting: {_describe(exc)}", file=sys.stderr)
-        raise SystemExit(2) from None
+    settings = settings_from(args)
     logging.basicConfig(
         level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s"
     )
