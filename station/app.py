@@ -41,6 +41,12 @@ def create_app(settings: StationSettings, runtime: StationRuntime | None = None)
 
             view = LiveView(rt, settings.host, settings.viser_port)
             app.state.view = view
+        fox = None
+        if settings.foxglove_port is not None:
+            from station.foxglove_live import FoxgloveLive
+
+            fox = FoxgloveLive(rt, settings.host, settings.foxglove_port)
+            app.state.foxglove = fox
         hub = ws.TelemetryHub(rt)
         app.state.telemetry = hub
         hub.start()
@@ -48,6 +54,8 @@ def create_app(settings: StationSettings, runtime: StationRuntime | None = None)
             yield
         finally:
             await hub.stop()
+            if fox is not None:
+                fox.stop()
             if view is not None:
                 view.stop()
             rt.stop()
@@ -65,6 +73,7 @@ def create_app(settings: StationSettings, runtime: StationRuntime | None = None)
     )
     app.state.runtime = rt
     app.state.view = None
+    app.state.foxglove = None
     app.add_exception_handler(RequestValidationError, _validation_error)  # type: ignore[arg-type]
     app.include_router(routes.router)
     app.include_router(ws.router)

@@ -110,9 +110,11 @@ class StationServer(uvicorn.Server):
                 break
         host = self.runtime.settings.host
         view = self.app.state.view
+        fox = self.app.state.foxglove
         print(
             f"teleop-station: dashboard http://{host}:{self.runtime.bound_port}/"
-            + (f"  live view http://{host}:{view.port}/" if view is not None else ""),
+            + (f"  live view http://{host}:{view.port}/" if view is not None else "")
+            + (f"  foxglove ws://{host}:{fox.port}" if fox is not None else ""),
             flush=True,
         )
 

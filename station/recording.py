@@ -2,8 +2,17 @@
 
 One channel per signal group (:data:`SIGNAL_GROUPS`), each with a JSON schema (schema encoding
 ``jsonschema``) and JSON-encoded messages (message encoding ``json``), the pairing that Foxglove
-Studio and PlotJuggler both read. Every message carries ``t_station_s``, the station's monotonic
-clock in seconds; it is also the MCAP log time (in ns) unless the caller gives one. Vehicle
+Studio and PlotJuggler both read. Beside them, Foxglove's well-known messages (protobuf, schemas
+from ``foxglove-sdk``, see :mod:`station.scene`): each event also as a ``foxglove.Log`` on
+``/foxglove/log``, the car's and the Smith ghost's poses as ``foxglove.FrameTransform`` on
+``/tf`` and ``foxglove.PoseInFrame`` on ``/car/pose`` and ``/ghost/pose``; optionally the car's
+odometry as ROS 2 ``nav_msgs/msg/Odometry`` (CDR) on ``/odom``.
+
+Every JSON message carries ``t_station_s``, the station's monotonic clock in seconds. MCAP log
+times are Unix epoch nanoseconds, so that Foxglove shows the wall-clock date and a car-side
+rosbag lines up: ``log_time = round(t_station_s * 1e9) + epoch_offset_ns``, the offset
+(wall clock minus monotonic clock) taken once when the file is opened and stored in the
+metadata (``epoch_offset_ns``) so the station's clock can be recovered. Vehicle
 feedback keeps the vehicle's own stamp too (``t_vehicle_s``); its ``t_station_s`` is that stamp
 mapped with the measured offset (offset = vehicle clock - station clock, so
 ``t_station_s = t_vehicle_s - clock_offset_s``).
@@ -26,6 +35,7 @@ import json
 import math
 import numbers
 import threading
+import time
 from collections import deque
 from collections.abc import Iterator
 from importlib.metadata import PackageNotFoundError, version
@@ -36,6 +46,7 @@ from mcap.reader import make_reader
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
+from station import scene
 from teleop_runtime.closing import ClosesOnExit
 
 JSON_SCHEMA_DIALECT: Final = "https://json-schema.org/draft/2020-12/schema"
@@ -44,6 +55,9 @@ PAIR_FIELDS: Final = ("speed", "steering")
 QUEUE_SIZE: Final = 65536
 CHUNK_SIZE: Final = 256 * 1024
 DRAIN_PERIOD_S: Final = 0.02
+POSE_PERIOD_S: Final = 0.02
+"""Poses are written at most this often (50 Hz), s; they are integrated every tick."""
+TIME_BASE: Final = "unix_epoch_ns"
 
 
 def _pair(description: str) -> dict[str, Any]:
@@ -177,7 +191,9 @@ def _finite_or_none(value: Any) -> Any:
     return value
 
 
-def _encode(topic: str, message: dict[str, Any]) -> bytes:
+def encode_json(topic: str, message: dict[str, Any]) -> bytes:
+    """``message`` as compact JSON (numpy as lists, NaN and infinities as null); ValueError
+    naming ``topic`` when JSON cannot hold it."""
     try:
         try:
             text = json.dumps(message, allow_nan=False, separators=(",", ":"), default=_plain)
@@ -199,8 +215,17 @@ class Recorder(ClosesOnExit):
     queue and writes the summary and indexes, so readers can seek.
     """
 
-    def __init__(self, path: Path, metadata: dict[str, str] | None = None) -> None:
-        entries = {"software_version": _software_version(), **(metadata or {})}
+    def __init__(
+        self, path: Path, metadata: dict[str, str] | None = None, ros2: bool = False
+    ) -> None:
+        self.epoch_offset_ns = time.time_ns() - time.monotonic_ns()
+        """Wall clock minus monotonic clock when the file was opened, ns."""
+        entries = {
+            "software_version": _software_version(),
+            "time_base": TIME_BASE,
+            "epoch_offset_ns": str(self.epoch_offset_ns),
+            **(metadata or {}),
+        }
         for key, value in entries.items():
             if not isinstance(key, str) or not isinstance(value, str):
                 raise ValueError(f"metadata {key!r}: keys and values must be strings")
@@ -223,6 +248,27 @@ class Recorder(ClosesOnExit):
                 self._channels[topic] = self._writer.register_channel(
                     topic=topic, message_encoding=MessageEncoding.JSON, schema_id=schema_id
                 )
+            for topic, cls in scene.FOXGLOVE_CHANNELS.items():
+                schema = cls.get_schema()
+                schema_id = self._writer.register_schema(
+                    name=schema.name, encoding=schema.encoding, data=schema.data
+                )
+                self._channels[topic] = self._writer.register_channel(
+                    topic=topic, message_encoding=schema.encoding, schema_id=schema_id
+                )
+            self._odometry: scene.RosOdometry | None = None
+            if ros2:
+                self._odometry = scene.RosOdometry()
+                schema_id = self._writer.register_schema(
+                    name=scene.ODOM_TYPE,
+                    encoding=SchemaEncoding.ROS2,
+                    data=self._odometry.schema_text.encode(),
+                )
+                self._channels[scene.ODOM_TOPIC] = self._writer.register_channel(
+                    topic=scene.ODOM_TOPIC,
+                    message_encoding=MessageEncoding.CDR,
+                    schema_id=schema_id,
+                )
             self._writer.add_metadata(METADATA_NAME, entries)
         except BaseException:
             self._stream.close()
@@ -234,6 +280,8 @@ class Recorder(ClosesOnExit):
         self._written = 0
         self._dropped = 0
         self._error: BaseException | None = None
+        self._tracker = scene.Tracker.new()
+        self._next_pose_s = -math.inf
         self._thread = threading.Thread(
             target=self._drain, name=f"recorder:{self._path.name}", daemon=True
         )
@@ -253,8 +301,14 @@ class Recorder(ClosesOnExit):
         """Messages lost to a full queue or a failed writer."""
         return self._dropped
 
+    def epoch_ns(self, t_station_s: float) -> int:
+        """A station monotonic time, s, as this file's log time: Unix epoch ns."""
+        return round(t_station_s * 1e9) + self.epoch_offset_ns
+
     def log(self, topic: str, message: dict[str, Any], log_time_ns: int | None = None) -> None:
-        """Record ``message`` on ``topic``; log time from ``t_station_s`` unless given (ns).
+        """Record ``message`` on ``topic`` at ``t_station_s`` (or at ``log_time_ns``, station
+        monotonic ns, when given); the file's log time is that instant in Unix epoch ns.
+        An ``/events`` message is also written as a ``foxglove.Log``.
 
         Raises ValueError for an unknown topic, a missing required field, a ``t_station_s``
         that is not a finite number >= 0, a negative log time or a value JSON cannot hold;
@@ -275,14 +329,45 @@ class Recorder(ClosesOnExit):
             log_time_ns = round(seconds * 1e9)
         elif log_time_ns < 0:
             raise ValueError(f"{topic}: log_time_ns must be >= 0, got {log_time_ns}")
-        item = (self._channels[topic], log_time_ns, _encode(topic, message))
+        epoch_ns = log_time_ns + self.epoch_offset_ns
+        items = [(self._channels[topic], epoch_ns, encode_json(topic, message))]
+        if topic == "/events":
+            entry = scene.event_log(epoch_ns, str(message["event"]), str(message["detail"]))
+            items.append((self._channels[scene.LOG_TOPIC], epoch_ns, entry.encode()))
+        self._enqueue(items)
+
+    def log_poses(
+        self, t_station_s: float, car: tuple[float, float], ghost: tuple[float, float] | None
+    ) -> None:
+        """Integrate the car's pose from its measured (speed m/s, yaw rate rad/s) and the
+        ghost's from the Smith model's (None: Smith off, the ghost sits on the car) up to
+        ``t_station_s``; write both (``/tf``, ``/car/pose``, ``/ghost/pose``, ``/odom``) at most
+        every :data:`POSE_PERIOD_S`. Call it every tick: the integration needs every step."""
+        if not math.isfinite(t_station_s):
+            raise ValueError(f"log_poses: t_station_s must be finite, got {t_station_s}")
+        self._tracker.step(t_station_s, car, ghost)
+        if t_station_s < self._next_pose_s:
+            return
+        self._next_pose_s = t_station_s + POSE_PERIOD_S
+        epoch_ns = self.epoch_ns(t_station_s)
+        items = [
+            (self._channels[topic], epoch_ns, msg.encode())
+            for topic, msg in scene.pose_messages(epoch_ns, self._tracker)
+        ]
+        if self._odometry is not None:
+            data = self._odometry.encode(epoch_ns, self._tracker.car, car[0], car[1])
+            items.append((self._channels[scene.ODOM_TOPIC], epoch_ns, data))
+        self._enqueue(items)
+
+    def _enqueue(self, items: list[tuple[int, int, bytes]]) -> None:
         with self._lock:
             if self._closed:
                 raise RuntimeError(f"recorder {self._path} is closed")
-            if len(self._queue) < QUEUE_SIZE:
-                self._queue.append(item)
-            else:
-                self._dropped += 1
+            for item in items:
+                if len(self._queue) < QUEUE_SIZE:
+                    self._queue.append(item)
+                else:
+                    self._dropped += 1
 
     def close(self) -> None:
         """Write what is queued, then the summary; the first call re-raises a writer failure."""
@@ -334,10 +419,13 @@ class Recorder(ClosesOnExit):
 
 
 def read_recording(path: Path) -> Iterator[tuple[str, dict[str, Any], int]]:
-    """Yield ``(topic, message, log_time_ns)`` in log-time order."""
+    """Yield ``(topic, message, log_time_ns)`` of the JSON signal groups in log-time order (log
+    times in Unix epoch ns); the Foxglove and ROS 2 channels are for their own readers."""
     with Path(path).open("rb") as stream:
         reader = make_reader(stream)
-        for _schema, channel, message in reader.iter_messages(log_time_order=True):
+        for _schema, channel, message in reader.iter_messages(
+            topics=list(SIGNAL_GROUPS), log_time_order=True
+        ):
             yield channel.topic, json.loads(message.data), message.log_time
 
 

@@ -126,6 +126,8 @@ class StationRuntime:
         self.runs = RunRegistry()
         self.session_recorder: Recorder | None = None
         self.listeners: list[Listener] = []
+        self.message_sinks: list[Callable[[str, dict[str, Any]], None]] = []
+        """Called with each event and vehicle message as it is recorded (the Foxglove server)."""
         self._lock = threading.Lock()
         self._next_config_s = -math.inf
         self._config_dirty = True
@@ -199,7 +201,7 @@ class StationRuntime:
             self._run_tick(run, snap, now)
         rec = self.session_recorder
         if rec is not None:
-            log_snapshot(rec, snap)
+            log_snapshot(rec, snap, self.controller.smith is not None)
         for listener in list(self.listeners):
             listener(snap)
         end = time.monotonic()
@@ -268,8 +270,11 @@ class StationRuntime:
         return out
 
     def event(self, name: str, detail: str = "") -> None:
+        message = {"t_station_s": time.monotonic(), "event": name, "detail": detail}
         for rec in self._recorders():
-            rec.log("/events", {"t_station_s": time.monotonic(), "event": name, "detail": detail})
+            rec.log("/events", message)
+        for sink in list(self.message_sinks):
+            sink("/events", message)
 
     def _on_arrival(self, fb: VehicleFeedback, t_station: float) -> None:
         run = self.runs.active
@@ -277,25 +282,27 @@ class StationRuntime:
             t = t_station - run.t0
             if t < run.request.duration_s:
                 run.vehicle_samples.append((t, fb.y_r[0]))
+        message = {
+            "t_station_s": t_station,
+            "t_vehicle_s": fb.stamp_s,
+            "x_r": list(fb.x_r),
+            "y_r": list(fb.y_r),
+            "u_r": list(fb.u_r),
+            "v_r": list(fb.v_r),
+            "seq": fb.seq,
+        }
         for rec in self._recorders():
-            rec.log(
-                "/vehicle",
-                {
-                    "t_station_s": t_station,
-                    "t_vehicle_s": fb.stamp_s,
-                    "x_r": list(fb.x_r),
-                    "y_r": list(fb.y_r),
-                    "u_r": list(fb.u_r),
-                    "v_r": list(fb.v_r),
-                    "seq": fb.seq,
-                },
-            )
+            rec.log("/vehicle", message)
+        for sink in list(self.message_sinks):
+            sink("/vehicle", message)
 
     def start_session_recording(self) -> Path:
         with self._lock:
             if self.session_recorder is None:
                 path = self.settings.record_dir / f"session-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
-                self.session_recorder = Recorder(path, self._metadata())
+                self.session_recorder = Recorder(
+                    path, self._metadata(), ros2=self.settings.record_ros2
+                )
             return self.session_recorder.path
 
     def stop_session_recording(self) -> Path | None:
@@ -326,7 +333,9 @@ class StationRuntime:
         script = ScriptedInput(req.spec(), self.settings.period_s)
         path = self.settings.record_dir / f"{run_id}.mcap"
         run = Run(run_id, req, self.store.current.model_dump(mode="json"), path, script)
-        run.recorder = Recorder(path, {**self._metadata(), "run": req.model_dump_json()})
+        run.recorder = Recorder(
+            path, {**self._metadata(), "run": req.model_dump_json()}, ros2=self.settings.record_ros2
+        )
         self._previous_source = self.inputs.source
         run.requested_at = time.monotonic()
         self.runs.add(run)
@@ -369,7 +378,7 @@ class StationRuntime:
         if run.t0 is not None and now - run.t0 < run.request.duration_s:
             run.operator_samples.append((now - run.t0, snap.y_o[0]))
             if run.recorder is not None:
-                log_snapshot(run.recorder, snap)
+                log_snapshot(run.recorder, snap, self.controller.smith is not None)
         if script.done:
             self._finish_run(run, "done")
 
@@ -399,36 +408,46 @@ class StationRuntime:
         return out
 
 
-def log_snapshot(rec: Recorder, s: Snapshot) -> None:
+def snapshot_messages(s: Snapshot) -> list[tuple[str, dict[str, Any]]]:
     """The tick's operator, energy and link groups (the vehicle group is logged on arrival)."""
     m = s.measured
-    rec.log(
-        "/operator",
-        {
-            "t_station_s": s.t,
-            "x_o": list(s.x_o),
-            "y_o": list(s.y_o),
-            "u_o": list(s.u_o),
-            "v_o": list(s.v_o),
-        },
-    )
-    rec.log(
-        "/energy",
-        {
-            "t_station_s": s.t,
-            "channel": list(s.channel_energy),
-            "terminal": list(s.terminal_energy),
-            "dissipation_operator": list(s.dissipation_operator),
-            "dissipation_vehicle": list(s.dissipation_vehicle),
-        },
-    )
-    rec.log(
-        "/link",
-        {
-            "t_station_s": s.t,
-            "delay_forward_s": m.delay_forward_s,
-            "delay_back_s": m.delay_back_s,
-            "round_trip_s": m.round_trip_s,
-            "clock_offset_s": m.clock_offset_s,
-        },
-    )
+    return [
+        (
+            "/operator",
+            {
+                "t_station_s": s.t,
+                "x_o": list(s.x_o),
+                "y_o": list(s.y_o),
+                "u_o": list(s.u_o),
+                "v_o": list(s.v_o),
+            },
+        ),
+        (
+            "/energy",
+            {
+                "t_station_s": s.t,
+                "channel": list(s.channel_energy),
+                "terminal": list(s.terminal_energy),
+                "dissipation_operator": list(s.dissipation_operator),
+                "dissipation_vehicle": list(s.dissipation_vehicle),
+            },
+        ),
+        (
+            "/link",
+            {
+                "t_station_s": s.t,
+                "delay_forward_s": m.delay_forward_s,
+                "delay_back_s": m.delay_back_s,
+                "round_trip_s": m.round_trip_s,
+                "clock_offset_s": m.clock_offset_s,
+            },
+        ),
+    ]
+
+
+def log_snapshot(rec: Recorder, s: Snapshot, smith: bool = True) -> None:
+    """The tick's :func:`snapshot_messages`, and the car's and the Smith ghost's poses
+    (``smith`` False: the ghost sits on the car)."""
+    rec.log_poses(s.t, s.y_r, s.yhat if smith else None)
+    for topic, message in snapshot_messages(s):
+        rec.log(topic, message)

@@ -76,6 +76,10 @@ class StationSettings(ZenohSettings):
     """Force-feedback strength, fraction of the wheel's maximum torque."""
     record_dir: Path = Path("recordings")
     """Directory the MCAP recordings are written to."""
+    record_ros2: bool = False
+    """Also record the car's odometry as ROS 2 nav_msgs/Odometry (CDR) on /odom, for ROS tools."""
+    foxglove_port: Annotated[int, Field(ge=0, le=65535)] | None = None
+    """TCP port of the Foxglove WebSocket server (live channels as in the recordings); None: off."""
     web_dir: Path | None = None
     """The dashboard's files; None: the repository's ``web/``."""
     seed: int | None = None

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from station import scene
 from station.recording import (
     PAIR_FIELDS,
     SIGNAL_GROUPS,
@@ -66,6 +67,12 @@ def messages(ticks: int) -> list[tuple[str, dict[str, Any]]]:
 
 
 META = {"vehicle_id": "car-7", "config": json.dumps({"delay_s": 0.25})}
+ALL_TOPICS = set(SIGNAL_GROUPS) | set(scene.FOXGLOVE_CHANNELS)
+
+
+def _offset(path: Path) -> int:
+    """The file's monotonic -> Unix epoch offset, ns (its log times are epoch ns)."""
+    return int(recording_metadata(path)["teleop"]["epoch_offset_ns"])
 
 
 @pytest.fixture
@@ -75,7 +82,8 @@ def recorded(tmp_path: Path) -> tuple[Path, list[tuple[str, dict[str, Any]]]]:
     with Recorder(path, META) as recorder:
         for topic, message in reversed(sent):
             recorder.log(topic, message)
-    assert recorder.messages_written == len(sent)
+    events = sum(topic == "/events" for topic, _ in sent)
+    assert recorder.messages_written == len(sent) + events  # each event also a foxglove.Log
     assert recorder.messages_dropped == 0
     return path, sent
 
@@ -108,13 +116,21 @@ def test_file_read_with_mcap_reader(
         summary = reader.get_summary()
         assert summary is not None
         assert summary.statistics is not None
-        assert summary.statistics.message_count == len(sent)
+        events = sum(topic == "/events" for topic, _ in sent)
+        assert summary.statistics.message_count == len(sent) + events
         assert len(summary.chunk_indexes) >= 1
         assert summary.chunk_indexes[0].compression in ("zstd", "lz4")
 
         channels = {c.topic: c for c in summary.channels.values()}
-        assert set(channels) == set(SIGNAL_GROUPS)
+        assert set(channels) == ALL_TOPICS
+        offset = int(
+            next(m.metadata for m in reader.iter_metadata() if m.name == "teleop")[
+                "epoch_offset_ns"
+            ]
+        )
         for topic, channel in channels.items():
+            if topic not in SIGNAL_GROUPS:
+                continue
             assert channel.message_encoding == "json"
             schema_record = summary.schemas[channel.schema_id]
             assert schema_record.encoding == "jsonschema"
@@ -132,13 +148,15 @@ def test_file_read_with_mcap_reader(
         assert metadata["teleop"]["software_version"]
 
         got = []
-        for message_schema, channel, message in reader.iter_messages(log_time_order=True):
+        for message_schema, channel, message in reader.iter_messages(
+            topics=list(SIGNAL_GROUPS), log_time_order=True
+        ):
             assert message_schema is not None
             decoded = json.loads(message.data)
             schema = json.loads(message_schema.data)
             for key in schema["required"]:
                 _check_value(schema["properties"][key], decoded[key], f"{channel.topic}.{key}")
-            assert message.log_time == round(decoded["t_station_s"] * 1e9)
+            assert message.log_time == round(decoded["t_station_s"] * 1e9) + offset
             got.append((channel.topic, decoded))
 
     times = [m["t_station_s"] for _, m in got]
@@ -194,10 +212,11 @@ def test_read_recording_round_trip(
     for topic, message in sent:
         by_time.setdefault(message["t_station_s"], []).append((topic, message))
     previous = -1
+    offset = _offset(path)
     for topic, message, log_time_ns in got:
         assert log_time_ns >= previous
         previous = log_time_ns
-        assert log_time_ns == round(message["t_station_s"] * 1e9)
+        assert log_time_ns == round(message["t_station_s"] * 1e9) + offset
         assert (topic, message) in by_time[message["t_station_s"]]
     assert sorted((t, json.dumps(m)) for t, m, _ in got) == sorted(
         (t, json.dumps(m)) for t, m in sent
@@ -264,7 +283,11 @@ def test_extra_fields_and_non_finite(tmp_path: Path) -> None:
         recorder.log("/link", link)
         recorder.log("/events", {"t_station_s": 0.5, "event": "estop", "detail": ""}, 7)
     got = list(read_recording(path))
-    assert got[0] == ("/events", {"t_station_s": 0.5, "event": "estop", "detail": ""}, 7)
+    assert got[0] == (
+        "/events",
+        {"t_station_s": 0.5, "event": "estop", "detail": ""},
+        7 + _offset(path),
+    )
     assert got[1][1] == link | {"delay_back_s": None}
     buffer = io.StringIO()
     assert export_csv(path, buffer) == 2
@@ -315,7 +338,7 @@ def test_close_is_idempotent_and_refuses_logging(tmp_path: Path) -> None:
     recorder.close()
     recorder.close()
     assert recorder.path == path
-    assert recorder.messages_written == 1
+    assert recorder.messages_written == 2  # the event and its foxglove.Log
     with pytest.raises(RuntimeError, match="closed"):
         recorder.log("/events", {"t_station_s": 1.0, "event": "run_end", "detail": ""})
     assert [m["event"] for _, m, _ in read_recording(path)] == ["run_start"]
@@ -334,7 +357,7 @@ def test_empty_recording_has_summary(tmp_path: Path) -> None:
         reader = make_reader(stream)
         summary = reader.get_summary()
         assert summary is not None
-        assert {c.topic for c in summary.channels.values()} == set(SIGNAL_GROUPS)
+        assert {c.topic for c in summary.channels.values()} == ALL_TOPICS
     assert list(read_recording(path)) == []
 
 
@@ -356,7 +379,7 @@ def test_concurrent_logging_loses_nothing(tmp_path: Path) -> None:
         for thread in threads:
             thread.join()
     assert recorder.messages_dropped == 0
-    assert recorder.messages_written == 4 * per_thread
+    assert recorder.messages_written == 2 * 4 * per_thread  # the events and their Log lines
     details = [m["detail"] for _, m, _ in read_recording(path)]
     assert sorted(details) == sorted(f"{i}:{k}" for i in range(4) for k in range(per_thread))
 
@@ -385,6 +408,6 @@ def test_numpy_values_are_plain_json(tmp_path: Path) -> None:
                 "u_o": [1.5, 2],
                 "v_o": [None, -1.0],
             },
-            500_000_000,
+            500_000_000 + _offset(path),
         )
     ]
