@@ -1,13 +1,17 @@
 # syntax=docker/dockerfile:1
-# One image with both entry points (teleop-station, vehicle-agent; also teleop-demo and
-# teleop-bench), built from this repository. Build context: the repository root
-#   docker build -f docker/Dockerfile -t teleop-wave .
-# (docker/compose.yaml does this). Runs as the unprivileged user "teleop" (uid 10001).
+# The project's image, built from this repository. Build context: the repository root
+#   docker build -f docker/Dockerfile -t teleop-wave .                              # everything
+#   docker build -f docker/Dockerfile --build-arg EXTRAS=vehicle -t teleop-car .    # the car
+# EXTRAS names the pyproject.toml extras installed: the default (station,vehicle,bench) has every
+# entry point (teleop-station, vehicle-agent, teleop-demo, teleop-bench); "vehicle" is the slim
+# car image, with no FastAPI, viser or matplotlib. docker/compose.yaml builds both.
+# Runs as the unprivileged user "teleop" (uid 10001).
 
 ARG PYTHON_IMAGE=python:3.11-slim-bookworm
 
 # --- build: a venv with the dependencies (cached until pyproject.toml changes), then the project
 FROM ${PYTHON_IMAGE} AS build
+ARG EXTRAS=station,vehicle,bench
 ENV PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1 PYTHONDONTWRITEBYTECODE=1
 # evdev (the G29) is built from source: a C compiler and the kernel's input headers
 RUN apt-get update \
@@ -17,9 +21,13 @@ RUN python -m venv /opt/venv
 ENV PATH=/opt/venv/bin:$PATH
 WORKDIR /src
 COPY pyproject.toml ./
-# the dependency layer: only pyproject.toml's [project] dependencies, not the project itself
-RUN python -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml','rb'))['project']['dependencies']))" \
-        > /tmp/requirements.txt \
+# the dependency layer: pyproject.toml's [project] dependencies and those of the EXTRAS (an
+# extra's reference to the project's own extras is left out: its extras are listed too), not
+# the project itself
+RUN python -c "import os, tomllib; p = tomllib.load(open('pyproject.toml', 'rb'))['project']; \
+deps = list(p['dependencies']); extras = [e for e in os.environ['EXTRAS'].split(',') if e]; \
+deps += [d for e in extras for d in p['optional-dependencies'][e] if not d.startswith(p['name'])]; \
+print('\n'.join(deps))" > /tmp/requirements.txt \
     && pip install -r /tmp/requirements.txt
 COPY README.md ./
 COPY teleop_core ./teleop_core

@@ -66,6 +66,13 @@ services:
 
   vehicle:
     <<: *app
+    # the slim car image: the vehicle extra only (no FastAPI, viser or matplotlib)
+    build:
+      context: ..
+      dockerfile: docker/Dockerfile
+      args:
+        EXTRAS: vehicle
+    image: teleop-wave-car:local
     command: ["vehicle-agent", "--backend", "sim"]
     environment:
       VEHICLE_MODE: client

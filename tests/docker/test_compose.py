@@ -9,6 +9,7 @@ import importlib.metadata
 import re
 import shutil
 import subprocess
+import sys
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -198,3 +199,37 @@ def test_the_dockerfile_ships_both_entry_points_the_dashboard_and_a_non_root_use
     first_source = next(i for i, ln in enumerate(lines) if ln.startswith("COPY teleop_core"))
     deps = next(i for i, ln in enumerate(lines) if "pip install -r" in ln)
     assert deps < first_source
+
+
+def _image_requirements(extras: str) -> list[str]:
+    """What the Dockerfile's dependency layer installs for ``EXTRAS=extras``: its own snippet,
+    run on this repository's pyproject.toml."""
+    text = (DOCKER / "Dockerfile").read_text()
+    match = re.search(r'RUN python -c "(.*?)" > /tmp/requirements.txt', text, re.S)
+    assert match is not None, "the Dockerfile's dependency snippet moved"
+    code = match.group(1).replace("\\\n", "")
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=ROOT,
+        env={"EXTRAS": extras},
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    )
+    return [
+        ln.split(";")[0].split(">")[0].split("<")[0].split("=")[0].strip()
+        for ln in out.stdout.splitlines()
+    ]
+
+
+def test_the_car_image_installs_the_vehicle_extra_only(services: dict[str, Any]) -> None:
+    build = services["vehicle"]["build"]
+    assert build["args"]["EXTRAS"] == "vehicle"
+    assert services["vehicle"]["image"] != services["station"]["image"]
+    car = _image_requirements("vehicle")
+    assert {"numpy", "pydantic", "eclipse-zenoh", "pyserial", "rosbags"} <= set(car)
+    assert not {"fastapi", "viser", "matplotlib", "uvicorn", "foxglove-sdk"} & set(car)
+    full = _image_requirements("station,vehicle,bench")
+    assert {"fastapi", "viser", "matplotlib", "foxglove-sdk", "pyserial"} <= set(full)
+    assert not any(name.startswith("teleop-wave") for name in full)
