@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP_RUN := $(VENV)/.installed-run
 STAMP_DEV := $(VENV)/.installed-dev
 
-.PHONY: demo test lint typecheck pytest bench system-deps clean
+.PHONY: demo test lint typecheck pytest bench system-deps clean lock
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -50,6 +50,13 @@ pytest: $(STAMP_DEV) system-deps
 	$(BIN)/python -m pytest
 
 test: lint typecheck pytest
+
+# The images' pins: every package the station, vehicle and bench extras need, on any platform
+# (the car may be arm64); rerun after changing a dependency (a test checks they agree).
+lock: $(STAMP_DEV)
+	$(BIN)/python -m uv pip compile pyproject.toml --universal --python-version 3.11 \
+		--extra station --extra vehicle --extra bench --no-header --no-annotate \
+		-o docker/constraints.txt
 
 clean:
 	rm -rf $(VENV) bench-out .pytest_cache .mypy_cache .ruff_cache

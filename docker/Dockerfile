@@ -20,7 +20,9 @@ RUN apt-get update \
 RUN python -m venv /opt/venv
 ENV PATH=/opt/venv/bin:$PATH
 WORKDIR /src
-COPY pyproject.toml ./
+# docker/constraints.txt pins every package of the images (`make lock` writes it from
+# pyproject.toml), so two builds of one commit install the same versions
+COPY pyproject.toml docker/constraints.txt ./
 # the dependency layer: pyproject.toml's [project] dependencies and those of the EXTRAS (an
 # extra's reference to the project's own extras is left out: its extras are listed too), not
 # the project itself
@@ -28,7 +30,7 @@ RUN python -c "import os, tomllib; p = tomllib.load(open('pyproject.toml', 'rb')
 deps = list(p['dependencies']); extras = [e for e in os.environ['EXTRAS'].split(',') if e]; \
 deps += [d for e in extras for d in p['optional-dependencies'][e] if not d.startswith(p['name'])]; \
 print('\n'.join(deps))" > /tmp/requirements.txt \
-    && pip install -r /tmp/requirements.txt
+    && pip install -r /tmp/requirements.txt -c constraints.txt
 COPY README.md ./
 COPY teleop_core ./teleop_core
 COPY teleop_runtime ./teleop_runtime

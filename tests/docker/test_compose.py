@@ -233,3 +233,31 @@ def test_the_car_image_installs_the_vehicle_extra_only(services: dict[str, Any])
     full = _image_requirements("station,vehicle,bench")
     assert {"fastapi", "viser", "matplotlib", "foxglove-sdk", "pyserial"} <= set(full)
     assert not any(name.startswith("teleop-wave") for name in full)
+
+
+def test_the_image_constraints_pin_every_requirement_within_its_range() -> None:
+    """docker/constraints.txt (``make lock``) pins a version of every requirement of the core
+    and the image extras, and each pin is one pyproject.toml allows."""
+    from packaging.requirements import Requirement
+    from packaging.utils import canonicalize_name
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    pins: dict[str, list[str]] = {}
+    for line in (DOCKER / "constraints.txt").read_text().splitlines():
+        spec = line.split(";")[0].strip()
+        if spec and not spec.startswith("#"):
+            name, _, pinned = spec.partition("==")
+            pins.setdefault(canonicalize_name(name), []).append(pinned)
+    wanted = list(project["dependencies"])
+    for extra in ("station", "vehicle", "bench"):
+        wanted += project["optional-dependencies"][extra]
+    for text in wanted:
+        req = Requirement(text)
+        if canonicalize_name(req.name) == canonicalize_name(project["name"]):
+            continue
+        versions = pins.get(canonicalize_name(req.name))
+        assert versions, f"{req.name} is not pinned in docker/constraints.txt: run make lock"
+        for v in versions:
+            assert req.specifier.contains(v, prereleases=True), (
+                f"{req.name}=={v} is outside {req.specifier}: run make lock"
+            )
