@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -283,3 +284,43 @@ def _peer_config(connect: str) -> zenoh.Config:
 def test_bad_config_is_refused_naming_the_field(kwargs: dict[str, Any], name: str) -> None:
     with pytest.raises(ValueError, match=f"^{name}: "):
         Ros2Config(**kwargs)
+
+
+def test_the_vehicle_agent_process_reaches_the_ros2_car_on_its_domain_and_topic(
+    router: tuple[str, int], ros_car: Callable[..., RosCar]
+) -> None:
+    car = ros_car("--drive-topic", "/teleop", "--domain-id", "7")
+    agent = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "vehicle_agent.cli",
+            "--backend",
+            "ros2",
+            "--listen",
+            free_endpoint(),
+            "--ros-router",
+            router[0],
+            "--ros-domain-id",
+            "7",
+            "--ros-drive-topic",
+            "/teleop",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 15
+        while car.ask("state")["drive_count"] < 50:
+            assert agent.poll() is None, agent.communicate()[0]
+            assert time.monotonic() < deadline, "the agent's drive commands never reached the car"
+            time.sleep(0.1)
+        agent.send_signal(signal.SIGTERM)
+        output, _ = agent.communicate(timeout=10)
+        assert agent.returncode == 0, output
+        assert "stop command sent to the ros2 backend" in output
+    finally:
+        if agent.poll() is None:
+            agent.kill()
+            agent.communicate(timeout=5)
