@@ -324,3 +324,28 @@ def test_the_vehicle_agent_process_reaches_the_ros2_car_on_its_domain_and_topic(
         if agent.poll() is None:
             agent.kill()
             agent.communicate(timeout=5)
+
+
+def test_a_backend_started_before_the_router_connects_when_it_comes_up() -> None:
+    """The car's boot order is not guaranteed: the agent may be up before rmw_zenohd."""
+    endpoint = free_endpoint()
+    backend = Ros2Backend(Ros2Config(router=endpoint))
+    try:
+        time.sleep(1.0)
+        assert backend.odom_stale()
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"router"')
+        conf.insert_json5("listen/endpoints", json.dumps([endpoint]))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        with zenoh.open(conf):
+            car = RosCar(int(endpoint.rsplit(":", 1)[1]))
+            try:
+                deadline = time.monotonic() + 15
+                while backend.odom_stale():
+                    assert time.monotonic() < deadline, backend.health()
+                    backend.apply(0.0, 0.0, 0.005)
+                    time.sleep(0.05)
+            finally:
+                car.close()
+    finally:
+        backend.close()
