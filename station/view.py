@@ -28,6 +28,7 @@ import viser.uplot
 from station.config import ConfigError, LiveConfig
 from station.operator import Snapshot
 from station.runtime import StationRuntime
+from station.scene import PlanarPose
 from teleop_core.modes import Encoder, Mode
 
 log = logging.getLogger(__name__)
@@ -91,22 +92,6 @@ class History:
         return t, pairs, delays
 
 
-class Pose:
-    """Planar pose integrated from speed and yaw rate (x forward, y left, heading in rad)."""
-
-    def __init__(self) -> None:
-        self.x = self.y = self.heading = 0.0
-
-    def step(self, speed: float, yaw_rate: float, dt: float) -> None:
-        self.x += speed * math.cos(self.heading) * dt
-        self.y += speed * math.sin(self.heading) * dt
-        self.heading += yaw_rate * dt
-
-    def wxyz(self) -> tuple[float, float, float, float]:
-        half = 0.5 * self.heading
-        return (math.cos(half), 0.0, 0.0, math.sin(half))
-
-
 SCALES: dict[str, viser.uplot.Scale] = {"x": viser.uplot.Scale(time=False, auto=True)}
 
 
@@ -126,7 +111,7 @@ class LiveView:
         self.server = viser.ViserServer(host=host, port=port, label="teleop-station", verbose=False)
         self.port = self.server.get_port()
         self.history = History(int(WINDOW_S * SAMPLE_HZ))
-        self.pose, self.ghost_pose = Pose(), Pose()
+        self.pose, self.ghost_pose = PlanarPose(), PlanarPose()
         self._keep_every = max(1, round(runtime.settings.rate / SAMPLE_HZ))
         self._ticks = 0
         self._last_t: float | None = None
