@@ -9,6 +9,7 @@ import importlib.metadata
 import re
 import shutil
 import subprocess
+import sys
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -198,3 +199,65 @@ def test_the_dockerfile_ships_both_entry_points_the_dashboard_and_a_non_root_use
     first_source = next(i for i, ln in enumerate(lines) if ln.startswith("COPY teleop_core"))
     deps = next(i for i, ln in enumerate(lines) if "pip install -r" in ln)
     assert deps < first_source
+
+
+def _image_requirements(extras: str) -> list[str]:
+    """What the Dockerfile's dependency layer installs for ``EXTRAS=extras``: its own snippet,
+    run on this repository's pyproject.toml."""
+    text = (DOCKER / "Dockerfile").read_text()
+    match = re.search(r'RUN python -c "(.*?)" > /tmp/requirements.txt', text, re.S)
+    assert match is not None, "the Dockerfile's dependency snippet moved"
+    code = match.group(1).replace("\\\n", "")
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=ROOT,
+        env={"EXTRAS": extras},
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    )
+    return [
+        ln.split(";")[0].split(">")[0].split("<")[0].split("=")[0].strip()
+        for ln in out.stdout.splitlines()
+    ]
+
+
+def test_the_car_image_installs_the_vehicle_extra_only(services: dict[str, Any]) -> None:
+    build = services["vehicle"]["build"]
+    assert build["args"]["EXTRAS"] == "vehicle"
+    assert services["vehicle"]["image"] != services["station"]["image"]
+    car = _image_requirements("vehicle")
+    assert {"numpy", "pydantic", "eclipse-zenoh", "pyserial", "rosbags"} <= set(car)
+    assert not {"fastapi", "viser", "matplotlib", "uvicorn", "foxglove-sdk"} & set(car)
+    full = _image_requirements("station,vehicle,bench")
+    assert {"fastapi", "viser", "matplotlib", "foxglove-sdk", "pyserial"} <= set(full)
+    assert not any(name.startswith("teleop-wave") for name in full)
+
+
+def test_the_image_constraints_pin_every_requirement_within_its_range() -> None:
+    """docker/constraints.txt (``make lock``) pins a version of every requirement of the core
+    and the image extras, and each pin is one pyproject.toml allows."""
+    from packaging.requirements import Requirement
+    from packaging.utils import canonicalize_name
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    pins: dict[str, list[str]] = {}
+    for line in (DOCKER / "constraints.txt").read_text().splitlines():
+        spec = line.split(";")[0].strip()
+        if spec and not spec.startswith("#"):
+            name, _, pinned = spec.partition("==")
+            pins.setdefault(canonicalize_name(name), []).append(pinned)
+    wanted = list(project["dependencies"])
+    for extra in ("station", "vehicle", "bench"):
+        wanted += project["optional-dependencies"][extra]
+    for text in wanted:
+        req = Requirement(text)
+        if canonicalize_name(req.name) == canonicalize_name(project["name"]):
+            continue
+        versions = pins.get(canonicalize_name(req.name))
+        assert versions, f"{req.name} is not pinned in docker/constraints.txt: run make lock"
+        for v in versions:
+            assert req.specifier.contains(v, prereleases=True), (
+                f"{req.name}=={v} is outside {req.specifier}: run make lock"
+            )
