@@ -68,7 +68,7 @@ class FoxgloveLive:
         return round(t_station_s * 1e9) + self.epoch_offset_ns
 
     def _on_tick(self, s: Any) -> None:
-        smith = self.runtime.controller.smith is not None
+        smith = self.runtime.controller.smith_on
         self._tracker.step(s.t, s.y_r, s.yhat if smith else None)
         if s.t < self._next_s:
             return

@@ -201,7 +201,7 @@ class StationRuntime:
             self._run_tick(run, snap, now)
         rec = self.session_recorder
         if rec is not None:
-            log_snapshot(rec, snap, self.controller.smith is not None)
+            log_snapshot(rec, snap, self.controller.smith_on)
         for listener in list(self.listeners):
             listener(snap)
         end = time.monotonic()
@@ -378,7 +378,7 @@ class StationRuntime:
         if run.t0 is not None and now - run.t0 < run.request.duration_s:
             run.operator_samples.append((now - run.t0, snap.y_o[0]))
             if run.recorder is not None:
-                log_snapshot(run.recorder, snap, self.controller.smith is not None)
+                log_snapshot(run.recorder, snap, self.controller.smith_on)
         if script.done:
             self._finish_run(run, "done")
 
