@@ -35,8 +35,8 @@ BoolArray = NDArray[np.bool_]
 _jit = numba.njit(cache=True, nogil=True)
 
 # Columns of a vehicle parameter row (``VehicleParams`` order).
-V_MAX, T_V, K_I, WHEELBASE, MAX_STEER, T_STEER, K_S = range(7)
-N_VEHICLE_PARAMS = 7
+V_MAX, T_V, K_I, WHEELBASE, MAX_STEER, T_STEER, K_S, K_P, K_P_S = range(9)
+N_VEHICLE_PARAMS = 9
 
 # Vehicle-side predictors.
 PRED_NONE, PRED_ZOH, PRED_LINEAR, PRED_MJ = 0, 1, 2, 3
@@ -69,7 +69,7 @@ _LOG_RATIO = float(np.log(_DURATIONS[1] / _DURATIONS[0]))
 
 
 def vehicle_rows(params: VehicleBatch) -> Array:
-    """``(B, 7)`` parameter rows (columns :data:`V_MAX` ... :data:`K_S`) of a vehicle batch."""
+    """``(B, 9)`` parameter rows (columns :data:`V_MAX` ... :data:`K_P_S`) of a vehicle batch."""
     return np.stack(
         [
             params.v_max,
@@ -79,6 +79,8 @@ def vehicle_rows(params: VehicleBatch) -> Array:
             params.max_steer_rad,
             params.steer_time_constant_s,
             params.steer_gain,
+            params.servo_kp,
+            params.steer_kp,
         ],
         axis=1,
     ).astype(np.float64)
@@ -136,6 +138,7 @@ def _guard(
 @_jit
 def servo_plant_row(
     sp: NDArray[np.float64],
+    integ: NDArray[np.float64],
     speed: NDArray[np.float64],
     steer: NDArray[np.float64],
     i: int,
@@ -146,16 +149,38 @@ def servo_plant_row(
     dt: float,
 ) -> None:  # pragma: no cover - compiled
     """Servo then plant of vehicle ``i`` over ``dt`` (explicit Euler, :mod:`teleop_core.vehicle`):
-    the setpoints ``sp[i]`` [m/s, normalized steering], speed and steering angle in place."""
-    _servo_row(sp, i, x0, x1, p, integrating, dt)
+    the setpoints ``sp[i]`` [m/s, normalized steering], the servo's integrals, speed and
+    steering angle in place."""
+    _servo_row(sp, integ, i, x0, x1, p, integrating, dt)
     v, d = speed[i], steer[i]
     speed[i] = v + dt / p[i, T_V] * (sp[i, 0] - v)
     steer[i] = d + dt / p[i, T_STEER] * (sp[i, 1] * p[i, MAX_STEER] - d)
 
 
 @_jit
+def _pi(
+    integ: NDArray[np.float64],
+    i: int,
+    c: int,
+    x: float,
+    kp: float,
+    ki: float,
+    lim: float,
+    dt: float,
+) -> float:  # pragma: no cover - compiled
+    """``s = sat(k_p x + k_i ∫x dt)`` with conditional integration: no integration while the
+    output is saturated and ``x`` pushes it further (MATH.md: positive real for
+    ``k_p >= k_i T``, and passive through the saturation with this anti-windup)."""
+    u = kp * x + integ[i, c]
+    if not ((u >= lim and x > 0) or (u <= -lim and x < 0)):
+        integ[i, c] += ki * x * dt
+    return min(max(kp * x + integ[i, c], -lim), lim)
+
+
+@_jit
 def _servo_row(
     sp: NDArray[np.float64],
+    integ: NDArray[np.float64],
     i: int,
     x0: float,
     x1: float,
@@ -163,15 +188,16 @@ def _servo_row(
     integrating: bool,
     dt: float,
 ) -> None:  # pragma: no cover - compiled
+    """The servo of vehicle ``i``: the PI (matched wave modes, where eq. 8's port drives
+    ``x_r -> 0`` at rest) or the proportional setpoint ``s = v_max x_r`` (raw and the
+    reflecting encoder, DC-transparent by themselves), clamped to ``±v_max`` and ``±1``."""
     vmax = p[i, V_MAX]
     if integrating:
-        s = sp[i, 0] + p[i, K_I] * x0 * dt
-        sig = sp[i, 1] + p[i, K_S] * x1 * dt
+        sp[i, 0] = _pi(integ, i, 0, x0, p[i, K_P], p[i, K_I], vmax, dt)
+        sp[i, 1] = _pi(integ, i, 1, x1, p[i, K_P_S], p[i, K_S], 1.0, dt)
     else:
-        s = vmax * x0
-        sig = x1
-    sp[i, 0] = min(max(s, -vmax), vmax)
-    sp[i, 1] = min(max(sig, -1.0), 1.0)
+        sp[i, 0] = min(max(vmax * x0, -vmax), vmax)
+        sp[i, 1] = min(max(x1, -1.0), 1.0)
 
 
 # ------------------------------------------------------------------------------------------
@@ -204,6 +230,8 @@ class OperatorState(NamedTuple):
     """``(B, H, 2)`` the Smith model's outgoing wave, a ring indexed by model step."""
     m_sp: Array
     """``(B, 2)`` model servo setpoints."""
+    m_int: Array
+    """``(B, 2)`` the model servo's integrals."""
     m_speed: Array
     m_steer: Array
     last_u: Array
@@ -244,6 +272,7 @@ def operator_state(batch: int, history_steps: int) -> OperatorState:
     z2 = np.zeros((batch, 2))
     return OperatorState(
         np.zeros((batch, history_steps + 2, 2)),
+        z2.copy(),
         z2.copy(),
         np.zeros(batch),
         np.zeros(batch),
@@ -291,6 +320,8 @@ def smith_settle(st: OperatorState, p: OperatorParams, y: Array) -> None:  # pra
         steer = min(max(steer, -m[i, MAX_STEER]), m[i, MAX_STEER])
         st.m_sp[i, 0] = speed
         st.m_sp[i, 1] = steer / m[i, MAX_STEER]
+        st.m_int[i, 0] = speed  # at rest x_r = 0: the setpoint is all integral
+        st.m_int[i, 1] = steer / m[i, MAX_STEER]
         st.m_speed[i] = speed
         st.m_steer[i] = steer
         st.last_u[i, 0] = 0.0
@@ -336,7 +367,9 @@ def _smith_advance(
     y1 = _yaw_rate(st.m_speed[i], st.m_steer[i], m[i, WHEELBASE])
     x0, _ = _remote_port(u0, y0, p.b[i, 0], p.matched[i])
     x1, _ = _remote_port(u1, y1, p.b[i, 1], p.matched[i])
-    servo_plant_row(st.m_sp, st.m_speed, st.m_steer, i, x0, x1, m, p.model_integrating[i], dt)
+    servo_plant_row(
+        st.m_sp, st.m_int, st.m_speed, st.m_steer, i, x0, x1, m, p.model_integrating[i], dt
+    )
     st.last_u[i, 0] = u0
     st.last_u[i, 1] = u1
     st.step[i] += 1
@@ -489,6 +522,8 @@ class VehicleLawState(NamedTuple):
     """``(B, 2)`` energy the vehicle port dissipated (waves)."""
     setpoint: Array
     """``(B, 2)`` servo setpoints: speed m/s, steering normalized."""
+    integral: Array
+    """``(B, 2)`` the servo's integrals (PI servo), m/s and normalized."""
 
 
 class VehicleOut(NamedTuple):
@@ -520,6 +555,7 @@ def vehicle_state(batch: int) -> VehicleLawState:
         np.zeros((batch, 2), dtype=bool),
         z2.copy(),
         np.zeros((batch, 2), dtype=np.int64),
+        z2.copy(),
         z2.copy(),
         z2.copy(),
         z2.copy(),
@@ -809,7 +845,10 @@ def vehicle_steps(
                 st.received[i, c] += 0.5 * vr * vr * dt
                 st.delivered_total[i, c] += 0.5 * v * v * dt
                 st.dissipation[i, c] += (0.5 * (v * v - u * u) - power) * dt
-        _servo_row(st.setpoint, i, out.x_r[i, 0], out.x_r[i, 1], p.servo, p.integrating[i], dt)
+        _servo_row(
+            st.setpoint, st.integral, i, out.x_r[i, 0], out.x_r[i, 1], p.servo,
+            p.integrating[i], dt,
+        )  # fmt: skip
 
 
 # ------------------------------------------------------------------------------------------

@@ -78,6 +78,15 @@ WHEELBASE_M = Param(0.33, "m", "wheelbase of the kinematic bicycle", gt=0.0)
 MAX_STEER_RAD = Param(0.4189, "rad", "steering angle at full steering command", gt=0.0)
 STEER_TIME_CONSTANT_S = Param(0.1, "s", "steering actuator time constant T_delta", gt=0.0)
 STEER_GAIN = Param(2.0, "1/s per unit x_r", "steering servo integral gain k_s", gt=0.0)
+SERVO_KP = Param(
+    7.5,
+    "m/s per unit x_r",
+    "speed servo proportional gain k_p (passive for k_p >= k_i T_v)",
+    ge=0.0,
+)
+STEER_KP = Param(
+    0.2, "per unit x_r", "steering servo proportional gain (passive for >= k_s T_delta)", ge=0.0
+)
 
 # the operator models (bench scenarios and scripted live runs)
 TRACKING_KP = Param(0.15, "per m/s", "PI speed tracker's proportional gain", ge=0.0)

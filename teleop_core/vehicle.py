@@ -33,6 +33,8 @@ VEHICLE_PARAMS = {
     "max_steer_rad": params.MAX_STEER_RAD,
     "steer_time_constant_s": params.STEER_TIME_CONSTANT_S,
     "steer_gain": params.STEER_GAIN,
+    "servo_kp": params.SERVO_KP,
+    "steer_kp": params.STEER_KP,
 }
 """The parameter table's entry of each :class:`VehicleParams` field."""
 
@@ -53,6 +55,16 @@ class VehicleParams:
     """Steering actuator time constant ``T_δ``, s."""
     steer_gain: float = params.STEER_GAIN.default
     """Integrating steering servo gain ``k_s``, per second per unit ``x_r``."""
+    servo_kp: float = params.SERVO_KP.default
+    """Speed servo proportional gain ``k_p``, m/s per unit ``x_r``: the PI servo is positive
+    real for every speed lag ``T_v <= k_p / k_i`` (MATH.md)."""
+    steer_kp: float = params.STEER_KP.default
+    """Steering servo proportional gain, per unit ``x_r`` (positive real for
+    ``T_δ <= steer_kp / steer_gain``)."""
+
+    def lag_bound_s(self) -> float:
+        """The largest speed-loop lag ``T_v`` for which the servo is passive, s."""
+        return self.servo_kp / self.servo_gain
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -70,6 +82,8 @@ class VehicleBatch:
     max_steer_rad: Array
     steer_time_constant_s: Array
     steer_gain: Array
+    servo_kp: Array
+    steer_kp: Array
 
     @staticmethod
     def of(params: Sequence[VehicleParams]) -> VehicleBatch:

@@ -130,9 +130,9 @@ class ControllerConfig:
 
 class Bumpless:
     """Keeps the applied setpoint continuous across a mode, encoder or ``b`` change and across
-    arming. An integrating servo simply continues from the applied setpoint (the law's servo
-    state, settled to it every tick); a proportional one gets the jump ``applied - new`` added as
-    an offset that decays with time constant ``bumpless_s``."""
+    arming. The PI servo continues from the applied setpoint (its integral is set back to it
+    whenever it differs); a proportional one gets the jump ``applied - new`` added as an offset
+    that decays with time constant ``bumpless_s``."""
 
     def __init__(self, bumpless_s: float) -> None:
         self.bumpless_s = bumpless_s
@@ -543,10 +543,16 @@ class VehicleController:
             brake_dt = max(dt, self._brake_dt)
             speed = math.copysign(max(abs(prev_speed) - lim.decel_mps2 * brake_dt, 0.0), prev_speed)
             steer = steer_norm = 0.0
-        # the servo continues from what was applied (exactly the law's own output when no limit
-        # or offset changed it)
-        self.law.setpoint[0, 0] = speed
-        self.law.setpoint[0, 1] = steer_norm
+        # the servo continues from what was applied: where a limit, the brake or an offset
+        # changed its output, its integral is set back so that it gives the applied value for
+        # this tick's x_r (anti-windup by back-calculation); otherwise it is left exactly as the
+        # law made it
+        law, x_r = self.law, self._law_out.x_r
+        p = self.cfg.params
+        for c, (applied, gain) in enumerate(((speed, p.servo_kp), (steer_norm, p.steer_kp))):
+            if applied != law.setpoint[0, c]:
+                law.setpoint[0, c] = applied
+                law.integral[0, c] = applied - gain * x_r[0, c]
         return speed, steer
 
     def _feedback(
