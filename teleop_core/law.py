@@ -174,7 +174,8 @@ def _pi(
     u = kp * x + integ[i, c]
     if not ((u >= lim and x > 0) or (u <= -lim and x < 0)):
         integ[i, c] += ki * x * dt
-    return min(max(kp * x + integ[i, c], -lim), lim)
+    s: float = min(max(kp * x + integ[i, c], -lim), lim)
+    return s
 
 
 @_jit
@@ -904,3 +905,20 @@ def energy_guard(
             out[i, c], s = _guard(v[i, c], budget[i, c], delivered, i, c, dt)
             if s:
                 scaled[i, c] += 1
+
+
+@_jit
+def servo_plant_steps(
+    sp: Array,
+    integ: Array,
+    speed: Array,
+    steer: Array,
+    x_r: Array,
+    rows: Array,
+    integrating: BoolArray,
+    dt: float,
+) -> None:  # pragma: no cover - compiled
+    """The vehicle termination alone (the law's servo, then the plant model) for every element
+    under command ``x_r`` ``(B, 2)``: what the vehicle port sees as ``x_r -> y_r``."""
+    for i in range(speed.shape[0]):
+        servo_plant_row(sp, integ, speed, steer, i, x_r[i, 0], x_r[i, 1], rows, integrating[i], dt)

@@ -143,10 +143,15 @@ class Bumpless:
         self._transfer = True
 
     def apply(self, before: Array, raw: Array, integrating: bool, dt: float) -> Array:
-        """``before``: the applied setpoint of the last tick; ``raw``: the servo's new one."""
+        """``before``: the applied setpoint of the last tick; ``raw``: the servo's new one.
+        At a transfer the PI servo's output stays where it was (the caller then sets its
+        integral back to match), a proportional servo's jump becomes a decaying offset."""
         if self._transfer:
-            self.offset = np.zeros(2) if integrating else before - raw
             self._transfer = False
+            if integrating:
+                self.offset = np.zeros(2)
+                return before.copy()
+            self.offset = before - raw
         out: Array = raw + self.offset
         self.offset = self.offset * math.exp(-dt / self.bumpless_s)
         return out
