@@ -525,6 +525,12 @@ class VehicleLawState(NamedTuple):
     """``(B, 2)`` servo setpoints: speed m/s, steering normalized."""
     integral: Array
     """``(B, 2)`` the servo's integrals (PI servo), m/s and normalized."""
+    termination: Array
+    """``(B, 2)`` ``∫ x_r y_r dt``: energy into the vehicle termination (servo and car), each
+    command held over its period and the response's integral over it the trapezoid of the
+    measurements at its ends (a tick late: the next measurement closes the period)."""
+    prev_x: Array
+    prev_y: Array
 
 
 class VehicleOut(NamedTuple):
@@ -556,6 +562,9 @@ def vehicle_state(batch: int) -> VehicleLawState:
         np.zeros((batch, 2), dtype=bool),
         z2.copy(),
         np.zeros((batch, 2), dtype=np.int64),
+        z2.copy(),
+        z2.copy(),
+        z2.copy(),
         z2.copy(),
         z2.copy(),
         z2.copy(),
@@ -841,6 +850,9 @@ def vehicle_steps(
             out.energy[i, c] = st.sent[i, c]
             power = x * y_r[i, c]
             st.raw_power[i, c] += power * dt
+            st.termination[i, c] += st.prev_x[i, c] * (st.prev_y[i, c] + y_r[i, c]) * 0.5 * dt
+            st.prev_x[i, c] = x
+            st.prev_y[i, c] = y_r[i, c]
             if wave:
                 vr = v_recv[i, c]
                 st.received[i, c] += 0.5 * vr * vr * dt

@@ -158,6 +158,14 @@ class CaseOutcome:
     """Min of the energy the ports really exchanged: the channel plus the predictors and the
     energy guard between it and the ports (``>= 0`` whenever the guard is on)."""
     port_dissipation_min: float | None
+    vehicle_energy_min: float
+    """Min over t of ``∫ x_r y_r dt`` of the speed channel: the energy into the vehicle
+    termination (servo and car); ``>= 0`` for a passive one."""
+    operator_energy_min: float | None
+    """Min over t of the operator port's own balance (its dissipation, both channels): ``>= 0``
+    for a passive port (wave modes)."""
+    initial_energy: float
+    """The energy a passivity mechanism starts with (an energy tank's ``E0``), 0 without one."""
     prediction_rms: float | None
     prediction_max_abs: float | None
     trace: Trace
@@ -213,6 +221,8 @@ class Observed(NamedTuple):
     energy_min: Array
     terminal_min: Array
     dissipation_min: Array
+    vehicle_energy_min: Array
+    operator_energy_min: Array
     y_o_speed: Array
     """``(B, T)`` the operator's speed feedback at every step."""
     y_r_speed: Array
@@ -377,6 +387,8 @@ def _observe(
             obs.dissipation_min[i, c] = min(
                 obs.dissipation_min[i, c], min(op.dissipation[i, c], veh.dissipation[i, c])
             )
+            obs.vehicle_energy_min[i, c] = min(obs.vehicle_energy_min[i, c], veh.termination[i, c])
+            obs.operator_energy_min[i, c] = min(obs.operator_energy_min[i, c], op.dissipation[i, c])
             vp = veho.v_pred[i, c]
             b = opp.b[i, c]
             if wave:
@@ -491,6 +503,8 @@ class ClosedLoop:
         every = max(1, round(PLOT_PERIOD_S / dt))
         z2 = np.zeros((B, 2))
         self.obs = Observed(
+            z2.copy(),
+            z2.copy(),
             z2.copy(),
             z2.copy(),
             z2.copy(),
@@ -647,6 +661,9 @@ def _simulate_batch(
                 channel_energy_min=float(obs.energy_min[i].min()),
                 terminal_energy_min=float(obs.terminal_min[i].min()),
                 port_dissipation_min=float(obs.dissipation_min[i].min()) if wave else None,
+                vehicle_energy_min=float(obs.vehicle_energy_min[i, 0]),
+                operator_energy_min=float(obs.operator_energy_min[i].min()) if wave else None,
+                initial_energy=0.0,
                 prediction_rms=float(np.sqrt(obs.err_sq[i] / n_i)) if maneuver else None,
                 prediction_max_abs=float(obs.err_max[i]) if maneuver else None,
                 trace=trace,

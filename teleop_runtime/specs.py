@@ -38,6 +38,8 @@ class VehicleSpec(Strict):
         params.STEER_TIME_CONSTANT_S.default
     )
     steer_gain: Annotated[float, limits(params.STEER_GAIN)] = params.STEER_GAIN.default
+    servo_kp: Annotated[float, limits(params.SERVO_KP)] = params.SERVO_KP.default
+    steer_kp: Annotated[float, limits(params.STEER_KP)] = params.STEER_KP.default
 
     def to_core(self) -> VehicleParams:
         return VehicleParams(**self.model_dump())

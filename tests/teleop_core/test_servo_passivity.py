@@ -50,6 +50,7 @@ def energy_into_vehicle(params: VehicleParams, x: np.ndarray) -> np.ndarray:
     integrating = np.ones(1, dtype=bool)
     energy = np.zeros(len(x))
     total = 0.0
+
     def y() -> np.ndarray:
         return np.array([speed[0], speed[0] * np.tan(steer[0]) / params.wheelbase_m])
 
