@@ -34,6 +34,7 @@ from teleop_core.clocksync import ClockSync
 from teleop_core.faults import FaultModel
 from teleop_core.law import (
     OperatorParams,
+    compile_operator_step,
     operator_out,
     operator_state,
     operator_step,
@@ -200,6 +201,7 @@ class OperatorController:
         self._armed = False
         self._estop = False
         self._arm_until = -math.inf
+        compile_operator_step()
         self.law = operator_state(1, smith_history_steps(2 * MAX_DELAY_S, MAX_JITTER_S, period_s))
         """The control law's state (:func:`teleop_core.law.operator_step` at batch 1)."""
         self._law_out = operator_out(1)

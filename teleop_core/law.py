@@ -934,3 +934,39 @@ def servo_plant_steps(
     under command ``x_r`` ``(B, 2)``: what the vehicle port sees as ``x_r -> y_r``."""
     for i in range(speed.shape[0]):
         servo_plant_row(sp, integ, speed, steer, i, x_r[i, 0], x_r[i, 1], rows, integrating[i], dt)
+
+
+def compile_operator_step() -> None:
+    """Compile (or load from the cache) :func:`operator_step` for the live loop's signature, so
+    that the first tick does not wait for the compiler."""
+    p = OperatorParams(
+        b=np.ones((1, 2)),
+        matched=np.ones(1, dtype=bool),
+        wave=np.ones(1, dtype=bool),
+        smith=np.ones(1, dtype=bool),
+        guard=np.ones(1, dtype=bool),
+        model=np.ones((1, N_VEHICLE_PARAMS)),
+        model_integrating=np.ones(1, dtype=bool),
+    )
+    st = operator_state(1, 4)
+    z = np.zeros((1, 2))
+    operator_step(st, p, z, z, z, np.zeros(1), np.ones(1, dtype=np.int64), 0.01, operator_out(1))
+    smith_settle(st, p, z)
+
+
+def compile_vehicle_step() -> None:
+    """Compile (or load from the cache) :func:`vehicle_step` for the live loop's signature."""
+    p = VehicleLawParams(
+        b=np.ones((1, 2)),
+        matched=np.ones(1, dtype=bool),
+        wave=np.ones(1, dtype=bool),
+        guard=np.ones(1, dtype=bool),
+        predictor=np.full(1, PRED_MJ, dtype=np.int64),
+        horizon_cap_s=np.ones(1),
+        scale=np.ones((1, 2)),
+        servo=np.ones((1, N_VEHICLE_PARAMS)),
+        integrating=np.ones(1, dtype=bool),
+    )
+    z = np.zeros((1, 2))
+    st = vehicle_state(1)
+    vehicle_step(st, p, np.ones(1, dtype=bool), np.zeros(1), z, z, z, 0.0, 0.01, vehicle_out(1))

@@ -43,6 +43,7 @@ from numpy.typing import NDArray
 from teleop_core.faults import FAULT_LEASE_S, FaultConfig, FaultModel
 from teleop_core.law import (
     VehicleLawParams,
+    compile_vehicle_step,
     reset_guard,
     reset_predictor,
     vehicle_out,
@@ -217,6 +218,7 @@ class VehicleController:
         """Injected offset of this side's clock: added to every stamp it sends, s."""
         self.safety = SafetyLatch(Watchdog(config.watchdog_s))
         self.servo = Bumpless(config.bumpless_s)
+        compile_vehicle_step()
         self.law = vehicle_state(1)
         """The control law's state (:func:`teleop_core.law.vehicle_step` at batch 1)."""
         self._law_out = vehicle_out(1)
