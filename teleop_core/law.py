@@ -136,6 +136,56 @@ def _guard(
 
 
 @_jit
+def _tank(
+    v: float,
+    budget: float,
+    level: NDArray[np.float64],
+    seen: NDArray[np.float64],
+    i: int,
+    c: int,
+    cap: float,
+    dt: float,
+) -> tuple[float, bool]:  # pragma: no cover - compiled
+    """Bounded energy tank (after Franken, Stramigioli et al. 2011): the tank ``level[i, c]``
+    fills with the wave energy the sender reports sent (its stamped ``budget``; ``seen`` is the
+    last one counted) and empties by what is delivered; it holds at most ``cap``, so energy banked
+    while a prediction delivered less than arrived is dissipated rather than released late. A wave
+    that would empty it is scaled to what is left. Returns the wave and whether it was scaled."""
+    inflow = budget - seen[i, c]
+    if inflow > 0.0:
+        seen[i, c] = budget
+        level[i, c] = min(level[i, c] + inflow, cap)
+    want = 0.5 * v * v * dt
+    room = level[i, c]
+    if want > room * (1.0 + 1e-12) + 1e-15:
+        out = math.copysign(math.sqrt(2.0 * room / dt), v) if v != 0.0 else 0.0
+        level[i, c] = 0.0
+        return out, True
+    level[i, c] = room - want
+    return v, False
+
+
+@_jit
+def _passivity(
+    v: float,
+    budget: float,
+    delivered: NDArray[np.float64],
+    level: NDArray[np.float64],
+    seen: NDArray[np.float64],
+    i: int,
+    c: int,
+    cap: float,
+    dt: float,
+) -> tuple[float, bool]:  # pragma: no cover - compiled
+    """The passivity layer on a delivered wave: the bounded tank when ``cap > 0``, else the
+    budget guard (the receiver never delivers more than the sender sent: Ryu and Hannaford's
+    passivity observer and controller, in wave form)."""
+    if cap > 0.0:
+        return _tank(v, budget, level, seen, i, c, cap, dt)
+    return _guard(v, budget, delivered, i, c, dt)
+
+
+@_jit
 def servo_plant_row(
     sp: NDArray[np.float64],
     integ: NDArray[np.float64],
@@ -217,7 +267,10 @@ class OperatorParams(NamedTuple):
     smith: BoolArray
     """``(B,)`` Smith predictor on."""
     guard: BoolArray
-    """``(B,)`` energy guard on the delivered wave."""
+    """``(B,)`` the passivity layer on the delivered wave (budget guard or tank)."""
+    tank_cap: Array
+    """``(B,)`` the energy tank's capacity (0: the budget guard instead); the tank starts full
+    (``tank_full``)."""
     model: Array
     """``(B, 7)`` the Smith model's vehicle rows (:func:`vehicle_rows`)."""
     model_integrating: BoolArray
@@ -246,6 +299,10 @@ class OperatorState(NamedTuple):
     """``(B, 2)`` the model's wave at the last settle."""
     delivered: Array
     """``(B, 2)`` energy guard: wave energy delivered so far."""
+    tank: Array
+    """``(B, 2)`` energy tank level."""
+    tank_seen: Array
+    """``(B, 2)`` the sender's sent energy the tank has counted."""
     scaled: IntArray
     """``(B, 2)`` times the guard scaled the wave down."""
     sent: Array
@@ -268,26 +325,31 @@ class OperatorOut(NamedTuple):
     """The Smith model's response before this step (speed, yaw rate), zeros without Smith."""
 
 
-def operator_state(batch: int, history_steps: int) -> OperatorState:
-    """A zero state; ``history_steps`` sizes the Smith history (the longest round trip / dt)."""
+def operator_state(batch: int, history_steps: int, tank_full: float = 0.0) -> OperatorState:
+    """A zero state; ``history_steps`` sizes the Smith history (the longest round trip / dt);
+    the energy tank starts at ``tank_full``."""
     z2 = np.zeros((batch, 2))
+    i2 = np.zeros((batch, 2), dtype=np.int64)
+    i1 = np.zeros(batch, dtype=np.int64)
     return OperatorState(
-        np.zeros((batch, history_steps + 2, 2)),
-        z2.copy(),
-        z2.copy(),
-        np.zeros(batch),
-        np.zeros(batch),
-        z2.copy(),
-        np.zeros(batch, dtype=np.int64),
-        np.zeros(batch, dtype=np.int64),
-        z2.copy(),
-        z2.copy(),
-        z2.copy(),
-        np.zeros((batch, 2), dtype=np.int64),
-        z2.copy(),
-        z2.copy(),
-        z2.copy(),
-        z2.copy(),
+        hist=np.zeros((batch, history_steps + 2, 2)),
+        m_sp=z2.copy(),
+        m_int=z2.copy(),
+        m_speed=np.zeros(batch),
+        m_steer=np.zeros(batch),
+        last_u=z2.copy(),
+        step=i1.copy(),
+        settled=i1.copy(),
+        current=z2.copy(),
+        rest=z2.copy(),
+        delivered=z2.copy(),
+        tank=np.full((batch, 2), tank_full),
+        tank_seen=z2.copy(),
+        scaled=i2.copy(),
+        sent=z2.copy(),
+        in_channel=z2.copy(),
+        in_terminal=z2.copy(),
+        dissipation=z2.copy(),
     )
 
 
@@ -439,7 +501,10 @@ def operator_steps(
                 v = v + st.current[i, c] - (d0 if c == 0 else d1)
             if wave:
                 if p.guard[i]:
-                    v, scaled = _guard(v, budget[i, c], st.delivered, i, c, dt)
+                    v, scaled = _passivity(
+                        v, budget[i, c], st.delivered, st.tank, st.tank_seen, i, c,
+                        p.tank_cap[i], dt,
+                    )  # fmt: skip
                     if scaled:
                         st.scaled[i, c] += 1
                 y, u = _operator_port(x_o[i, c], v, p.b[i, c], p.matched[i])
@@ -475,6 +540,9 @@ class VehicleLawParams(NamedTuple):
     matched: BoolArray
     wave: BoolArray
     guard: BoolArray
+    """``(B,)`` the passivity layer on the delivered wave (budget guard or tank)."""
+    tank_cap: Array
+    """``(B,)`` the energy tank's capacity (0: the budget guard instead)."""
     predictor: IntArray
     """``(B,)`` :data:`PRED_NONE` (hold the received sample), :data:`PRED_ZOH`,
     :data:`PRED_LINEAR` or :data:`PRED_MJ`."""
@@ -510,6 +578,10 @@ class VehicleLawState(NamedTuple):
     moving: BoolArray
     delivered: Array
     """``(B, 2)`` energy guard: wave energy delivered so far."""
+    tank: Array
+    """``(B, 2)`` energy tank level."""
+    tank_seen: Array
+    """``(B, 2)`` the sender's sent energy the tank has counted."""
     scaled: IntArray
     sent: Array
     """``(B, 2)`` ``Σ u_r²/2 dt`` (waves; raw: of ``y_r``)."""
@@ -544,36 +616,38 @@ class VehicleOut(NamedTuple):
     """Sent energy to stamp on this sample."""
 
 
-def vehicle_state(batch: int) -> VehicleLawState:
+def vehicle_state(batch: int, tank_full: float = 0.0) -> VehicleLawState:
+    """A zero state (nothing received yet); the energy tank starts at ``tank_full``."""
     z2 = np.zeros((batch, 2))
-    st = VehicleLawState(
-        np.full(batch, -np.inf),
-        z2.copy(),
-        np.full((batch, WINDOW), -np.inf),
-        np.zeros((batch, WINDOW, 2)),
-        np.zeros(batch, dtype=np.int64),
-        np.full(batch, -np.inf),
-        np.full((batch, 2), -np.inf),
-        z2.copy(),
-        np.zeros((batch, 2), dtype=np.int64),
-        z2.copy(),
-        z2.copy(),
-        np.ones((batch, 2)),
-        np.zeros((batch, 2), dtype=bool),
-        z2.copy(),
-        np.zeros((batch, 2), dtype=np.int64),
-        z2.copy(),
-        z2.copy(),
-        z2.copy(),
-        z2.copy(),
-        z2.copy(),
-        z2.copy(),
-        z2.copy(),
-        z2.copy(),
-        z2.copy(),
-        z2.copy(),
+    return VehicleLawState(
+        latest_t=np.full(batch, -np.inf),
+        latest_x=z2.copy(),
+        rec_t=np.full((batch, WINDOW), -np.inf),
+        rec_x=np.zeros((batch, WINDOW, 2)),
+        n_rec=np.zeros(batch, dtype=np.int64),
+        next_record=np.full(batch, -np.inf),
+        origin_t=np.full((batch, 2), -np.inf),
+        origin_x=z2.copy(),
+        quiet=np.zeros((batch, 2), dtype=np.int64),
+        fit_a=z2.copy(),
+        fit_t0=z2.copy(),
+        fit_d=np.ones((batch, 2)),
+        moving=np.zeros((batch, 2), dtype=bool),
+        delivered=z2.copy(),
+        tank=np.full((batch, 2), tank_full),
+        tank_seen=z2.copy(),
+        scaled=np.zeros((batch, 2), dtype=np.int64),
+        sent=z2.copy(),
+        received=z2.copy(),
+        delivered_total=z2.copy(),
+        raw_power=z2.copy(),
+        dissipation=z2.copy(),
+        setpoint=z2.copy(),
+        integral=z2.copy(),
+        termination=z2.copy(),
+        prev_x=z2.copy(),
+        prev_y=z2.copy(),
     )
-    return st
 
 
 def vehicle_out(batch: int) -> VehicleOut:
@@ -597,8 +671,11 @@ def reset_predictor(st: VehicleLawState, i: int) -> None:
     st.moving[i] = False
 
 
-def reset_guard(st: VehicleLawState, i: int) -> None:
+def reset_guard(st: VehicleLawState, i: int, tank_full: float = 0.0) -> None:
+    """Start element ``i``'s passivity layer afresh (a new session, the layer switched on)."""
     st.delivered[i] = 0.0
+    st.tank[i] = tank_full
+    st.tank_seen[i] = 0.0
 
 
 @_jit
@@ -837,7 +914,10 @@ def vehicle_steps(
             out.v_pred[i, c] = v
             if wave:
                 if p.guard[i]:
-                    v, scaled = _guard(v, budget[i, c], st.delivered, i, c, dt)
+                    v, scaled = _passivity(
+                        v, budget[i, c], st.delivered, st.tank, st.tank_seen, i, c,
+                        p.tank_cap[i], dt,
+                    )  # fmt: skip
                     if scaled:
                         st.scaled[i, c] += 1
                 x, u = _remote_port(v, y_r[i, c], p.b[i, c], p.matched[i])
@@ -945,6 +1025,7 @@ def compile_operator_step() -> None:
         wave=np.ones(1, dtype=bool),
         smith=np.ones(1, dtype=bool),
         guard=np.ones(1, dtype=bool),
+        tank_cap=np.zeros(1),
         model=np.ones((1, N_VEHICLE_PARAMS)),
         model_integrating=np.ones(1, dtype=bool),
     )
@@ -961,6 +1042,7 @@ def compile_vehicle_step() -> None:
         matched=np.ones(1, dtype=bool),
         wave=np.ones(1, dtype=bool),
         guard=np.ones(1, dtype=bool),
+        tank_cap=np.zeros(1),
         predictor=np.full(1, PRED_MJ, dtype=np.int64),
         horizon_cap_s=np.ones(1),
         scale=np.ones((1, 2)),

@@ -84,6 +84,9 @@ class SimCase:
     jitter_s: float = 0.0
     loss: float = 0.0
     energy_guard: bool = False
+    tank_j: float = 0.0
+    """With ``energy_guard``: the energy tank's capacity and initial level, J per channel and
+    direction (0: the budget guard)."""
     duration_s: float = 30.0
     dt_s: float = 0.001
     b: float = params.B_SPEED.default
@@ -473,12 +476,14 @@ class ClosedLoop:
         )
 
         guard = col([c.energy_guard for c in cases]) & wave
+        tank = np.where(guard, col([c.tank_j for c in cases], dtype=np.float64), 0.0)
         self.op_params = OperatorParams(
             b=self.b,
             matched=matched,
             wave=wave,
             smith=col([c.mode.uses_smith for c in cases]),
             guard=guard,
+            tank_cap=tank,
             model=vehicle_rows(VehicleBatch.of([c.model for c in cases])),
             model_integrating=integrating,
         )
@@ -491,6 +496,7 @@ class ClosedLoop:
             matched=matched,
             wave=wave,
             guard=guard,
+            tank_cap=tank,
             predictor=col([predictor_code(c.mode, c.predictor) for c in cases], dtype=np.int64),
             horizon_cap_s=predictor_horizon_s(d_f, jitter, dt),
             scale=wave_from_command(1.0, self.b, matched[:, None]),
@@ -498,6 +504,8 @@ class ClosedLoop:
             integrating=integrating,
         )
         self.veh = vehicle_state(B)
+        self.op.tank[:] = tank[:, None]
+        self.veh.tank[:] = tank[:, None]
         self.veh_out = vehicle_out(B)
 
         every = max(1, round(PLOT_PERIOD_S / dt))
@@ -663,7 +671,7 @@ def _simulate_batch(
                 port_dissipation_min=float(obs.dissipation_min[i].min()) if wave else None,
                 vehicle_energy_min=float(obs.vehicle_energy_min[i, 0]),
                 operator_energy_min=float(obs.operator_energy_min[i].min()) if wave else None,
-                initial_energy=0.0,
+                initial_energy=4.0 * c.tank_j if c.energy_guard else 0.0,
                 prediction_rms=float(np.sqrt(obs.err_sq[i] / n_i)) if maneuver else None,
                 prediction_max_abs=float(obs.err_max[i]) if maneuver else None,
                 trace=trace,
