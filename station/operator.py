@@ -285,7 +285,7 @@ class OperatorController:
             wave=np.array([wave]),
             smith=np.array([cfg.mode.uses_smith]),
             guard=np.array([cfg.energy_guard and wave]),
-            tank_cap=np.zeros(1),
+            tank_cap=np.zeros((1, 2)),
             model=vehicle_rows(VehicleBatch.of([self.model])),
             model_integrating=np.array([matched and wave]),
         )

@@ -41,8 +41,9 @@ class CaseSpec(Strict):
     delay_back_s: Annotated[float, limits(params.DELAY_S)] | None = None
     jitter_s: Annotated[float, limits(params.JITTER_S)] = params.JITTER_S.default
     loss: Annotated[float, limits(params.LOSS)] = params.LOSS.default
-    energy_guard: bool = False
-    tank_j: Annotated[float, Field(ge=0, le=100)] = 0.0
+    energy_guard: bool | None = None
+    passivity: Literal["tank", "budget"] = "tank"
+    tank: Annotated[float, Field(ge=0, le=1000)] | None = None
     duration_s: Annotated[float, Field(gt=0, le=3600)] = 30.0
     dt_s: Annotated[float, Field(gt=0, le=0.1)] = 0.001
     b: Annotated[float, limits(params.B_SPEED)] = params.B_SPEED.default
@@ -67,7 +68,8 @@ class CaseSpec(Strict):
             jitter_s=self.jitter_s,
             loss=self.loss,
             energy_guard=self.energy_guard,
-            tank_j=self.tank_j,
+            passivity=self.passivity,
+            tank=self.tank,
             duration_s=self.duration_s,
             dt_s=self.dt_s,
             b=self.b,

@@ -37,7 +37,7 @@ def is_nominal(c: SimCase) -> bool:
         c.encoder is Encoder.MATCHED
         and c.jitter_s == 0
         and c.loss == 0
-        and not c.energy_guard
+        and c.energy_guard is None
         and c.back_delay_s == c.delay_s
         and c.model == c.vehicle
     )
@@ -262,11 +262,13 @@ def claim_robust(outcomes: Sequence[CaseOutcome]) -> Claim:
                 f"{c.name}: vehicle {_ts(v)}, error {v.steady_state_error_pct:.2f}%",
             )
         )
-        if c.energy_guard:
+        if c.guarded and c.mode.uses_waves:
             checks.append(
                 (
-                    o.terminal_energy_min >= -ENERGY_TOL,
-                    f"{c.name}: min terminal energy {o.terminal_energy_min:.2e} with the guard",
+                    o.terminal_energy_min >= -o.initial_energy - ENERGY_TOL,
+                    f"{c.name}: min terminal energy {o.terminal_energy_min:.2e} with the "
+                    f"{c.passivity if c.tank_capacity().any() else 'budget'} guard "
+                    f"(E0 = {o.initial_energy:.3g})",
                 )
             )
     return _claim(

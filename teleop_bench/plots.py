@@ -26,8 +26,8 @@ def group_key(c: SimCase) -> str:
         parts.append(f"jitter{c.jitter_s * 1000:g}ms")
     if c.loss:
         parts.append(f"loss{c.loss * 100:g}pct")
-    if c.energy_guard:
-        parts.append("guard")
+    if c.energy_guard is not None:
+        parts.append("guard" if c.energy_guard else "noguard")
     if c.model != c.vehicle:
         parts.append(
             "mismatch"

@@ -269,8 +269,8 @@ class OperatorParams(NamedTuple):
     guard: BoolArray
     """``(B,)`` the passivity layer on the delivered wave (budget guard or tank)."""
     tank_cap: Array
-    """``(B,)`` the energy tank's capacity (0: the budget guard instead); the tank starts full
-    (``tank_full``)."""
+    """``(B, 2)`` the energy tank's capacity per channel (0: the budget guard instead); the
+    tank starts full."""
     model: Array
     """``(B, 7)`` the Smith model's vehicle rows (:func:`vehicle_rows`)."""
     model_integrating: BoolArray
@@ -503,7 +503,7 @@ def operator_steps(
                 if p.guard[i]:
                     v, scaled = _passivity(
                         v, budget[i, c], st.delivered, st.tank, st.tank_seen, i, c,
-                        p.tank_cap[i], dt,
+                        p.tank_cap[i, c], dt,
                     )  # fmt: skip
                     if scaled:
                         st.scaled[i, c] += 1
@@ -542,7 +542,7 @@ class VehicleLawParams(NamedTuple):
     guard: BoolArray
     """``(B,)`` the passivity layer on the delivered wave (budget guard or tank)."""
     tank_cap: Array
-    """``(B,)`` the energy tank's capacity (0: the budget guard instead)."""
+    """``(B, 2)`` the energy tank's capacity per channel (0: the budget guard instead)."""
     predictor: IntArray
     """``(B,)`` :data:`PRED_NONE` (hold the received sample), :data:`PRED_ZOH`,
     :data:`PRED_LINEAR` or :data:`PRED_MJ`."""
@@ -916,7 +916,7 @@ def vehicle_steps(
                 if p.guard[i]:
                     v, scaled = _passivity(
                         v, budget[i, c], st.delivered, st.tank, st.tank_seen, i, c,
-                        p.tank_cap[i], dt,
+                        p.tank_cap[i, c], dt,
                     )  # fmt: skip
                     if scaled:
                         st.scaled[i, c] += 1
@@ -1025,7 +1025,7 @@ def compile_operator_step() -> None:
         wave=np.ones(1, dtype=bool),
         smith=np.ones(1, dtype=bool),
         guard=np.ones(1, dtype=bool),
-        tank_cap=np.zeros(1),
+        tank_cap=np.zeros((1, 2)),
         model=np.ones((1, N_VEHICLE_PARAMS)),
         model_integrating=np.ones(1, dtype=bool),
     )
@@ -1042,7 +1042,7 @@ def compile_vehicle_step() -> None:
         matched=np.ones(1, dtype=bool),
         wave=np.ones(1, dtype=bool),
         guard=np.ones(1, dtype=bool),
-        tank_cap=np.zeros(1),
+        tank_cap=np.zeros((1, 2)),
         predictor=np.full(1, PRED_MJ, dtype=np.int64),
         horizon_cap_s=np.ones(1),
         scale=np.ones((1, 2)),

@@ -60,6 +60,7 @@ from teleop_core.link import (
 from teleop_core.metrics import ResponseMetrics, response_metrics
 from teleop_core.modes import Encoder, Mode, Predictor, check_mode_encoder
 from teleop_core.operators import ManeuverParams, maneuver_command
+from teleop_core.passivity import guard_by_default, tank_capacity
 from teleop_core.vehicle import VehicleBatch, VehicleParams
 from teleop_core.waves import wave_from_command
 
@@ -83,10 +84,14 @@ class SimCase:
     delay_back_s: float | None = None
     jitter_s: float = 0.0
     loss: float = 0.0
-    energy_guard: bool = False
-    tank_j: float = 0.0
-    """With ``energy_guard``: the energy tank's capacity and initial level, J per channel and
-    direction (0: the budget guard)."""
+    energy_guard: bool | None = None
+    """The passivity layer on the delivered waves; None: the mode's default (on in predictor
+    modes, :func:`teleop_core.passivity.guard_by_default`)."""
+    passivity: str = "tank"
+    """``"tank"`` (bounded energy tank) or ``"budget"`` (the budget guard)."""
+    tank: float | None = None
+    """The tank's capacity and initial level per channel and direction (wave energy); None:
+    :func:`teleop_core.passivity.tank_capacity` for the case's delays."""
     duration_s: float = 30.0
     dt_s: float = 0.001
     b: float = params.B_SPEED.default
@@ -121,6 +126,23 @@ class SimCase:
         if not -1.0 <= self.step <= 1.0:
             raise ValueError("require -1 <= step <= 1")
         check_mode_encoder(self.mode, self.encoder)
+        if self.passivity not in ("tank", "budget"):
+            raise ValueError("require passivity 'tank' or 'budget'")
+        if self.tank is not None and not (np.isfinite(self.tank) and self.tank >= 0):
+            raise ValueError("require tank >= 0 and finite")
+
+    @property
+    def guarded(self) -> bool:
+        """The passivity layer is on (the case's choice, else the mode's default)."""
+        return guard_by_default(self.mode) if self.energy_guard is None else self.energy_guard
+
+    def tank_capacity(self) -> Array:
+        """``(2,)`` the tank's capacity per channel; zeros for the budget guard."""
+        if self.passivity == "budget":
+            return np.zeros(2)
+        if self.tank is not None:
+            return np.full(2, self.tank)
+        return tank_capacity(np.array([self.b, self.b_steering]), self.delay_s + self.back_delay_s)
 
     @property
     def back_delay_s(self) -> float:
@@ -475,8 +497,8 @@ class ClosedLoop:
             integral=np.zeros(B),
         )
 
-        guard = col([c.energy_guard for c in cases]) & wave
-        tank = np.where(guard, col([c.tank_j for c in cases], dtype=np.float64), 0.0)
+        guard = col([c.guarded for c in cases]) & wave
+        tank = np.stack([c.tank_capacity() for c in cases]) * guard[:, None]
         self.op_params = OperatorParams(
             b=self.b,
             matched=matched,
@@ -504,8 +526,8 @@ class ClosedLoop:
             integrating=integrating,
         )
         self.veh = vehicle_state(B)
-        self.op.tank[:] = tank[:, None]
-        self.veh.tank[:] = tank[:, None]
+        self.op.tank[:] = tank
+        self.veh.tank[:] = tank
         self.veh_out = vehicle_out(B)
 
         every = max(1, round(PLOT_PERIOD_S / dt))
@@ -671,7 +693,7 @@ def _simulate_batch(
                 port_dissipation_min=float(obs.dissipation_min[i].min()) if wave else None,
                 vehicle_energy_min=float(obs.vehicle_energy_min[i, 0]),
                 operator_energy_min=float(obs.operator_energy_min[i].min()) if wave else None,
-                initial_energy=4.0 * c.tank_j if c.energy_guard else 0.0,
+                initial_energy=2.0 * float(c.tank_capacity().sum()) if wave and c.guarded else 0.0,
                 prediction_rms=float(np.sqrt(obs.err_sq[i] / n_i)) if maneuver else None,
                 prediction_max_abs=float(obs.err_max[i]) if maneuver else None,
                 trace=trace,

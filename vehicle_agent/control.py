@@ -312,7 +312,7 @@ class VehicleController:
             matched=np.array([matched]),
             wave=np.array([wave]),
             guard=np.array([lc.energy_guard and wave]),
-            tank_cap=np.zeros(1),
+            tank_cap=np.zeros((1, 2)),
             predictor=np.array([predictor_code(mode, lc.predictor)], dtype=np.int64),
             horizon_cap_s=predictor_horizon_s(
                 np.array([lc.delay_s]), np.array([lc.jitter_s]), self.cfg.period_s
