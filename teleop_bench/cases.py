@@ -28,6 +28,7 @@ from teleop_runtime.specs import (
 
 PAPER_CASES = "paper_cases.json"
 ROBUSTNESS_CASES = "robustness_cases.json"
+PASSIVITY_CASES = "passivity_cases.json"
 
 
 class CaseSpec(Strict):
@@ -150,5 +151,10 @@ def builtin_cases(name: str) -> list[CaseSpec]:
 
 
 def default_cases() -> list[CaseSpec]:
-    """The paper matrix followed by the robustness rows (mismatch, jitter, loss, asymmetry)."""
-    return builtin_cases(PAPER_CASES) + builtin_cases(ROBUSTNESS_CASES)
+    """The paper matrix, the robustness rows (mismatch, jitter, loss, asymmetry) and the
+    passivity comparison (each predictor case unguarded, budget guard, energy tank)."""
+    return (
+        builtin_cases(PAPER_CASES)
+        + builtin_cases(ROBUSTNESS_CASES)
+        + builtin_cases(PASSIVITY_CASES)
+    )

@@ -280,6 +280,67 @@ def claim_robust(outcomes: Sequence[CaseOutcome]) -> Claim:
     )
 
 
+SETTLING_COST_MAX = 0.10
+"""The passivity layer may cost at most this fraction of the unguarded settling time."""
+
+
+def claim_termination(outcomes: Sequence[CaseOutcome]) -> Claim:
+    """The vehicle termination is passive wherever the plant's lag is within the servo's
+    bound ``k_p / k_i``: the energy into it never goes negative."""
+    checks = []
+    for o in outcomes:
+        c = o.case
+        if not (c.mode.uses_waves and c.encoder is Encoder.MATCHED):
+            continue
+        if c.vehicle.time_constant_s > c.vehicle.lag_bound_s():
+            continue
+        checks.append(
+            (o.vehicle_energy_min >= -ENERGY_TOL, f"{c.name}: {o.vehicle_energy_min:.1e}")
+        )
+    bad = [d for ok, d in checks if not ok]
+    return Claim(
+        "8",
+        "beyond the paper: the vehicle termination (PI servo and car) is passive in every wave "
+        "case whose plant lag is within the servo's bound: vehicle_energy_min >= -1e-9",
+        (not bad) if checks else None,
+        ("FAILED: " + "; ".join(bad)) if bad else f"{len(checks)} of {len(checks)} cases hold",
+    )
+
+
+def claim_passive_predictors(outcomes: Sequence[CaseOutcome]) -> Claim:
+    """Every predictor case with the default passivity layer: terminal energy >= -E0 and the
+    vehicle settles within 10% of the same case with the layer off; the budget guard shown."""
+    by_name = {o.case.name: o for o in outcomes}
+    checks = []
+    for o in outcomes:
+        c = o.case
+        if not c.name.endswith("-tank") or c.energy_guard is not None:
+            continue
+        off = by_name.get(c.name.removesuffix("-tank") + "-off")
+        if off is None:
+            continue
+        e_ok = o.terminal_energy_min >= -o.initial_energy - ENERGY_TOL
+        t, t0 = o.vehicle.settling_time_s, off.vehicle.settling_time_s
+        fast = t is not None and t0 is not None and t <= t0 * (1 + SETTLING_COST_MAX)
+        budget = by_name.get(c.name.removesuffix("-tank") + "-budget")
+        extra = f", budget guard {_ts(budget.vehicle)}" if budget is not None else ""
+        checks.append(
+            (
+                e_ok and fast,
+                f"{c.name.removeprefix('passivity-').removesuffix('-tank')}: "
+                f"{_ts(o.vehicle)} vs {_ts(off.vehicle)} off{extra}; terminal "
+                f"{o.terminal_energy_min:.3f} >= -E0 = {-o.initial_energy:.3f}",
+            )
+        )
+    return _claim(
+        "9",
+        "beyond the paper: every predictor case with the default passivity layer (energy tank) "
+        "has terminal energy >= -E0 and settles within 10% of the same case unguarded (jitter, "
+        "loss, model mismatch, 0.25 to 2 s); the budget guard does not",
+        checks,
+    )
+
+
 def evaluate(outcomes: Sequence[CaseOutcome]) -> list[Claim]:
     """All claims, in BENCH.md's order (then the project's own)."""
     t = _Table(outcomes)
@@ -291,4 +352,6 @@ def evaluate(outcomes: Sequence[CaseOutcome]) -> list[Claim]:
         claim_step(t),
         claim_mj(t),
         claim_robust(outcomes),
+        claim_termination(outcomes),
+        claim_passive_predictors(outcomes),
     ]
