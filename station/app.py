@@ -14,19 +14,25 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
 
+import fastapi_offline
 from fastapi import FastAPI, Request
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import FileResponse, JSONResponse
+from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from station.api import dashboard, faults, routes, ws
+from station.api.deps import allowed_origins
+from station.api.guard import BrowserGuard, allowed_hosts
 from station.runtime import StationRuntime
 from station.settings import StationSettings
 
 log = logging.getLogger(__name__)
 
 WEB_DIR = Path(__file__).resolve().parent.parent / "web"
+DOCS_ASSETS = Path(fastapi_offline.__file__).resolve().parent / "static"
+"""Swagger UI's and ReDoc's files, served by the station itself (no CDN: works offline)."""
 
 
 def create_app(settings: StationSettings, runtime: StationRuntime | None = None) -> FastAPI:
@@ -58,10 +64,20 @@ def create_app(settings: StationSettings, runtime: StationRuntime | None = None)
         description="Operator station: wave variables with Smith and minimum-jerk predictors "
         "over a delayed zenoh link.",
         lifespan=lifespan,
+        docs_url=None,
+        redoc_url=None,
         responses={
-            400: {"description": "the request body could not be parsed"},
+            400: {"description": "the body could not be parsed, or the Host is not allowed"},
             401: {"description": "missing or wrong bearer token (mutating routes, token set)"},
+            403: {"description": "a cross-origin mutating request (foreign Origin)"},
+            415: {"description": "a mutating request's body is not application/json"},
         },
+    )
+    hosts = allowed_hosts(settings.host, settings.allowed_hosts)
+    app.add_middleware(
+        BrowserGuard,
+        hosts=lambda: hosts,
+        origins=lambda: allowed_origins(rt),
     )
     app.state.runtime = rt
     app.state.view = None
@@ -70,6 +86,7 @@ def create_app(settings: StationSettings, runtime: StationRuntime | None = None)
     app.include_router(ws.router)
     app.include_router(dashboard.router)
     app.include_router(faults.router)
+    _docs(app)
     web = settings.web_dir or WEB_DIR
     if (web / "index.html").exists():
         app.mount("/static", StaticFiles(directory=web), name="static")
@@ -79,6 +96,32 @@ def create_app(settings: StationSettings, runtime: StationRuntime | None = None)
             return FileResponse(web / "index.html")
 
     return app
+
+
+def _docs(app: FastAPI) -> None:
+    """``/docs`` (Swagger UI) and ``/redoc`` from the station's own copies of their files."""
+    app.mount("/docs-assets", StaticFiles(directory=DOCS_ASSETS), name="docs-assets")
+    openapi_url = app.openapi_url or "/openapi.json"
+
+    @app.get("/docs", include_in_schema=False)
+    async def swagger() -> HTMLResponse:
+        return get_swagger_ui_html(
+            openapi_url=openapi_url,
+            title=f"{app.title} - Swagger UI",
+            swagger_js_url="/docs-assets/swagger-ui-bundle.js",
+            swagger_css_url="/docs-assets/swagger-ui.css",
+            swagger_favicon_url="/docs-assets/favicon.png",
+        )
+
+    @app.get("/redoc", include_in_schema=False)
+    async def redoc() -> HTMLResponse:
+        return get_redoc_html(
+            openapi_url=openapi_url,
+            title=f"{app.title} - ReDoc",
+            redoc_js_url="/docs-assets/redoc.standalone.js",
+            redoc_favicon_url="/docs-assets/favicon.png",
+            with_google_fonts=False,
+        )
 
 
 def _json_safe(value: Any) -> Any:

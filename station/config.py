@@ -117,29 +117,18 @@ class ConfigStore:
         """``listener(old, new, source)`` is called after every applied change, in order."""
         self._listeners.append(listener)
 
+    def check(self, update: dict[str, Any]) -> LiveConfig:
+        """What :meth:`patch` would make of ``update`` now, without applying it; ConfigError
+        as :meth:`patch` would raise it."""
+        with self._lock:
+            return self._merged(self._config, update)
+
     def patch(self, update: dict[str, Any], source: str = "api") -> LiveConfig:
         """Validate ``update`` against the merged configuration and apply it whole, or raise
         :class:`ConfigError` and change nothing."""
-        try:
-            patch = ConfigPatch.model_validate(update)
-        except ValidationError as exc:
-            raise ConfigError(_errors(exc)) from None
         with self._lock:
             old = self._config
-            merged = old.model_dump()
-            fields = patch.model_fields_set
-            for name in fields:
-                value = getattr(patch, name)
-                if name == "b" and value is not None:
-                    merged["b"].update(
-                        {k: v for k, v in value.model_dump().items() if v is not None}
-                    )
-                elif value is not None or name == "delay_back_s":
-                    merged[name] = value
-            try:
-                new = LiveConfig.model_validate(merged)
-            except ValidationError as exc:
-                raise ConfigError(_errors(exc)) from None
+            new = self._merged(old, update)
             if new == old:
                 return new
             self._config = new
@@ -147,6 +136,24 @@ class ConfigStore:
         for listener in self._listeners:
             listener(old, new, source)
         return new
+
+    @staticmethod
+    def _merged(old: LiveConfig, update: dict[str, Any]) -> LiveConfig:
+        try:
+            patch = ConfigPatch.model_validate(update)
+        except ValidationError as exc:
+            raise ConfigError(_errors(exc)) from None
+        merged = old.model_dump()
+        for name in patch.model_fields_set:
+            value = getattr(patch, name)
+            if name == "b" and value is not None:
+                merged["b"].update({k: v for k, v in value.model_dump().items() if v is not None})
+            elif value is not None or name == "delay_back_s":
+                merged[name] = value
+        try:
+            return LiveConfig.model_validate(merged)
+        except ValidationError as exc:
+            raise ConfigError(_errors(exc)) from None
 
 
 def _errors(exc: ValidationError) -> list[dict[str, Any]]:

@@ -142,6 +142,16 @@ SIGNAL_GROUPS: Final[dict[str, dict[str, Any]]] = {
             "detail": _string("free text"),
         },
     ),
+    "/audit": _group(
+        "teleop.Audit",
+        "safety actions (arm, disarm, e-stop, config, faults, runs, latches) and who asked",
+        {
+            "action": _string("what was done"),
+            "source": _string("rest, websocket, viser, wheel, vehicle, station or run"),
+            "client": _string("host:port of the client that asked; empty if not a network one"),
+            "detail": _string("free text"),
+        },
+    ),
 }
 
 _REQUIRED: Final[dict[str, frozenset[str]]] = {

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from station.audit import AuditEvent, AuditLog, Source
 from station.config import ConfigStore, LiveConfig
 from station.faults import FaultBoard
 from station.inputs.base import InputSource
@@ -133,6 +134,11 @@ class StationRuntime:
         self.started_at = time.monotonic()
         self.bound_port: int | None = None
         """The REST port really bound (settings may say 0: any free port)."""
+        self.audit = AuditLog()
+        """The safety actions (``station.audit``): logged, recorded, ``GET /api/events``."""
+        self.audit.sinks.append(self._record_audit)
+        self._vehicle_seen: tuple[bool, bool, bool, int | None] | None = None
+        self._input_disarms_seen = 0
         self.store.subscribe(self._on_config)
         settings.record_dir.mkdir(parents=True, exist_ok=True)
 
@@ -183,6 +189,10 @@ class StationRuntime:
         snap = self.controller.tick(now)
         if self.controller.feedback is not fb and self.controller.feedback is not None:
             self.perf.release_s.add(now - self.controller.feedback.stamp_s)
+            self._audit_vehicle(self.controller.feedback)
+        if self.controller.input_disarms != self._input_disarms_seen:
+            self._input_disarms_seen = self.controller.input_disarms
+            self.audit.record("disarm", "wheel", detail="the input device disconnected while armed")
         faults = self.faults
         faults.active(now)  # an expiry changes the version
         faults_changed = faults.version != self._faults_applied
@@ -223,6 +233,8 @@ class StationRuntime:
 
     def _on_config(self, old: LiveConfig, new: LiveConfig, source: str) -> None:
         self._config_dirty = True
+        if source not in ("api", "run"):  # REST and runs record with their client themselves
+            self.audit.record("config", _config_source(source), detail=_changed(old, new))
         if new.input != old.input and source != "run":
             self.switch_input(self._source(new.input))
         for rec in self._recorders():
@@ -257,6 +269,53 @@ class StationRuntime:
         if old is not source and old is not self.browser:
             old.close()
         self.event("input", source.name)
+
+    # safety actions ----------------------------------------------------------------------
+
+    def arm(self, source: Source, client: str | None = None) -> None:
+        """The operator's explicit arm. The car then holds still until the active input has
+        been neutral once: an arm (or a latch cleared by it) never starts motion by itself."""
+        self.inputs.require_neutral()
+        self.controller.arm(time.monotonic())
+        self.event("arm", source)
+        self.audit.record("arm", source, client)
+
+    def disarm(self, source: Source, client: str | None = None, detail: str = "") -> None:
+        self.controller.disarm()
+        self.event("disarm", source)
+        self.audit.record("disarm", source, client, detail)
+
+    def estop(self, source: Source, client: str | None = None) -> None:
+        self.controller.estop()
+        self.event("estop", source)
+        self.audit.record("estop", source, client)
+
+    def _audit_vehicle(self, fb: VehicleFeedback) -> None:
+        """Latches set on the car and the car's session changing, as the feedback shows them."""
+        seen = (fb.armed, fb.estop, fb.watchdog_tripped, fb.session if fb.has_ack else None)
+        prev, self._vehicle_seen = self._vehicle_seen, seen
+        if prev is None:
+            return
+        if fb.watchdog_tripped and not prev[2]:
+            self.audit.record("latch", "vehicle", detail="watchdog tripped")
+        if fb.estop and not prev[1]:
+            self.audit.record("latch", "vehicle", detail="e-stop latched")
+        if seen[3] != prev[3] and seen[3] is not None:
+            ours = "this station's" if seen[3] == self.controller.session else "another"
+            self.audit.record("session", "vehicle", detail=f"the car follows {ours} session")
+
+    def _record_audit(self, event: AuditEvent) -> None:
+        for rec in self._recorders():
+            rec.log(
+                "/audit",
+                {
+                    "t_station_s": event.t_station_s,
+                    "action": event.action,
+                    "source": event.source,
+                    "client": event.client or "",
+                    "detail": event.detail,
+                },
+            )
 
     # recording and runs --------------------------------------------------------------------
 
@@ -314,12 +373,37 @@ class StationRuntime:
             "config": json.dumps(self.store.current.model_dump(mode="json")),
         }
 
-    def start_run(self, req: RunRequest) -> Run:
-        """Apply the run's config change (ConfigError propagates: nothing starts), switch to the
-        scripted operator, arm, record; RuntimeError if a run is already going."""
+    def run_refusal(self) -> str | None:
+        """Why a run cannot start now, or None. A run never arms the car nor clears a latch:
+        the operator arms, and the car must have confirmed it."""
         active = self.runs.active
         if active is not None and active.status == "running":
-            raise RuntimeError(f"run {active.id} is still running")
+            return f"run {active.id} is still running"
+        c = self.controller
+        if c.estopped:
+            return "the station's e-stop is latched: arm the car, then start the run"
+        if not c.armed:
+            return "the car is not armed: arm it, then start the run"
+        fb = c.feedback
+        if fb is None or not c.vehicle_connected(time.monotonic()):
+            return "no feedback from the car: it cannot confirm the arm"
+        if fb.estop or fb.watchdog_tripped:
+            latch = "e-stop" if fb.estop else "watchdog"
+            return f"the car's {latch} latch is set: arm the car, then start the run"
+        if not fb.armed:
+            return "the car has not confirmed the arm yet"
+        return None
+
+    def start_run(self, req: RunRequest, client: str | None = None) -> Run:
+        """Apply the run's config change (ConfigError propagates: nothing starts), switch to the
+        scripted operator, record. RuntimeError (nothing changed) when :meth:`run_refusal`
+        gives a reason. The input is neutral until the car stands on a settled link; then the
+        script plays from its first sample."""
+        if req.config:
+            self.store.check(req.config)
+        why = self.run_refusal()
+        if why is not None:
+            raise RuntimeError(why)
         if req.config:
             self.store.patch(req.config, source="run")
         run_id = self.runs.new_id()
@@ -331,8 +415,9 @@ class StationRuntime:
         run.requested_at = time.monotonic()
         self.runs.add(run)
         self.inputs.switch(NoInput(), wait_for_neutral=False)
-        self.controller.arm(run.requested_at)
         self.event("run_requested", run_id)
+        config = f" with config {req.config}" if req.config else ""
+        self.audit.record("run_requested", "rest", client, f"{run_id} {req.scenario}{config}")
         return run
 
     def _ready_for_run(self) -> bool:
@@ -356,6 +441,7 @@ class StationRuntime:
                 run.started = True
                 self.inputs.switch(script, wait_for_neutral=False)
                 self.event("run_start", run.id)
+                self.audit.record("run_start", "run", detail=run.id)
             elif now - run.requested_at > RUN_READY_TIMEOUT_S:
                 self._finish_run(
                     run,
@@ -375,6 +461,8 @@ class StationRuntime:
 
     def _finish_run(self, run: Run, status: str, error: str | None = None) -> None:
         self.controller.disarm()
+        ended = f"{run.id} {status}" + (f": {error}" if error else "")
+        self.audit.record("run_end", "run", detail=f"{ended}; the car is disarmed")
         previous = self._previous_source or NoInput()
         self.inputs.switch(previous)
         try:
@@ -397,6 +485,16 @@ class StationRuntime:
                 export_csv(run.recording, tmp)
                 tmp.replace(out)
         return out
+
+
+def _config_source(source: str) -> Source:
+    return "viser" if source == "viser" else "station"
+
+
+def _changed(old: LiveConfig, new: LiveConfig) -> str:
+    """``field=value`` for each field that differs."""
+    a, b = old.model_dump(mode="json"), new.model_dump(mode="json")
+    return " ".join(f"{k}={b[k]}" for k in b if a.get(k) != b[k])
 
 
 def log_snapshot(rec: Recorder, s: Snapshot) -> None:

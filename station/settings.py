@@ -42,7 +42,11 @@ class StationSettings(ZenohSettings):
     token: str | None = None
     """Bearer token for every mutating route and both WebSockets; required off loopback."""
     allowed_origins: Annotated[list[str], NoDecode] = Field(default_factory=list)
-    """Extra ``Origin`` values a WebSocket may come from (the station's own are always allowed)."""
+    """Extra ``Origin`` values a WebSocket or a mutating request may come from (the station's
+    own are always allowed)."""
+    allowed_hosts: Annotated[list[str], NoDecode] = Field(default_factory=list)
+    """Extra ``Host`` names requests may carry (loopback names and ``host`` are always allowed):
+    the name the station is reached by through a proxy or on a LAN, e.g. ``station.lan``."""
     input: InputName = "browser"
     """Initial input source."""
     rate: Annotated[float, Field(gt=0, le=2000, allow_inf_nan=False)] = 200.0
@@ -82,7 +86,7 @@ class StationSettings(ZenohSettings):
     model_wheelbase_m: Positive = 0.33
     model_max_steer_rad: Positive = 0.4189
 
-    @field_validator("allowed_origins", mode="before")
+    @field_validator("allowed_origins", "allowed_hosts", mode="before")
     @classmethod
     def _split(cls, v: object) -> object:
         return split_commas(v)

@@ -18,7 +18,6 @@ from __future__ import annotations
 import logging
 import math
 import threading
-import time
 from typing import Any
 
 import numpy as np
@@ -211,12 +210,10 @@ class LiveView:
         self.encoder.on_update(lambda _: self._patch({"encoder": self.encoder.value}))
 
     def _arm(self) -> None:
-        self.runtime.controller.arm(time.monotonic())
-        self.runtime.event("arm", "viser")
+        self.runtime.arm("viser")
 
     def _estop(self) -> None:
-        self.runtime.controller.estop()
-        self.runtime.event("estop", "viser")
+        self.runtime.estop("viser")
 
     def _patch(self, update: dict[str, Any]) -> None:
         if self._syncing:

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 from fastapi import APIRouter, Body, HTTPException, Path, status
 from pydantic import BaseModel, ConfigDict, Field
 
-from station.api.deps import Authorized, Runtime
+from station.api.deps import Authorized, Client, Runtime
 from station.faults import Direction, FullError, Side, where
 from teleop_core.faults import MAX_CLOCK_OFFSET_S, MAX_FAULT_DELAY_S, Fault, FaultKind
 
@@ -147,7 +147,9 @@ async def list_faults(rt: Runtime) -> FaultList:
         422: {"description": "a field is invalid; nothing was applied"},
     },
 )
-async def add_fault(rt: Runtime, req: Annotated[FaultRequest, Body()]) -> ActiveFault:
+async def add_fault(
+    rt: Runtime, client: Client, req: Annotated[FaultRequest, Body()]
+) -> ActiveFault:
     """Start one fault now; it is visible in ``GET /api/faults``, ``/api/state`` (``faults``)
     and the telemetry frame until it ends."""
     forward, back = where(
@@ -161,14 +163,16 @@ async def add_fault(rt: Runtime, req: Annotated[FaultRequest, Body()]) -> Active
     except FullError as exc:
         raise HTTPException(status.HTTP_409_CONFLICT, detail=str(exc)) from None
     rt.event("fault", f"{entry.fault.id} {req.kind}")
+    rt.audit.record("fault_injected", "rest", client, f"{entry.fault.id} {req.kind}")
     return ActiveFault(**entry.as_dict(now))
 
 
 @router.delete("", response_model=FaultList, dependencies=[Authorized])
-async def clear_faults(rt: Runtime) -> FaultList:
+async def clear_faults(rt: Runtime, client: Client) -> FaultList:
     """End every fault at once."""
     if rt.faults.clear():
         rt.event("faults_cleared")
+        rt.audit.record("fault_cleared", "rest", client, "all")
     return _active(rt)
 
 
@@ -178,10 +182,11 @@ async def clear_faults(rt: Runtime) -> FaultList:
     dependencies=[Authorized],
     responses={404: {"description": "no such active fault"}},
 )
-async def end_fault(rt: Runtime, fault_id: Annotated[int, Path(ge=0)]) -> FaultList:
+async def end_fault(rt: Runtime, client: Client, fault_id: Annotated[int, Path(ge=0)]) -> FaultList:
     if not rt.faults.remove(fault_id):
         raise HTTPException(status.HTTP_404_NOT_FOUND, detail=f"no active fault {fault_id}")
     rt.event("fault_end", str(fault_id))
+    rt.audit.record("fault_cleared", "rest", client, str(fault_id))
     return _active(rt)
 
 

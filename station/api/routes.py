@@ -6,12 +6,12 @@ import math
 import time
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Body, HTTPException, status
+from fastapi import APIRouter, Body, HTTPException, Query, status
 from fastapi.responses import FileResponse
 from pydantic import BaseModel
 
 from station.api import faults
-from station.api.deps import Authorized, Runtime
+from station.api.deps import Authorized, Client, Runtime
 from station.config import ConfigError, ConfigPatch, LiveConfig
 from station.runs import RunRequest
 
@@ -75,13 +75,16 @@ async def get_config(rt: Runtime) -> LiveConfig:
     dependencies=[Authorized],
     responses={422: {"description": "a field is invalid; nothing was applied"}},
 )
-def patch_config(rt: Runtime, patch: Annotated[ConfigPatch, Body()]) -> LiveConfig:
+def patch_config(rt: Runtime, client: Client, patch: Annotated[ConfigPatch, Body()]) -> LiveConfig:
     """Partial update, validated whole: any invalid field gives 422 naming it, and nothing is
     applied. Link settings reach the vehicle at once (and are re-published every 0.5 s)."""
+    update = patch.model_dump(exclude_unset=True)
     try:
-        return rt.store.patch(patch.model_dump(exclude_unset=True), source="api")
+        new = rt.store.patch(update, source="api")
     except ConfigError as exc:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, detail=exc.errors) from None
+    rt.audit.record("config", "rest", client, " ".join(f"{k}={v}" for k, v in update.items()))
+    return new
 
 
 @router.get("/state")
@@ -122,25 +125,23 @@ async def get_perf(rt: Runtime) -> dict[str, Any]:
 
 
 @router.post("/arm", response_model=ArmState, dependencies=[Authorized])
-async def arm(rt: Runtime) -> ArmState:
-    """The explicit arm: clears the station's e-stop and the vehicle's latches."""
-    rt.controller.arm(time.monotonic())
-    rt.event("arm")
+async def arm(rt: Runtime, client: Client) -> ArmState:
+    """The explicit arm: clears the station's e-stop and the vehicle's latches. The car then
+    holds still until the operator's input has been neutral once."""
+    rt.arm("rest", client)
     return ArmState(armed=rt.controller.armed, estop=rt.controller.estopped)
 
 
 @router.post("/disarm", response_model=ArmState, dependencies=[Authorized])
-async def disarm(rt: Runtime) -> ArmState:
-    rt.controller.disarm()
-    rt.event("disarm")
+async def disarm(rt: Runtime, client: Client) -> ArmState:
+    rt.disarm("rest", client)
     return ArmState(armed=rt.controller.armed, estop=rt.controller.estopped)
 
 
 @router.post("/estop", response_model=ArmState, dependencies=[Authorized])
-async def estop(rt: Runtime) -> ArmState:
+async def estop(rt: Runtime, client: Client) -> ArmState:
     """Latched until the next arm; never rate-limited."""
-    rt.controller.estop()
-    rt.event("estop")
+    rt.estop("rest", client)
     return ArmState(armed=rt.controller.armed, estop=rt.controller.estopped)
 
 
@@ -150,13 +151,18 @@ async def estop(rt: Runtime) -> ArmState:
     response_model=Accepted,
     dependencies=[Authorized],
     responses={
-        409: {"description": "a run is already going"},
+        409: {
+            "description": "a run is already going, or the car is not armed (disarmed, "
+            "latched, or its arm not yet confirmed); nothing changed"
+        },
         422: {"description": "a field is invalid; nothing started"},
     },
 )
-def start_run(rt: Runtime, req: Annotated[RunRequest, Body()]) -> Accepted:
+def start_run(rt: Runtime, client: Client, req: Annotated[RunRequest, Body()]) -> Accepted:
+    """Start a scripted run on the armed car. A run never arms the car or clears a latch:
+    arm first (``POST /api/arm``), wait for the car to confirm, then start the run."""
     try:
-        run = rt.start_run(req)
+        run = rt.start_run(req, client)
     except ConfigError as exc:
         errors = [{**e, "loc": ["body", "config", *e["loc"][1:]]} for e in exc.errors]
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, detail=errors) from None
@@ -213,13 +219,34 @@ def run_csv(rt: Runtime, run_id: str) -> FileResponse:
     return FileResponse(rt.export_run_csv(run), media_type="text/csv", filename=f"{run.id}.csv")
 
 
+class AuditRecord(BaseModel):
+    seq: int
+    time_unix_s: float
+    t_station_s: float
+    action: str
+    source: str
+    client: str | None
+    detail: str
+
+
+@router.get("/events", response_model=list[AuditRecord])
+async def events(
+    rt: Runtime, limit: Annotated[int, Query(ge=1, le=1000)] = 100
+) -> list[AuditRecord]:
+    """The newest ``limit`` audit records (safety actions), oldest first."""
+    return [AuditRecord(**e.as_dict()) for e in rt.audit.last(limit)]
+
+
 @router.post("/recording/start", response_model=RecordingState, dependencies=[Authorized])
-def recording_start(rt: Runtime) -> RecordingState:
+def recording_start(rt: Runtime, client: Client) -> RecordingState:
     """Record the whole session (every tick) until stopped."""
-    return RecordingState(recording=True, path=str(rt.start_session_recording()))
+    path = rt.start_session_recording()
+    rt.audit.record("recording_start", "rest", client, str(path))
+    return RecordingState(recording=True, path=str(path))
 
 
 @router.post("/recording/stop", response_model=RecordingState, dependencies=[Authorized])
-def recording_stop(rt: Runtime) -> RecordingState:
+def recording_stop(rt: Runtime, client: Client) -> RecordingState:
     path = rt.stop_session_recording()
+    rt.audit.record("recording_stop", "rest", client, "" if path is None else str(path))
     return RecordingState(recording=False, path=None if path is None else str(path))

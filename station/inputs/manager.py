@@ -26,9 +26,10 @@ class NoInput:
 
 
 class InputManager:
-    """Holds the active source. After :meth:`switch`, the output stays neutral until the new
-    source itself reads neutral once (so a pressed pedal on the new device does not lurch the car),
-    except for scripted sources, which start from their own first sample by design."""
+    """Holds the active source. After :meth:`switch` or :meth:`require_neutral`, the output stays
+    neutral until the source itself reads neutral once (so a pressed pedal on the new device, or
+    held while arming, does not lurch the car), except for scripted runs, which are switched in
+    only once the armed car stands still and start from their own first sample by design."""
 
     def __init__(self, source: InputSource | None = None) -> None:
         self._lock = threading.Lock()
@@ -48,6 +49,18 @@ class InputManager:
             self._waiting_neutral = wait_for_neutral
         return old
 
+    @property
+    def waiting_neutral(self) -> bool:
+        """The output is held neutral until the source reads neutral once."""
+        with self._lock:
+            return self._waiting_neutral
+
+    def require_neutral(self) -> None:
+        """Hold the output neutral until the active source reads neutral once (after an arm:
+        a pedal held down or a wheel turned while arming does not move the car)."""
+        with self._lock:
+            self._waiting_neutral = True
+
     def read(self, now_s: float) -> OperatorInput:
         with self._lock:
             source, waiting = self._source, self._waiting_neutral
@@ -58,7 +71,7 @@ class InputManager:
                     self._waiting_neutral = False
             else:
                 value = OperatorInput(
-                    0.0, 0.0, value.connected, "waiting for neutral after switching input"
+                    0.0, 0.0, value.connected, "waiting for neutral (after arming or switching)"
                 )
         self.last = value
         return value

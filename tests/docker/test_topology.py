@@ -184,6 +184,11 @@ def test_router_vehicle_and_station_in_client_mode_complete_a_live_run(
         )
         assert absent.returncode == 1, "no agent for that id: unhealthy"
 
+        topology.request("POST", "/api/arm")
+        deadline = time.monotonic() + 10.0
+        while not topology.request("GET", "/api/state")["vehicle_flags"]["armed"]:
+            assert time.monotonic() < deadline, "the car did not confirm the arm"
+            time.sleep(0.1)
         run_id = topology.request("POST", "/api/runs", {"scenario": "step", "duration_s": 4})["id"]
         deadline = time.monotonic() + 30.0
         run: dict[str, Any] = {}

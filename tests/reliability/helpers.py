@@ -149,3 +149,13 @@ def cpu_steal() -> float:
     ``/proc/stat``): a timing test prints it, so a failure on a busy host says so."""
     fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()
     return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+
+
+def arm_through_neutral(c: Any, runtime: Any, src: Constant) -> None:
+    """Arm as an operator does: an arm holds the car until the input has been neutral once, so
+    the pedal is lifted around the arm and pressed again once the station has seen neutral."""
+    held = src.value
+    src.set(0.0)
+    assert c.post("/api/arm").status_code == 200
+    wait_until(lambda: not runtime.inputs.waiting_neutral, 5, "the input to read neutral")
+    src.set(held.throttle, held.steering)

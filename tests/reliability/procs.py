@@ -78,6 +78,15 @@ class Throttle:
             except Exception:  # the station went away
                 return
 
+    def arm_through_neutral(self, c: httpx.Client) -> None:
+        """Arm as an operator does: an arm holds the car until the input has been neutral, so
+        the pedal is lifted around the arm, then pressed again."""
+        held, self.value = self.value, 0.0
+        time.sleep(0.1)
+        assert c.post("/api/arm").status_code == 200
+        time.sleep(0.2)
+        self.value = held
+
     def close(self) -> None:
         self._stop.set()
         self._thread.join(2)

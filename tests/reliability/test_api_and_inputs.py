@@ -124,8 +124,8 @@ def test_10_malformed_and_oversized_payloads_are_dropped_and_counted(sys_: Syste
     assert c.patch("/api/config", json={"mode": "raw"}).status_code == 200
     from tests.reliability.helpers import Constant
 
-    s.station.runtime.switch_input(Constant(0.1), wait_for_neutral=False)
     c.post("/api/arm")
+    s.station.runtime.switch_input(Constant(0.1), wait_for_neutral=False)
     wait_speed(s.tap, 0.5)
     print(
         f"\n[10] {n} hostile payloads on each of 5 keys (+ time queries): vehicle counted "
@@ -165,6 +165,8 @@ def test_12_g29_unplugged_mid_drive(sys_: System) -> None:
         lambda: (i := state(c)["input"])["connected"] and i["warning"] is None, 5, "the wheel"
     )
     c.post("/api/arm")
+    # an arm holds the car until the input reads neutral: the released wheel, once
+    wait_until(lambda: not rt.inputs.waiting_neutral, 5, "the wheel to read neutral")
     devices[0].feed([(0, 0, ecodes.EV_ABS, ecodes.ABS_Z, PRESSED), (0, 0, ecodes.EV_SYN, 0, 0)])
     wait_speed(tap, 1.5)
     snaps: list[Any] = []
@@ -185,6 +187,14 @@ def test_12_g29_unplugged_mid_drive(sys_: System) -> None:
     assert all(abs(x.fb.y_r[0]) < STOPPED_MPS and not x.fb.armed for x in tap.since(t_back))
     assert state(c)["x_o"][0] > 0.2  # the pedal is pressed, the car still does not move
     c.post("/api/arm")
+    # the arm with the pedal still pressed: the car holds still until the pedal is released
+    t_arm = time.monotonic()
+    time.sleep(0.5)
+    assert state(c)["x_o"] == [0.0, 0.0] and rt.inputs.waiting_neutral
+    assert all(abs(x.fb.y_r[0]) < STOPPED_MPS for x in tap.since(t_arm))
+    devices[-1].feed([(0, 0, ecodes.EV_ABS, ecodes.ABS_Z, 255), (0, 0, ecodes.EV_SYN, 0, 0)])
+    wait_until(lambda: not rt.inputs.waiting_neutral, 3, "the released pedal to be read")
+    devices[-1].feed([(0, 0, ecodes.EV_ABS, ecodes.ABS_Z, PRESSED), (0, 0, ecodes.EV_SYN, 0, 0)])
     wait_speed(tap, 1.0)
     print(
         f"\n[12] unplugged: neutral on the next tick, station disarmed, car stopped after "

@@ -18,6 +18,7 @@ from tests.reliability.helpers import (
     WATCHDOG_S,
     Constant,
     Tap,
+    arm_through_neutral,
     state,
     stop_time,
     wait_speed,
@@ -39,8 +40,10 @@ def _drive(s: System, throttle: float, mode: str = "raw") -> Constant:
     c = s.api
     assert c.patch("/api/config", json={"mode": mode}).status_code == 200
     src = Constant(throttle)
-    s.station.runtime.switch_input(src, wait_for_neutral=False)
     assert c.post("/api/arm").status_code == 200
+    # the tests' operator is put on after the arm: an arm holds the car until the input has
+    # been neutral, which a constant source never is
+    s.station.runtime.switch_input(src, wait_for_neutral=False)
     return src
 
 
@@ -49,10 +52,10 @@ def test_1_outage_stops_the_car_latched_until_armed(sys_: System) -> None:
     ``watchdog_s`` + braking time of the last command it got, the watchdog latches, and when the
     link returns the car does not move until the operator arms again."""
     s, c, tap = sys_, sys_.api, sys_.tap
-    _drive(s, V_DRIVE / V_MAX)
+    src = _drive(s, V_DRIVE / V_MAX)
     times, margins = [], []
     for _ in range(TRIES):
-        c.post("/api/arm")
+        arm_through_neutral(c, s.station.runtime, src)
         wait_speed(tap, 0.9 * V_DRIVE)
         t_fault = time.monotonic()
         r = c.post("/api/faults", json={"kind": "outage", "duration_s": OUTAGE_S})

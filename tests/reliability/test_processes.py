@@ -74,7 +74,7 @@ def test_2_station_killed_mid_drive(car: tuple[str, Proc, Tap], tmp_path: Path) 
                 time.sleep(0.3)
                 assert all(abs(x.fb.y_r[0]) < STOPPED_MPS for x in tap.since(t_on)), "moved"
                 assert not tap.latest().armed  # type: ignore[union-attr]
-                assert c.post("/api/arm").status_code == 200
+                thr.arm_through_neutral(c)
                 wait_speed(tap, 0.9 * 2.0)
             t_kill = time.monotonic()
             st.proc.p.send_signal(signal.SIGKILL)
@@ -198,7 +198,7 @@ def test_11_sigterm_with_clients_attached(tmp_path: Path) -> None:
             thr = Throttle(st, 0.1)
             viewer = connect(f"ws://127.0.0.1:{st.viser_port}", close_timeout=0.5)
             with st.client() as c:
-                c.post("/api/arm")
+                thr.arm_through_neutral(c)
             wait_until(lambda tap=tap: tap.speed() > 0.2, 10, "the car to move")
             tele.recv(timeout=2)
             t_term = time.monotonic()

@@ -57,6 +57,17 @@ def wait_until(cond: Callable[[], Any], timeout_s: float, what: str, period_s: f
     raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
+def arm_and_wait(c: httpx.Client, timeout_s: float = 5.0) -> None:
+    """Arm through REST and wait until the car confirms it (a run needs both)."""
+    r = c.post("/api/arm")
+    assert r.status_code == 200, r.text
+    wait_until(
+        lambda: c.get("/api/state").json()["vehicle_flags"]["armed"],
+        timeout_s,
+        "the car to confirm the arm",
+    )
+
+
 class Proc:
     """A subprocess with its output collected; killed at :meth:`close` if still running."""
 

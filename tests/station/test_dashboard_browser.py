@@ -408,6 +408,16 @@ def test_scripted_run_from_the_runs_panel(dash: Dashboard, live: Live) -> None:
     form.locator('select[name="scenario"]').select_option("step")
     form.locator('input[name="duration_s"]').fill("4")
     form.locator('input[name="step"]').fill("0.5")
+    # a run never arms the car: refused (409, the reason shown), nothing started
+    runs_before = live.api.get("/api/runs").json()
+    form.locator("#run-start").click()
+    err = form.locator('[data-err="run"]')
+    wait_until(lambda: "not armed" in err.inner_text(), WAIT, "the refusal to show")
+    assert err.inner_text().startswith("409")
+    assert live.api.get("/api/runs").json() == runs_before
+    assert not live.state()["vehicle_flags"]["armed"]
+    page.locator("#arm").click()
+    wait_until(lambda: live.state()["vehicle_flags"]["armed"], WAIT, "the vehicle to arm")
     form.locator("#run-start").click()
     wait_until(lambda: "running" in dash.text("#run-status"), WAIT, "the run to show as running")
     run_id = dash.text("#run-status").split(":")[0]

@@ -15,6 +15,7 @@ from tests.station.browser import ARTIFACTS, chromium
 from tests.station.live import (
     LiveStation,
     Proc,
+    arm_and_wait,
     free_port,
     live_station,
     vehicle_process,
@@ -70,6 +71,7 @@ def _plot_png(page: Page) -> bytes:
 def test_live_view_plots_change_during_a_run(viser_system: LiveStation, page: Page) -> None:
     assert page.locator(".uplot").count() == 4
     with viser_system.client() as c:
+        arm_and_wait(c, 15)
         assert c.post("/api/runs", json={"scenario": "step", "duration_s": 6}).status_code == 202
         wait_until(lambda: abs(c.get("/api/state").json()["y_r"][0]) > 0.5, 15, "the car to move")
         first = _plot_png(page)

@@ -58,6 +58,14 @@ def sample(topic: str, k: int) -> dict[str, Any]:
     if topic == "/config":
         config = {"delay_s": 0.25 * k, "mode": "smith", "b": [7.5, 5.0], "nested": {"on": True}}
         return {"t_station_s": t, "config": config, "source": "rest"}
+    if topic == "/audit":
+        return {
+            "t_station_s": t,
+            "action": "arm",
+            "source": "rest",
+            "client": "127.0.0.1:54321",
+            "detail": f"tick {k}",
+        }
     return {"t_station_s": t, "event": "arm", "detail": f'tick {k}, with "quotes"\nand a line'}
 
 

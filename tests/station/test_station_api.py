@@ -18,7 +18,7 @@ from websockets.sync.client import connect
 from teleop_core.livelink import LiveLink
 from teleop_core.modes import Mode
 from teleop_core.sim import SimCase, simulate
-from tests.station.live import DEFAULTS, LiveStation, Proc, wait_until
+from tests.station.live import DEFAULTS, LiveStation, Proc, arm_and_wait, wait_until
 
 
 @pytest.fixture
@@ -208,6 +208,7 @@ def test_live_run_agrees_with_the_bench_and_is_recorded(
 ) -> None:
     """Issue 4's 'sim and live agree': a live wave+smith step at 0.5 s through the real link."""
     st, _ = system
+    arm_and_wait(api)
     r = api.post(
         "/api/runs",
         json={
