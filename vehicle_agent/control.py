@@ -9,9 +9,9 @@ rate and :mod:`vehicle_agent.agent` moves bytes between it and zenoh. One tick, 
    wrong-version and foreign-vehicle messages are dropped and counted here), latch an e-stop at
    once, apply a new link configuration, push commands
    into the link emulator with their stamps mapped to the vehicle clock;
-2. take the newest command the emulator releases; feed the watchdog; apply its arm flags; its
-   mode, encoder and ``b`` become active at this tick boundary;
-3. trip the watchdog if armed and starved;
+2. take the newest command the emulator releases; feed the watchdog if the command is fresh;
+   apply its arm flags; its mode, encoder and ``b`` become active at this tick boundary;
+3. trip the watchdog if armed and starved, or if the loop was away longer than ``watchdog_s``;
 4. bridge the measured forward delay ``now - (stamp + offset)`` with the predictor (``+mj``
    modes: the configured one, minimum-jerk by default; otherwise hold the last value), then the
    energy guard when enabled;
@@ -324,7 +324,7 @@ class VehicleController:
         if released is not None:
             self._act_on(released, now_s)
         was_armed = self.safety.armed
-        self.safety.check(now_s)
+        self.safety.check(now_s, gap_s=elapsed)
         if was_armed and not self.safety.armed:
             self._start_braking()
 
@@ -459,7 +459,10 @@ class VehicleController:
         self.acting_sent_s = rel.sent_s
         if self.active != before:
             self.servo.transfer()
-        self.safety.watchdog.feed(now_s)
+        # fresh: no older than the delay the emulator gave it (configured delay, its ramp, the
+        # jitter draw, injected delay) plus watchdog_s; older ones queued during a stall
+        emulated_s = max(rel.due_s - rel.sent_s, 0.0)
+        self.safety.watchdog.feed(now_s, now_s - rel.sent_s, emulated_s)
         was_armed = self.safety.armed
         self.safety.command(cmd.armed_request, cmd.estop, cmd.arm_pulse, rel.sent_s, now_s)
         if self.safety.armed and not was_armed:

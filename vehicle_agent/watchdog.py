@@ -4,8 +4,13 @@ States: *disarmed* (initial), *armed*, and two latches, ``estop`` and ``watchdog
 The vehicle drives only while armed; otherwise the agent brakes to zero at ``decel`` and centres
 the steering.
 
-* The watchdog is fed by every command the link emulator releases. While armed, ``watchdog_s``
-  without one trips it: latch ``watchdog_tripped``, disarm.
+* The watchdog is fed by the commands the link emulator releases that are *fresh*: their age
+  by the stamp mapped to the vehicle clock is within the delay the emulator gave them (the
+  configured delay, its ramp after a change, the jitter draw, injected delay) plus
+  ``watchdog_s``. Commands that queued up while this process or its host stalled are
+  acted on but do not feed it. While armed, ``watchdog_s`` without a fresh command trips it,
+  and so does a gap of more than ``watchdog_s`` between two ticks (the loop itself stalled):
+  latch ``watchdog_tripped``, disarm.
 * ``ESTOP`` in any valid command latches ``estop`` and disarms, as soon as it is received.
 * A command without ``ARM`` disarms (no latch).
 * Only an ``ARM_PULSE`` (with ``ARM`` and without ``ESTOP``) arms, and it clears the latches only
@@ -26,9 +31,17 @@ class Watchdog:
             raise ValueError("require timeout_s > 0")
         self.timeout_s = timeout_s
         self.last_feed_s = -math.inf
+        self.stale = 0
+        """Commands too old to feed the watchdog."""
 
-    def feed(self, now_s: float) -> None:
+    def feed(self, now_s: float, age_s: float = 0.0, expected_delay_s: float = 0.0) -> bool:
+        """A command ``age_s`` old (now minus its mapped stamp) feeds the watchdog only if
+        ``age_s <= expected_delay_s + timeout_s``; returns whether it did."""
+        if not age_s <= expected_delay_s + self.timeout_s:  # NaN counts as stale
+            self.stale += 1
+            return False
         self.last_feed_s = now_s
+        return True
 
     def ok(self, now_s: float) -> bool:
         """Fed within ``timeout_s`` of ``now_s``."""
@@ -68,9 +81,10 @@ class SafetyLatch:
             self.watchdog_tripped = False
             self.armed = True
 
-    def check(self, now_s: float) -> None:
-        """Trip the watchdog if armed and starved."""
-        if self.armed and not self.watchdog.ok(now_s):
+    def check(self, now_s: float, gap_s: float = 0.0) -> None:
+        """Trip the watchdog if armed and starved, or if the loop was away (``gap_s``, the time
+        since the previous tick) for longer than its timeout."""
+        if self.armed and (not self.watchdog.ok(now_s) or gap_s > self.watchdog.timeout_s):
             self.watchdog_tripped = True
             self.armed = False
             self.latched_at_s = max(self.latched_at_s, now_s)

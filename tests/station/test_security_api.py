@@ -4,6 +4,8 @@ agent process over zenoh, the station in a real uvicorn server, real Chromium fo
 from __future__ import annotations
 
 import json
+import os
+import signal
 import threading
 import time
 from collections.abc import Iterator
@@ -119,6 +121,58 @@ def test_after_an_arm_the_car_holds_still_until_the_input_was_neutral(
     finally:
         stop.set()
         t.join(5)
+
+
+class _Pedal:
+    """The browser input socket held at one command from a thread (the operator's foot)."""
+
+    def __init__(self, st: LiveStation, throttle: float) -> None:
+        self.command = {"throttle": throttle, "steering": 0.0}
+        self._stop = threading.Event()
+        self._url = st.url.replace("http", "ws") + "/ws/input"
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        with connect(self._url) as ws:
+            while not self._stop.is_set():
+                ws.send(json.dumps(self.command))
+                time.sleep(0.02)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5)
+
+
+def test_a_frozen_vehicle_process_trips_the_watchdog_on_resume(
+    api: httpx.Client, system: tuple[LiveStation, Proc]
+) -> None:
+    st, vehicle = system
+    pedal = _Pedal(st, 0.0)
+    try:
+        arm_and_wait(api)
+        pedal.command["throttle"] = 0.4
+        wait_until(lambda: state(api)["y_r"][0] > 1.5, 10.0, "the car to drive")
+        os.kill(vehicle.p.pid, signal.SIGSTOP)
+        try:
+            time.sleep(1.0)
+        finally:
+            os.kill(vehicle.p.pid, signal.SIGCONT)
+        s = wait_until(
+            lambda: (x := state(api))["vehicle_flags"]["watchdog_tripped"] and x,
+            3.0,
+            "the watchdog to trip on resume",
+        )
+        assert not s["vehicle_flags"]["armed"]
+        wait_until(lambda: abs(state(api)["y_r"][0]) < 0.02, 5.0, "the car to brake to a stop")
+        time.sleep(1.0)  # the pedal is still down and the station still armed: latched
+        s = state(api)
+        assert s["armed"] and s["x_o"][0] == 0.4
+        assert s["vehicle_flags"]["watchdog_tripped"] and abs(s["y_r"][0]) < 0.02
+        arm_and_wait(api)
+        assert not state(api)["vehicle_flags"]["watchdog_tripped"]
+    finally:
+        pedal.close()
 
 
 # a browser-safe API ----------------------------------------------------------------------

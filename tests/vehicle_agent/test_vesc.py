@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import logging
 import math
 import os
 import time
@@ -330,3 +331,16 @@ def test_defaults_are_f1tenth() -> None:
     assert (config.servo_min, config.servo_max) == (0.15, 0.85)
     assert config.baudrate == 115200
     assert config.wheelbase_m == 0.33
+
+
+def test_open_warns_to_set_the_vescs_own_timeout(
+    fake: FakeVesc, config: VescConfig, caplog: pytest.LogCaptureFixture
+) -> None:
+    with (
+        caplog.at_level(logging.WARNING, logger="vehicle_agent.backends.vesc"),
+        VescBackend(config),
+    ):
+        pass
+    assert any(
+        "Timeout" in r.getMessage() and "docs/vesc.md" in r.getMessage() for r in caplog.records
+    )

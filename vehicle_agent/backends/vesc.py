@@ -49,6 +49,7 @@ means the agent's steering limit and this calibration disagree;
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import select
@@ -79,6 +80,15 @@ _INT32_MIN: Final = -(2**31)
 _INT32_MAX: Final = 2**31 - 1
 _VALUES_PREFIX: Final = struct.Struct(">BhhiiiihihiiiiiiB")
 """GetValues reply from the command byte to the fault code (54 bytes)."""
+
+log = logging.getLogger(__name__)
+
+TIMEOUT_WARNING = (
+    "the VESC's own command timeout cannot be read over this protocol (the firmware reports "
+    "it only inside its app configuration, whose layout changes between versions): make sure "
+    "App Settings > General > Timeout is set (300 ms, with a brake current), so that the motor "
+    "stops by itself if this agent or its USB link dies (docs/vesc.md)"
+)
 
 
 def crc16(payload: bytes) -> int:
@@ -360,6 +370,7 @@ class VescBackend(ClosesOnExit):
         self._fd: int = self._serial.fileno()
         os.set_blocking(self._fd, False)
         self._serial.reset_input_buffer()
+        log.warning(TIMEOUT_WARNING)
 
     @property
     def bad_frames(self) -> int:
