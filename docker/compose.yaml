@@ -24,14 +24,18 @@ x-app: &app
 
 x-station-env: &station-env
   # in a container the station must bind 0.0.0.0 to be reachable through the published port;
-  # off loopback it requires a token (the API drives a car). The ports are published on the
-  # host's 127.0.0.1 only; set STATION_TOKEN to your own before publishing them any wider.
+  # off loopback it requires a token (the API drives a car), and there is no default one:
+  #   STATION_TOKEN=$(openssl rand -hex 16) docker compose -f docker/compose.yaml up --build
   STATION_HOST: 0.0.0.0
   STATION_PORT: "8000"
   STATION_VISER_PORT: "8080"
-  STATION_TOKEN: ${STATION_TOKEN:-change-me-demo-token}
+  STATION_TOKEN: ${STATION_TOKEN:?set STATION_TOKEN to a secret of 8 characters or more}
   STATION_MODE: client
   STATION_CONNECT: tcp/zenoh:7447
+  # the router is reached over compose's private network by its service name, which is not
+  # loopback: accepted without mutual TLS on purpose (docs/security.md; real cars pair with
+  # teleop-certs instead)
+  STATION_INSECURE_LINK: "true"
   STATION_VEHICLE_ID: ${VEHICLE_ID:-car0}
   STATION_RECORD_DIR: /data/recordings
 
@@ -71,6 +75,7 @@ services:
       VEHICLE_MODE: client
       VEHICLE_CONNECT: tcp/zenoh:7447
       VEHICLE_VEHICLE_ID: ${VEHICLE_ID:-car0}
+      VEHICLE_INSECURE_LINK: "true"  # compose's private network, as for the station
     depends_on:
       zenoh:
         condition: service_healthy

@@ -23,7 +23,10 @@ from pydantic import ValidationError
 
 from station.runtime import StationRuntime
 from station.settings import StationSettings
+from teleop_runtime.linksec import INSECURE_WARNING
+from teleop_runtime.logfmt import LOG_FORMATS, configure_logging
 from teleop_runtime.realtime import freeze_heap
+from teleop_runtime.settings import link_refusal_of
 
 log = logging.getLogger(__name__)
 
@@ -48,12 +51,42 @@ def build_parser() -> argparse.ArgumentParser:
         help="SCHED_FIFO priority of the loop thread, 0 = normal scheduling (default 20)",
     )
     p.add_argument("--record-dir", dest="record_dir")
+    p.add_argument(
+        "--allowed-host",
+        action="append",
+        dest="allowed_hosts",
+        help="a Host name requests may carry besides loopback and --host (repeatable)",
+    )
+    p.add_argument(
+        "--zenoh-config",
+        dest="zenoh_config_file",
+        metavar="FILE",
+        help="zenoh JSON5 config the zenoh options are written over (TLS, access control)",
+    )
+    p.add_argument(
+        "--insecure-link",
+        dest="insecure_link",
+        action="store_const",
+        const=True,
+        help="accept a non-loopback zenoh endpoint without mutual TLS (anyone reaching it "
+        "can drive the car)",
+    )
     p.add_argument("--log-level", default=os.environ.get("STATION_LOG_LEVEL", "info"))
+    p.add_argument(
+        "--log-format",
+        choices=LOG_FORMATS,
+        default=os.environ.get("STATION_LOG_FORMAT", "text"),
+        help="text, or json: one JSON object per line (the audit trail's fields included)",
+    )
     return p
 
 
 def settings_from(args: argparse.Namespace) -> StationSettings:
-    given = {k: v for k, v in vars(args).items() if v is not None and k != "log_level"}
+    given = {
+        k: v
+        for k, v in vars(args).items()
+        if v is not None and k not in ("log_level", "log_format")
+    }
     return StationSettings(**given)
 
 
@@ -71,14 +104,24 @@ def _describe(exc: ValidationError) -> str:
 
 def main(argv: Sequence[str] | None = None) -> None:
     args = build_parser().parse_args(argv)
+    if args.log_format not in LOG_FORMATS:
+        print(f"teleop-station: invalid setting log_format: {args.log_format}", file=sys.stderr)
+        raise SystemExit(2)
     try:
         settings = settings_from(args)
+        refusal = link_refusal_of(settings)
     except ValidationError as exc:
         print(f"teleop-station: invalid setting: {_describe(exc)}", file=sys.stderr)
         raise SystemExit(2) from None
-    logging.basicConfig(
-        level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s"
-    )
+    except ValueError as exc:
+        print(f"teleop-station: invalid setting {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    if refusal is not None:
+        print(f"teleop-station: refusing an unauthenticated zenoh link: {refusal}", file=sys.stderr)
+        raise SystemExit(2)
+    configure_logging(args.log_level, args.log_format)
+    if settings.insecure_link:
+        log.warning(INSECURE_WARNING)
     serve(settings)
 
 

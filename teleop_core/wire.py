@@ -722,6 +722,8 @@ class Status:
     dropped: dict[str, int] = field(default_factory=lambda: dict.fromkeys(DROP_REASONS, 0))
     overruns: int = 0
     faults: dict[str, Any] = field(default_factory=dict)
+    insecure_link: bool = False
+    """The agent runs with ``--insecure-link`` (optional when parsing)."""
 
     def to_json(self) -> bytes:
         return json.dumps(
@@ -749,6 +751,7 @@ class Status:
                 "dropped": dict(self.dropped),
                 "overruns": self.overruns,
                 "faults": self.faults,
+                "insecure_link": self.insecure_link,
             }
         ).encode()
 
@@ -792,4 +795,5 @@ class Status:
             dropped=dict(dropped),
             overruns=_integer(obj, "overruns", w),
             faults=faults,
+            insecure_link=_boolean(obj, "insecure_link", w) if "insecure_link" in obj else False,
         )

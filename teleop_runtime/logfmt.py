@@ -48,14 +48,14 @@ class JsonFormatter(logging.Formatter):
         return json.dumps(out, default=str)
 
 
-def configure_logging(level: str, fmt: LogFormat = "text") -> None:
-    """The root logger writes to stderr in ``fmt`` at ``level`` (replacing earlier handlers)."""
+def configure_logging(level: str, fmt: str = "text") -> None:
+    """The root logger writes to stderr in ``fmt`` at ``level``. Like ``logging.basicConfig``,
+    a root logger that already has handlers (an embedding program's, pytest's) keeps them."""
     if fmt not in LOG_FORMATS:
         raise ValueError(f"require a log format in {LOG_FORMATS}, got {fmt!r}")
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(JsonFormatter() if fmt == "json" else TextFormatter())
     root = logging.getLogger()
-    for h in list(root.handlers):
-        root.removeHandler(h)
-    root.addHandler(handler)
+    if not root.handlers:
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(JsonFormatter() if fmt == "json" else TextFormatter())
+        root.addHandler(handler)
     root.setLevel(level.upper())

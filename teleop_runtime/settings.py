@@ -34,6 +34,9 @@ class ZenohSettings(BaseSettings):
     """Zenoh multicast scouting; off unless asked for (explicit endpoints instead)."""
     zenoh_config_file: Path | None = None
     """A zenoh JSON5 config the zenoh settings are written over (TLS, login); None: none."""
+    insecure_link: bool = False
+    """Accept a zenoh endpoint beyond loopback without mutual TLS (teleop_runtime.linksec):
+    anyone who reaches it can then drive the car."""
     loop_priority: Annotated[int, Field(ge=0, le=99)] = 20
     """``SCHED_FIFO`` priority of the control loop's thread; 0: normal scheduling. Without the
     privilege the loop runs at normal priority (a warning in the log)."""
@@ -68,3 +71,19 @@ class ZenohSettings(BaseSettings):
         if self.mode == "client" and not self.connect:
             raise ValueError("connect: client mode needs at least one --connect endpoint")
         return self
+
+
+def link_refusal_of(settings: ZenohSettings) -> str | None:
+    """Why these settings' zenoh link would be unauthenticated beyond loopback (and
+    ``insecure_link`` is not set), or None. Raises ValueError if the config file is unusable."""
+    from teleop_runtime.linksec import link_refusal
+    from teleop_runtime.zenoh_io import zenoh_config
+
+    s = settings
+    try:
+        conf = zenoh_config(s.mode, s.listen, s.connect, s.multicast_scouting, s.zenoh_config_file)
+    except Exception as exc:  # zenoh raises its own ZError for a missing or invalid file
+        raise ValueError(f"zenoh_config_file: {exc}") from None
+    if s.insecure_link:
+        return None
+    return link_refusal(conf)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from dataclasses import replace
 
 import numpy as np
 import zenoh
@@ -25,6 +26,7 @@ from teleop_runtime.zenoh_io import (
     declare_telemetry_publisher,
     zenoh_config,
 )
+from vehicle_agent.audit import SafetyAudit
 from vehicle_agent.backends import DriveBackend, steering_range_rad
 from vehicle_agent.control import ControllerConfig, Limits, VehicleController
 from vehicle_agent.settings import VehicleSettings
@@ -93,6 +95,7 @@ class VehicleAgent(ClosesOnExit):
         )
         self.perf = PerfProbe(settings.period_s)
         """Timing samples for ``teleop-bench live``, served on the ``perf`` queryable."""
+        self.audit = SafetyAudit(settings.vehicle_id)
         self.failed = threading.Event()
         self.publish_errors = 0
         self._session: zenoh.Session | None = None
@@ -199,10 +202,14 @@ class VehicleAgent(ClosesOnExit):
         c.overruns = self.loop.overruns
         acting = c.acting
         result = c.tick(now_s, self._send_feedback)
+        self.audit.observe(c.safety, c.session, now_s)
         if c.acting is not acting and c.acting is not None:
             perf.release_s.add(now_s - c.acting.stamp_s)
         if result.status is not None:
-            self._put(self._status_pub, result.status.to_json())
+            status = result.status
+            if self.settings.insecure_link:
+                status = replace(status, insecure_link=True)
+            self._put(self._status_pub, status.to_json())
         c.finish_tick()
         if result.phase_shift_s:
             self.loop.shift(result.phase_shift_s)

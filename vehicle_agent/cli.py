@@ -18,7 +18,10 @@ from typing import Any
 import zenoh
 from pydantic import ValidationError
 
+from teleop_runtime.linksec import INSECURE_WARNING
+from teleop_runtime.logfmt import LOG_FORMATS, configure_logging
 from teleop_runtime.realtime import freeze_heap
+from teleop_runtime.settings import link_refusal_of
 from vehicle_agent.agent import VehicleAgent, limits_from
 from vehicle_agent.backends import make_backend
 from vehicle_agent.settings import VehicleSettings
@@ -62,7 +65,27 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--max-steer-rad", dest="max_steer_rad", type=float, help="steering limit")
     p.add_argument("--max-accel", dest="max_accel", type=float, help="acceleration limit")
     p.add_argument("--seed", type=int, help="seed of the link emulator's random draws")
+    p.add_argument(
+        "--zenoh-config",
+        dest="zenoh_config_file",
+        metavar="FILE",
+        help="zenoh JSON5 config the zenoh options are written over (TLS, access control)",
+    )
+    p.add_argument(
+        "--insecure-link",
+        dest="insecure_link",
+        action="store_const",
+        const=True,
+        help="accept a non-loopback zenoh endpoint without mutual TLS (anyone reaching it "
+        "can drive the car)",
+    )
     p.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
+    p.add_argument(
+        "--log-format",
+        choices=LOG_FORMATS,
+        default="text",
+        help="text, or json: one JSON object per line",
+    )
     return p
 
 
@@ -83,27 +106,31 @@ def load_settings(argv: Sequence[str] | None = None) -> tuple[VehicleSettings, s
     """Parse the command line over the environment; exits 2 naming a bad setting."""
     args = _parser().parse_args(argv)
     overrides: dict[str, Any] = {
-        k: v for k, v in vars(args).items() if v is not None and k != "log_level"
+        k: v
+        for k, v in vars(args).items()
+        if v is not None and k not in ("log_level", "log_format")
     }
     try:
         settings = VehicleSettings(**overrides)
         limits_from(settings)
+        refusal = link_refusal_of(settings)
     except ValidationError as e:
         print(f"vehicle-agent: {_setting_error(e)}", file=sys.stderr)
         raise SystemExit(2) from None
     except (ValueError, ImportError) as e:
         print(f"vehicle-agent: invalid setting {e}", file=sys.stderr)
         raise SystemExit(2) from None
+    if refusal is not None:
+        print(f"vehicle-agent: refusing an unauthenticated zenoh link: {refusal}", file=sys.stderr)
+        raise SystemExit(2)
     return settings, str(args.log_level)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     settings, level = load_settings(argv)
-    logging.basicConfig(
-        level=level.upper(),
-        stream=sys.stderr,
-        format="%(asctime)s %(name)s %(levelname)s %(message)s",
-    )
+    configure_logging(level, _parser().parse_args(argv).log_format)
+    if settings.insecure_link:
+        log.warning(INSECURE_WARNING)
     done = threading.Event()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:

@@ -108,6 +108,7 @@ async def get_state(rt: Runtime) -> dict[str, Any]:
     snap["config"] = rt.store.current.model_dump(mode="json")
     snap["config_version"] = rt.store.version
     snap["faults"] = faults.state(rt, now)
+    snap["insecure_link"] = rt.settings.insecure_link
     return snap
 
 

@@ -6,6 +6,7 @@ Python package's minor version, and a Dockerfile that ships the dashboard."""
 from __future__ import annotations
 
 import importlib.metadata
+import os
 import re
 import shutil
 import subprocess
@@ -33,8 +34,13 @@ def _load(path: Path) -> dict[str, Any]:
     return data
 
 
+DEMO_TOKEN = "a-test-token-for-compose"
+
+
 def _interpolate(value: str) -> str:
-    """Compose's ``${NAME:-default}``, with every variable unset."""
+    """Compose's ``${NAME:-default}``, with every variable unset, and the required
+    ``${STATION_TOKEN:?...}`` as if set to :data:`DEMO_TOKEN`."""
+    value = re.sub(r"\$\{STATION_TOKEN:\?[^}]*\}", DEMO_TOKEN, value)
     return re.sub(r"\$\{[A-Z_]+:-([^}]*)\}", r"\1", value)
 
 
@@ -63,14 +69,23 @@ def test_docker_compose_config_accepts_the_files(files: list[Path], tmp_path: Pa
     args = [_docker_compose()]
     for f in files:
         args += ["-f", str(f)]
+    env = {**os.environ, "STATION_TOKEN": DEMO_TOKEN}
     for extra in ([], ["--profile", "g29"]):
         r = subprocess.run(
-            [*args, *extra, "config", "-q"], capture_output=True, text=True, timeout=60
+            [*args, *extra, "config", "-q"], capture_output=True, text=True, timeout=60, env=env
         )
         assert r.returncode == 0, r.stderr
-    r = subprocess.run([*args, "config", "--services"], capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [*args, "config", "--services"], capture_output=True, text=True, timeout=60, env=env
+    )
     assert r.returncode == 0, r.stderr
     assert set(r.stdout.split()) >= {"zenoh", "vehicle", "station"}
+    # no default token: without one, compose refuses to start and says what to set
+    unset = {k: v for k, v in os.environ.items() if k != "STATION_TOKEN"}
+    r = subprocess.run(
+        [*args, "config", "-q"], capture_output=True, text=True, timeout=60, env=unset
+    )
+    assert r.returncode != 0 and "STATION_TOKEN" in r.stderr, r.stderr
 
 
 def test_the_services_and_their_start_order(services: dict[str, Any]) -> None:
