@@ -21,7 +21,7 @@ def zenoh_config(
     Multicast scouting is off unless asked for: peers find each other through ``listen`` /
     ``connect`` (loopback in tests, the car's address in the field). Empty ``listen`` keeps
     zenoh's default listener only with multicast scouting or a config file (which may set its
-    own); otherwise the process listens nowhere and only connects.
+    own); otherwise a peer listens on a random loopback port.
 
     ``config_file`` (a zenoh JSON5 config) is the base the settings above are written over: it
     carries what the settings do not, e.g. TLS certificates and user/password login
@@ -34,10 +34,11 @@ def zenoh_config(
     conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast_scouting)))
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    elif config_file is None and not multicast_scouting:
-        # zenoh's default peer listener is every interface on a random port: with scouting
-        # off nobody could find it, and it would expose the process to the network
-        conf.insert_json5("listen/endpoints", "[]")
+    elif mode == "peer" and config_file is None and not multicast_scouting:
+        # zenoh's default peer listener is every interface on a random port, which exposes the
+        # process to the network; loopback keeps what it is for here (peers on this machine
+        # that learn of it through gossip connect to it directly)
+        conf.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
     return conf

@@ -24,9 +24,11 @@ import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, Protocol
 
 from station.inputs.base import OperatorInput
+from station.inputs.g29_identity import COMBINE_PEDALS_PARAM, g29_refusal
 from teleop_runtime.closing import ClosesOnExit
 
 if TYPE_CHECKING:
@@ -45,6 +47,9 @@ ABS_X = 0x00
 ABS_Y = 0x01
 ABS_Z = 0x02
 ABS_RZ = 0x05
+
+FF_GAIN_FULL = 0xFFFF
+"""``FF_GAIN`` is 0..0xFFFF: the device-wide scale of every effect."""
 
 INT16_MAX = 0x7FFF
 """Largest magnitude of an ``ff_constant_effect.level`` (a signed 16-bit field)."""
@@ -208,6 +213,9 @@ class G29Device(Protocol):
     @property
     def path(self) -> str | bytes: ...
 
+    @property
+    def info(self) -> Any: ...
+
     def read_one(self) -> G29Event | None: ...
 
     def write(self, etype: int, code: int, value: int) -> Any: ...
@@ -248,10 +256,13 @@ class G29Wheel(ClosesOnExit):
     """The G29 as an :class:`~station.inputs.base.InputSource`.
 
     Opens ``device_path``, or the first of ``evdev.list_devices()`` whose name is ``name``, through
-    ``opener`` (default ``evdev.InputDevice``, which opens non-blocking). ``read`` drains the
+    ``opener`` (default ``evdev.InputDevice``, which opens non-blocking), and uses it only if
+    :func:`~station.inputs.g29_identity.g29_refusal` finds nothing wrong (USB id, axis ranges,
+    separate pedals); a refused device is closed and reported like an absent one, with the fix
+    in the warning. ``read`` drains the
     pending events with ``read_one()`` until it returns ``None`` (no thread: the loop's own tick
-    does the reading, and a non-blocking descriptor never waits). On open, auto-centre is turned
-    off and one ``FF_CONSTANT`` effect at level 0 is uploaded and played; ``feedback`` updates that
+    does the reading, and a non-blocking descriptor never waits). On open, the device's ``FF_GAIN`` is set to
+    full, auto-centre is turned off and one ``FF_CONSTANT`` effect at level 0 is uploaded and played; ``feedback`` updates that
     effect in place by its id, at most one upload per call and none when the level is unchanged.
 
     Any ``OSError`` from the device (unplugging raises ``ENODEV``) makes the command neutral with
@@ -274,6 +285,7 @@ class G29Wheel(ClosesOnExit):
         opener: Callable[[str], G29Device] = _evdev_open,
         clock: Callable[[], float] = time.monotonic,
         reconnect_s: float = 1.0,
+        combine_pedals_param: Path | None = COMBINE_PEDALS_PARAM,
     ) -> None:
         if not (math.isfinite(reconnect_s) and reconnect_s > 0):
             raise ValueError(f"reconnect_s: require reconnect_s > 0, got {reconnect_s!r}")
@@ -281,6 +293,8 @@ class G29Wheel(ClosesOnExit):
         self.device_path = device_path
         self.calibration = calibration if calibration is not None else G29Calibration()
         self.reconnect_s = reconnect_s
+        self.combine_pedals_param = combine_pedals_param
+        """hid-logitech's ``combine_pedals`` in sysfs (None: do not look)."""
         self._opener = opener
         self._clock = clock
         self._device: G29Device | None = None
@@ -379,6 +393,21 @@ class G29Wheel(ClosesOnExit):
             self._warning = f"G29 disconnected: no input device named {self.name!r}"
             return
         try:
+            refusal = g29_refusal(
+                int(device.info.vendor),
+                int(device.info.product),
+                device.capabilities(verbose=False, absinfo=True),
+                self.combine_pedals_param,
+            )
+        except OSError as exc:
+            _close_quietly(device)
+            self._warning = f"G29 disconnected: {exc}"
+            return
+        if refusal is not None:
+            _close_quietly(device)
+            self._warning = f"G29 refused: {refusal}"
+            return
+        try:
             self._state = self._axes_now(device)
             self._start_feedback(device)
         except OSError as exc:
@@ -429,6 +458,9 @@ class G29Wheel(ClosesOnExit):
             return
         effect = _constant_effect()
         try:
+            # the device-wide gain at full, so that a level means the same force every time
+            # (another program may have left it lower); ff_gain scales the levels instead
+            device.write(ecodes.EV_FF, ecodes.FF_GAIN, FF_GAIN_FULL)
             device.write(ecodes.EV_FF, ecodes.FF_AUTOCENTER, 0)
             effect_id = device.upload_effect(effect)
             device.write(ecodes.EV_FF, effect_id, 1)

@@ -57,6 +57,10 @@ class FakeClock:
         return self.t
 
 
+REST = {ecodes.ABS_X: 32768, ecodes.ABS_Y: 255, ecodes.ABS_Z: 255, ecodes.ABS_RZ: 255}
+"""What a G29 at rest reports: the wheel centred, the pedals released."""
+
+
 class FakeG29Device:
     """Stands in for ``evdev.InputDevice`` at the evdev boundary.
 
@@ -73,8 +77,13 @@ class FakeG29Device:
         axes: dict[int, int] | None = None,
         ff_codes: Sequence[int] = (ecodes.FF_CONSTANT, ecodes.FF_AUTOCENTER),
         refuse_upload: OSError | None = None,
+        product: int = 0xC24F,
+        ranges: dict[int, int] | None = None,
     ) -> None:
         self.name = name
+        self.info = evdev.DeviceInfo(bustype=3, vendor=0x046D, product=product, version=0x111)
+        self.ranges = {ecodes.ABS_X: 65535, **(ranges or {})}
+        """Each axis's maximum as absinfo reports it (255 unless given)."""
         self.path = path
         self.axes = dict(axes or {})
         self.ff_codes = list(ff_codes)
@@ -130,13 +139,11 @@ class FakeG29Device:
     def capabilities(self, verbose: bool = False, absinfo: bool = True) -> dict[int, list[Any]]:
         self._check()
         codes = (ecodes.ABS_X, ecodes.ABS_Y, ecodes.ABS_Z, ecodes.ABS_RZ)
-        limits = {ecodes.ABS_X: 65535}
         abs_caps: list[Any] = [
-            (c, evdev.AbsInfo(self.axes.get(c, 255), 0, limits.get(c, 255), 0, 0, 0))
+            (c, evdev.AbsInfo(self.axes.get(c, REST[c]), 0, self.ranges.get(c, 255), 0, 0, 0))
             if absinfo
             else c
             for c in codes
-            if c in self.axes
         ]
         buttons = [ecodes.BTN_TRIGGER, ecodes.BTN_THUMB, ecodes.BTN_BASE]
         return {ecodes.EV_KEY: buttons, ecodes.EV_ABS: abs_caps, ecodes.EV_FF: self.ff_codes}
@@ -313,7 +320,7 @@ def test_ff_level_scaling_and_sign() -> None:
 # -- the wheel at the evdev boundary ---------------------------------------------------------------
 
 
-def test_open_uploads_one_effect_with_autocentre_off() -> None:
+def test_open_sets_full_gain_and_uploads_one_effect_with_autocentre_off() -> None:
     wheel, opener, _ = wheel_on()
     device = opener.opened[0]
     assert len(device.uploads) == 1
@@ -323,6 +330,7 @@ def test_open_uploads_one_effect_with_autocentre_off() -> None:
     assert constant_level(effect) == 0
     assert effect.ff_replay.length == 0
     assert device.writes == [
+        (ecodes.EV_FF, ecodes.FF_GAIN, 0xFFFF),
         (ecodes.EV_FF, ecodes.FF_AUTOCENTER, 0),
         (ecodes.EV_FF, effect.id, 1),
     ]
@@ -442,7 +450,7 @@ def test_unplug_gives_neutral_then_reconnects_with_a_fresh_effect() -> None:
     assert second is not first
     assert len(second.uploads) == 1
     assert second.uploads[0].id == 0  # uploaded afresh, not reused from the old device
-    assert second.writes[0] == (ecodes.EV_FF, ecodes.FF_AUTOCENTER, 0)
+    assert second.writes[1] == (ecodes.EV_FF, ecodes.FF_AUTOCENTER, 0)
     wheel.feedback(-0.5)
     assert constant_level(second.uploads[-1]) == -round(0.3 * 32767)
     assert len(first.uploads) == 2

@@ -58,7 +58,7 @@ def test_link_refusal_reads_the_merged_config(tmp_path: Path) -> None:
     generate(tmp_path, ["car0"])
     loop = zenoh_config("peer", ["tcp/127.0.0.1:7447"], ["tcp/[::1]:7448"])
     assert link_refusal(loop) is None
-    assert link_refusal(zenoh_config("peer")) is None  # listens nowhere, connects nowhere
+    assert link_refusal(zenoh_config("peer")) is None  # a loopback listener, no connect
     assert "multicast" in (link_refusal(zenoh_config("peer", multicast_scouting=True)) or "")
     paired = zenoh_config("peer", config_file=tmp_path / "vehicle-car0.json5")
     assert link_refusal(paired) is None  # its own listener: tls/0.0.0.0:7447 with mTLS
