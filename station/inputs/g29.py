@@ -259,10 +259,10 @@ class G29Wheel(ClosesOnExit):
     ``opener`` (default ``evdev.InputDevice``, which opens non-blocking), and uses it only if
     :func:`~station.inputs.g29_identity.g29_refusal` finds nothing wrong (USB id, axis ranges,
     separate pedals); a refused device is closed and reported like an absent one, with the fix
-    in the warning. ``read`` drains the
-    pending events with ``read_one()`` until it returns ``None`` (no thread: the loop's own tick
-    does the reading, and a non-blocking descriptor never waits). On open, the device's ``FF_GAIN`` is set to
-    full, auto-centre is turned off and one ``FF_CONSTANT`` effect at level 0 is uploaded and played; ``feedback`` updates that
+    in the warning. ``read`` drains the pending events with ``read_one()`` until it returns
+    ``None`` (no thread: the loop's own tick does the reading, and a non-blocking descriptor
+    never waits). On open, the device's ``FF_GAIN`` is set to full, auto-centre is turned off
+    and one ``FF_CONSTANT`` effect at level 0 is uploaded and played; ``feedback`` updates that
     effect in place by its id, at most one upload per call and none when the level is unchanged.
 
     Any ``OSError`` from the device (unplugging raises ``ENODEV``) makes the command neutral with
