@@ -299,6 +299,8 @@ def _shows_value(d: Dashboard, field: str, value: str) -> bool:
 
 
 def _drive_until_moving(live: Live, dash: Dashboard) -> None:
+    # an arm holds the car until the input has been neutral: the released key's ramp first
+    wait_until(lambda: live.state()["x_o"] == [0.0, 0.0], WAIT, "the keyboard to be released")
     dash.page.locator("#arm").click()
     wait_until(lambda: live.state()["vehicle_flags"]["armed"], WAIT, "the vehicle to arm")
     dash.page.keyboard.down("ArrowUp")
@@ -412,8 +414,8 @@ def test_scripted_run_from_the_runs_panel(dash: Dashboard, live: Live) -> None:
     runs_before = live.api.get("/api/runs").json()
     form.locator("#run-start").click()
     err = form.locator('[data-err="run"]')
-    wait_until(lambda: "not armed" in err.inner_text(), WAIT, "the refusal to show")
-    assert err.inner_text().startswith("409")
+    wait_until(lambda: err.inner_text().startswith("409"), WAIT, "the refusal to show")
+    assert "arm" in err.inner_text(), err.inner_text()  # says to arm first
     assert live.api.get("/api/runs").json() == runs_before
     assert not live.state()["vehicle_flags"]["armed"]
     page.locator("#arm").click()
