@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any, Literal
 
@@ -57,6 +58,8 @@ class FaultBoard:
         self._entries: dict[int, BoardEntry] = {}
         self._next_id = 1
         self.version = 0
+        self.on_expired: Callable[[list[int]], None] | None = None
+        """Called with the ids of faults that ran out (not those removed), outside the lock."""
 
     def add(
         self,
@@ -70,7 +73,7 @@ class FaultBoard:
         """Start ``fault`` (its id is assigned here) now, for ``duration_s`` (None: until
         cleared); FullError when the board is full."""
         with self._lock:
-            self._prune(now_s)
+            expired = self._prune(now_s)
             if len(self._entries) >= MAX_FAULTS:
                 raise FullError(f"at most {MAX_FAULTS} faults at once")
             until = math.inf if duration_s is None else now_s + duration_s
@@ -85,7 +88,8 @@ class FaultBoard:
             self._entries[entry.fault.id] = entry
             self._next_id += 1
             self.version += 1
-            return entry
+        self._expired(expired)
+        return entry
 
     def remove(self, fault_id: int) -> bool:
         with self._lock:
@@ -102,17 +106,24 @@ class FaultBoard:
                 self.version += 1
             return n
 
-    def _prune(self, now_s: float) -> None:
+    def _prune(self, now_s: float) -> list[int]:
         gone = [i for i, e in self._entries.items() if e.fault.until_s <= now_s]
         for i in gone:
             del self._entries[i]
         if gone:
             self.version += 1
+        return gone
+
+    def _expired(self, ids: list[int]) -> None:
+        if ids and self.on_expired is not None:
+            self.on_expired(ids)
 
     def active(self, now_s: float) -> list[BoardEntry]:
         with self._lock:
-            self._prune(now_s)
-            return list(self._entries.values())
+            expired = self._prune(now_s)
+            entries = list(self._entries.values())
+        self._expired(expired)
+        return entries
 
     def back_faults(self, now_s: float) -> list[Fault]:
         """The faults the station's back-link emulator applies (station clock)."""

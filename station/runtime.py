@@ -137,6 +137,7 @@ class StationRuntime:
         self.audit = AuditLog()
         """The safety actions (``station.audit``): logged, recorded, ``GET /api/events``."""
         self.audit.sinks.append(self._record_audit)
+        self.faults.on_expired = self._faults_ran_out
         self._vehicle_seen: tuple[bool, bool, bool, int | None] | None = None
         self._input_disarms_seen = 0
         self.store.subscribe(self._on_config)
@@ -303,6 +304,9 @@ class StationRuntime:
         if seen[3] != prev[3] and seen[3] is not None:
             ours = "this station's" if seen[3] == self.controller.session else "another"
             self.audit.record("session", "vehicle", detail=f"the car follows {ours} session")
+
+    def _faults_ran_out(self, ids: list[int]) -> None:
+        self.audit.record("fault_cleared", "station", detail=" ".join(map(str, ids)) + " ran out")
 
     def _record_audit(self, event: AuditEvent) -> None:
         for rec in self._recorders():

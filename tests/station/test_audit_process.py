@@ -74,6 +74,11 @@ def test_every_safety_action_of_a_session_is_audited(tmp_path: Path) -> None:
                 lambda: c.get("/api/state").json()["vehicle_flags"]["watchdog_tripped"], 5, "latch"
             )
             assert c.delete("/api/faults").status_code == 200
+            r = c.post(
+                "/api/faults", json={"kind": "duplicate", "probability": 0.1, "duration_s": 0.3}
+            )
+            assert r.status_code == 201
+            wait_until(lambda: not c.get("/api/faults").json()["active"], 5, "the fault to run out")
             assert c.post("/api/arm").status_code == 200
             wait_until(armed, 5, "the re-arm")
             run = c.post("/api/runs", json={"scenario": "step", "duration_s": 2})
@@ -95,7 +100,8 @@ def test_every_safety_action_of_a_session_is_audited(tmp_path: Path) -> None:
         vehicle.close()
 
     expected = [
-        "arm", "config", "fault_injected", "latch", "fault_cleared", "arm", "run_requested",
+        "arm", "config", "fault_injected", "latch", "fault_cleared", "fault_injected",
+        "fault_cleared", "arm", "run_requested",
         "run_start", "run_end", "estop", "disarm", "recording_stop",
     ]  # fmt: skip
     actions = [e["action"] for e in events]
@@ -104,7 +110,9 @@ def test_every_safety_action_of_a_session_is_audited(tmp_path: Path) -> None:
     for e in events:
         if e["source"] == "rest":
             assert e["client"].startswith("127.0.0.1:"), e
-    assert {e["source"] for e in events} >= {"rest", "run", "vehicle"}
+    assert {e["source"] for e in events} >= {"rest", "run", "vehicle", "station"}
+    ran_out = [e for e in events if e["action"] == "fault_cleared" and e["source"] == "station"]
+    assert len(ran_out) == 1 and "ran out" in ran_out[0]["detail"]
 
     logged = [x for x in _json_lines(station) if x.get("audit")]
     # the same records, and perhaps later ones (the car's e-stop latch reported after the read)
