@@ -16,41 +16,59 @@ order, not emulated delay. Metrics are BENCH.md's (:mod:`teleop_core.metrics`).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
+import numba
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
-from teleop_core import SPEED, STEERING
-from teleop_core.energy import ChannelEnergy, EnergyGuard, EnergySent, PortDissipation
-from teleop_core.link import JITTER_TAIL_SIGMAS, DelayLink
-from teleop_core.metrics import ResponseMetrics, response_metrics
-from teleop_core.modes import Encoder, Mode, Predictor
-from teleop_core.operators import ManeuverParams, PITracker, maneuver_command
-from teleop_core.predictors import HoldPredictor, LinearPredictor, MinimumJerkPredictor
-from teleop_core.smith import SmithPredictor
-from teleop_core.vehicle import Vehicle, VehicleBatch, VehicleParams
-from teleop_core.waves import (
-    command_from_wave,
-    operator_port,
-    remote_port,
-    wave_from_command,
-    wave_power,
+from teleop_core import params
+from teleop_core.law import (
+    MAX_STEER,
+    PRED_LINEAR,
+    PRED_MJ,
+    PRED_NONE,
+    PRED_ZOH,
+    T_STEER,
+    T_V,
+    WHEELBASE,
+    OperatorOut,
+    OperatorParams,
+    OperatorState,
+    VehicleLawParams,
+    VehicleLawState,
+    VehicleOut,
+    operator_out,
+    operator_state,
+    operator_steps,
+    smith_settle,
+    vehicle_out,
+    vehicle_rows,
+    vehicle_state,
+    vehicle_steps,
 )
+from teleop_core.link import (
+    JITTER_TAIL_SIGMAS,
+    DelayLink,
+    LinkState,
+    link_receive,
+    link_send,
+)
+from teleop_core.metrics import ResponseMetrics, response_metrics
+from teleop_core.modes import Encoder, Mode, Predictor, check_mode_encoder
+from teleop_core.operators import ManeuverParams, maneuver_command
+from teleop_core.vehicle import VehicleBatch, VehicleParams
+from teleop_core.waves import wave_from_command
 
 Array = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
 
 SCENARIOS = ("step", "tracking", "maneuver")
 PLOT_PERIOD_S = 0.01
-
-
-def check_mode_encoder(mode: Mode, encoder: Encoder) -> None:
-    """The Smith predictor's eq. 10 is built on the matched port of eq. 8; with the reflecting
-    port the model's wave feeds straight back into ``u_o`` (an algebraic loop), so the
-    combination is refused rather than run approximately."""
-    if mode.uses_smith and encoder is not Encoder.MATCHED:
-        raise ValueError(f"require encoder 'matched' for mode '{mode}' (eq. 10 builds on eq. 8)")
 
 
 @dataclass(frozen=True)
@@ -68,12 +86,12 @@ class SimCase:
     energy_guard: bool = False
     duration_s: float = 30.0
     dt_s: float = 0.001
-    b: float = 7.5
-    b_steering: float = 5.0
-    step: float = 0.5
-    target_speed: float = 3.75
-    kp: float = 0.15
-    ki: float = 0.25
+    b: float = params.B_SPEED.default
+    b_steering: float = params.B_STEERING.default
+    step: float = params.STEP.default
+    target_speed: float = params.TARGET_SPEED.default
+    kp: float = params.TRACKING_KP.default
+    ki: float = params.TRACKING_KI.default
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     model: VehicleParams = field(default_factory=VehicleParams)
     maneuver: ManeuverParams = field(default_factory=ManeuverParams)
@@ -145,12 +163,249 @@ class CaseOutcome:
     trace: Trace
 
 
-def _batch_params(cases: Sequence[SimCase], attr: str) -> VehicleBatch:
-    return VehicleBatch.of([getattr(c, attr) for c in cases])
+PREDICTOR_CODES = {Predictor.ZOH: PRED_ZOH, Predictor.LINEAR: PRED_LINEAR, Predictor.MJ: PRED_MJ}
+
+
+def predictor_code(mode: Mode, predictor: Predictor) -> int:
+    """The law's predictor code for a mode and the configured vehicle-side predictor."""
+    return PREDICTOR_CODES[predictor] if mode.uses_vehicle_predictor else PRED_NONE
+
+
+def smith_history_steps(round_trip_max_s: float, jitter_max_s: float, dt: float) -> int:
+    """Smith history length (model steps) for the longest round trip, with the jitter tail."""
+    return int(np.ceil((round_trip_max_s + 2 * JITTER_TAIL_SIGMAS * jitter_max_s + 4 * dt) / dt))
+
+
+def predictor_horizon_s(delay_s: ArrayLike, jitter_s: ArrayLike, dt: float) -> Array:
+    """The vehicle-side predictor's horizon cap: the configured forward delay with the jitter
+    tail and two loop periods (a sample can be acted on up to a period late at each end)."""
+    d = np.asarray(delay_s, dtype=np.float64)
+    return d + JITTER_TAIL_SIGMAS * np.asarray(jitter_s, dtype=np.float64) + 2.0 * dt
+
+
+class Scenario(NamedTuple):
+    """The operator models of a batch (BENCH.md's scenarios) and their state."""
+
+    tracking: BoolArray
+    """``(B,)`` the PI speed tracker drives the speed channel (else the constant step)."""
+    step_cmd: Array
+    maneuver: Array
+    """``(B, M)`` the steering channel's command at every step (zeros but in maneuvers)."""
+    kp: Array
+    ki: Array
+    target: Array
+    integral: Array
+    """``(B,)`` the PI tracker's integral."""
+
+
+class Observed(NamedTuple):
+    """What the simulator records: the last tick's signals, the energy observers' running
+    minima, the speed responses, the prediction error and the plot samples."""
+
+    x_o: Array
+    y_o: Array
+    x_r: Array
+    y_r: Array
+    """``(B, 2)`` the measurement the vehicle used in the last tick."""
+    cmd: Array
+    """``(B, 2)`` the vehicle predictor's output in command units."""
+    channel_energy: Array
+    energy_min: Array
+    terminal_min: Array
+    dissipation_min: Array
+    y_o_speed: Array
+    """``(B, T)`` the operator's speed feedback at every step."""
+    y_r_speed: Array
+    n_steps: IntArray
+    err_sq: Array
+    err_max: Array
+    plots: NDArray[np.float32]
+    """``(B, 6, n_plot, 2)``: x_o, y_o, x_r, y_r, channel energy, cmd every ``every`` steps."""
+    every: int
+
+
+PLOT_KEYS = ("x_o", "y_o", "x_r", "y_r", "ec", "cmd")
+
+
+class Buffers(NamedTuple):
+    """Scratch arrays of the compiled loop (contiguous, so every call of the law's steps has
+    the one signature the live loops use)."""
+
+    x_o: Array
+    u_recv: Array
+    budget_o: Array
+    rtt: Array
+    advance: IntArray
+    new_b: BoolArray
+    new_f: BoolArray
+    v_recv: Array
+    budget_r: Array
+    stamp: Array
+    y_r: Array
+    send_f: Array
+    send_b: Array
+
+
+GROUP = 64
+"""Cases stepped together by :func:`run_steps`: few enough that their ring buffers stay in
+cache through a block of steps, enough that each call of the law's steps serves several."""
+
+
+@numba.njit(cache=True, nogil=True)
+def run_steps(
+    n0: int,
+    n1: int,
+    k0: int,
+    dt: float,
+    op: OperatorState,
+    opp: OperatorParams,
+    opo: OperatorOut,
+    veh: VehicleLawState,
+    vehp: VehicleLawParams,
+    veho: VehicleOut,
+    fwd: LinkState,
+    back: LinkState,
+    z_f: Array,
+    kept_f: BoolArray,
+    z_b: Array,
+    kept_b: BoolArray,
+    speed: Array,
+    steer: Array,
+    plant: Array,
+    sc: Scenario,
+    obs: Observed,
+    buf: Buffers,
+    x_in: Array,
+) -> None:  # pragma: no cover - compiled
+    """Steps ``n0 .. n1-1`` of the closed loop (the class docstring's order); ``k0`` is step
+    ``n0``'s row in the links' draw blocks ``z_*, kept_*`` ``(block, B)``. ``x_in``
+    ``(B, n1 - n0, 2)``, if not empty, replaces the operator models' commands.
+
+    The cases are independent, so they run :data:`GROUP` at a time through all the steps: a
+    group's ring buffers stay in cache (all cases at every step would stream every ring through
+    memory at every step).
+    """
+    B = speed.shape[0]
+    M = sc.maneuver.shape[1]
+    for lo in range(0, B, GROUP):
+        hi = min(lo + GROUP, B)
+        for n in range(n0, n1):
+            k = k0 + n - n0
+            now = n * dt
+            # operator side: the newest vehicle sample, the operator's command, the step
+            link_receive(back, n, buf.new_b, lo, hi)
+            for i in range(lo, hi):
+                for c in range(2):
+                    buf.u_recv[i, c] = back.held[i, c]
+                    buf.budget_o[i, c] = back.held[i, 2 + c]
+                buf.rtt[i] = now - back.held[i, 4] * dt if back.latest[i] >= 0 else np.nan
+                if x_in.shape[1] > 0:
+                    buf.x_o[i, 0] = x_in[i, n - n0, 0]
+                    buf.x_o[i, 1] = x_in[i, n - n0, 1]
+                    continue
+                e = sc.target[i] - obs.y_o[i, 0]
+                trial = sc.integral[i] + e * dt
+                x = sc.kp[i] * e + sc.ki[i] * trial
+                if not ((x > 1.0 and e > 0) or (x < -1.0 and e < 0)):
+                    sc.integral[i] = trial
+                pi = min(max(sc.kp[i] * e + sc.ki[i] * sc.integral[i], -1.0), 1.0)
+                buf.x_o[i, 0] = pi if sc.tracking[i] else sc.step_cmd[i]
+                buf.x_o[i, 1] = sc.maneuver[i, min(n, M - 1)]
+            operator_steps(
+                op, opp, buf.x_o, buf.u_recv, buf.budget_o, buf.rtt, buf.advance, dt, opo, lo, hi
+            )
+            for i in range(lo, hi):
+                for c in range(2):
+                    buf.send_f[i, c] = opo.u_o[i, c]
+                    buf.send_f[i, 2 + c] = opo.energy[i, c]
+            link_send(fwd, n, buf.send_f, z_f[k], kept_f[k], dt, lo, hi)
+
+            # vehicle side: the newest operator sample, the measurement, the step
+            link_receive(fwd, n, buf.new_f, lo, hi)
+            for i in range(lo, hi):
+                for c in range(2):
+                    buf.v_recv[i, c] = fwd.held[i, c]
+                    buf.budget_r[i, c] = fwd.held[i, 2 + c]
+                buf.stamp[i] = float(fwd.latest[i]) * dt
+                buf.y_r[i, 0] = speed[i]
+                buf.y_r[i, 1] = speed[i] * math.tan(steer[i]) / plant[i, WHEELBASE]
+            vehicle_steps(
+                veh, vehp, buf.new_f, buf.stamp, buf.v_recv, buf.budget_r, buf.y_r, now, dt,
+                veho, lo, hi,
+            )  # fmt: skip
+            for i in range(lo, hi):
+                for c in range(2):
+                    buf.send_b[i, c] = veho.u_r[i, c]
+                    buf.send_b[i, 2 + c] = veho.energy[i, c]
+                buf.send_b[i, 4] = float(fwd.latest[i])
+            link_send(back, n, buf.send_b, z_b[k], kept_b[k], dt, lo, hi)
+            for i in range(lo, hi):  # the plant, over dt, from the servo's setpoints
+                v, d = speed[i], steer[i]
+                speed[i] = v + dt / plant[i, T_V] * (veh.setpoint[i, 0] - v)
+                steer[i] = d + dt / plant[i, T_STEER] * (
+                    veh.setpoint[i, 1] * plant[i, MAX_STEER] - d
+                )
+            _observe(n, lo, hi, op, opp, opo, veh, veho, obs, buf)
+
+
+@numba.njit(cache=True, nogil=True)
+def _observe(
+    n: int,
+    lo: int,
+    hi: int,
+    op: OperatorState,
+    opp: OperatorParams,
+    opo: OperatorOut,
+    veh: VehicleLawState,
+    veho: VehicleOut,
+    obs: Observed,
+    buf: Buffers,
+) -> None:  # pragma: no cover - compiled
+    """Observers after step ``n``: each end's balance combined (the passivity observer), the
+    responses, the prediction error and the plot samples."""
+    j = n // obs.every
+    plot = n % obs.every == 0 and j < obs.plots.shape[2]
+    for i in range(lo, hi):
+        wave = opp.wave[i]
+        for c in range(2):
+            out_ch = veh.received[i, c] - veh.sent[i, c] if wave else veh.raw_power[i, c]
+            out_te = veh.delivered_total[i, c] - veh.sent[i, c] if wave else veh.raw_power[i, c]
+            ec = op.in_channel[i, c] - out_ch
+            obs.channel_energy[i, c] = ec
+            obs.energy_min[i, c] = min(obs.energy_min[i, c], ec)
+            obs.terminal_min[i, c] = min(obs.terminal_min[i, c], op.in_terminal[i, c] - out_te)
+            obs.dissipation_min[i, c] = min(
+                obs.dissipation_min[i, c], min(op.dissipation[i, c], veh.dissipation[i, c])
+            )
+            vp = veho.v_pred[i, c]
+            b = opp.b[i, c]
+            if wave:
+                vp = vp / math.sqrt(b / 2.0) if opp.matched[i] else vp / math.sqrt(2.0 * b)
+            obs.cmd[i, c] = vp
+            obs.x_o[i, c] = buf.x_o[i, c]
+            obs.y_o[i, c] = opo.y_o[i, c]
+            obs.x_r[i, c] = veho.x_r[i, c]
+            obs.y_r[i, c] = buf.y_r[i, c]
+            if plot:
+                obs.plots[i, 0, j, c] = buf.x_o[i, c]
+                obs.plots[i, 1, j, c] = opo.y_o[i, c]
+                obs.plots[i, 2, j, c] = veho.x_r[i, c]
+                obs.plots[i, 3, j, c] = buf.y_r[i, c]
+                obs.plots[i, 4, j, c] = ec
+                obs.plots[i, 5, j, c] = vp
+        if n < obs.y_o_speed.shape[1]:
+            obs.y_o_speed[i, n] = opo.y_o[i, 0]
+            obs.y_r_speed[i, n] = buf.y_r[i, 0]
+        if n < obs.n_steps[i]:
+            err = abs(obs.cmd[i, 1] - buf.x_o[i, 1])
+            obs.err_sq[i] += err * err
+            obs.err_max[i] = max(obs.err_max[i], err)
 
 
 class ClosedLoop:
-    """All ``cases`` (one shared ``dt``) as one batch; :meth:`tick` advances them together."""
+    """All ``cases`` (one shared ``dt``) as one batch: the link model plus the law's two steps
+    (:mod:`teleop_core.law`) and the plant, stepped by the compiled :func:`run_steps`;
+    :meth:`run` advances them to the end, :meth:`tick` by one step."""
 
     def __init__(self, cases: Sequence[SimCase]) -> None:
         if not cases:
@@ -163,15 +418,11 @@ class ClosedLoop:
         B = self.batch = len(cases)
         col = np.array
         self.b = col([[c.b, c.b_steering] for c in cases], dtype=np.float64)
-        self.matched = col([c.encoder is Encoder.MATCHED for c in cases])
-        self.wave = col([c.mode.uses_waves for c in cases])
-        self.integrating = self.wave & self.matched
-        self.matched2 = self.matched[:, None]
-        self.wave2 = self.wave[:, None]
-        self.scenario = col([c.scenario for c in cases])
-        self.step_cmd = col([c.step for c in cases], dtype=np.float64)
-        self.tracking = self.scenario == "tracking"
-        self.n_steps = col([round(c.duration_s / dt) for c in cases])
+        matched = col([c.encoder is Encoder.MATCHED for c in cases])
+        wave = col([c.mode.uses_waves for c in cases])
+        integrating = wave & matched
+        self.n_steps = col([round(c.duration_s / dt) for c in cases], dtype=np.int64)
+        self.total = int(self.n_steps.max())
 
         seeds = [np.random.SeedSequence(c.seed).spawn(3) for c in cases]
         fwd_rngs = [np.random.default_rng(s[0]) for s in seeds]
@@ -184,135 +435,172 @@ class ClosedLoop:
         self.back = DelayLink(B, 5, dt, float(d_b.max()), back_rngs, jitter, loss, min_steps=1)
         self.fwd.set_delay(d_f)
         self.back.set_delay(d_b)
+        self._block = -1
+        self._draws = (np.zeros((0, B)), np.zeros((0, B), bool), np.zeros((0, B)))
+        self._draws_b = np.zeros((0, B), bool)
 
-        self.vehicle = Vehicle(_batch_params(cases, "vehicle"), self.integrating)
-        self.pi = PITracker(
-            col([c.kp for c in cases]),
-            col([c.ki for c in cases]),
-            col([c.target_speed for c in cases]),
-            B,
-        )
-        self.maneuver = np.zeros((B, int(self.n_steps.max())))
+        self.plant = VehicleBatch.of([c.vehicle for c in cases])
+        self.plant_rows = vehicle_rows(self.plant)
+        self.speed = np.zeros(B)
+        self.steer = np.zeros(B)
+        maneuver = np.zeros((B, self.total))
         for i, c in enumerate(cases):
             if c.scenario == "maneuver":
                 m = maneuver_command(
                     c.duration_s, dt, c.maneuver, np.random.default_rng(seeds[i][2])
                 )
-                self.maneuver[i, : m.size] = m
-
-        self.smith_idx = np.flatnonzero([c.mode.uses_smith for c in cases])
-        rtt_max = float((d_f + d_b).max() + 2 * JITTER_TAIL_SIGMAS * jitter.max() + 4 * dt)
-        si = self.smith_idx
-        self.smith = (
-            SmithPredictor(
-                VehicleBatch.of([cases[int(i)].model for i in si]),
-                self.b[si],
-                self.matched[si],
-                self.integrating[si],
-                dt,
-                rtt_max,
-            )
-            if si.size
-            else None
+                maneuver[i, : m.size] = m
+        self.scenario = Scenario(
+            tracking=col([c.scenario == "tracking" for c in cases]),
+            step_cmd=col([c.step for c in cases], dtype=np.float64),
+            maneuver=maneuver,
+            kp=col([c.kp for c in cases], dtype=np.float64),
+            ki=col([c.ki for c in cases], dtype=np.float64),
+            target=col([c.target_speed for c in cases], dtype=np.float64),
+            integral=np.zeros(B),
         )
 
-        scale = wave_from_command(1.0, self.b, self.matched2)
-        self.predictors: list[tuple[NDArray[np.int64], HoldPredictor]] = []
-        kinds: dict[Predictor, type[HoldPredictor]] = {
-            Predictor.ZOH: HoldPredictor,
-            Predictor.LINEAR: LinearPredictor,
-            Predictor.MJ: MinimumJerkPredictor,
-        }
-        horizon = d_f + JITTER_TAIL_SIGMAS * jitter + dt
-        for kind, cls in kinds.items():
-            idx = np.flatnonzero(
-                [c.mode.uses_vehicle_predictor and c.predictor is kind for c in cases]
-            )
-            if idx.size:
-                self.predictors.append(
-                    (idx, cls(idx.size, 2, scale[idx], max_horizon_s=horizon[idx]))
-                )
+        guard = col([c.energy_guard for c in cases]) & wave
+        self.op_params = OperatorParams(
+            b=self.b,
+            matched=matched,
+            wave=wave,
+            smith=col([c.mode.uses_smith for c in cases]),
+            guard=guard,
+            model=vehicle_rows(VehicleBatch.of([c.model for c in cases])),
+            model_integrating=integrating,
+        )
+        history = smith_history_steps(float((d_f + d_b).max()), float(jitter.max()), dt)
+        self.op = operator_state(B, history)
+        smith_settle(self.op, self.op_params, np.zeros((B, 2)))
+        self.op_out = operator_out(B)
+        self.veh_params = VehicleLawParams(
+            b=self.b,
+            matched=matched,
+            wave=wave,
+            guard=guard,
+            predictor=col([predictor_code(c.mode, c.predictor) for c in cases], dtype=np.int64),
+            horizon_cap_s=predictor_horizon_s(d_f, jitter, dt),
+            scale=wave_from_command(1.0, self.b, matched[:, None]),
+            servo=self.plant_rows,
+            integrating=integrating,
+        )
+        self.veh = vehicle_state(B)
+        self.veh_out = vehicle_out(B)
 
-        guard = col([c.energy_guard for c in cases])[:, None] & self.wave2
-        self.sent_o, self.sent_r = EnergySent((B, 2)), EnergySent((B, 2))
-        self.guard_o, self.guard_r = EnergyGuard((B, 2), guard), EnergyGuard((B, 2), guard)
-        self.energy = ChannelEnergy((B, 2))
-        self.terminal = ChannelEnergy((B, 2))
-        self.dissipation = PortDissipation((B, 2))
-
+        every = max(1, round(PLOT_PERIOD_S / dt))
+        z2 = np.zeros((B, 2))
+        self.obs = Observed(
+            z2.copy(),
+            z2.copy(),
+            z2.copy(),
+            z2.copy(),
+            z2.copy(),
+            z2.copy(),
+            z2.copy(),
+            z2.copy(),
+            z2.copy(),
+            np.zeros((B, self.total)),
+            np.zeros((B, self.total)),
+            self.n_steps,
+            np.zeros(B),
+            np.zeros(B),
+            np.zeros((B, 6, (self.total + every - 1) // every, 2), dtype=np.float32),
+            every,
+        )
+        self.buf = Buffers(
+            z2.copy(),
+            z2.copy(),
+            z2.copy(),
+            np.zeros(B),
+            np.ones(B, dtype=np.int64),
+            np.zeros(B, dtype=bool),
+            np.zeros(B, dtype=bool),
+            z2.copy(),
+            z2.copy(),
+            np.zeros(B),
+            z2.copy(),
+            np.zeros((B, 4)),
+            np.zeros((B, 5)),
+        )
+        self._no_input = np.zeros((B, 0, 2))
         self.n = 0
-        self.y_o = np.zeros((B, 2))
-        self.x_o = np.zeros((B, 2))
-        self.x_r = np.zeros((B, 2))
-        self.y_r = np.zeros((B, 2))
-        self.v_r = np.zeros((B, 2))
 
-    def operator_command(self) -> Array:
-        x = np.zeros((self.batch, 2))
-        pi = self.pi.command(self.y_o[:, SPEED], self.dt)
-        x[:, SPEED] = np.where(self.tracking, pi, self.step_cmd)
-        x[:, STEERING] = self.maneuver[:, min(self.n, self.maneuver.shape[1] - 1)]
-        return x
+    @property
+    def x_o(self) -> Array:
+        return self.obs.x_o
 
-    def tick(self) -> None:
-        n, dt = self.n, self.dt
-        # operator side
-        self.back.receive(n)
-        held = self.back.held
-        u_r_recv, e_r_recv, kf_tag = held[:, 0:2], held[:, 2:4], held[:, 4]
-        x_o = self.operator_command()
-        v_o = u_r_recv.copy()
-        if self.smith is not None:
-            si = self.smith_idx
-            rtt = np.where(self.back.latest[si] >= 0, (n - kf_tag[si]) * dt, np.nan)
-            v_o[si] = self.smith.correct(u_r_recv[si], rtt)
-        v_o = self.guard_o.deliver(v_o, e_r_recv, dt)
-        y_w, u_w = operator_port(x_o, v_o, self.b, self.matched2)
-        y_o = np.where(self.wave2, y_w, u_r_recv)
-        u_o = np.where(self.wave2, u_w, x_o)
-        e_o = self.sent_o.add(u_o, dt)
-        self.fwd.send(n, np.concatenate([u_o, e_o], axis=1))
-        if self.smith is not None:
-            self.smith.advance(u_o[self.smith_idx])
+    @property
+    def y_o(self) -> Array:
+        return self.obs.y_o
 
-        # vehicle side
-        new = self.fwd.receive(n)
-        v_recv, e_o_recv = self.fwd.held[:, 0:2], self.fwd.held[:, 2:4]
-        v_r = v_recv.copy()
-        for idx, pred in self.predictors:
-            pred.observe(new[idx], self.fwd.latest[idx] * dt, v_recv[idx])
-            v_r[idx] = pred.predict(np.full(idx.size, n * dt))
-        self.v_r = v_r
-        v_r = self.guard_r.deliver(v_r, e_o_recv, dt)
-        y_r = self.vehicle.output()
-        x_w, u_w = remote_port(v_r, y_r, self.b, self.matched2)
-        x_r = np.where(self.wave2, x_w, v_recv)
-        u_r = np.where(self.wave2, u_w, y_r)
-        e_r = self.sent_r.add(u_r, dt)
-        kf = self.fwd.latest.astype(np.float64)[:, None]
-        self.back.send(n, np.concatenate([u_r, e_r, kf], axis=1))
-        self.vehicle.step(x_r, dt)
+    @property
+    def x_r(self) -> Array:
+        return self.obs.x_r
 
-        # observers
-        p_raw_o, p_raw_r = x_o * y_o, x_r * y_r
-        self.energy.add(
-            np.where(self.wave2, wave_power(u_o, u_r_recv), p_raw_o),
-            np.where(self.wave2, wave_power(v_recv, u_r), p_raw_r),
-            dt,
+    @property
+    def y_r(self) -> Array:
+        return self.obs.y_r
+
+    def set_delay(self, delay_s: ArrayLike, delay_back_s: ArrayLike) -> None:
+        """Change every case's one-way delays (s) from this tick on: the links, and the vehicle
+        predictor's horizon cap, as a live configuration change does."""
+        self.fwd.set_delay(delay_s)
+        self.back.set_delay(delay_back_s)
+        self.veh_params.horizon_cap_s[:] = predictor_horizon_s(
+            self.fwd.delay_s, self.fwd.jitter_s, self.dt
         )
-        self.terminal.add(
-            np.where(self.wave2, wave_power(u_o, v_o), p_raw_o),
-            np.where(self.wave2, wave_power(v_r, u_r), p_raw_r),
-            dt,
-        )
-        self.dissipation.add(x_o, y_o, u_o, v_o, x_r, y_r, u_r, v_r, dt)
-        self.x_o, self.y_o, self.x_r, self.y_r = x_o, y_o, x_r, y_r
-        self.n += 1
 
-    def predicted_command(self) -> Array:
-        """The command the vehicle is acting on, in command units (prediction or held sample)."""
-        wave = command_from_wave(self.v_r, self.b, self.matched2)
-        return np.where(self.wave2, wave, self.v_r)
+    def _run(self, n1: int, x_in: Array) -> None:
+        """Steps up to ``n1``, a draw block of the links at a time."""
+        block = self.fwd.block
+        while self.n < n1:
+            b, k0 = divmod(self.n, block)
+            if b != self._block:
+                z_f, kept_f = self.fwd.draw_block()
+                z_b, kept_b = self.back.draw_block()
+                self._draws, self._draws_b, self._block = (z_f, kept_f, z_b), kept_b, b
+            z_f, kept_f, z_b = self._draws
+            end = min(n1, (b + 1) * block)
+            run_steps(
+                self.n,
+                end,
+                k0,
+                self.dt,
+                self.op,
+                self.op_params,
+                self.op_out,
+                self.veh,
+                self.veh_params,
+                self.veh_out,
+                self.fwd.state,
+                self.back.state,
+                z_f,
+                kept_f,
+                z_b,
+                self._draws_b,
+                self.speed,
+                self.steer,
+                self.plant_rows,
+                self.scenario,
+                self.obs,
+                self.buf,
+                x_in if x_in.shape[1] else self._no_input,
+            )
+            self.n = end
+
+    def tick(self, x_o: Array | None = None) -> None:
+        """One step; ``x_o`` ``(B, 2)``, if given, replaces the operator models' command."""
+        x_in = self._no_input if x_o is None else np.ascontiguousarray(x_o[:, None, :])
+        self._run(self.n + 1, x_in)
+
+    def run(self, progress: Callable[[int], None] | None = None) -> None:
+        """To the end of the longest case; ``progress`` gets the steps done, per block."""
+        while self.n < self.total:
+            before = self.n
+            self._run(min(self.total, self.n + self.fwd.block), self._no_input)
+            if progress is not None:
+                progress(self.n - before)
 
 
 def simulate(
@@ -336,64 +624,31 @@ def _simulate_batch(
     cases: Sequence[SimCase], progress: Callable[[int], None] | None
 ) -> list[CaseOutcome]:
     loop = ClosedLoop(cases)
-    dt, B = loop.dt, loop.batch
-    total = int(loop.n_steps.max())
-    every = max(1, round(PLOT_PERIOD_S / dt))
-    y_o_full = np.zeros((total, B))
-    y_r_full = np.zeros((total, B))
-    n_plot = (total + every - 1) // every
-    keys = ("x_o", "y_o", "x_r", "y_r", "ec", "cmd")
-    rec = {k: np.zeros((n_plot, B, 2), dtype=np.float32) for k in keys}
-    err_sq = np.zeros(B)
-    err_max = np.zeros(B)
-    report = max(1, total // 200)
-    for n in range(total):
-        loop.tick()
-        y_o_full[n] = loop.y_o[:, SPEED]
-        y_r_full[n] = loop.y_r[:, SPEED]
-        active = n < loop.n_steps
-        cmd = loop.predicted_command()
-        err = np.abs(cmd[:, STEERING] - loop.x_o[:, STEERING])
-        err_sq += np.where(active, err * err, 0.0)
-        err_max = np.where(active, np.maximum(err_max, err), err_max)
-        if n % every == 0:
-            j = n // every
-            rec["x_o"][j], rec["y_o"][j], rec["x_r"][j], rec["y_r"][j] = (
-                loop.x_o,
-                loop.y_o,
-                loop.x_r,
-                loop.y_r,
-            )
-            rec["ec"][j] = loop.energy.energy
-            rec["cmd"][j] = cmd
-        if progress is not None and (n + 1) % report == 0:
-            progress(report)
-    if progress is not None and total % report:
-        progress(total % report)
-
+    loop.run(progress)
+    dt, obs, every = loop.dt, loop.obs, loop.obs.every
     outcomes = []
     for i, c in enumerate(cases):
         n_i = int(loop.n_steps[i])
         m_plot = (n_i + every - 1) // every
-        vehicle = response_metrics(y_r_full[:n_i, i], dt, c.target)
-        operator = response_metrics(y_o_full[:n_i, i], dt, c.target)
+        vehicle = response_metrics(obs.y_r_speed[i, :n_i], dt, c.target)
+        operator = response_metrics(obs.y_o_speed[i, :n_i], dt, c.target)
         wave = c.mode.uses_waves
         maneuver = c.scenario == "maneuver"
         trace = Trace(
             every * dt,
             np.arange(m_plot, dtype=np.float64) * (every * dt),
-            *(rec[k][:m_plot, i].astype(np.float64) for k in keys),
+            *(obs.plots[i, k, :m_plot].astype(np.float64) for k in range(len(PLOT_KEYS))),
         )
         outcomes.append(
             CaseOutcome(
                 case=c,
                 vehicle=vehicle,
                 operator=operator,
-                channel_energy_min=float(loop.energy.minimum[i].min()),
-                terminal_energy_min=float(loop.terminal.minimum[i].min()),
-                port_dissipation_min=float(loop.dissipation.minimum[i].min()) if wave else None,
-                prediction_rms=float(np.sqrt(err_sq[i] / n_i)) if maneuver else None,
-                prediction_max_abs=float(err_max[i]) if maneuver else None,
+                channel_energy_min=float(obs.energy_min[i].min()),
+                terminal_energy_min=float(obs.terminal_min[i].min()),
+                port_dissipation_min=float(obs.dissipation_min[i].min()) if wave else None,
+                prediction_rms=float(np.sqrt(obs.err_sq[i] / n_i)) if maneuver else None,
+                prediction_max_abs=float(obs.err_max[i]) if maneuver else None,
                 trace=trace,
             )
         )

@@ -6,9 +6,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from teleop_core import params
 from teleop_core.modes import Encoder, Mode, Predictor
 from teleop_core.wire import (
     DROP_REASONS,
+    MAX_JITTER_S,
     WIRE_VERSION,
     CommandFlags,
     FeedbackFlags,
@@ -26,7 +28,7 @@ from teleop_core.wire import (
 )
 
 fin = st.floats(-1e9, 1e9, allow_nan=False)
-pos = st.floats(1e-6, 1e6)
+pos = st.floats(1e-6, params.B_SPEED.upper)  # the wire refuses b outside the parameter table
 nonneg = st.floats(0, 1e9)
 pair = st.tuples(fin, fin)
 ids = st.from_regex(r"[A-Za-z0-9_-]{1,32}", fullmatch=True)
@@ -187,8 +189,8 @@ configs = st.builds(
     vehicle_id=ids,
     version=st.integers(0, 2**32 - 1),
     delay_s=st.floats(0, 5),
-    jitter_s=st.floats(0, 5),
-    loss=st.floats(0, 0.999),
+    jitter_s=st.floats(0, MAX_JITTER_S),
+    loss=st.floats(0, params.LOSS.upper),
     mode=st.sampled_from(Mode),
     encoder=st.sampled_from(Encoder),
     b=st.tuples(pos, pos),

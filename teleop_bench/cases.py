@@ -13,72 +13,41 @@ from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import Field, ValidationError
 
+from teleop_core import params
 from teleop_core.modes import Encoder, Mode, Predictor
-from teleop_core.operators import ManeuverParams
 from teleop_core.sim import SimCase
-from teleop_core.vehicle import VehicleParams
-
-Positive = Annotated[float, Field(gt=0)]
-NonNegative = Annotated[float, Field(ge=0)]
+from teleop_runtime.params import limits
+from teleop_runtime.specs import (
+    ManeuverSpec,
+    OperatorSpec,
+    Strict,
+    VehicleSpec,
+)
 
 PAPER_CASES = "paper_cases.json"
 ROBUSTNESS_CASES = "robustness_cases.json"
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
-
-
-class OperatorSpec(_Strict):
-    kp: NonNegative = 0.15
-    ki: NonNegative = 0.25
-
-
-class VehicleSpec(_Strict):
-    v_max: Positive = 7.5
-    time_constant_s: Positive = 0.5
-    servo_gain: Positive = 15.0
-    wheelbase_m: Positive = 0.33
-    max_steer_rad: Positive = 0.4189
-    steer_time_constant_s: Positive = 0.1
-    steer_gain: Positive = 2.0
-
-    def to_core(self) -> VehicleParams:
-        return VehicleParams(**self.model_dump())
-
-
-class ManeuverSpec(_Strict):
-    min_duration_s: Positive = 0.4
-    max_duration_s: Positive = 1.2
-    max_amplitude: Annotated[float, Field(gt=0, le=1)] = 0.8
-    min_rest_s: Positive = 0.2
-    max_rest_s: Positive = 1.0
-    sample_s: Positive = 0.01
-
-    def to_core(self) -> ManeuverParams:
-        return ManeuverParams(**self.model_dump())
-
-
-class CaseSpec(_Strict):
+class CaseSpec(Strict):
     """One bench case, as BENCH.md documents it."""
 
     name: Annotated[str, Field(min_length=1)]
     scenario: Literal["step", "tracking", "maneuver"] = "step"
     mode: Annotated[Mode, Field(strict=False)] = Mode.WAVE
     encoder: Annotated[Encoder, Field(strict=False)] = Encoder.MATCHED
-    delay_s: Annotated[float, Field(ge=0, le=10)] = 0.0
-    delay_back_s: Annotated[float, Field(ge=0, le=10)] | None = None
-    jitter_s: Annotated[float, Field(ge=0, le=1)] = 0.0
-    loss: Annotated[float, Field(ge=0, lt=1)] = 0.0
+    delay_s: Annotated[float, limits(params.DELAY_S)] = params.DELAY_S.default
+    delay_back_s: Annotated[float, limits(params.DELAY_S)] | None = None
+    jitter_s: Annotated[float, limits(params.JITTER_S)] = params.JITTER_S.default
+    loss: Annotated[float, limits(params.LOSS)] = params.LOSS.default
     energy_guard: bool = False
     duration_s: Annotated[float, Field(gt=0, le=3600)] = 30.0
     dt_s: Annotated[float, Field(gt=0, le=0.1)] = 0.001
-    b: Positive = 7.5
-    b_steering: Positive = 5.0
-    step: Annotated[float, Field(ge=-1, le=1)] = 0.5
-    target_speed: float = 3.75
+    b: Annotated[float, limits(params.B_SPEED)] = params.B_SPEED.default
+    b_steering: Annotated[float, limits(params.B_STEERING)] = params.B_STEERING.default
+    step: Annotated[float, limits(params.STEP)] = params.STEP.default
+    target_speed: Annotated[float, limits(params.TARGET_SPEED)] = params.TARGET_SPEED.default
     operator: OperatorSpec = OperatorSpec()
     vehicle: VehicleSpec = VehicleSpec()
     model: VehicleSpec = VehicleSpec()
@@ -172,7 +141,7 @@ def load_cases(path: Path) -> list[CaseSpec]:
 
 def builtin_cases(name: str) -> list[CaseSpec]:
     """A case file shipped with the package (:data:`PAPER_CASES`, :data:`ROBUSTNESS_CASES`)."""
-    text = resources.files("station.bench").joinpath("cases", name).read_text(encoding="utf-8")
+    text = resources.files("teleop_bench").joinpath("cases", name).read_text(encoding="utf-8")
     return parse_cases(_check_finite_json(text, name), name)
 
 
