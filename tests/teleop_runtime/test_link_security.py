@@ -14,6 +14,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import httpx
 import pytest
 import zenoh
 
@@ -89,12 +90,33 @@ def test_insecure_link_starts_and_says_so() -> None:
         agent.close()
 
 
-def test_the_station_with_insecure_link_says_so_in_its_state() -> None:
-    with (
-        live_station(listen=[f"tcp/0.0.0.0:{free_port()}"], insecure_link=True) as st,
-        st.client() as c,
-    ):
-        assert c.get("/api/state").json()["insecure_link"] is True
+def test_the_station_with_insecure_link_starts_and_says_so() -> None:
+    port = free_port()
+    station = Proc(
+        [
+            sys.executable,
+            "-m",
+            "station",
+            "--no-viser",
+            "--port",
+            str(port),
+            "--listen",
+            f"tcp/0.0.0.0:{free_port()}",
+            "--insecure-link",
+        ]
+    )
+    try:
+        wait_until(
+            lambda: "teleop-station: dashboard" in station.output or station.p.poll() is not None,
+            30,
+            "the station",
+        )
+        assert station.p.poll() is None, station.output
+        assert station.output.count("--insecure-link: the zenoh link is not authenticated") == 1
+        state = httpx.get(f"http://127.0.0.1:{port}/api/state", timeout=5).json()
+        assert state["insecure_link"] is True
+    finally:
+        station.close()
 
 
 # pairing -------------------------------------------------------------------------------
