@@ -12,6 +12,7 @@ import logging
 import os
 import signal
 import socket
+import sys
 import threading
 from collections.abc import Generator, Sequence
 from types import FrameType
@@ -22,7 +23,10 @@ from fastapi import FastAPI
 from station.runtime import StationRuntime
 from station.settings import StationSettings
 from teleop_runtime.cli import add_settings_arguments, load
+from teleop_runtime.linksec import INSECURE_WARNING
+from teleop_runtime.logfmt import LOG_FORMATS, configure_logging
 from teleop_runtime.realtime import freeze_heap
+from teleop_runtime.settings import link_refusal_of
 
 log = logging.getLogger(__name__)
 
@@ -33,11 +37,22 @@ def build_parser() -> argparse.ArgumentParser:
         description=__doc__.split("\n\n")[0] + " Every setting is a flag below and an "
         "environment variable STATION_<NAME>; the flag wins.",
     )
-    add_settings_arguments(p, StationSettings)
+    add_settings_arguments(
+        p,
+        StationSettings,
+        aliases={"zenoh_config_file": ["--zenoh-config"], "allowed_hosts": ["--allowed-host"]},
+    )
     p.add_argument(
         "--log-level",
         default=os.environ.get("STATION_LOG_LEVEL", "info"),
         help="logging level (default: info; env STATION_LOG_LEVEL)",
+    )
+    p.add_argument(
+        "--log-format",
+        choices=LOG_FORMATS,
+        default=os.environ.get("STATION_LOG_FORMAT", "text"),
+        help="text, or json: one JSON object per line, the audit trail's fields included "
+        "(default: text; env STATION_LOG_FORMAT)",
     )
     return p
 
@@ -49,10 +64,21 @@ def settings_from(args: argparse.Namespace) -> StationSettings:
 
 def main(argv: Sequence[str] | None = None) -> None:
     args = build_parser().parse_args(argv)
+    if args.log_format not in LOG_FORMATS:
+        print(f"teleop-station: invalid setting log_format: {args.log_format}", file=sys.stderr)
+        raise SystemExit(2)
     settings = settings_from(args)
-    logging.basicConfig(
-        level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s"
-    )
+    try:
+        refusal = link_refusal_of(settings)
+    except ValueError as exc:
+        print(f"teleop-station: invalid setting {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    if refusal is not None:
+        print(f"teleop-station: refusing an unauthenticated zenoh link: {refusal}", file=sys.stderr)
+        raise SystemExit(2)
+    configure_logging(args.log_level, args.log_format)
+    if settings.insecure_link:
+        log.warning(INSECURE_WARNING)
     serve(settings)
 
 

@@ -751,6 +751,8 @@ class Status:
     backend_health: dict[str, Any] = field(default_factory=dict)
     """What the backend reports about its own link (the ROS 2 backend: ``odom_stale``,
     ``odom_age_s``, counters); empty for backends that report nothing. Optional when parsing."""
+    insecure_link: bool = False
+    """The agent runs with ``--insecure-link`` (optional when parsing)."""
 
     def to_json(self) -> bytes:
         return json.dumps(
@@ -779,6 +781,7 @@ class Status:
                 "overruns": self.overruns,
                 "faults": self.faults,
                 "backend_health": self.backend_health,
+                "insecure_link": self.insecure_link,
             }
         ).encode()
 
@@ -826,4 +829,5 @@ class Status:
             overruns=_integer(obj, "overruns", w),
             faults=faults,
             backend_health=backend_health,
+            insecure_link=_boolean(obj, "insecure_link", w) if "insecure_link" in obj else False,
         )

@@ -26,6 +26,7 @@ from teleop_runtime.zenoh_io import (
     declare_telemetry_publisher,
     zenoh_config,
 )
+from vehicle_agent.audit import SafetyAudit
 from vehicle_agent.backends import (
     DriveBackend,
     ReportsHealth,
@@ -111,6 +112,7 @@ class VehicleAgent(ClosesOnExit):
         )
         self.perf = PerfProbe(settings.period_s)
         """Timing samples for ``teleop-bench live``, served on the ``perf`` queryable."""
+        self.audit = SafetyAudit(settings.vehicle_id)
         self.failed = threading.Event()
         self.publish_errors = 0
         self._session: zenoh.Session | None = None
@@ -217,12 +219,15 @@ class VehicleAgent(ClosesOnExit):
         c.overruns = self.loop.overruns
         acting = c.acting
         result = c.tick(now_s, self._send_feedback)
+        self.audit.observe(c.safety, c.session, now_s)
         if c.acting is not acting and c.acting is not None:
             perf.release_s.add(now_s - c.acting.stamp_s)
         if result.status is not None:
             status = result.status
             if isinstance(self.backend, ReportsHealth):
                 status = dataclasses.replace(status, backend_health=self.backend.health())
+            if self.settings.insecure_link:
+                status = dataclasses.replace(status, insecure_link=True)
             self._put(self._status_pub, status.to_json())
         c.finish_tick()
         if result.phase_shift_s:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
 import threading
@@ -18,7 +19,10 @@ import zenoh
 from pydantic import ValidationError
 
 from teleop_runtime.cli import add_settings_arguments, describe, load
+from teleop_runtime.linksec import INSECURE_WARNING
+from teleop_runtime.logfmt import LOG_FORMATS, configure_logging
 from teleop_runtime.realtime import freeze_heap
+from teleop_runtime.settings import link_refusal_of
 from vehicle_agent.agent import VehicleAgent, limits_from
 from vehicle_agent.backends import make_backend
 from vehicle_agent.settings import VehicleSettings
@@ -34,34 +38,44 @@ def _parser() -> argparse.ArgumentParser:
         "flag below and an environment variable VEHICLE_<NAME> (e.g. VEHICLE_WATCHDOG_S=0.3); "
         "the flag wins.",
     )
-    add_settings_arguments(p, VehicleSettings)
+    add_settings_arguments(p, VehicleSettings, aliases={"zenoh_config_file": ["--zenoh-config"]})
     p.add_argument("--log-level", default="INFO", help="logging level (default: INFO)")
+    p.add_argument(
+        "--log-format",
+        choices=LOG_FORMATS,
+        default=os.environ.get("VEHICLE_LOG_FORMAT", "text"),
+        help="text, or json: one JSON object per line, the audit trail's fields included "
+        "(default: text; env VEHICLE_LOG_FORMAT)",
+    )
     return p
 
 
 def load_settings(argv: Sequence[str] | None = None) -> tuple[VehicleSettings, str]:
-    """Parse the command line over the environment; exits 2 naming a bad setting."""
+    """Parse the command line over the environment; exits 2 naming a bad setting. Returns the
+    settings and the log level."""
     args = _parser().parse_args(argv)
     settings = load(VehicleSettings, args, "vehicle-agent")
     try:
         settings = apply_vesc_file(settings)
         limits_from(settings)
+        refusal = link_refusal_of(settings)
     except ValidationError as e:
         print(f"vehicle-agent: {describe(e, VehicleSettings)}", file=sys.stderr)
         raise SystemExit(2) from None
     except (ValueError, ImportError) as e:
         print(f"vehicle-agent: invalid setting {e}", file=sys.stderr)
         raise SystemExit(2) from None
+    if refusal is not None:
+        print(f"vehicle-agent: refusing an unauthenticated zenoh link: {refusal}", file=sys.stderr)
+        raise SystemExit(2)
     return settings, str(args.log_level)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     settings, level = load_settings(argv)
-    logging.basicConfig(
-        level=level.upper(),
-        stream=sys.stderr,
-        format="%(asctime)s %(name)s %(levelname)s %(message)s",
-    )
+    configure_logging(level, _parser().parse_args(argv).log_format)
+    if settings.insecure_link:
+        log.warning(INSECURE_WARNING)
     done = threading.Event()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
