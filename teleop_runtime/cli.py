@@ -105,8 +105,11 @@ def add_settings_arguments(
     parser: argparse.ArgumentParser,
     model: type[BaseSettings],
     exclude: Iterable[str] = (),
+    aliases: dict[str, Sequence[str]] | None = None,
 ) -> None:
-    """One flag per field of ``model`` (except ``exclude``), each defaulting to "not given"."""
+    """One flag per field of ``model`` (except ``exclude``), each defaulting to "not given";
+    ``aliases`` adds other spellings of a field's flag (``{"zenoh_config_file":
+    ["--zenoh-config"]}``)."""
     skip = set(exclude)
     prefix = model.model_config.get("env_prefix", "")
     group = parser.add_argument_group(
@@ -134,7 +137,7 @@ def add_settings_arguments(
                 kwargs["metavar"] = "{" + ",".join(choices) + "}"
             else:
                 kwargs["metavar"] = _metavar(info.annotation)
-        group.add_argument(flag(name), **kwargs)
+        group.add_argument(flag(name), *(aliases or {}).get(name, ()), **kwargs)
 
 
 def overrides(args: argparse.Namespace, model: type[BaseSettings]) -> dict[str, Any]:
