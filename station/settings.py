@@ -10,7 +10,9 @@ from typing import Annotated, Literal
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import NoDecode, SettingsConfigDict
 
+from teleop_core import params
 from teleop_core.vehicle import VehicleParams
+from teleop_runtime.params import limits
 from teleop_runtime.settings import ZenohSettings, split_commas
 
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -89,19 +91,30 @@ class StationSettings(ZenohSettings):
     seed: int | None = None
     """Seed of the back-link emulator's jitter and loss; None: fresh entropy."""
 
-    model_v_max: Positive = 7.5
-    """Smith predictor's vehicle model (separate from the car, MATH.md)."""
-    model_time_constant_s: Positive = 0.5
+    model_v_max: Annotated[float, limits(params.V_MAX)] = params.V_MAX.default
+    """Smith predictor's vehicle model (separate from the car, MATH.md): speed at full
+    command, m/s."""
+    model_time_constant_s: Annotated[float, limits(params.TIME_CONSTANT_S)] = (
+        params.TIME_CONSTANT_S.default
+    )
     """Smith model's speed loop time constant, s."""
-    model_servo_gain: Positive = 15.0
-    """Smith model's integrating servo speed gain, m/s²."""
-    model_steer_gain: Positive = 2.0
-    """Smith model's integrating servo steering gain, 1/s."""
-    model_steer_time_constant_s: Positive = 0.1
+    model_servo_gain: Annotated[float, limits(params.SERVO_GAIN)] = params.SERVO_GAIN.default
+    """Smith model's PI servo integral speed gain, m/s²."""
+    model_servo_kp: Annotated[float, limits(params.SERVO_KP)] = params.SERVO_KP.default
+    """Smith model's PI servo proportional speed gain, m/s per unit command."""
+    model_steer_gain: Annotated[float, limits(params.STEER_GAIN)] = params.STEER_GAIN.default
+    """Smith model's PI servo integral steering gain, 1/s."""
+    model_steer_kp: Annotated[float, limits(params.STEER_KP)] = params.STEER_KP.default
+    """Smith model's PI servo proportional steering gain."""
+    model_steer_time_constant_s: Annotated[float, limits(params.STEER_TIME_CONSTANT_S)] = (
+        params.STEER_TIME_CONSTANT_S.default
+    )
     """Smith model's steering actuator time constant, s."""
-    model_wheelbase_m: Positive = 0.33
+    model_wheelbase_m: Annotated[float, limits(params.WHEELBASE_M)] = params.WHEELBASE_M.default
     """Smith model's wheelbase, m."""
-    model_max_steer_rad: Positive = 0.4189
+    model_max_steer_rad: Annotated[float, limits(params.MAX_STEER_RAD)] = (
+        params.MAX_STEER_RAD.default
+    )
     """Smith model's steering angle at full steering command, rad."""
 
     @field_validator("allowed_origins", "allowed_hosts", mode="before")
@@ -138,4 +151,6 @@ class StationSettings(ZenohSettings):
             max_steer_rad=self.model_max_steer_rad,
             steer_time_constant_s=self.model_steer_time_constant_s,
             steer_gain=self.model_steer_gain,
+            servo_kp=self.model_servo_kp,
+            steer_kp=self.model_steer_kp,
         )

@@ -10,7 +10,9 @@ from typing import Annotated, Literal
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import SettingsConfigDict
 
+from teleop_core import params
 from teleop_core.vehicle import VehicleParams
+from teleop_runtime.params import limits
 from teleop_runtime.settings import ZenohSettings
 from vehicle_agent.backends.topics import validate_topic
 
@@ -58,19 +60,32 @@ class VehicleSettings(ZenohSettings):
     """How long after an undelayed command arrives the phase-locked loop ticks, s (room for the
     arrival's own jitter); less than half a period."""
 
-    v_max: Positive = 7.5
+    v_max: Annotated[float, limits(params.V_MAX)] = params.V_MAX.default
     """Speed at full command and servo clamp, m/s (MATH.md)."""
-    servo_gain: Positive = 15.0
-    """Integrating servo's speed gain: setpoint rate per unit of speed command, m/s² (MATH.md)."""
-    steer_gain: Positive = 2.0
-    """Integrating servo's steering gain: normalized steering rate per unit command, 1/s."""
-    time_constant_s: Positive = 0.5
-    """Simulated speed loop time constant, s (sim backend)."""
-    steer_time_constant_s: Positive = 0.1
-    """Simulated steering actuator time constant, s (sim backend)."""
-    wheelbase_m: Positive = 0.33
+    servo_gain: Annotated[float, limits(params.SERVO_GAIN)] = params.SERVO_GAIN.default
+    """PI servo's integral speed gain k_i: setpoint rate per unit of speed command, m/s²."""
+    servo_kp: Annotated[float, limits(params.SERVO_KP)] = params.SERVO_KP.default
+    """PI servo's proportional speed gain k_p, m/s per unit command; the servo is passive only
+    for k_p >= k_i * time_constant_s (refused otherwise)."""
+    steer_gain: Annotated[float, limits(params.STEER_GAIN)] = params.STEER_GAIN.default
+    """PI servo's integral steering gain: normalized steering rate per unit command, 1/s."""
+    steer_kp: Annotated[float, limits(params.STEER_KP)] = params.STEER_KP.default
+    """PI servo's proportional steering gain; passive for steer_kp >= steer_gain *
+    steer_time_constant_s (refused otherwise)."""
+    time_constant_s: Annotated[float, limits(params.TIME_CONSTANT_S)] = (
+        params.TIME_CONSTANT_S.default
+    )
+    """The car's speed loop lag, s: simulated by the sim backend, and the largest lag the PI
+    servo must stay passive for (set it from the real car's, or a bound on it)."""
+    steer_time_constant_s: Annotated[float, limits(params.STEER_TIME_CONSTANT_S)] = (
+        params.STEER_TIME_CONSTANT_S.default
+    )
+    """The steering actuator's lag, s (simulated by the sim backend; bounds steer_kp)."""
+    wheelbase_m: Annotated[float, limits(params.WHEELBASE_M)] = params.WHEELBASE_M.default
     """Axle distance of the kinematic bicycle (yaw rate), m."""
-    plant_max_steer_rad: Positive = 0.4189
+    plant_max_steer_rad: Annotated[float, limits(params.MAX_STEER_RAD)] = (
+        params.MAX_STEER_RAD.default
+    )
     """Steering angle at full normalized steering command, rad."""
 
     vesc_baudrate: Annotated[int, Field(gt=0)] = 115200
@@ -131,6 +146,18 @@ class VehicleSettings(ZenohSettings):
             raise ValueError("vesc_servo_min: require vesc_servo_min < vesc_servo_max")
         if not math.isfinite(self.max_speed * self.max_accel):
             raise ValueError("max_speed: require finite limits")
+        if self.servo_kp < self.servo_gain * self.time_constant_s:
+            raise ValueError(
+                f"servo_kp: require servo_kp >= servo_gain * time_constant_s "
+                f"({self.servo_gain:g} * {self.time_constant_s:g} = "
+                f"{self.servo_gain * self.time_constant_s:g}), got {self.servo_kp:g}: below it "
+                "the servo and the car's lag are not passive (docs/math.md)"
+            )
+        if self.steer_kp < self.steer_gain * self.steer_time_constant_s:
+            raise ValueError(
+                f"steer_kp: require steer_kp >= steer_gain * steer_time_constant_s "
+                f"({self.steer_gain * self.steer_time_constant_s:g}), got {self.steer_kp:g}"
+            )
         return self
 
     @property
@@ -147,4 +174,6 @@ class VehicleSettings(ZenohSettings):
             max_steer_rad=self.plant_max_steer_rad,
             steer_time_constant_s=self.steer_time_constant_s,
             steer_gain=self.steer_gain,
+            servo_kp=self.servo_kp,
+            steer_kp=self.steer_kp,
         )
