@@ -53,7 +53,9 @@ class LiveConfig(_Strict):
     encoder: Annotated[Encoder, Field(strict=False)] = Encoder.MATCHED
     predictor: Annotated[Predictor, Field(strict=False)] = Predictor.MJ
     b: Impedances = Impedances()
-    energy_guard: bool = False
+    energy_guard: bool = True
+    """The passivity layer on the delivered waves (an energy tank sized for the round trip,
+    teleop_core.passivity); off only to show what it prevents."""
     input: InputName = "browser"
 
     @model_validator(mode="after")

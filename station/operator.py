@@ -43,6 +43,7 @@ from teleop_core.law import (
 )
 from teleop_core.livelink import LiveLink
 from teleop_core.modes import Encoder
+from teleop_core.passivity import tank_capacity
 from teleop_core.sim import smith_history_steps
 from teleop_core.vehicle import VehicleBatch, VehicleParams
 from teleop_core.wire import (
@@ -65,6 +66,11 @@ ZERO: Pair = (0.0, 0.0)
 CLOCK_STEP_TOLERANCE_S = 0.005
 """A clock-offset sample this far outside the estimate's bounds restarts the estimate, s (a
 vehicle that rebooted, or an injected clock step); far above the drift over the window."""
+
+
+def live_tank(cfg: LiveConfig) -> Array:
+    """The energy tank's capacity per channel for a configuration (both ends use it)."""
+    return tank_capacity(np.array(cfg.b_pair), cfg.delay_s + cfg.back_delay_s)
 
 
 def _pair(a: Array) -> Pair:
@@ -285,7 +291,7 @@ class OperatorController:
             wave=np.array([wave]),
             smith=np.array([cfg.mode.uses_smith]),
             guard=np.array([cfg.energy_guard and wave]),
-            tank_cap=np.zeros((1, 2)),
+            tank_cap=live_tank(cfg)[None, :],
             model=vehicle_rows(VehicleBatch.of([self.model])),
             model_integrating=np.array([matched and wave]),
         )
@@ -296,6 +302,12 @@ class OperatorController:
         old = self._active
         self.back.configure(cfg.back_delay_s, cfg.jitter_s, cfg.loss)
         self._law_params = self._params_for(cfg)
+        cap = self._law_params.tank_cap
+        if old is None or (cfg.energy_guard and not old.energy_guard):
+            self.law.tank[:] = cap  # the tank starts full
+            self.law.delivered[:] = 0.0
+        else:
+            np.minimum(self.law.tank, cap, out=self.law.tank)
         self.smith_on = cfg.mode.uses_smith
         if self.smith_on and (old is None or old.encoder != cfg.encoder or not old.mode.uses_smith):
             y_r = np.array([self.feedback.y_r]) if self.feedback is not None else np.zeros((1, 2))

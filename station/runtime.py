@@ -27,7 +27,7 @@ from station.inputs.browser import BrowserInput
 from station.inputs.manager import InputManager, NoInput
 from station.inputs.script import ScriptedInput
 from station.link import StationLink
-from station.operator import OperatorController, Snapshot
+from station.operator import OperatorController, Snapshot, live_tank
 from station.recording import Recorder, export_csv
 from station.runs import Run, RunRegistry, RunRequest, run_metrics
 from station.settings import StationSettings
@@ -221,6 +221,7 @@ class StationRuntime:
 
     def link_config(self) -> LinkConfig:
         cfg = self.store.current
+        tank = live_tank(cfg)
         return LinkConfig(
             vehicle_id=self.settings.vehicle_id,
             version=self.store.version,
@@ -232,6 +233,7 @@ class StationRuntime:
             b=cfg.b_pair,
             energy_guard=cfg.energy_guard,
             predictor=cfg.predictor,
+            tank=(float(tank[0]), float(tank[1])),
         )
 
     def _on_config(self, old: LiveConfig, new: LiveConfig, source: str) -> None:

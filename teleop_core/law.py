@@ -671,7 +671,7 @@ def reset_predictor(st: VehicleLawState, i: int) -> None:
     st.moving[i] = False
 
 
-def reset_guard(st: VehicleLawState, i: int, tank_full: float = 0.0) -> None:
+def reset_guard(st: VehicleLawState, i: int, tank_full: Array | float = 0.0) -> None:
     """Start element ``i``'s passivity layer afresh (a new session, the layer switched on)."""
     st.delivered[i] = 0.0
     st.tank[i] = tank_full

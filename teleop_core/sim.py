@@ -499,13 +499,14 @@ class ClosedLoop:
 
         guard = col([c.guarded for c in cases]) & wave
         tank = np.stack([c.tank_capacity() for c in cases]) * guard[:, None]
+        self._tank_auto = col([c.passivity == "tank" and c.tank is None for c in cases])
         self.op_params = OperatorParams(
             b=self.b,
             matched=matched,
             wave=wave,
             smith=col([c.mode.uses_smith for c in cases]),
             guard=guard,
-            tank_cap=tank,
+            tank_cap=tank.copy(),
             model=vehicle_rows(VehicleBatch.of([c.model for c in cases])),
             model_integrating=integrating,
         )
@@ -518,7 +519,7 @@ class ClosedLoop:
             matched=matched,
             wave=wave,
             guard=guard,
-            tank_cap=tank,
+            tank_cap=tank.copy(),
             predictor=col([predictor_code(c.mode, c.predictor) for c in cases], dtype=np.int64),
             horizon_cap_s=predictor_horizon_s(d_f, jitter, dt),
             scale=wave_from_command(1.0, self.b, matched[:, None]),
@@ -594,6 +595,12 @@ class ClosedLoop:
         self.veh_params.horizon_cap_s[:] = predictor_horizon_s(
             self.fwd.delay_s, self.fwd.jitter_s, self.dt
         )
+        # a tank sized for the round trip follows it (a full tank keeps what fits)
+        sized = self._tank_auto[:, None] & (self.op_params.tank_cap > 0)
+        cap = tank_capacity(self.b, self.fwd.delay_s + self.back.delay_s)
+        for p, st in ((self.op_params, self.op), (self.veh_params, self.veh)):
+            p.tank_cap[:] = np.where(sized, cap, p.tank_cap)
+            np.minimum(st.tank, p.tank_cap, out=st.tank)
 
     def _run(self, n1: int, x_in: Array) -> None:
         """Steps up to ``n1``, a draw block of the links at a time."""

@@ -592,6 +592,17 @@ def _string(obj: dict[str, Any], key: str, what: str) -> str:
     return v
 
 
+def _num_pair(obj: dict[str, Any], key: str, what: str) -> Pair:
+    v = obj.get(key)
+    if not (isinstance(v, list) and len(v) == 2):
+        raise WireError("malformed", f"{what}: {key} must be a list of two numbers")
+    a, b = v
+    for x in (a, b):
+        if isinstance(x, bool) or not isinstance(x, int | float):
+            raise WireError("malformed", f"{what}: {key} must be a list of two numbers")
+    return (float(a), float(b))
+
+
 def _b_object(obj: dict[str, Any], what: str) -> Pair:
     b = obj.get("b")
     if not isinstance(b, dict) or set(b) != {"speed", "steering"}:
@@ -645,10 +656,16 @@ class LinkConfig:
     b: Pair = (params.B_SPEED.default, params.B_STEERING.default)
     energy_guard: bool = False
     predictor: Predictor = Predictor.MJ
+    tank: Pair = (0.0, 0.0)
+    """With ``energy_guard``: the receiver's energy tank capacity per channel (0: the budget
+    guard); the station sizes it for the round trip (teleop_core.passivity)."""
 
     def __post_init__(self) -> None:
         validate_vehicle_id(self.vehicle_id)
         _uint("version", self.version, 32)
+        _pair("tank", self.tank)
+        if min(self.tank) < 0:
+            raise ValueError(f"require tank >= 0, got {self.tank!r}")
         params.DELAY_S.check("delay_s", self.delay_s)
         params.JITTER_S.check("jitter_s", self.jitter_s)
         params.LOSS.check("loss", self.loss)
@@ -673,6 +690,7 @@ class LinkConfig:
                 "b": {"speed": self.b[0], "steering": self.b[1]},
                 "energy_guard": self.energy_guard,
                 "predictor": str(self.predictor),
+                "tank": list(self.tank),
             }
         ).encode()
 
@@ -683,7 +701,7 @@ class LinkConfig:
         obj = _load_object(data, w)
         known = {
             "schema", "vehicle_id", "version", "delay_s", "jitter_s", "loss", "mode", "encoder",
-            "b", "energy_guard", "predictor",
+            "b", "energy_guard", "predictor", "tank",
         }  # fmt: skip
         if set(obj) != known:
             raise WireError("malformed", f"{w}: keys {sorted(set(obj) ^ known)} wrong")
@@ -699,6 +717,7 @@ class LinkConfig:
                 b=_b_object(obj, w),
                 energy_guard=_boolean(obj, "energy_guard", w),
                 predictor=_enum(Predictor, obj, "predictor", w),
+                tank=_num_pair(obj, "tank", w),
             )
         except WireError:
             raise

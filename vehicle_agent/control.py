@@ -300,7 +300,7 @@ class VehicleController:
         empty; a delay change only moves its horizon cap."""
         mode, encoder, b = self.active
         lc = self.link_config
-        key = (mode, encoder, b, lc.predictor, lc.delay_s, lc.jitter_s, lc.energy_guard)
+        key = (mode, encoder, b, lc.predictor, lc.delay_s, lc.jitter_s, lc.energy_guard, lc.tank)
         if key == self._law_key and self._law_params is not None:
             return self._law_params
         old = self._law_params
@@ -312,7 +312,7 @@ class VehicleController:
             matched=np.array([matched]),
             wave=np.array([wave]),
             guard=np.array([lc.energy_guard and wave]),
-            tank_cap=np.zeros((1, 2)),
+            tank_cap=np.array([lc.tank], dtype=np.float64),
             predictor=np.array([predictor_code(mode, lc.predictor)], dtype=np.int64),
             horizon_cap_s=predictor_horizon_s(
                 np.array([lc.delay_s]), np.array([lc.jitter_s]), self.cfg.period_s
@@ -327,7 +327,9 @@ class VehicleController:
         ):
             reset_predictor(self.law, 0)
         if params.guard[0] and (old is None or not old.guard[0]):
-            reset_guard(self.law, 0)
+            reset_guard(self.law, 0, params.tank_cap[0])  # the tank starts full
+        else:
+            np.minimum(self.law.tank, params.tank_cap, out=self.law.tank)
         self._law_key, self._law_params = key, params
         return params
 
@@ -455,7 +457,7 @@ class VehicleController:
             self.session = cmd.session
             self.link.reset()
             self.phase.reset()
-            reset_guard(self.law, 0)
+            reset_guard(self.law, 0, self._law_params.tank_cap[0] if self._law_params else 0.0)
             reset_predictor(self.law, 0)
         self._session_seen_s = now_s
         self.received += 1

@@ -19,7 +19,7 @@ import pytest
 
 from station.config import ConfigStore, Impedances, LiveConfig
 from station.inputs.base import OperatorInput
-from station.operator import OperatorController
+from station.operator import OperatorController, live_tank
 from teleop_core.livelink import LinkCounters, Released
 from teleop_core.modes import Encoder, Mode, Predictor
 from teleop_core.sim import ClosedLoop, SimCase
@@ -206,7 +206,7 @@ def live_config(c: SimCase, delay: float) -> LiveConfig:
         encoder=c.encoder,
         predictor=c.predictor,
         b=Impedances(speed=c.b, steering=c.b_steering),
-        energy_guard=c.energy_guard,
+        energy_guard=c.guarded,
     )
 
 
@@ -283,6 +283,14 @@ class ReplayBackend:
         pass
 
 
+def tank(c: SimCase, delay: float) -> tuple[float, float]:
+    """The vehicle's tank capacity as the station would send it for a delay (both ways)."""
+    if not c.guarded:
+        return (0.0, 0.0)
+    cap = live_tank(live_config(c, delay))
+    return (float(cap[0]), float(cap[1]))
+
+
 def run_vehicle(i: int, rec: Recorded) -> dict[str, list[np.ndarray]]:
     c = CASES[i]
     wide = Limits(1e3, -10.0, 10.0, 1e9, 1e3)
@@ -298,8 +306,9 @@ def run_vehicle(i: int, rec: Recorded) -> dict[str, list[np.ndarray]]:
         mode=c.mode,
         encoder=c.encoder,
         b=(c.b, c.b_steering),
-        energy_guard=c.energy_guard,
+        energy_guard=c.guarded,
         predictor=c.predictor,
+        tank=tank(c, c.delay_s),
     )
     ctl = VehicleController(cfg, ReplayBackend(rec.y_r, i), np.random.default_rng(0), link)  # type: ignore[arg-type]
     releases: list[Released[Any] | None] = []
