@@ -38,6 +38,7 @@ from teleop_core.law import (
     operator_out,
     operator_state,
     operator_step,
+    pedal_scale,
     smith_settle,
     vehicle_rows,
 )
@@ -294,6 +295,7 @@ class OperatorController:
             tank_cap=live_tank(cfg)[None, :],
             model=vehicle_rows(VehicleBatch.of([self.model])),
             model_integrating=np.array([matched and wave]),
+            pedal=pedal_scale(np.array([cfg.b_pair]), self.model.v_max, [wave], [matched], [False]),
         )
 
     def _apply_config(self, cfg: LiveConfig, now_s: float) -> None:
@@ -373,7 +375,7 @@ class OperatorController:
             self.period_s,
             out,
         )
-        u_o, y_o, v_o = out.u_o, out.y_o, out.v_o
+        x_o, u_o, y_o, v_o = out.x_o, out.u_o, out.y_o, out.v_o
         energy = out.energy
 
         with self._lock:

@@ -43,6 +43,7 @@ class CaseSpec(Strict):
     jitter_s: Annotated[float, limits(params.JITTER_S)] = params.JITTER_S.default
     loss: Annotated[float, limits(params.LOSS)] = params.LOSS.default
     energy_guard: bool | None = None
+    pedal_coupled: bool = False
     passivity: Literal["tank", "budget"] = "tank"
     tank: Annotated[float, Field(ge=0, le=1000)] | None = None
     duration_s: Annotated[float, Field(gt=0, le=3600)] = 30.0
@@ -69,6 +70,7 @@ class CaseSpec(Strict):
             jitter_s=self.jitter_s,
             loss=self.loss,
             energy_guard=self.energy_guard,
+            pedal_coupled=self.pedal_coupled,
             passivity=self.passivity,
             tank=self.tank,
             duration_s=self.duration_s,

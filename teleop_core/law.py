@@ -24,7 +24,7 @@ from typing import NamedTuple
 
 import numba
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from teleop_core.vehicle import VehicleBatch
 
@@ -275,6 +275,11 @@ class OperatorParams(NamedTuple):
     """``(B, 7)`` the Smith model's vehicle rows (:func:`vehicle_rows`)."""
     model_integrating: BoolArray
     """``(B,)`` the model's servo integrates (matched wave modes)."""
+    pedal: Array
+    """``(B, 2)`` the device command's scale into ``x_o``: ``v_max / b`` on the speed channel
+    of the matched wave modes, so that full pedal means ``v_max`` whatever ``b`` is (MATH.md,
+    "b and the pedal's speed gain", :func:`pedal_scale`); 1 elsewhere and with the paper's
+    coupling ``x_o = p``."""
 
 
 class OperatorState(NamedTuple):
@@ -316,6 +321,8 @@ class OperatorState(NamedTuple):
 
 
 class OperatorOut(NamedTuple):
+    x_o: Array
+    """The command into the port: the device's, scaled (``OperatorParams.pedal``)."""
     y_o: Array
     u_o: Array
     v_o: Array
@@ -323,6 +330,20 @@ class OperatorOut(NamedTuple):
     """Sent energy to stamp on this sample."""
     yhat: Array
     """The Smith model's response before this step (speed, yaw rate), zeros without Smith."""
+
+
+def pedal_scale(
+    b: ArrayLike, v_max: ArrayLike, wave: ArrayLike, matched: ArrayLike, coupled: ArrayLike
+) -> Array:
+    """``(B, 2)`` :attr:`OperatorParams.pedal`: ``v_max / b`` on the speed channel where the
+    matched port's DC gain ``y = b x_o`` would otherwise make ``b`` the pedal's speed gain
+    (wave modes, matched encoder, not ``coupled``); 1 elsewhere (raw mode drives
+    ``s = v_max x_r`` itself; the reflecting encoder is DC-transparent)."""
+    b = np.asarray(b, dtype=np.float64)
+    scale = np.ones_like(b)
+    on = np.asarray(wave, bool) & np.asarray(matched, bool) & ~np.asarray(coupled, bool)
+    scale[:, 0] = np.where(on, np.asarray(v_max, dtype=np.float64) / b[:, 0], 1.0)
+    return scale
 
 
 def operator_state(batch: int, history_steps: int, tank_full: float = 0.0) -> OperatorState:
@@ -354,7 +375,7 @@ def operator_state(batch: int, history_steps: int, tank_full: float = 0.0) -> Op
 
 
 def operator_out(batch: int) -> OperatorOut:
-    return OperatorOut(*(np.zeros((batch, 2)) for _ in range(5)))
+    return OperatorOut(*(np.zeros((batch, 2)) for _ in range(6)))
 
 
 @_jit
@@ -496,6 +517,7 @@ def operator_steps(
             out.yhat[i, 1] = _yaw_rate(st.m_speed[i], st.m_steer[i], p.model[i, WHEELBASE])
             d0, d1 = _smith_delayed(st, i, rtt_s[i], dt)
         for c in range(2):
+            x = x_o[i, c] * p.pedal[i, c]
             v = u_recv[i, c]
             if smith:
                 v = v + st.current[i, c] - (d0 if c == 0 else d1)
@@ -507,15 +529,16 @@ def operator_steps(
                     )  # fmt: skip
                     if scaled:
                         st.scaled[i, c] += 1
-                y, u = _operator_port(x_o[i, c], v, p.b[i, c], p.matched[i])
+                y, u = _operator_port(x, v, p.b[i, c], p.matched[i])
             else:
-                y, u = u_recv[i, c], x_o[i, c]
+                y, u = u_recv[i, c], x
             out.y_o[i, c] = y
             out.u_o[i, c] = u
             out.v_o[i, c] = v
             st.sent[i, c] += 0.5 * u * u * dt
             out.energy[i, c] = st.sent[i, c]
-            power = x_o[i, c] * y
+            power = x * y
+            out.x_o[i, c] = x
             if wave:
                 st.in_terminal[i, c] += 0.5 * (u * u - v * v) * dt
                 st.in_channel[i, c] += 0.5 * (u * u - u_recv[i, c] * u_recv[i, c]) * dt
@@ -1028,6 +1051,7 @@ def compile_operator_step() -> None:
         tank_cap=np.zeros((1, 2)),
         model=np.ones((1, N_VEHICLE_PARAMS)),
         model_integrating=np.ones(1, dtype=bool),
+        pedal=np.ones((1, 2)),
     )
     st = operator_state(1, 4)
     z = np.zeros((1, 2))
@@ -1052,3 +1076,12 @@ def compile_vehicle_step() -> None:
     z = np.zeros((1, 2))
     st = vehicle_state(1)
     vehicle_step(st, p, np.ones(1, dtype=bool), np.zeros(1), z, z, z, 0.0, 0.01, vehicle_out(1))
+
+
+@_jit
+def servo_steps(
+    sp: Array, integ: Array, x_r: Array, rows: Array, integrating: BoolArray, dt: float
+) -> None:  # pragma: no cover - compiled
+    """The law's servo alone for every element: setpoints ``sp`` from ``x_r`` ``(B, 2)``."""
+    for i in range(sp.shape[0]):
+        _servo_row(sp, integ, i, x_r[i, 0], x_r[i, 1], rows, integrating[i], dt)

@@ -44,6 +44,7 @@ from teleop_core.law import (
     operator_out,
     operator_state,
     operator_steps,
+    pedal_scale,
     smith_settle,
     vehicle_out,
     vehicle_rows,
@@ -87,6 +88,9 @@ class SimCase:
     energy_guard: bool | None = None
     """The passivity layer on the delivered waves; None: the mode's default (on in predictor
     modes, :func:`teleop_core.passivity.guard_by_default`)."""
+    pedal_coupled: bool = False
+    """The paper's coupling of ``b`` and the pedal's speed gain, ``x_o = p`` (full command
+    then means ``b`` m/s in the matched wave modes); by default ``x_o = p v_max / b``."""
     passivity: str = "tank"
     """``"tank"`` (bounded energy tank) or ``"budget"`` (the budget guard)."""
     tank: float | None = None
@@ -419,12 +423,12 @@ def _observe(
             if wave:
                 vp = vp / math.sqrt(b / 2.0) if opp.matched[i] else vp / math.sqrt(2.0 * b)
             obs.cmd[i, c] = vp
-            obs.x_o[i, c] = buf.x_o[i, c]
+            obs.x_o[i, c] = opo.x_o[i, c]
             obs.y_o[i, c] = opo.y_o[i, c]
             obs.x_r[i, c] = veho.x_r[i, c]
             obs.y_r[i, c] = buf.y_r[i, c]
             if plot:
-                obs.plots[i, 0, j, c] = buf.x_o[i, c]
+                obs.plots[i, 0, j, c] = opo.x_o[i, c]
                 obs.plots[i, 1, j, c] = opo.y_o[i, c]
                 obs.plots[i, 2, j, c] = veho.x_r[i, c]
                 obs.plots[i, 3, j, c] = buf.y_r[i, c]
@@ -434,7 +438,7 @@ def _observe(
             obs.y_o_speed[i, n] = opo.y_o[i, 0]
             obs.y_r_speed[i, n] = buf.y_r[i, 0]
         if n < obs.n_steps[i]:
-            err = abs(obs.cmd[i, 1] - buf.x_o[i, 1])
+            err = abs(obs.cmd[i, 1] - opo.x_o[i, 1])
             obs.err_sq[i] += err * err
             obs.err_max[i] = max(obs.err_max[i], err)
 
@@ -509,6 +513,13 @@ class ClosedLoop:
             tank_cap=tank.copy(),
             model=vehicle_rows(VehicleBatch.of([c.model for c in cases])),
             model_integrating=integrating,
+            pedal=pedal_scale(
+                self.b,
+                col([c.model.v_max for c in cases]),
+                wave,
+                matched,
+                col([c.pedal_coupled for c in cases]),
+            ),
         )
         history = smith_history_steps(float((d_f + d_b).max()), float(jitter.max()), dt)
         self.op = operator_state(B, history)

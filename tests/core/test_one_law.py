@@ -53,7 +53,9 @@ CASES = [
         b_steering=4.0,
         model=VehicleParams(time_constant_s=0.4),
     ),
-    SimCase("mj", mode=Mode.WAVE_MJ, delay_s=0.3, jitter_s=0.02, loss=0.05, energy_guard=True),
+    SimCase(
+        "mj", mode=Mode.WAVE_MJ, delay_s=0.3, jitter_s=0.02, loss=0.05, energy_guard=True, b=9.0
+    ),
     SimCase("mj-refl", mode=Mode.WAVE_MJ, encoder=Encoder.REFLECTING, delay_s=0.2),
     SimCase("linear", mode=Mode.WAVE_MJ, predictor=Predictor.LINEAR, delay_s=0.2, loss=0.1),
     SimCase("zoh", mode=Mode.WAVE_MJ, predictor=Predictor.ZOH, delay_s=0.2, jitter_s=0.01),

@@ -84,16 +84,21 @@ def test_smith_mismatch_changes_the_operator_view() -> None:
     assert np.abs(y_perfect - y_wrong).max() > 0.05
 
 
-def test_wave_is_transparent_at_dc_and_b_reads_as_speed() -> None:
+def test_wave_is_transparent_at_dc_and_b_no_longer_sets_the_pedal_gain() -> None:
+    """``x_o = p v_max / b``: half pedal is half of ``v_max`` whatever ``b`` is; with the
+    paper's coupling (``x_o = p``) the matched port's DC gain ``y = b x_o`` makes ``b`` the
+    speed at full pedal, so ``b = 8`` and half input give 4 m/s (the paper reports 3.5)."""
     out = simulate(
         [
             SimCase("a", duration_s=20.0, dt_s=0.002),
             SimCase("b", b=8.0, duration_s=20.0, dt_s=0.002),
+            SimCase("paper", b=8.0, pedal_coupled=True, duration_s=20.0, dt_s=0.002),
         ]
     )
     assert out[0].vehicle.final == pytest.approx(3.75, rel=1e-3)
     assert out[0].operator.final == pytest.approx(3.75, rel=1e-3)
-    assert out[1].vehicle.final == pytest.approx(4.0, rel=1e-3)
+    assert out[1].vehicle.final == pytest.approx(3.75, rel=1e-3)
+    assert out[2].vehicle.final == pytest.approx(4.0, rel=1e-3)
 
 
 def test_case_alone_equals_case_in_a_batch() -> None:

@@ -21,10 +21,11 @@ class Predictor:
             matched=one,
             wave=one,
             guard=~one,
+            tank_cap=np.zeros((1, 2)),
             predictor=np.array([kind], dtype=np.int64),
             horizon_cap_s=np.array([cap_s]),
             scale=np.full((1, 2), scale),
-            servo=np.zeros((1, 7)),
+            servo=np.zeros((1, law.N_VEHICLE_PARAMS)),
             integrating=one,
         )
         self.st = law.vehicle_state(1)

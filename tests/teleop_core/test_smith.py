@@ -25,8 +25,10 @@ class SmithPredictor:
             wave=ones,
             smith=ones,
             guard=~ones,
+            tank_cap=np.zeros((batch, 2)),
             model=law.vehicle_rows(model),
             model_integrating=ones,
+            pedal=np.ones((batch, 2)),
         )
         self.st = law.operator_state(batch, int(np.ceil(history_s / dt)))
         self.size = self.st.hist.shape[1]
