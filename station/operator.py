@@ -39,6 +39,7 @@ from teleop_core.law import (
     operator_state,
     operator_step,
     pedal_scale,
+    resize_tank,
     smith_settle,
     vehicle_rows,
 )
@@ -110,6 +111,9 @@ class Snapshot:
     terminal_energy: Pair = ZERO
     dissipation_operator: Pair = ZERO
     dissipation_vehicle: Pair = ZERO
+    vehicle_termination: Pair = ZERO
+    """``∫ x_r y_r dt``: the energy into the vehicle termination (servo and car), as of the
+    latest feedback; never negative for a passive one (speed channel, docs/math.md)."""
     measured: Measured = field(default_factory=Measured)
     armed: bool = False
     estop: bool = False
@@ -138,6 +142,8 @@ class Snapshot:
                 "terminal": list(self.terminal_energy),
                 "dissipation_operator": list(self.dissipation_operator),
                 "dissipation_vehicle": list(self.dissipation_vehicle),
+                "operator_port": list(self.dissipation_operator),
+                "vehicle_termination": list(self.vehicle_termination),
             },
             "measured": {
                 "delay_forward_s": m.delay_forward_s,
@@ -303,13 +309,14 @@ class OperatorController:
         changing its encoder) settles its model on the car's last measured response."""
         old = self._active
         self.back.configure(cfg.back_delay_s, cfg.jitter_s, cfg.loss)
+        old_cap = self._law_params.tank_cap
         self._law_params = self._params_for(cfg)
         cap = self._law_params.tank_cap
         if old is None or (cfg.energy_guard and not old.energy_guard):
             self.law.tank[:] = cap  # the tank starts full
             self.law.delivered[:] = 0.0
         else:
-            np.minimum(self.law.tank, cap, out=self.law.tank)
+            resize_tank(self.law.tank, old_cap, cap)
         self.smith_on = cfg.mode.uses_smith
         if self.smith_on and (old is None or old.encoder != cfg.encoder or not old.mode.uses_smith):
             y_r = np.array([self.feedback.y_r]) if self.feedback is not None else np.zeros((1, 2))
@@ -492,6 +499,7 @@ class OperatorController:
             channel_energy=_pair(self.law.in_channel[0] + vehicle_channel),
             terminal_energy=_pair(self.law.in_terminal[0] + vehicle_terminal),
             dissipation_vehicle=fb.dissipation,
+            vehicle_termination=fb.termination,
             vehicle_armed=fb.armed,
             vehicle_estop=fb.estop,
             vehicle_watchdog=fb.watchdog_tripped,

@@ -534,6 +534,7 @@ def snapshot_messages(s: Snapshot) -> list[tuple[str, dict[str, Any]]]:
                 "terminal": list(s.terminal_energy),
                 "dissipation_operator": list(s.dissipation_operator),
                 "dissipation_vehicle": list(s.dissipation_vehicle),
+                "vehicle_termination": list(s.vehicle_termination),
             },
         ),
         (

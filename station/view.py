@@ -39,7 +39,10 @@ DRAW_HZ = 25.0
 FOLLOW_EVERY = 5
 """Move the chase camera every this many frames (5 Hz)."""
 CHANNELS = ("speed", "steering")
-SIGNALS = ("x_o", "y_o", "x_r", "y_r", "u_o", "v_o", "u_r", "v_r", "channel", "diss_o", "diss_r")
+SIGNALS = (
+    "x_o", "y_o", "x_r", "y_r", "u_o", "v_o", "u_r", "v_r", "channel", "diss_o", "diss_r",
+    "term_r",
+)  # fmt: skip
 COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e")
 
 
@@ -71,6 +74,7 @@ class History:
                 s.channel_energy,
                 s.dissipation_operator,
                 s.dissipation_vehicle,
+                s.vehicle_termination,
             )
             for k, v in enumerate(values):
                 self.pairs[k, i] = v
@@ -152,7 +156,7 @@ class LiveView:
         self.channel = gui.add_dropdown("channel", CHANNELS, initial_value="speed")
         self.follow = gui.add_checkbox("camera follows the car", initial_value=True)
         empty = (np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2))
-        three = (np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2))
+        four = (np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2))
         self.plots = {
             "power": gui.add_uplot(
                 empty,
@@ -169,9 +173,9 @@ class LiveView:
                 scales=SCALES,
             ),
             "energy": gui.add_uplot(
-                three,
-                _series(("E_c", "D operator", "D vehicle")),
-                title="channel energy and port dissipation",
+                four,
+                _series(("E_c", "D operator", "D vehicle", "E vehicle")),
+                title="channel energy, port dissipation, energy into the car",
                 aspect=2.0,
                 scales=SCALES,
             ),
@@ -308,7 +312,9 @@ class LiveView:
         with self.server.atomic():
             self.plots["power"].data = (t, col("x_o"), col("y_o"), col("x_r"), col("y_r"))
             self.plots["waves"].data = (t, col("u_o"), col("v_o"), col("u_r"), col("v_r"))
-            self.plots["energy"].data = (t, col("channel"), col("diss_o"), col("diss_r"))
+            self.plots["energy"].data = (
+                t, col("channel"), col("diss_o"), col("diss_r"), col("term_r")
+            )  # fmt: skip
             self.plots["delay"].data = (t, np.nan_to_num(delays[0]), np.nan_to_num(delays[1]))
             self.car.position = (self.pose.x, self.pose.y, 0.075)
             self.car.wxyz = self.pose.wxyz()

@@ -35,8 +35,8 @@ BoolArray = NDArray[np.bool_]
 _jit = numba.njit(cache=True, nogil=True)
 
 # Columns of a vehicle parameter row (``VehicleParams`` order).
-V_MAX, T_V, K_I, WHEELBASE, MAX_STEER, T_STEER, K_S, K_P, K_P_S = range(9)
-N_VEHICLE_PARAMS = 9
+V_MAX, T_V, K_I, WHEELBASE, MAX_STEER, T_STEER, K_S, K_P, K_P_S, ACCEL = range(10)
+N_VEHICLE_PARAMS = 10
 
 # Vehicle-side predictors.
 PRED_NONE, PRED_ZOH, PRED_LINEAR, PRED_MJ = 0, 1, 2, 3
@@ -69,7 +69,7 @@ _LOG_RATIO = float(np.log(_DURATIONS[1] / _DURATIONS[0]))
 
 
 def vehicle_rows(params: VehicleBatch) -> Array:
-    """``(B, 9)`` parameter rows (columns :data:`V_MAX` ... :data:`K_P_S`) of a vehicle batch."""
+    """``(B, 10)`` parameter rows (columns :data:`V_MAX` ... :data:`ACCEL`) of a vehicle batch."""
     return np.stack(
         [
             params.v_max,
@@ -81,6 +81,7 @@ def vehicle_rows(params: VehicleBatch) -> Array:
             params.steer_gain,
             params.servo_kp,
             params.steer_kp,
+            params.max_accel_mps2,
         ],
         axis=1,
     ).astype(np.float64)
@@ -241,14 +242,23 @@ def _servo_row(
 ) -> None:  # pragma: no cover - compiled
     """The servo of vehicle ``i``: the PI (matched wave modes, where eq. 8's port drives
     ``x_r -> 0`` at rest) or the proportional setpoint ``s = v_max x_r`` (raw and the
-    reflecting encoder, DC-transparent by themselves), clamped to ``±v_max`` and ``±1``."""
+    reflecting encoder, DC-transparent by themselves), clamped to ``±v_max`` and ``±1``; the
+    speed setpoint then rate-limited to ``±ACCEL dt`` per step (the PI's integral set back to
+    what was applied, so it does not wind up against the limit)."""
     vmax = p[i, V_MAX]
+    before = sp[i, 0]
     if integrating:
         sp[i, 0] = _pi(integ, i, 0, x0, p[i, K_P], p[i, K_I], vmax, dt)
         sp[i, 1] = _pi(integ, i, 1, x1, p[i, K_P_S], p[i, K_S], 1.0, dt)
     else:
         sp[i, 0] = min(max(vmax * x0, -vmax), vmax)
         sp[i, 1] = min(max(x1, -1.0), 1.0)
+    step = p[i, ACCEL] * dt
+    limited = min(max(sp[i, 0], before - step), before + step)
+    if limited != sp[i, 0]:
+        sp[i, 0] = limited
+        if integrating:
+            integ[i, 0] = limited - p[i, K_P] * x0
 
 
 # ------------------------------------------------------------------------------------------
@@ -692,6 +702,14 @@ def reset_predictor(st: VehicleLawState, i: int) -> None:
     st.fit_t0[i] = 0.0
     st.fit_d[i] = 1.0
     st.moving[i] = False
+
+
+def resize_tank(level: Array, old_cap: Array, new_cap: Array) -> None:
+    """A new tank capacity (the configured delay changed): a larger tank gets the difference
+    (the allowance for the longer round trip, added to the documented initial energy), a
+    smaller one keeps what fits."""
+    level += np.maximum(new_cap - old_cap, 0.0)
+    np.minimum(level, new_cap, out=level)
 
 
 def reset_guard(st: VehicleLawState, i: int, tank_full: Array | float = 0.0) -> None:

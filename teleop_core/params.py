@@ -24,6 +24,8 @@ class Param:
     ge: float | None = None
     lt: float | None = None
     le: float | None = None
+    infinite_ok: bool = False
+    """``+inf`` is a valid value (a limit that is off)."""
 
     def bounds_text(self) -> str:
         parts = []
@@ -39,7 +41,7 @@ class Param:
 
     def ok(self, value: float) -> bool:
         return (
-            math.isfinite(value)
+            (math.isfinite(value) or (self.infinite_ok and value == math.inf))
             and (self.gt is None or value > self.gt)
             and (self.ge is None or value >= self.ge)
             and (self.lt is None or value < self.lt)
@@ -83,6 +85,13 @@ SERVO_KP = Param(
     "m/s per unit x_r",
     "speed servo proportional gain k_p (passive for k_p >= k_i T_v)",
     ge=0.0,
+)
+MAX_ACCEL_MPS2 = Param(
+    math.inf,
+    "m/s^2",
+    "speed setpoint rate limit (inf: none; the agent's max_accel on the car)",
+    gt=0.0,
+    infinite_ok=True,
 )
 STEER_KP = Param(
     0.2, "per unit x_r", "steering servo proportional gain (passive for >= k_s T_delta)", ge=0.0

@@ -45,6 +45,7 @@ from teleop_core.law import (
     operator_state,
     operator_steps,
     pedal_scale,
+    resize_tank,
     smith_settle,
     vehicle_out,
     vehicle_rows,
@@ -610,8 +611,9 @@ class ClosedLoop:
         sized = self._tank_auto[:, None] & (self.op_params.tank_cap > 0)
         cap = tank_capacity(self.b, self.fwd.delay_s + self.back.delay_s)
         for p, st in ((self.op_params, self.op), (self.veh_params, self.veh)):
-            p.tank_cap[:] = np.where(sized, cap, p.tank_cap)
-            np.minimum(st.tank, p.tank_cap, out=st.tank)
+            new = np.where(sized, cap, p.tank_cap)
+            resize_tank(st.tank, p.tank_cap, new)
+            p.tank_cap[:] = new
 
     def _run(self, n1: int, x_in: Array) -> None:
         """Steps up to ``n1``, a draw block of the links at a time."""

@@ -35,6 +35,7 @@ VEHICLE_PARAMS = {
     "steer_gain": params.STEER_GAIN,
     "servo_kp": params.SERVO_KP,
     "steer_kp": params.STEER_KP,
+    "max_accel_mps2": params.MAX_ACCEL_MPS2,
 }
 """The parameter table's entry of each :class:`VehicleParams` field."""
 
@@ -61,6 +62,9 @@ class VehicleParams:
     steer_kp: float = params.STEER_KP.default
     """Steering servo proportional gain, per unit ``x_r`` (positive real for
     ``T_δ <= steer_kp / steer_gain``)."""
+    max_accel_mps2: float = params.MAX_ACCEL_MPS2.default
+    """Speed setpoint rate limit, m/s² (inf: none): the car's agent applies one
+    (``max_accel``), so the bench can model it."""
 
     def lag_bound_s(self) -> float:
         """The largest speed-loop lag ``T_v`` for which the servo is passive, s."""
@@ -84,6 +88,7 @@ class VehicleBatch:
     steer_gain: Array
     servo_kp: Array
     steer_kp: Array
+    max_accel_mps2: Array
 
     @staticmethod
     def of(params: Sequence[VehicleParams]) -> VehicleBatch:

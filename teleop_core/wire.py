@@ -38,7 +38,7 @@ from teleop_core import params
 from teleop_core.keys import validate_vehicle_id
 from teleop_core.modes import Encoder, Mode, Predictor
 
-WIRE_VERSION = 1
+WIRE_VERSION = 2
 """Version byte of the binary messages; bump on any layout change."""
 JSON_SCHEMA = 1
 """``schema`` field of the JSON messages."""
@@ -274,6 +274,8 @@ class VehicleFeedback:
     energy_received: Pair = (0.0, 0.0)
     energy_delivered: Pair = (0.0, 0.0)
     dissipation: Pair = (0.0, 0.0)
+    termination: Pair = (0.0, 0.0)
+    """``∫ x_r y_r dt``: the energy into the vehicle termination (servo and car), per channel."""
 
     def __post_init__(self) -> None:
         validate_vehicle_id(self.vehicle_id)
@@ -394,6 +396,7 @@ _FEEDBACK_FIELDS = (
     _Field("energy_received", "d", 2),
     _Field("energy_delivered", "d", 2),
     _Field("dissipation", "d", 2),
+    _Field("termination", "d", 2),
 )
 """The feedback's body, in wire order."""
 

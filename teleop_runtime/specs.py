@@ -40,9 +40,12 @@ class VehicleSpec(Strict):
     steer_gain: Annotated[float, limits(params.STEER_GAIN)] = params.STEER_GAIN.default
     servo_kp: Annotated[float, limits(params.SERVO_KP)] = params.SERVO_KP.default
     steer_kp: Annotated[float, limits(params.STEER_KP)] = params.STEER_KP.default
+    max_accel_mps2: Annotated[float, limits(params.MAX_ACCEL_MPS2)] | None = None
 
     def to_core(self) -> VehicleParams:
-        return VehicleParams(**self.model_dump())
+        """The core's parameters (``max_accel_mps2`` null: no setpoint rate limit)."""
+        given = {k: v for k, v in self.model_dump().items() if v is not None}
+        return VehicleParams(**given)
 
 
 class ManeuverSpec(Strict):

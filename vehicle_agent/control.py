@@ -46,6 +46,7 @@ from teleop_core.law import (
     compile_vehicle_step,
     reset_guard,
     reset_predictor,
+    resize_tank,
     vehicle_out,
     vehicle_rows,
     vehicle_state,
@@ -222,7 +223,9 @@ class VehicleController:
         self.law = vehicle_state(1)
         """The control law's state (:func:`teleop_core.law.vehicle_step` at batch 1)."""
         self._law_out = vehicle_out(1)
-        self._servo_rows = vehicle_rows(VehicleBatch.of([config.params]))
+        # the law's servo applies the car's setpoint rate limit itself (as the bench can)
+        servo = replace(config.params, max_accel_mps2=config.limits.max_accel_mps2)
+        self._servo_rows = vehicle_rows(VehicleBatch.of([servo]))
         self._law_key: tuple[object, ...] | None = None
         self._law_params: VehicleLawParams | None = None
         self._new = np.zeros(1, dtype=bool)
@@ -328,8 +331,8 @@ class VehicleController:
             reset_predictor(self.law, 0)
         if params.guard[0] and (old is None or not old.guard[0]):
             reset_guard(self.law, 0, params.tank_cap[0])  # the tank starts full
-        else:
-            np.minimum(self.law.tank, params.tank_cap, out=self.law.tank)
+        elif old is not None:
+            resize_tank(self.law.tank, old.tank_cap, params.tank_cap)
         self._law_key, self._law_params = key, params
         return params
 
@@ -601,6 +604,7 @@ class VehicleController:
             energy_received=(float(law.received[0, 0]), float(law.received[0, 1])),
             energy_delivered=(float(law.delivered_total[0, 0]), float(law.delivered_total[0, 1])),
             dissipation=(float(law.dissipation[0, 0]), float(law.dissipation[0, 1])),
+            termination=(float(law.termination[0, 0]), float(law.termination[0, 1])),
         )
 
     def status(self, now_s: float, seq: int) -> Status:

@@ -18,7 +18,9 @@ from websockets.sync.client import connect
 from teleop_core.livelink import LiveLink
 from teleop_core.modes import Mode
 from teleop_core.sim import SimCase, simulate
+from teleop_core.vehicle import VehicleParams
 from tests.station.live import DEFAULTS, LiveStation, Proc, arm_and_wait, wait_until
+from vehicle_agent.settings import VehicleSettings
 
 
 @pytest.fixture
@@ -197,7 +199,18 @@ def test_telemetry_frames_at_50_hz(system: tuple[LiveStation, Proc]) -> None:
 
 def bench_case(mode: Mode, delay: float, duration: float, dt: float) -> tuple[float, float]:
     out = simulate(
-        [SimCase("live", scenario="step", mode=mode, delay_s=delay, duration_s=duration, dt_s=dt)]
+        [
+            SimCase(
+                "live",
+                scenario="step",
+                mode=mode,
+                delay_s=delay,
+                duration_s=duration,
+                dt_s=dt,
+                # the agent's setpoint rate limit (its max_accel default), which the bench models
+                vehicle=VehicleParams(max_accel_mps2=VehicleSettings().max_accel),
+            )
+        ]
     )[0]
     assert out.operator.settling_time_s is not None and out.vehicle.settling_time_s is not None
     return out.operator.settling_time_s, out.vehicle.settling_time_s

@@ -73,6 +73,7 @@ def feedbacks(draw: st.DrawFn) -> VehicleFeedback:
         energy_received=draw(st.tuples(nonneg, nonneg)),
         energy_delivered=draw(st.tuples(nonneg, nonneg)),
         dissipation=draw(pair),
+        termination=draw(pair),
     )
 
 
@@ -92,7 +93,7 @@ def test_command_round_trip(cmd: OperatorCommand) -> None:
 def test_feedback_round_trip(fb: VehicleFeedback) -> None:
     data = encode(fb)
     assert _same(decode_feedback(data, fb.vehicle_id), fb)
-    assert len(data) == 5 + len(fb.vehicle_id) + 179
+    assert len(data) == 5 + len(fb.vehicle_id) + 195
 
 
 @given(ids, fin)
