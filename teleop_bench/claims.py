@@ -341,6 +341,58 @@ def claim_passive_predictors(outcomes: Sequence[CaseOutcome]) -> Claim:
     )
 
 
+def claim_b8(outcomes: Sequence[CaseOutcome]) -> Claim:
+    """The paper's ``b = 8`` case against its own derivation of ``b`` from the pedal's gain."""
+    checks = []
+    for o in outcomes:
+        c = o.case
+        if c.scenario != "step" or c.mode is not Mode.WAVE or c.delay_s != 0 or c.b != 8.0:
+            continue
+        want = c.b * c.step if c.pedal_coupled else c.vehicle.v_max * c.step
+        how = "the paper's coupling x_o = p" if c.pedal_coupled else "x_o = p v_max / b"
+        checks.append(
+            (
+                abs(o.vehicle.final - want) < 0.01 * want,
+                f"{c.name} ({how}): final {o.vehicle.final:.3f} m/s, expected {want:.3f}",
+            )
+        )
+    return _claim(
+        "10",
+        "the paper's b = 8 ('taking delay into account') is inconsistent with its own "
+        "derivation of b from the pedal's gain: under eq. 8 with x_o = p, half input gives "
+        "b/2 = 4 m/s, not the 3.5 m/s it reports; with b decoupled from the pedal "
+        "(x_o = p v_max / b) half input gives v_max/2 whatever b is",
+        checks,
+    )
+
+
+def claim_step_structural(t: _Table) -> Claim:
+    """Eq. 8's forward wave depends only on ``x_o``: in a step, nothing the Smith predictor does
+    reaches the car, and the minimum-jerk predictor holds (no movement to fit)."""
+    wave = t.find("step", Mode.WAVE)
+    pred = t.find("step", Mode.WAVE_PREDICTORS, Predictor.MJ)
+    checks = []
+    for d, o in wave.items():
+        p = pred.get(d)
+        if p is None:
+            continue
+        same = _same_settling(o.vehicle, p.vehicle)
+        checks.append((same, f"{d:g} s: vehicle {_ts(o.vehicle)} (wave) vs {_ts(p.vehicle)}"))
+    return _claim(
+        "11",
+        "structural under eq. 8 (contradicts the paper's Fig. 13/14): in the step scenario the "
+        "vehicle's settling is the same for wave and wave+predictors at every delay, since the "
+        "matched port's u_o depends on x_o alone; the predictors speed up only the operator side",
+        checks,
+    )
+
+
+def _same_settling(a: ResponseMetrics, b: ResponseMetrics) -> bool:
+    if a.settling_time_s is None or b.settling_time_s is None:
+        return a.settling_time_s == b.settling_time_s
+    return abs(a.settling_time_s - b.settling_time_s) <= 1e-9
+
+
 def evaluate(outcomes: Sequence[CaseOutcome]) -> list[Claim]:
     """All claims, in BENCH.md's order (then the project's own)."""
     t = _Table(outcomes)
@@ -354,4 +406,6 @@ def evaluate(outcomes: Sequence[CaseOutcome]) -> list[Claim]:
         claim_robust(outcomes),
         claim_termination(outcomes),
         claim_passive_predictors(outcomes),
+        claim_b8(outcomes),
+        claim_step_structural(t),
     ]

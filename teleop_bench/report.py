@@ -91,6 +91,33 @@ def table(results: Sequence[CaseResult]) -> str:
     return head + "\n".join(rows) + "\n"
 
 
+SUMMARY_DELAYS = (0.0, 0.25, 0.5, 1.0, 2.0)
+SUMMARY_MODES = (("raw (power variables)", "raw"), ("wave (eq. 8)", "wave"),
+                 ("wave + Smith + MJ", "wave+predictors"))  # fmt: skip
+
+
+def summary_table(results: Sequence[CaseResult]) -> str:
+    """The README's table: vehicle settling of the paper's tracking cases per mode and delay."""
+    found: dict[tuple[str, float], CaseOutcome] = {}
+    for r in results:
+        c = r.outcome.case
+        nominal = c.jitter_s == 0 and c.loss == 0 and c.energy_guard is None
+        if c.scenario == "tracking" and nominal and c.model == c.vehicle and not c.pedal_coupled:
+            found.setdefault((str(c.mode), c.delay_s), r.outcome)
+    head = "| tracking 3.75 m/s, vehicle settling time | " + " | ".join(
+        f"{d:g} s" for d in SUMMARY_DELAYS
+    )
+    lines = [head + " |", "|---" * (len(SUMMARY_DELAYS) + 1) + "|"]
+    for label, mode in SUMMARY_MODES:
+        cells = []
+        for d in SUMMARY_DELAYS:
+            o = found.get((mode, d))
+            t = None if o is None else o.vehicle.settling_time_s
+            cells.append("—" if o is None else ("not settled" if t is None else f"{t:.2f} s"))
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def claims_section(claims: Sequence[Claim]) -> str:
     lines = ["| # | claim | holds | details |", "|---|---|---|---|"]
     for c in claims:
@@ -114,6 +141,8 @@ def report_markdown(
         "Settling times are from t = 0 (the step) to the last exit from the 2% band; "
         "'—' means not settled in the run. `min E_c` is the channel's own stored energy "
         "(MATH.md); `terminal_energy_min` in results.json adds the predictors and the guard.\n",
+        "## Summary\n",
+        summary_table(results),
         "## The paper's claims\n",
         claims_section(claims),
         "## All cases\n",

@@ -155,8 +155,12 @@ class SimCase:
 
     @property
     def target(self) -> float:
-        """The speed the run should reach: ``target_speed`` (tracking) or ``v_max·step``."""
-        return self.target_speed if self.scenario == "tracking" else self.vehicle.v_max * self.step
+        """The speed the run should reach: ``target_speed`` (tracking), else the step's speed:
+        ``v_max·step``, or ``b·step`` with the paper's coupling in the matched wave modes."""
+        if self.scenario == "tracking":
+            return self.target_speed
+        coupled = self.pedal_coupled and self.mode.uses_waves and self.encoder is Encoder.MATCHED
+        return (self.b if coupled else self.vehicle.v_max) * self.step
 
 
 @dataclass

@@ -4,6 +4,7 @@ documented shape, and bad case files exit 2 naming the case and the field."""
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -30,9 +31,27 @@ def paper_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
 
 def test_every_claim_holds_on_the_paper_matrix(paper_run: dict[str, Any]) -> None:
     claims = paper_run["claims"]
-    assert [c["id"] for c in claims] == ["1", "2", "3", "4", "5", "6", "7", "8", "9"]
+    assert [c["id"] for c in claims] == [str(i) for i in range(1, 12)]
     for c in claims:
         assert c["passed"] is True, f"claim {c['id']}: {c['details']}"
+
+
+def _summary(markdown: str) -> str:
+    """The summary table between the report's '## Summary' and the next heading."""
+    m = re.search(r"## Summary\n\n(.*?)\n\n?##", markdown, flags=re.S)
+    assert m is not None, "no summary table"
+    return m.group(1).strip()
+
+
+def test_the_readme_table_is_the_report_of_this_run(paper_run: dict[str, Any]) -> None:
+    """README.md's results table is generated from the report (between its markers) and must
+    match what the model gives now; docs/bench-report.md is that run's report."""
+    fresh = _summary((paper_run["_out"] / "report.md").read_text())
+    readme = (ROOT / "README.md").read_text()
+    m = re.search(r"<!-- bench-summary -->\n(.*?)\n<!-- /bench-summary -->", readme, flags=re.S)
+    assert m is not None, "README.md has no bench-summary block"
+    assert m.group(1).strip() == fresh, "README's table differs: regenerate it (docs/bench.md)"
+    assert _summary((ROOT / "docs" / "bench-report.md").read_text()) == fresh
 
 
 def test_results_json_has_the_documented_shape(paper_run: dict[str, Any]) -> None:
