@@ -356,7 +356,8 @@ class Recorder(ClosesOnExit):
         if not math.isfinite(t_station_s):
             raise ValueError(f"log_poses: t_station_s must be finite, got {t_station_s}")
         self._tracker.step(t_station_s, car, ghost)
-        if t_station_s < self._next_pose_s:
+        # a microsecond's slack: ticks a pose period apart must not miss it by rounding
+        if t_station_s < self._next_pose_s - 1e-6:
             return
         self._next_pose_s = t_station_s + POSE_PERIOD_S
         epoch_ns = self.epoch_ns(t_station_s)

@@ -15,7 +15,7 @@ from teleop_core.clocksync import ClockSync
 from teleop_core.keys import vehicle_keys
 from teleop_core.livelink import LiveLink
 from teleop_core.modes import Mode
-from teleop_core.wire import OperatorCommand, TimeReply, decode_time_reply, encode
+from teleop_core.wire import WIRE_VERSION, OperatorCommand, TimeReply, decode_time_reply, encode
 from vehicle_agent.agent import VehicleAgent
 
 StartAgent = Callable[..., VehicleAgent]
@@ -138,7 +138,8 @@ def test_malformed_payloads_are_counted_and_ignored(
     wrong_version[2] += 1
     foreign = encode(OperatorCommand(**{**good.__dict__, "vehicle_id": "car7"}))
     for _ in range(5):
-        for data in (b"", b"\x00" * 3, b"TW\x01\x01\x04car0", bytes(wrong_version), foreign):
+        truncated = b"TW" + bytes([WIRE_VERSION]) + b"\x01\x04car0"  # a header, no body
+        for data in (b"", b"\x00" * 3, truncated, bytes(wrong_version), foreign):
             peer.publish_raw(data)
     peer.config_pub.put(b"{oops")
 
