@@ -60,13 +60,17 @@ def link_send(
     """Send one sample for each of cases ``lo .. hi-1`` at ``step``, with this step's extra
     delay ``jitter_s`` and kept mask (``(B,)``)."""
     cap = ls.arrivals.shape[1]
+    row = step % cap
     for i in range(lo, hi):
         lag = int(np.rint((ls.delay_s[i] + jitter_s[i]) / dt))
         lag = min(max(lag, ls.min_steps), cap - 1)
-        slot = (step + lag) % cap
+        slot = row + lag  # (step + lag) % cap, as 0 <= lag < cap
+        if slot >= cap:
+            slot -= cap
         if kept[i]:
             ls.arrivals[i, slot] = max(ls.arrivals[i, slot], step)
-        ls.payload[i, step % cap, :] = payload[i, :]
+        for k in range(payload.shape[1]):
+            ls.payload[i, row, k] = payload[i, k]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -82,7 +86,9 @@ def link_receive(
         ls.arrivals[i, row] = -1
         new[i] = arriving > ls.latest[i]
         if new[i]:
-            ls.held[i, :] = ls.payload[i, arriving % cap, :]
+            src = arriving % cap
+            for k in range(ls.held.shape[1]):
+                ls.held[i, k] = ls.payload[i, src, k]
             ls.latest[i] = arriving
             ls.received[i] += 1
         elif arriving >= 0:
