@@ -121,19 +121,25 @@ def _operator_port(
 
 
 @_jit
+def _within(v: float, room: float, dt: float) -> tuple[float, bool, float]:
+    """Deliver ``v`` if its energy ``v²/2 dt`` fits in ``room``, else the wave of ``v``'s sign
+    that uses exactly ``room``. Returns the wave, whether it was scaled, and its energy."""
+    want = 0.5 * v * v * dt
+    if want > room * (1.0 + 1e-12) + 1e-15:
+        out = math.copysign(math.sqrt(2.0 * room / dt), v) if v != 0.0 else 0.0
+        return out, True, 0.5 * out * out * dt
+    return v, False, want
+
+
+@_jit
 def _guard(
     v: float, budget: float, delivered: NDArray[np.float64], i: int, c: int, dt: float
 ) -> tuple[float, bool]:  # pragma: no cover - compiled
     """Energy guard: deliver ``v`` unless it overdraws the sender's budget, then scale it to
     what is left. Updates ``delivered[i, c]``; returns the wave and whether it was scaled."""
-    want = 0.5 * v * v * dt
-    room = max(budget - delivered[i, c], 0.0)
-    if want > room * (1.0 + 1e-12) + 1e-15:
-        out = math.copysign(math.sqrt(2.0 * room / dt), v) if v != 0.0 else 0.0
-        delivered[i, c] += 0.5 * out * out * dt
-        return out, True
-    delivered[i, c] += want
-    return v, False
+    out, scaled, spent = _within(v, max(budget - delivered[i, c], 0.0), dt)
+    delivered[i, c] += spent
+    return out, scaled
 
 
 @_jit
@@ -156,14 +162,10 @@ def _tank(
     if inflow > 0.0:
         seen[i, c] = budget
         level[i, c] = min(level[i, c] + inflow, cap)
-    want = 0.5 * v * v * dt
     room = level[i, c]
-    if want > room * (1.0 + 1e-12) + 1e-15:
-        out = math.copysign(math.sqrt(2.0 * room / dt), v) if v != 0.0 else 0.0
-        level[i, c] = 0.0
-        return out, True
-    level[i, c] = room - want
-    return v, False
+    out, scaled, spent = _within(v, room, dt)
+    level[i, c] = 0.0 if scaled else room - spent
+    return out, scaled
 
 
 @_jit
