@@ -55,6 +55,7 @@ from typing import Any
 import numpy as np
 import psutil
 import zenoh
+from tqdm import tqdm
 
 from teleop_bench.flood import command as flood_command
 from teleop_core.keys import vehicle_keys
@@ -406,12 +407,15 @@ class Stack:
                 p.wait()
 
 
-def measure(stack: Stack, seconds: float, into: Collected) -> None:
+def measure(stack: Stack, seconds: float, into: Collected, bar: tqdm[Any] | None = None) -> None:
     end = time.monotonic() + seconds
     while (left := end - time.monotonic()) > 0:
-        time.sleep(min(1.0, left))
+        step = min(1.0, left)
+        time.sleep(step)
         stack._check_alive()
         stack.drain(into)
+        if bar is not None:
+            bar.update(step)
 
 
 # the run ----------------------------------------------------------------------------------------
@@ -481,6 +485,11 @@ def run_live(duration_s: float, rate_hz: float, flood_hz: float | None = None) -
     baseline = zenoh_baseline(rate_hz, baseline_s, size)
     zero_s = max(MIN_PHASE_S, 0.5 * duration_s)
     delay_s = max(MIN_PHASE_S, 0.25 * duration_s)
+    settles = [abs(d - p) / LiveLink.DEFAULT_SLEW + d + SETTLE_S
+               for d, p in zip(DELAYS_S, (0.0, *DELAYS_S[:-1]), strict=True)]  # fmt: skip
+    total_s = zero_s + len(DELAYS_S) * delay_s + sum(settles)
+    # on a terminal only (disable=None): the driven part, phase by phase
+    bar = tqdm(total=round(total_s), unit="s", desc="driving", file=sys.stderr, disable=None)
     with tempfile.TemporaryDirectory(prefix="teleop-bench-live-") as tmp:
         stack = Stack(rate_hz, Path(tmp))
         try:
@@ -490,7 +499,7 @@ def run_live(duration_s: float, rate_hz: float, flood_hz: float | None = None) -
             stack.drain(None)
             cpu0, t_cpu0 = stack.cpu_seconds(), time.monotonic()
             zero = Collected()
-            measure(stack, zero_s, zero)
+            measure(stack, zero_s, zero, bar)
             windows = {"0": (t_cpu0, time.monotonic())}
             delayed: dict[float, Collected] = {}
             ramps = Collected()
@@ -499,17 +508,20 @@ def run_live(duration_s: float, rate_hz: float, flood_hz: float | None = None) -
                 stack.http("PATCH", "/api/config", {"delay_s": d})
                 ramp = abs(d - previous) / LiveLink.DEFAULT_SLEW
                 settle = ramp + d + SETTLE_S
+                bar.set_postfix_str(f"delay {d:g} s")
                 time.sleep(settle)
+                bar.update(settle)
                 stack.drain(ramps)  # loop timing keeps counting; latencies of the ramp do not
                 delayed[d] = Collected()
                 t_phase = time.monotonic()
-                measure(stack, delay_s, delayed[d])
+                measure(stack, delay_s, delayed[d], bar)
                 windows[f"{d:g}"] = (t_phase, time.monotonic())
                 previous = d
             cpu1, t_cpu1 = stack.cpu_seconds(), time.monotonic()
             final_state = stack.http("GET", "/api/state")
             flood = flood_phase(stack, flood_hz, flood_seconds(duration_s)) if flood_hz else None
         finally:
+            bar.close()
             stack.close()
     wall = t_cpu1 - t_cpu0
     cpu = {k: 100.0 * (cpu1[k] - cpu0[k]) / wall for k in cpu0}
