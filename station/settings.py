@@ -45,6 +45,11 @@ class StationSettings(ZenohSettings):
     """TCP port of the viser live view."""
     viser: bool = True
     """Start the viser live view."""
+    viser_controls: bool = False
+    """Let the viser view arm the car and change the configuration. Its server checks no token,
+    Host or Origin, so anyone who reaches its port (or a web page rebinding a name to it) could
+    use them: only on a machine and network you trust. Off, it shows the configuration and keeps
+    its e-stop."""
     token: str | None = None
     """Bearer token for every mutating route and both WebSockets; required off loopback."""
     allowed_origins: Annotated[list[str], NoDecode] = Field(default_factory=list)

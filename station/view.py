@@ -5,9 +5,10 @@
   dissipation; measured forward and back delay. A selector picks the channel (speed/steering).
 - 3D: the car's pose integrated from its measured speed and yaw rate on a grid and, with the
   Smith predictor on, a ghost at the pose the operator's prediction implies.
-- Controls: delay and ``b`` sliders, mode and encoder dropdowns, arm and e-stop. They go through
-  the station's one configuration path (:meth:`ConfigStore.patch`, as REST) and follow changes
-  made elsewhere, so every browser shows the same values.
+- Controls: delay and ``b`` sliders, mode and encoder dropdowns, arm and e-stop. They follow
+  changes made elsewhere, so every browser shows the same values. Only the e-stop acts unless the
+  station runs with ``viser_controls`` (viser's server checks no token, Host or Origin); then the
+  others go through the station's one configuration path (:meth:`ConfigStore.patch`, as REST).
 
 The control loop only appends to ring buffers (a post-tick listener); all drawing happens in the
 view's own thread.
@@ -134,23 +135,32 @@ class LiveView:
         gui = self.server.gui
         cfg = self.runtime.store.current
         self.status = gui.add_markdown(self._status_text())
+        # viser's server checks no token, Host or Origin: unless the operator asks for them, the
+        # controls that arm or reconfigure the car only show the configuration (the dashboard
+        # has them); the e-stop is always live, since stopping is safe from anyone
+        off = not self.runtime.settings.viser_controls
         with gui.add_folder("Controls"):
-            self.arm = gui.add_button("Arm", color="green")
+            self.arm = gui.add_button("Arm", color="green", disabled=off)
             self.estop = gui.add_button("E-STOP", color="red")
             self.delay = gui.add_slider(
-                "delay (s)", min=0.0, max=5.0, step=0.05, initial_value=cfg.delay_s
+                "delay (s)", min=0.0, max=5.0, step=0.05, initial_value=cfg.delay_s, disabled=off
             )
             self.b_speed = gui.add_slider(
-                "b speed", min=0.5, max=20.0, step=0.5, initial_value=cfg.b.speed
+                "b speed", min=0.5, max=20.0, step=0.5, initial_value=cfg.b.speed, disabled=off
             )
             self.b_steer = gui.add_slider(
-                "b steering", min=0.5, max=20.0, step=0.5, initial_value=cfg.b.steering
+                "b steering",
+                min=0.5,
+                max=20.0,
+                step=0.5,
+                initial_value=cfg.b.steering,
+                disabled=off,
             )
             self.mode = gui.add_dropdown(
-                "mode", [m.value for m in Mode], initial_value=cfg.mode.value
+                "mode", [m.value for m in Mode], initial_value=cfg.mode.value, disabled=off
             )
             self.encoder = gui.add_dropdown(
-                "encoder", [e.value for e in Encoder], initial_value=cfg.encoder.value
+                "encoder", [e.value for e in Encoder], initial_value=cfg.encoder.value, disabled=off
             )
             self.error = gui.add_markdown("")
         self.channel = gui.add_dropdown("channel", CHANNELS, initial_value="speed")
@@ -188,8 +198,10 @@ class LiveView:
             ),
         }
 
-        self.arm.on_click(lambda _: self._arm())
         self.estop.on_click(lambda _: self._estop())
+        if off:
+            return
+        self.arm.on_click(lambda _: self._arm())
         self.delay.on_update(lambda _: self._patch({"delay_s": float(self.delay.value)}))
         self.b_speed.on_update(lambda _: self._patch({"b": {"speed": float(self.b_speed.value)}}))
         self.b_steer.on_update(

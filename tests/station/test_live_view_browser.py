@@ -36,6 +36,7 @@ def viser_system(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveStati
                 connect=[endpoint],
                 viser=True,
                 viser_port=free_port(),
+                viser_controls=True,
                 record_dir=tmp_path_factory.mktemp("rec"),
             ) as st,
             st.client() as c,
