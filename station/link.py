@@ -11,6 +11,7 @@ import json
 import logging
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import zenoh
@@ -46,6 +47,8 @@ class StationLink:
         self._faults_pub: zenoh.Publisher | None = None
         self.status: dict[str, Any] | None = None
         self.status_at = -1e9
+        self.on_status: Callable[[Status, float], None] | None = None
+        """Called with each valid status and its arrival time (station clock), in zenoh's thread."""
         self.status_dropped = 0
         self.alive = False
         self._stop = threading.Event()
@@ -117,12 +120,14 @@ class StationLink:
     def _on_status(self, sample: zenoh.Sample) -> None:
         data = sample.payload.to_bytes()
         try:
-            Status.from_json(data, self.settings.vehicle_id)
+            status = Status.from_json(data, self.settings.vehicle_id)
         except WireError:
             self.status_dropped += 1
             return
         self.status = json.loads(data)
         self.status_at = time.monotonic()
+        if self.on_status is not None:
+            self.on_status(status, self.status_at)
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         self.alive = sample.kind == zenoh.SampleKind.PUT

@@ -267,7 +267,19 @@ class Recorder(ClosesOnExit):
                     topic=topic, message_encoding=schema.encoding, schema_id=schema_id
                 )
             self._odometry: scene.RosOdometry | None = None
+            self._drive: scene.RosDrive | None = None
             if ros2:
+                self._drive = scene.RosDrive()
+                drive_schema = self._writer.register_schema(
+                    name=self._drive.type,
+                    encoding=SchemaEncoding.ROS2,
+                    data=self._drive.schema_text.encode(),
+                )
+                self._channels[scene.DRIVE_TOPIC] = self._writer.register_channel(
+                    topic=scene.DRIVE_TOPIC,
+                    message_encoding=MessageEncoding.CDR,
+                    schema_id=drive_schema,
+                )
                 self._odometry = scene.RosOdometry()
                 schema_id = self._writer.register_schema(
                     name=scene.ODOM_TYPE,
@@ -369,6 +381,15 @@ class Recorder(ClosesOnExit):
             data = self._odometry.encode(epoch_ns, self._tracker.car, car[0], car[1])
             items.append((self._channels[scene.ODOM_TOPIC], epoch_ns, data))
         self._enqueue(items)
+
+    def log_drive(self, t_station_s: float, speed: float, steering_angle: float) -> None:
+        """What the car was told (its status's setpoint: m/s, rad) on ``/drive``, when the
+        recording has ROS 2 channels."""
+        if self._drive is None:
+            return
+        epoch_ns = self.epoch_ns(t_station_s)
+        data = self._drive.encode(epoch_ns, speed, steering_angle)
+        self._enqueue([(self._channels[scene.DRIVE_TOPIC], epoch_ns, data)])
 
     def _enqueue(self, items: list[tuple[int, int, bytes]]) -> None:
         with self._lock:

@@ -31,7 +31,7 @@ from station.operator import OperatorController, Snapshot, live_tank
 from station.recording import Recorder, export_csv
 from station.runs import Run, RunRegistry, RunRequest, run_metrics
 from station.settings import StationSettings
-from teleop_core.wire import LinkConfig, VehicleFeedback
+from teleop_core.wire import LinkConfig, Status, VehicleFeedback
 from teleop_runtime.loop import FixedRateLoop, control_loop
 from teleop_runtime.perf import PerfProbe
 
@@ -118,6 +118,7 @@ class StationRuntime:
         self.perf = PerfProbe(settings.period_s)
         """Timing samples for ``teleop-bench live`` (``GET /api/perf``)."""
         self.link = StationLink(settings, self.controller, self.perf)
+        self.link.on_status = self._on_status
         self.faults = FaultBoard(settings.vehicle_id)
         self._faults_applied = -1
         self.loop = control_loop(
@@ -333,6 +334,11 @@ class StationRuntime:
         if run is not None and run.status == "running" and run.recorder is not None:
             out.append(run.recorder)
         return out
+
+    def _on_status(self, status: Status, t_station: float) -> None:
+        """The car's setpoint into the recordings' ``/drive`` (those with ROS 2 channels)."""
+        for rec in self._recorders():
+            rec.log_drive(t_station, status.setpoint[0], status.setpoint[1])
 
     def event(self, name: str, detail: str = "") -> None:
         message = {"t_station_s": time.monotonic(), "event": name, "detail": detail}

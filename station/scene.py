@@ -146,6 +146,42 @@ def event_log(epoch_ns: int, event: str, detail: str) -> Log:
     )
 
 
+DRIVE_TOPIC: Final = "/drive"
+
+
+class RosDrive:
+    """What the car was told (its status's setpoint) as CDR-encoded
+    ``ackermann_msgs/msg/AckermannDriveStamped``, with its ``ros2msg`` schema text for MCAP."""
+
+    def __init__(self) -> None:
+        from teleop_runtime.ros2_types import DRIVE_TYPE, typestore
+
+        self.type = DRIVE_TYPE
+        self.store = typestore()
+        self.schema_text, _ = self.store.generate_msgdef(DRIVE_TYPE, ros_version=2)
+        t = self.store.types
+        self._msg = t[DRIVE_TYPE]
+        self._drive = t["ackermann_msgs/msg/AckermannDrive"]
+        self._header = t["std_msgs/msg/Header"]
+        self._time = t["builtin_interfaces/msg/Time"]
+
+    def encode(self, epoch_ns: int, speed: float, steering_angle: float) -> bytes:
+        msg = self._msg(
+            header=self._header(
+                stamp=self._time(sec=epoch_ns // 1_000_000_000, nanosec=epoch_ns % 1_000_000_000),
+                frame_id=CAR_FRAME,
+            ),
+            drive=self._drive(
+                steering_angle=steering_angle,
+                steering_angle_velocity=0.0,
+                speed=speed,
+                acceleration=0.0,
+                jerk=0.0,
+            ),
+        )
+        return bytes(self.store.serialize_cdr(msg, self.type))
+
+
 class RosOdometry:
     """The car's odometry (integrated pose, measured speed and yaw rate) as CDR-encoded
     ``nav_msgs/msg/Odometry``, with its ``ros2msg`` schema text for MCAP."""

@@ -775,6 +775,9 @@ class Status:
     ``odom_age_s``, counters); empty for backends that report nothing. Optional when parsing."""
     insecure_link: bool = False
     """The agent runs with ``--insecure-link`` (optional when parsing)."""
+    setpoint: Pair = (0.0, 0.0)
+    """What the car was told last: speed setpoint (m/s) and steering angle (rad), after the
+    limits (optional when parsing)."""
 
     def to_json(self) -> bytes:
         return json.dumps(
@@ -804,6 +807,7 @@ class Status:
                 "faults": self.faults,
                 "backend_health": self.backend_health,
                 "insecure_link": self.insecure_link,
+                "setpoint": list(self.setpoint),
             }
         ).encode()
 
@@ -852,4 +856,5 @@ class Status:
             faults=faults,
             backend_health=backend_health,
             insecure_link=_boolean(obj, "insecure_link", w) if "insecure_link" in obj else False,
+            setpoint=_num_pair(obj, "setpoint", w) if "setpoint" in obj else (0.0, 0.0),
         )

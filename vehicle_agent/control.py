@@ -616,6 +616,7 @@ class VehicleController:
             speed=m.speed_mps,
             yaw_rate=m.yaw_rate_rps,
             steering=m.steering_rad,
+            setpoint=self.applied,
             armed=self.safety.armed,
             estop=self.safety.estop,
             watchdog_tripped=self.safety.watchdog_tripped,

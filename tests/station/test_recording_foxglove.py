@@ -118,6 +118,29 @@ def test_ros2_odometry_channel_reads_with_rosbags_and_mcap_ros2(tmp_path: Path) 
     assert stamp_ns == raw[-1].log_time
 
 
+def test_ros2_drive_channel_carries_the_cars_setpoint(tmp_path: Path) -> None:
+    """``/drive`` is what the car was told (its status's setpoint), as ackermann_msgs, readable
+    by mcap's ROS 2 decoder (which parses the recorded schema text) and by rosbags."""
+    path = tmp_path / "drive.mcap"
+    t0 = time.monotonic()
+    with Recorder(path, {"vehicle_id": "car0"}, ros2=True) as rec:
+        for k in range(10):
+            rec.log_drive(t0 + 0.1 * k, 0.25 * k, -0.01 * k)
+    with path.open("rb") as stream:
+        reader = make_reader(stream, decoder_factories=[Ros2Decoders()])
+        got = [
+            (schema.name if schema else None, m.log_time, d)
+            for schema, _, m, d in reader.iter_decoded_messages(topics=["/drive"])
+        ]
+    assert [g[0] for g in got] == ["ackermann_msgs/msg/AckermannDriveStamped"] * 10
+    assert got[-1][2].drive.speed == 2.25
+    assert abs(got[-1][2].drive.steering_angle + 0.09) < 1e-6  # float32 on the wire
+    stamp = got[-1][2].header.stamp
+    assert stamp.sec * 1_000_000_000 + stamp.nanosec == got[-1][1]
+    with Recorder(tmp_path / "plain.mcap") as rec:  # without ROS 2 channels: nothing, no error
+        rec.log_drive(t0, 1.0, 0.0)
+
+
 def test_bad_pose_time_is_refused(tmp_path: Path) -> None:
     import pytest
 

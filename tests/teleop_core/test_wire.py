@@ -251,3 +251,8 @@ def test_status_round_trip_and_issue_fields() -> None:
         assert key in obj
     assert set(obj["dropped"]) == set(DROP_REASONS)
     assert Status.from_json(st_.to_json(), "car0") == st_
+    # the setpoint the car was given rides along, and is optional when parsing
+    moved = Status(**{**st_.__dict__, "setpoint": (1.5, -0.2)})
+    assert Status.from_json(moved.to_json(), "car0").setpoint == (1.5, -0.2)
+    del obj["setpoint"]
+    assert Status.from_json(json.dumps(obj), "car0").setpoint == (0.0, 0.0)

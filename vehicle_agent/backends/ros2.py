@@ -41,11 +41,11 @@ from dataclasses import dataclass
 from typing import Any, Final, Literal
 
 import zenoh
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 from zenoh.ext import Int64, z_deserialize, z_serialize
 
 from teleop_runtime.closing import ClosesOnExit
+from teleop_runtime.ros2_types import DRIVE_TYPE, ODOM_TYPE, typestore
 from teleop_runtime.zenoh_io import zenoh_config
 from vehicle_agent.backends.base import Measurement
 from vehicle_agent.backends.topics import validate_topic
@@ -54,38 +54,11 @@ log = logging.getLogger(__name__)
 
 Distro = Literal["humble", "jazzy"]
 
-DRIVE_TYPE: Final = "ackermann_msgs/msg/AckermannDriveStamped"
-ODOM_TYPE: Final = "nav_msgs/msg/Odometry"
 TYPE_HASH_NOT_SUPPORTED: Final = "TypeHashNotSupported"
 ADMIN_SPACE: Final = "@ros2_lv"
 DEFAULT_QOS: Final = "::,10:,:,:,,"
 """rmw_zenoh's QoS token for the default profile: reliable, volatile, keep last 10."""
 GID_SIZE: Final[dict[str, int]] = {"humble": 24, "jazzy": 16}
-
-# ackermann_msgs is not in rosbags' stores; these are its two message definitions.
-ACKERMANN_MSGS: Final[dict[str, str]] = {
-    "ackermann_msgs/msg/AckermannDrive": (
-        "float32 steering_angle\n"
-        "float32 steering_angle_velocity\n"
-        "float32 speed\n"
-        "float32 acceleration\n"
-        "float32 jerk\n"
-    ),
-    "ackermann_msgs/msg/AckermannDriveStamped": (
-        "std_msgs/Header header\nackermann_msgs/AckermannDrive drive\n"
-    ),
-}
-
-
-def typestore() -> Typestore:
-    """``rosbags``' Jazzy store (``std_msgs``, ``geometry_msgs``, ``nav_msgs``) plus
-    ``ackermann_msgs``."""
-    store = get_typestore(Stores.ROS2_JAZZY)
-    types: dict[str, Any] = {}
-    for name, text in ACKERMANN_MSGS.items():
-        types.update(get_types_from_msg(text, name))
-    store.register(types)
-    return store
 
 
 def dds_type_name(ros_type: str) -> str:
