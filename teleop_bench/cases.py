@@ -16,6 +16,7 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, ValidationError
 
 from teleop_core import params
+from teleop_core.delaytrace import ramp, read_trace
 from teleop_core.modes import Encoder, Mode, Predictor
 from teleop_core.sim import SimCase
 from teleop_runtime.params import limits
@@ -31,6 +32,19 @@ ROBUSTNESS_CASES = "robustness_cases.json"
 PASSIVITY_CASES = "passivity_cases.json"
 
 
+TRACES = "traces"
+"""Shipped delay traces, ``teleop_bench/cases/traces/<name>.csv``."""
+
+
+class DelayRampSpec(Strict):
+    """A delay held at ``from_s`` until ``start_s``, then linear to ``to_s`` over ``over_s``."""
+
+    from_s: Annotated[float, limits(params.DELAY_S)]
+    to_s: Annotated[float, limits(params.DELAY_S)]
+    start_s: Annotated[float, Field(ge=0, le=3600)] = 0.0
+    over_s: Annotated[float, Field(ge=0, le=3600)] = 5.0
+
+
 class CaseSpec(Strict):
     """One bench case, as BENCH.md documents it."""
 
@@ -44,6 +58,10 @@ class CaseSpec(Strict):
     loss: Annotated[float, limits(params.LOSS)] = params.LOSS.default
     energy_guard: bool | None = None
     pedal_coupled: bool = False
+    delay_ramp: DelayRampSpec | None = None
+    delay_trace: Annotated[str, Field(min_length=1)] | None = None
+    """A shipped trace's name (``cellular``) or a file: one one-way delay (s) per line."""
+    delay_trace_rate_hz: Annotated[float, Field(gt=0, le=10000)] = 10.0
     passivity: Literal["tank", "budget"] = "tank"
     tank: Annotated[float, Field(ge=0, le=1000)] | None = None
     duration_s: Annotated[float, Field(gt=0, le=3600)] = 30.0
@@ -71,6 +89,8 @@ class CaseSpec(Strict):
             loss=self.loss,
             energy_guard=self.energy_guard,
             pedal_coupled=self.pedal_coupled,
+            delay_schedule=self.schedule(),
+            delay_schedule_rate_hz=self.schedule_rate_hz(),
             passivity=self.passivity,
             tank=self.tank,
             duration_s=self.duration_s,
@@ -87,6 +107,33 @@ class CaseSpec(Strict):
             predictor=self.predictor,
             seed=self.seed,
         )
+
+    def schedule(self) -> tuple[float, ...] | None:
+        """The ramp or the trace as the core's delay schedule (None: a constant delay)."""
+        if self.delay_ramp is not None and self.delay_trace is not None:
+            raise ValueError("field 'delay_trace': give a delay_ramp or a delay_trace, not both")
+        if self.delay_ramp is not None:
+            r = self.delay_ramp
+            rate = self.schedule_rate_hz()
+            return tuple(float(v) for v in ramp(r.from_s, r.to_s, r.start_s, r.over_s, rate))
+        if self.delay_trace is not None:
+            shipped = resources.files("teleop_bench").joinpath(
+                "cases", TRACES, f"{self.delay_trace}.csv"
+            )
+            path = Path(str(shipped)) if shipped.is_file() else Path(self.delay_trace)
+            try:
+                return tuple(float(v) for v in read_trace(path))
+            except OSError as exc:
+                raise ValueError(
+                    f"field 'delay_trace': cannot read {self.delay_trace!r}: {exc.strerror}"
+                ) from None
+            except ValueError as exc:
+                raise ValueError(f"field 'delay_trace': {exc}") from None
+        return None
+
+    def schedule_rate_hz(self) -> float:
+        """Samples per second of the schedule (a ramp is sampled at 100 Hz)."""
+        return 100.0 if self.delay_ramp is not None else self.delay_trace_rate_hz
 
 
 class CaseError(ValueError):

@@ -393,6 +393,37 @@ def _same_settling(a: ResponseMetrics, b: ResponseMetrics) -> bool:
     return abs(a.settling_time_s - b.settling_time_s) <= 1e-9
 
 
+def claim_varying_delay(outcomes: Sequence[CaseOutcome]) -> Claim:
+    """Ramps and a trace of the delay: what they do to the channel's energy, and the layer."""
+    checks = []
+    for o in outcomes:
+        c = o.case
+        if c.delay_schedule is None or not c.mode.uses_waves:
+            continue
+        v = o.vehicle
+        ok = v.settled and v.steady_state_error_pct < SSE_MAX_PCT
+        ok = ok and o.channel_energy_min >= -ENERGY_TOL
+        if c.guarded:
+            ok = ok and o.terminal_energy_min >= -o.initial_energy - ENERGY_TOL
+        checks.append(
+            (
+                ok,
+                f"{c.name}: vehicle {_ts(v)}, min E_c {o.channel_energy_min:.1e}, "
+                f"terminal {o.terminal_energy_min:.3f}"
+                + (f" >= -E0 = {-o.initial_energy:.3f}" if c.guarded else ""),
+            )
+        )
+    return _claim(
+        "12",
+        "beyond the paper: under a time-varying delay (ramps 1 -> 0.1 s and 0.1 -> 1 s over 3 s, a "
+        "cellular-like trace) every wave mode settles without steady-state error, the channel "
+        "stores no less than nothing (a shrinking delay skips samples, dissipating; a growing one "
+        "holds them, generating less than the channel holds in flight), and with the passivity "
+        "layer terminal energy >= -E0",
+        checks,
+    )
+
+
 def evaluate(outcomes: Sequence[CaseOutcome]) -> list[Claim]:
     """All claims, in BENCH.md's order (then the project's own)."""
     t = _Table(outcomes)
@@ -408,4 +439,5 @@ def evaluate(outcomes: Sequence[CaseOutcome]) -> list[Claim]:
         claim_passive_predictors(outcomes),
         claim_b8(outcomes),
         claim_step_structural(t),
+        claim_varying_delay(outcomes),
     ]

@@ -89,6 +89,13 @@ class SimCase:
     energy_guard: bool | None = None
     """The passivity layer on the delivered waves; None: the mode's default (on in predictor
     modes, :func:`teleop_core.passivity.guard_by_default`)."""
+    delay_schedule: tuple[float, ...] | None = None
+    """A time-varying one-way delay (both directions), s, one sample every
+    ``1/delay_schedule_rate_hz`` from t = 0, held between samples and after the last (a ramp or
+    a trace, :mod:`teleop_core.delaytrace`); ``delay_s`` and ``delay_back_s`` are then unused
+    but for sizing (the schedule's largest value sizes the link, the predictor's horizon cap,
+    the Smith history and the tank)."""
+    delay_schedule_rate_hz: float = 10.0
     pedal_coupled: bool = False
     """The paper's coupling of ``b`` and the pedal's speed gain, ``x_o = p`` (full command
     then means ``b`` m/s in the matched wave modes); by default ``x_o = p v_max / b``."""
@@ -135,6 +142,24 @@ class SimCase:
             raise ValueError("require passivity 'tank' or 'budget'")
         if self.tank is not None and not (np.isfinite(self.tank) and self.tank >= 0):
             raise ValueError("require tank >= 0 and finite")
+        if self.delay_schedule is not None:
+            if not self.delay_schedule:
+                raise ValueError("require a non-empty delay_schedule")
+            for d in self.delay_schedule:
+                params.DELAY_S.check("delay_schedule", d)
+            if not (np.isfinite(self.delay_schedule_rate_hz) and self.delay_schedule_rate_hz > 0):
+                raise ValueError("require delay_schedule_rate_hz > 0 and finite")
+
+    @property
+    def max_delay_s(self) -> float:
+        """The largest forward delay of the run, s."""
+        top = max(self.delay_schedule) if self.delay_schedule else 0.0
+        return max(self.delay_s, top)
+
+    @property
+    def max_back_delay_s(self) -> float:
+        top = max(self.delay_schedule) if self.delay_schedule else 0.0
+        return max(self.back_delay_s, top)
 
     @property
     def guarded(self) -> bool:
@@ -147,7 +172,9 @@ class SimCase:
             return np.zeros(2)
         if self.tank is not None:
             return np.full(2, self.tank)
-        return tank_capacity(np.array([self.b, self.b_steering]), self.delay_s + self.back_delay_s)
+        return tank_capacity(
+            np.array([self.b, self.b_steering]), self.max_delay_s + self.max_back_delay_s
+        )
 
     @property
     def back_delay_s(self) -> float:
@@ -238,6 +265,10 @@ class Scenario(NamedTuple):
     target: Array
     integral: Array
     """``(B,)`` the PI tracker's integral."""
+    sched_row: IntArray
+    """``(B,)`` the case's row of ``delay_sched``, -1 for a constant delay."""
+    delay_sched: Array
+    """``(S, T)`` the scheduled one-way delay of each scheduled case at every step, s."""
 
 
 class Observed(NamedTuple):
@@ -362,6 +393,11 @@ def run_steps(
                 for c in range(2):
                     buf.send_f[i, c] = opo.u_o[i, c]
                     buf.send_f[i, 2 + c] = opo.energy[i, c]
+            for i in range(lo, hi):  # a scheduled delay applies to what is sent from now on
+                row = sc.sched_row[i]
+                if row >= 0:
+                    fwd.delay_s[i] = sc.delay_sched[row, n]
+                    back.delay_s[i] = sc.delay_sched[row, n]
             link_send(fwd, n, buf.send_f, z_f[k], kept_f[k], dt, lo, hi)
 
             # vehicle side: the newest operator sample, the measurement, the step
@@ -448,6 +484,17 @@ def _observe(
             obs.err_max[i] = max(obs.err_max[i], err)
 
 
+def _schedules(cases: Sequence[SimCase], dt: float, steps: int) -> Array:
+    """``(S, T)``: each scheduled case's delay at every step (its samples held), s."""
+    rows = []
+    for c in cases:
+        if c.delay_schedule is not None:
+            values = np.asarray(c.delay_schedule, dtype=np.float64)
+            at = np.floor(np.arange(steps) * dt * c.delay_schedule_rate_hz + 1e-9).astype(int)
+            rows.append(values[np.minimum(at, values.size - 1)])
+    return np.stack(rows) if rows else np.zeros((0, steps))
+
+
 class ClosedLoop:
     """All ``cases`` (one shared ``dt``) as one batch: the link model plus the law's two steps
     (:mod:`teleop_core.law`) and the plant, stepped by the compiled :func:`run_steps`;
@@ -475,12 +522,12 @@ class ClosedLoop:
         back_rngs = [np.random.default_rng(s[1]) for s in seeds]
         jitter = col([c.jitter_s for c in cases], dtype=np.float64)
         loss = col([c.loss for c in cases], dtype=np.float64)
-        d_f = col([c.delay_s for c in cases], dtype=np.float64)
-        d_b = col([c.back_delay_s for c in cases], dtype=np.float64)
+        d_f = col([c.max_delay_s for c in cases], dtype=np.float64)
+        d_b = col([c.max_back_delay_s for c in cases], dtype=np.float64)
         self.fwd = DelayLink(B, 4, dt, float(d_f.max()), fwd_rngs, jitter, loss)
         self.back = DelayLink(B, 5, dt, float(d_b.max()), back_rngs, jitter, loss, min_steps=1)
-        self.fwd.set_delay(d_f)
-        self.back.set_delay(d_b)
+        self.fwd.set_delay([c.delay_s for c in cases])
+        self.back.set_delay([c.back_delay_s for c in cases])
         self._block = -1
         self._draws = (np.zeros((0, B)), np.zeros((0, B), bool), np.zeros((0, B)))
         self._draws_b = np.zeros((0, B), bool)
@@ -489,6 +536,7 @@ class ClosedLoop:
         self.plant_rows = vehicle_rows(self.plant)
         self.speed = np.zeros(B)
         self.steer = np.zeros(B)
+        scheduled = col([c.delay_schedule is not None for c in cases], dtype=np.int64)
         maneuver = np.zeros((B, self.total))
         for i, c in enumerate(cases):
             if c.scenario == "maneuver":
@@ -504,6 +552,8 @@ class ClosedLoop:
             ki=col([c.ki for c in cases], dtype=np.float64),
             target=col([c.target_speed for c in cases], dtype=np.float64),
             integral=np.zeros(B),
+            sched_row=np.cumsum(scheduled) * scheduled - 1,
+            delay_sched=_schedules(cases, dt, self.total),
         )
 
         guard = col([c.guarded for c in cases]) & wave

@@ -31,7 +31,7 @@ def paper_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
 
 def test_every_claim_holds_on_the_paper_matrix(paper_run: dict[str, Any]) -> None:
     claims = paper_run["claims"]
-    assert [c["id"] for c in claims] == [str(i) for i in range(1, 12)]
+    assert [c["id"] for c in claims] == [str(i) for i in range(1, 13)]
     for c in claims:
         assert c["passed"] is True, f"claim {c['id']}: {c['details']}"
 
@@ -147,6 +147,8 @@ BAD = [
     ({"name": "x", "b": 0}, "field 'b'"),
     ({"name": "x", "vehicle": {"v_max": -1}}, "field 'vehicle.v_max'"),
     ({"name": "x", "mode": "wave+smith", "encoder": "reflecting"}, "encoder 'matched'"),
+    ({"name": "x", "delay_trace": "no-such-trace"}, "field 'delay_trace'"),
+    ({"name": "x", "delay_ramp": {"from_s": 9.0, "to_s": 0.1}}, "field 'delay_ramp.from_s'"),
     ({"name": "x", "mode": "warp"}, "field 'mode'"),
     ({"delay_s": 1.0}, "field 'name'"),
 ]
