@@ -29,12 +29,13 @@ from numpy.typing import NDArray
 
 from station.config import ConfigStore, LiveConfig
 from station.inputs.manager import InputManager
-from teleop_core import SPEED, STEERING
+from teleop_core import SPEED, STEERING, params
 from teleop_core.clocksync import ClockSync
 from teleop_core.faults import FaultModel
 from teleop_core.law import (
     OperatorParams,
     compile_operator_step,
+    filter_gain,
     operator_out,
     operator_state,
     operator_step,
@@ -299,6 +300,9 @@ class OperatorController:
             smith=np.array([cfg.mode.uses_smith]),
             guard=np.array([cfg.energy_guard and wave]),
             tank_cap=live_tank(cfg)[None, :],
+            filter_alpha=filter_gain(
+                [cfg.mode.uses_wave_filter], [params.WAVE_FILTER_HZ.default], self.period_s
+            ),
             model=vehicle_rows(VehicleBatch.of([self.model])),
             model_integrating=np.array([matched and wave]),
             pedal=pedal_scale(np.array([cfg.b_pair]), self.model.v_max, [wave], [matched], [False]),

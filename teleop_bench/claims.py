@@ -6,6 +6,7 @@ that contains them; a claim whose cases are absent is reported as not applicable
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
@@ -424,6 +425,51 @@ def claim_varying_delay(outcomes: Sequence[CaseOutcome]) -> Claim:
     )
 
 
+PASSIVE_MODES = (Mode.WAVE, Mode.WAVE_FILTER, Mode.WAVE_PREDICTORS)
+"""The modes whose loop is passive as run: plain waves, the wave-filter comparator, and the
+predictors with the default passivity layer (up to its E0)."""
+
+
+def claim_comparators(outcomes: Sequence[CaseOutcome]) -> Claim:
+    """The comparators settle at zero delay and stay passive; per delay, the fastest passive
+    mode (tracking, vehicle settling)."""
+    checks = []
+    best: dict[float, list[tuple[float, str]]] = {}
+    for o in outcomes:
+        c = o.case
+        if c.scenario != "tracking" or c.jitter_s or c.loss or c.model != c.vehicle:
+            continue
+        if c.mode not in PASSIVE_MODES or c.delay_schedule is not None or c.pedal_coupled:
+            continue
+        if c.energy_guard is False or c.back_delay_s != c.delay_s:
+            continue
+        if c.mode is Mode.WAVE_FILTER:
+            passive = o.terminal_energy_min >= -ENERGY_TOL
+            settles = c.delay_s > 0 or o.vehicle.settled
+            checks.append(
+                (
+                    passive and settles,
+                    f"{c.name}: vehicle {_ts(o.vehicle)}, terminal {o.terminal_energy_min:.1e}",
+                )
+            )
+        t = o.vehicle.settling_time_s
+        best.setdefault(c.delay_s, []).append((math.inf if t is None else t, str(c.mode)))
+    ranking = "; ".join(
+        f"{d:g} s: "
+        + " < ".join(
+            f"{m} {t:.2f} s" if t < math.inf else f"{m} unsettled" for t, m in sorted(set(v))
+        )
+        for d, v in sorted(best.items())
+    )
+    claim = _claim(
+        "13",
+        "comparator (Niemeyer and Slotine's wave filtering): settles at zero delay and stays "
+        "passive; the ranking of the passive modes by vehicle settling, per delay",
+        checks,
+    )
+    return Claim(claim.id, claim.text, claim.passed, claim.details + "; ranking: " + ranking)
+
+
 def evaluate(outcomes: Sequence[CaseOutcome]) -> list[Claim]:
     """All claims, in BENCH.md's order (then the project's own)."""
     t = _Table(outcomes)
@@ -440,4 +486,5 @@ def evaluate(outcomes: Sequence[CaseOutcome]) -> list[Claim]:
         claim_b8(outcomes),
         claim_step_structural(t),
         claim_varying_delay(outcomes),
+        claim_comparators(outcomes),
     ]

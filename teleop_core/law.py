@@ -287,6 +287,9 @@ class OperatorParams(NamedTuple):
     """``(B, 7)`` the Smith model's vehicle rows (:func:`vehicle_rows`)."""
     model_integrating: BoolArray
     """``(B,)`` the model's servo integrates (matched wave modes)."""
+    filter_alpha: Array
+    """``(B,)`` the received wave's low-pass gain per step, ``dt / (dt + 1/(2π f_c))`` (mode
+    wave+filter; 0: no filter)."""
     pedal: Array
     """``(B, 2)`` the device command's scale into ``x_o``: ``v_max / b`` on the speed channel
     of the matched wave modes, so that full pedal means ``v_max`` whatever ``b`` is (MATH.md,
@@ -330,6 +333,8 @@ class OperatorState(NamedTuple):
     """``(B, 2)`` the same as the port sees it (after Smith and guard)."""
     dissipation: Array
     """``(B, 2)`` energy the operator port dissipated."""
+    filtered: Array
+    """``(B, 2)`` the low-pass filtered received wave (mode wave+filter)."""
 
 
 class OperatorOut(NamedTuple):
@@ -342,6 +347,14 @@ class OperatorOut(NamedTuple):
     """Sent energy to stamp on this sample."""
     yhat: Array
     """The Smith model's response before this step (speed, yaw rate), zeros without Smith."""
+
+
+def filter_gain(mode_filters: ArrayLike, cutoff_hz: ArrayLike, dt: float) -> Array:
+    """``(B,)`` :attr:`OperatorParams.filter_alpha`: the first-order low-pass's gain per step
+    of ``dt`` for cutoff ``cutoff_hz``, where ``mode_filters``; 0 elsewhere."""
+    tau = 1.0 / (2.0 * np.pi * np.asarray(cutoff_hz, dtype=np.float64))
+    alpha: Array = np.where(np.asarray(mode_filters, bool), dt / (dt + tau), 0.0)
+    return alpha
 
 
 def pedal_scale(
@@ -383,6 +396,7 @@ def operator_state(batch: int, history_steps: int, tank_full: float = 0.0) -> Op
         in_channel=z2.copy(),
         in_terminal=z2.copy(),
         dissipation=z2.copy(),
+        filtered=z2.copy(),
     )
 
 
@@ -531,6 +545,10 @@ def operator_steps(
         for c in range(2):
             x = x_o[i, c] * p.pedal[i, c]
             v = u_recv[i, c]
+            a = p.filter_alpha[i]
+            if a > 0.0:  # |H| <= 1: the filtered wave never carries more energy than arrived
+                st.filtered[i, c] += a * (v - st.filtered[i, c])
+                v = st.filtered[i, c]
             if smith:
                 v = v + st.current[i, c] - (d0 if c == 0 else d1)
             if wave:
@@ -578,6 +596,8 @@ class VehicleLawParams(NamedTuple):
     """``(B,)`` the passivity layer on the delivered wave (budget guard or tank)."""
     tank_cap: Array
     """``(B, 2)`` the energy tank's capacity per channel (0: the budget guard instead)."""
+    filter_alpha: Array
+    """``(B,)`` the received wave's low-pass gain per step (mode wave+filter; 0: none)."""
     predictor: IntArray
     """``(B,)`` :data:`PRED_NONE` (hold the received sample), :data:`PRED_ZOH`,
     :data:`PRED_LINEAR` or :data:`PRED_MJ`."""
@@ -638,6 +658,8 @@ class VehicleLawState(NamedTuple):
     measurements at its ends (a tick late: the next measurement closes the period)."""
     prev_x: Array
     prev_y: Array
+    filtered: Array
+    """``(B, 2)`` the low-pass filtered received wave (mode wave+filter)."""
 
 
 class VehicleOut(NamedTuple):
@@ -682,6 +704,7 @@ def vehicle_state(batch: int, tank_full: float = 0.0) -> VehicleLawState:
         termination=z2.copy(),
         prev_x=z2.copy(),
         prev_y=z2.copy(),
+        filtered=z2.copy(),
     )
 
 
@@ -952,6 +975,10 @@ def vehicle_steps(
             _observe(st, p, i, stamp_s[i], v_recv[i, 0], v_recv[i, 1])
         for c in range(2):
             v = v_recv[i, c]
+            a = p.filter_alpha[i]
+            if a > 0.0:  # |H| <= 1: the filtered wave never carries more energy than arrived
+                st.filtered[i, c] += a * (v - st.filtered[i, c])
+                v = st.filtered[i, c]
             if kind != PRED_NONE:
                 v = _predict(st, p, i, now_s, c)
             out.v_pred[i, c] = v
@@ -1069,6 +1096,7 @@ def compile_operator_step() -> None:
         smith=np.ones(1, dtype=bool),
         guard=np.ones(1, dtype=bool),
         tank_cap=np.zeros((1, 2)),
+        filter_alpha=np.zeros(1),
         model=np.ones((1, N_VEHICLE_PARAMS)),
         model_integrating=np.ones(1, dtype=bool),
         pedal=np.ones((1, 2)),
@@ -1087,6 +1115,7 @@ def compile_vehicle_step() -> None:
         wave=np.ones(1, dtype=bool),
         guard=np.ones(1, dtype=bool),
         tank_cap=np.zeros((1, 2)),
+        filter_alpha=np.zeros(1),
         predictor=np.full(1, PRED_MJ, dtype=np.int64),
         horizon_cap_s=np.ones(1),
         scale=np.ones((1, 2)),

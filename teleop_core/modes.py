@@ -13,6 +13,9 @@ class Mode(StrEnum):
     WAVE_SMITH = "wave+smith"
     WAVE_MJ = "wave+mj"
     WAVE_PREDICTORS = "wave+predictors"
+    WAVE_FILTER = "wave+filter"
+    """A comparator from the literature: plain waves with each received wave low-pass filtered
+    (Niemeyer and Slotine's wave filtering)."""
 
     @property
     def uses_waves(self) -> bool:
@@ -25,6 +28,10 @@ class Mode(StrEnum):
     @property
     def uses_vehicle_predictor(self) -> bool:
         return self in (Mode.WAVE_MJ, Mode.WAVE_PREDICTORS)
+
+    @property
+    def uses_wave_filter(self) -> bool:
+        return self is Mode.WAVE_FILTER
 
 
 class Encoder(StrEnum):

@@ -72,6 +72,10 @@ LOSS = Param(0.0, "", "probability that a sample is lost", ge=0.0, le=0.9)
 B_SPEED = Param(7.5, "", "wave impedance b of the speed channel", gt=0.0, le=100.0)
 B_STEERING = Param(5.0, "", "wave impedance b of the steering channel", gt=0.0, le=100.0)
 
+WAVE_FILTER_HZ = Param(
+    1.0, "Hz", "cutoff of the received waves' first-order low-pass (mode wave+filter)", gt=0.0
+)
+
 # the vehicle (and the Smith predictor's model of it)
 V_MAX = Param(7.5, "m/s", "speed at full command and the setpoint clamp", gt=0.0)
 TIME_CONSTANT_S = Param(0.5, "s", "speed loop time constant T_v", gt=0.0)

@@ -41,6 +41,7 @@ from teleop_core.law import (
     VehicleLawParams,
     VehicleLawState,
     VehicleOut,
+    filter_gain,
     operator_out,
     operator_state,
     operator_steps,
@@ -96,6 +97,8 @@ class SimCase:
     but for sizing (the schedule's largest value sizes the link, the predictor's horizon cap,
     the Smith history and the tank)."""
     delay_schedule_rate_hz: float = 10.0
+    filter_hz: float = params.WAVE_FILTER_HZ.default
+    """Mode wave+filter: the received waves' low-pass cutoff, Hz."""
     pedal_coupled: bool = False
     """The paper's coupling of ``b`` and the pedal's speed gain, ``x_o = p`` (full command
     then means ``b`` m/s in the matched wave modes); by default ``x_o = p v_max / b``."""
@@ -558,6 +561,9 @@ class ClosedLoop:
 
         guard = col([c.guarded for c in cases]) & wave
         tank = np.stack([c.tank_capacity() for c in cases]) * guard[:, None]
+        filters = filter_gain(
+            [c.mode.uses_wave_filter for c in cases], [c.filter_hz for c in cases], dt
+        )
         self._tank_auto = col([c.passivity == "tank" and c.tank is None for c in cases])
         self.op_params = OperatorParams(
             b=self.b,
@@ -566,6 +572,7 @@ class ClosedLoop:
             smith=col([c.mode.uses_smith for c in cases]),
             guard=guard,
             tank_cap=tank.copy(),
+            filter_alpha=filters,
             model=vehicle_rows(VehicleBatch.of([c.model for c in cases])),
             model_integrating=integrating,
             pedal=pedal_scale(
@@ -586,6 +593,7 @@ class ClosedLoop:
             wave=wave,
             guard=guard,
             tank_cap=tank.copy(),
+            filter_alpha=filters,
             predictor=col([predictor_code(c.mode, c.predictor) for c in cases], dtype=np.int64),
             horizon_cap_s=predictor_horizon_s(d_f, jitter, dt),
             scale=wave_from_command(1.0, self.b, matched[:, None]),

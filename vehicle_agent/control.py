@@ -44,6 +44,7 @@ from teleop_core.faults import FAULT_LEASE_S, FaultConfig, FaultModel
 from teleop_core.law import (
     VehicleLawParams,
     compile_vehicle_step,
+    filter_gain,
     reset_guard,
     reset_predictor,
     resize_tank,
@@ -54,6 +55,7 @@ from teleop_core.law import (
 )
 from teleop_core.livelink import LiveLink, Released
 from teleop_core.modes import Encoder, Mode, Predictor
+from teleop_core.params import WAVE_FILTER_HZ
 from teleop_core.phaselock import PhaseLock
 from teleop_core.sim import predictor_code, predictor_horizon_s
 from teleop_core.vehicle import VehicleBatch, VehicleParams
@@ -316,6 +318,9 @@ class VehicleController:
             wave=np.array([wave]),
             guard=np.array([lc.energy_guard and wave]),
             tank_cap=np.array([lc.tank], dtype=np.float64),
+            filter_alpha=filter_gain(
+                [mode.uses_wave_filter], [WAVE_FILTER_HZ.default], self.cfg.period_s
+            ),
             predictor=np.array([predictor_code(mode, lc.predictor)], dtype=np.int64),
             horizon_cap_s=predictor_horizon_s(
                 np.array([lc.delay_s]), np.array([lc.jitter_s]), self.cfg.period_s

@@ -31,7 +31,7 @@ def paper_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
 
 def test_every_claim_holds_on_the_paper_matrix(paper_run: dict[str, Any]) -> None:
     claims = paper_run["claims"]
-    assert [c["id"] for c in claims] == [str(i) for i in range(1, 13)]
+    assert [c["id"] for c in claims] == [str(i) for i in range(1, 14)]
     for c in claims:
         assert c["passed"] is True, f"claim {c['id']}: {c['details']}"
 

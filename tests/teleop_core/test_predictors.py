@@ -22,6 +22,7 @@ class Predictor:
             wave=one,
             guard=~one,
             tank_cap=np.zeros((1, 2)),
+            filter_alpha=np.zeros(1),
             predictor=np.array([kind], dtype=np.int64),
             horizon_cap_s=np.array([cap_s]),
             scale=np.full((1, 2), scale),

@@ -26,6 +26,7 @@ class SmithPredictor:
             smith=ones,
             guard=~ones,
             tank_cap=np.zeros((batch, 2)),
+            filter_alpha=np.zeros(batch),
             model=law.vehicle_rows(model),
             model_integrating=ones,
             pedal=np.ones((batch, 2)),
