@@ -300,6 +300,7 @@ class OperatorController:
             smith=np.array([cfg.mode.uses_smith]),
             guard=np.array([cfg.energy_guard and wave]),
             tank_cap=live_tank(cfg)[None, :],
+            tdpa=np.array([cfg.mode.uses_tdpa]),
             filter_alpha=filter_gain(
                 [cfg.mode.uses_wave_filter], [params.WAVE_FILTER_HZ.default], self.period_s
             ),

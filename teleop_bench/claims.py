@@ -425,8 +425,8 @@ def claim_varying_delay(outcomes: Sequence[CaseOutcome]) -> Claim:
     )
 
 
-PASSIVE_MODES = (Mode.WAVE, Mode.WAVE_FILTER, Mode.WAVE_PREDICTORS)
-"""The modes whose loop is passive as run: plain waves, the wave-filter comparator, and the
+PASSIVE_MODES = (Mode.WAVE, Mode.WAVE_FILTER, Mode.RAW_TDPA, Mode.WAVE_PREDICTORS)
+"""The modes whose loop is passive as run: plain waves, the two comparators, and the
 predictors with the default passivity layer (up to its E0)."""
 
 
@@ -443,7 +443,7 @@ def claim_comparators(outcomes: Sequence[CaseOutcome]) -> Claim:
             continue
         if c.energy_guard is False or c.back_delay_s != c.delay_s:
             continue
-        if c.mode is Mode.WAVE_FILTER:
+        if c.mode in (Mode.WAVE_FILTER, Mode.RAW_TDPA):
             passive = o.terminal_energy_min >= -ENERGY_TOL
             settles = c.delay_s > 0 or o.vehicle.settled
             checks.append(
@@ -463,8 +463,9 @@ def claim_comparators(outcomes: Sequence[CaseOutcome]) -> Claim:
     )
     claim = _claim(
         "13",
-        "comparator (Niemeyer and Slotine's wave filtering): settles at zero delay and stays "
-        "passive; the ranking of the passive modes by vehicle settling, per delay",
+        "comparators from the literature (Niemeyer and Slotine's wave filtering; Ryu and "
+        "Hannaford's passivity observer and controller on the raw channel): each settles at zero "
+        "delay and stays passive; the ranking of the passive modes by vehicle settling, per delay",
         checks,
     )
     return Claim(claim.id, claim.text, claim.passed, claim.details + "; ranking: " + ranking)

@@ -169,6 +169,39 @@ def _tank(
 
 
 @_jit
+def _tdpa_out(
+    a: float,
+    b: float,
+    budget: float,
+    e_in: NDArray[np.float64],
+    e_out: NDArray[np.float64],
+    scaled: NDArray[np.int64],
+    i: int,
+    c: int,
+    dt: float,
+) -> float:  # pragma: no cover - compiled
+    """Time-domain passivity observer and controller at one port of the raw channel (Ryu and
+    Hannaford 2002; the delayed two-port of Ryu, Artigas and Preusche 2010). The port exchanges
+    power ``p = a·b`` with its termination, positive into the channel; the observer sums what
+    went in (``e_in``, stamped on every sample so the other end knows it) and what came out
+    (``e_out``). The controller lets no more come out than the other end reports having put in
+    (``budget``): it scales ``b`` (the variable the channel imposes here) down to what is left,
+    the variable resistor's effect. Returns ``b``, scaled if needed."""
+    power = a * b
+    if power >= 0.0:
+        e_in[i, c] += power * dt
+        return b
+    want = -power * dt
+    room = max(budget - e_out[i, c], 0.0)
+    if want > room:
+        b = b * room / want
+        scaled[i, c] += 1
+        want = room
+    e_out[i, c] += want
+    return b
+
+
+@_jit
 def _passivity(
     v: float,
     budget: float,
@@ -290,6 +323,8 @@ class OperatorParams(NamedTuple):
     filter_alpha: Array
     """``(B,)`` the received wave's low-pass gain per step, ``dt / (dt + 1/(2π f_c))`` (mode
     wave+filter; 0: no filter)."""
+    tdpa: BoolArray
+    """``(B,)`` raw mode's passivity observer and controller (mode raw+tdpa)."""
     pedal: Array
     """``(B, 2)`` the device command's scale into ``x_o``: ``v_max / b`` on the speed channel
     of the matched wave modes, so that full pedal means ``v_max`` whatever ``b`` is (MATH.md,
@@ -562,10 +597,13 @@ def operator_steps(
                 y, u = _operator_port(x, v, p.b[i, c], p.matched[i])
             else:
                 y, u = u_recv[i, c], x
+                if p.tdpa[i]:
+                    y = _tdpa_out(x, y, budget[i, c], st.sent, st.delivered, st.scaled, i, c, dt)
             out.y_o[i, c] = y
             out.u_o[i, c] = u
             out.v_o[i, c] = v
-            st.sent[i, c] += 0.5 * u * u * dt
+            if not p.tdpa[i]:  # with the observer, sent counts its energy into the channel
+                st.sent[i, c] += 0.5 * u * u * dt
             out.energy[i, c] = st.sent[i, c]
             power = x * y
             out.x_o[i, c] = x
@@ -598,6 +636,8 @@ class VehicleLawParams(NamedTuple):
     """``(B, 2)`` the energy tank's capacity per channel (0: the budget guard instead)."""
     filter_alpha: Array
     """``(B,)`` the received wave's low-pass gain per step (mode wave+filter; 0: none)."""
+    tdpa: BoolArray
+    """``(B,)`` raw mode's passivity observer and controller (mode raw+tdpa)."""
     predictor: IntArray
     """``(B,)`` :data:`PRED_NONE` (hold the received sample), :data:`PRED_ZOH`,
     :data:`PRED_LINEAR` or :data:`PRED_MJ`."""
@@ -993,10 +1033,15 @@ def vehicle_steps(
                 x, u = _remote_port(v, y_r[i, c], p.b[i, c], p.matched[i])
             else:
                 x, u = v_recv[i, c], y_r[i, c]
+                if p.tdpa[i]:  # the channel delivers x into the car: power in = -x y_r
+                    x = _tdpa_out(
+                        -y_r[i, c], x, budget[i, c], st.sent, st.delivered, st.scaled, i, c, dt
+                    )
             out.x_r[i, c] = x
             out.u_r[i, c] = u
             out.v_r[i, c] = v
-            st.sent[i, c] += 0.5 * u * u * dt
+            if not p.tdpa[i]:
+                st.sent[i, c] += 0.5 * u * u * dt
             out.energy[i, c] = st.sent[i, c]
             power = x * y_r[i, c]
             st.raw_power[i, c] += power * dt
@@ -1097,6 +1142,7 @@ def compile_operator_step() -> None:
         guard=np.ones(1, dtype=bool),
         tank_cap=np.zeros((1, 2)),
         filter_alpha=np.zeros(1),
+        tdpa=np.zeros(1, dtype=bool),
         model=np.ones((1, N_VEHICLE_PARAMS)),
         model_integrating=np.ones(1, dtype=bool),
         pedal=np.ones((1, 2)),
@@ -1116,6 +1162,7 @@ def compile_vehicle_step() -> None:
         guard=np.ones(1, dtype=bool),
         tank_cap=np.zeros((1, 2)),
         filter_alpha=np.zeros(1),
+        tdpa=np.zeros(1, dtype=bool),
         predictor=np.full(1, PRED_MJ, dtype=np.int64),
         horizon_cap_s=np.ones(1),
         scale=np.ones((1, 2)),

@@ -16,10 +16,14 @@ class Mode(StrEnum):
     WAVE_FILTER = "wave+filter"
     """A comparator from the literature: plain waves with each received wave low-pass filtered
     (Niemeyer and Slotine's wave filtering)."""
+    RAW_TDPA = "raw+tdpa"
+    """A comparator from the literature: power variables with the time-domain passivity observer
+    and controller at each port (Ryu and Hannaford; Ryu, Artigas and Preusche for the delayed
+    two-port)."""
 
     @property
     def uses_waves(self) -> bool:
-        return self is not Mode.RAW
+        return self not in (Mode.RAW, Mode.RAW_TDPA)
 
     @property
     def uses_smith(self) -> bool:
@@ -28,6 +32,10 @@ class Mode(StrEnum):
     @property
     def uses_vehicle_predictor(self) -> bool:
         return self in (Mode.WAVE_MJ, Mode.WAVE_PREDICTORS)
+
+    @property
+    def uses_tdpa(self) -> bool:
+        return self is Mode.RAW_TDPA
 
     @property
     def uses_wave_filter(self) -> bool:

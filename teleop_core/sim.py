@@ -561,6 +561,7 @@ class ClosedLoop:
 
         guard = col([c.guarded for c in cases]) & wave
         tank = np.stack([c.tank_capacity() for c in cases]) * guard[:, None]
+        tdpa = col([c.mode.uses_tdpa for c in cases])
         filters = filter_gain(
             [c.mode.uses_wave_filter for c in cases], [c.filter_hz for c in cases], dt
         )
@@ -573,6 +574,7 @@ class ClosedLoop:
             guard=guard,
             tank_cap=tank.copy(),
             filter_alpha=filters,
+            tdpa=tdpa,
             model=vehicle_rows(VehicleBatch.of([c.model for c in cases])),
             model_integrating=integrating,
             pedal=pedal_scale(
@@ -594,6 +596,7 @@ class ClosedLoop:
             guard=guard,
             tank_cap=tank.copy(),
             filter_alpha=filters,
+            tdpa=tdpa,
             predictor=col([predictor_code(c.mode, c.predictor) for c in cases], dtype=np.int64),
             horizon_cap_s=predictor_horizon_s(d_f, jitter, dt),
             scale=wave_from_command(1.0, self.b, matched[:, None]),

@@ -318,6 +318,7 @@ class VehicleController:
             wave=np.array([wave]),
             guard=np.array([lc.energy_guard and wave]),
             tank_cap=np.array([lc.tank], dtype=np.float64),
+            tdpa=np.array([mode.uses_tdpa]),
             filter_alpha=filter_gain(
                 [mode.uses_wave_filter], [WAVE_FILTER_HZ.default], self.cfg.period_s
             ),

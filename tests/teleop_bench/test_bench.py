@@ -81,7 +81,7 @@ def test_results_json_has_the_documented_shape(paper_run: dict[str, Any]) -> Non
         }
         assert set(c["vehicle"]) == metric_keys and set(c["operator"]) == metric_keys
         assert c["case"]["dt_s"] == 0.001 and "b" in c["case"]  # defaults filled in
-        raw = c["case"]["mode"] == "raw"
+        raw = c["case"]["mode"] in ("raw", "raw+tdpa")
         assert (c["port_dissipation_min"] is None) == raw
         assert (c["prediction_rms"] is None) == (c["case"]["scenario"] != "maneuver")
         if not c["vehicle"]["settled"]:

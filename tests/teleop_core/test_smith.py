@@ -27,6 +27,7 @@ class SmithPredictor:
             guard=~ones,
             tank_cap=np.zeros((batch, 2)),
             filter_alpha=np.zeros(batch),
+            tdpa=np.zeros(batch, dtype=bool),
             model=law.vehicle_rows(model),
             model_integrating=ones,
             pedal=np.ones((batch, 2)),

@@ -23,7 +23,7 @@ def test_the_filtered_wave_never_carries_more_energy_than_arrived(seed: int, hz:
     one = np.ones(1, dtype=bool)
     p = law.OperatorParams(
         b=np.full((1, 2), 7.5), matched=one, wave=one, smith=~one, guard=~one,
-        tank_cap=np.zeros((1, 2)), filter_alpha=law.filter_gain([True], [hz], DT),
+        tank_cap=np.zeros((1, 2)), filter_alpha=law.filter_gain([True], [hz], DT), tdpa=~one,
         model=np.ones((1, law.N_VEHICLE_PARAMS)), model_integrating=one, pedal=np.ones((1, 2)),
     )  # fmt: skip
     st_, out = law.operator_state(1, 4), law.operator_out(1)
@@ -55,3 +55,27 @@ def test_the_filter_mode_settles_and_stays_passive_under_jitter_and_loss() -> No
         assert o.vehicle.settled and o.vehicle.steady_state_error_pct < 2.0, o.case.name
         assert o.terminal_energy_min >= -1e-9, o.case.name
         assert o.port_dissipation_min is not None and o.port_dissipation_min >= -1e-9
+
+
+def test_the_passivity_controller_keeps_the_raw_channel_passive_at_any_delay() -> None:
+    """raw+tdpa: the observer at each port lets no more energy out than the other end put in,
+    so the raw channel's terminal balance stays >= 0 where plain raw goes far below it."""
+    kw = {"scenario": "tracking", "duration_s": 20.0, "dt_s": 0.002}
+    cases = [
+        SimCase("tdpa-0", mode=Mode.RAW_TDPA, **kw),  # type: ignore[arg-type]
+        SimCase("tdpa-1", mode=Mode.RAW_TDPA, delay_s=1.0, **kw),  # type: ignore[arg-type]
+        SimCase(
+            "tdpa-j",
+            mode=Mode.RAW_TDPA,
+            delay_s=0.5,
+            jitter_s=0.02,
+            loss=0.1,
+            **kw,  # type: ignore[arg-type]
+        ),
+        SimCase("raw-1", mode=Mode.RAW, delay_s=1.0, **kw),  # type: ignore[arg-type]
+    ]
+    tdpa0, tdpa1, tdpaj, raw1 = simulate(cases)
+    assert tdpa0.vehicle.settled and tdpa0.vehicle.steady_state_error_pct < 2.0
+    for o in (tdpa0, tdpa1, tdpaj):
+        assert o.terminal_energy_min >= -1e-9, o.case.name
+    assert raw1.terminal_energy_min < -1.0  # the same channel without the controller
