@@ -6,7 +6,7 @@ scenario (that runs the same models through the ports, predictors and channel of
 
 Each tick, for ``B`` cases at once:
 
-1. the car's measurement ``(speed, yaw rate)`` (:func:`teleop_core.vehicle.vehicle_output`);
+1. the car's measurement ``(speed, yaw rate)`` (:func:`teleop_core.vehicle.yaw_rate`);
 2. what the driver sees: the car's pose and speed ``delay_s`` ago (a ring buffer, exact to the
    step; before that the start pose at rest);
 3. the driver's command (:class:`teleop_core.driver.Driver`), applied to the vehicle with the
@@ -30,8 +30,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from teleop_core.driver import Driver, DriverBatch, DriverParams
+from teleop_core.law import servo_plant_steps, vehicle_rows
 from teleop_core.track import Track, project
-from teleop_core.vehicle import Vehicle, VehicleBatch, VehicleParams, vehicle_output
+from teleop_core.vehicle import VehicleBatch, VehicleParams, yaw_rate
 from teleop_core.world import Pose, pose_step
 
 Array = NDArray[np.float64]
@@ -122,7 +123,12 @@ def drive_lap(
         raise ValueError("require record_every >= 1")
     b = len(cases)
     rows = np.arange(b)
-    vehicle = Vehicle(VehicleBatch.of([c.vehicle for c in cases]), integrating=False)
+    vehicles = VehicleBatch.of([c.vehicle for c in cases])
+    rows_v = vehicle_rows(vehicles)
+    # the law's servo (proportional: no waves here) and plant, as the car runs them
+    setpoint, integral = np.zeros((b, 2)), np.zeros((b, 2))
+    speed, steer = np.zeros(b), np.zeros(b)
+    proportional = np.zeros(b, dtype=bool)
     driver = Driver(DriverBatch.of([c.driver for c in cases]), track, dt)
     start = track.point_at(np.zeros(b))
     pose = Pose(start[:, 0].copy(), start[:, 1].copy(), track.heading_at(np.zeros(b)))
@@ -148,13 +154,15 @@ def drive_lap(
 
     steps = math.ceil(time_limit_s / dt)
     for k in range(steps):
-        y = vehicle_output(vehicle.state, vehicle.params)
+        y = np.stack([speed, yaw_rate(speed, steer, vehicles.wheelbase_m)], axis=-1)
         seen_buf[:, head] = np.stack([pose.x, pose.y, pose.heading, y[:, 0]], axis=-1)
         seen = seen_buf[rows, (head - delay_steps) % size]
         head = (head + 1) % size
         cmd = driver.step(Pose(seen[:, 0], seen[:, 1], seen[:, 2]), seen[:, 3])
         pose = pose_step(pose, y[:, 0], y[:, 1], dt)
-        vehicle.step(cmd, dt)
+        servo_plant_steps(
+            setpoint, integral, speed, steer, np.ascontiguousarray(cmd), rows_v, proportional, dt
+        )
 
         proj = project(track, pose.x, pose.y, pose.heading, s_prev=s_true, margin_m=margin_m)
         s_true = proj.s

@@ -238,9 +238,25 @@ def servo_plant_row(
     the setpoints ``sp[i]`` [m/s, normalized steering], the servo's integrals, speed and
     steering angle in place."""
     _servo_row(sp, integ, i, x0, x1, p, integrating, dt)
+    plant_row(speed, steer, i, sp[i, 0], sp[i, 1] * p[i, MAX_STEER], p, dt)
+
+
+@_jit
+def plant_row(
+    speed: NDArray[np.float64],
+    steer: NDArray[np.float64],
+    i: int,
+    speed_setpoint: float,
+    steer_setpoint_rad: float,
+    p: NDArray[np.float64],
+    dt: float,
+) -> None:  # pragma: no cover - compiled
+    """The car alone over ``dt`` (explicit Euler): first-order speed loop
+    ``dv/dt = (s - v)/T_v`` and steering actuator ``dδ/dt = (δ* - δ)/T_δ``, vehicle ``i``'s
+    speed (m/s) and steering angle (rad) in place."""
     v, d = speed[i], steer[i]
-    speed[i] = v + dt / p[i, T_V] * (sp[i, 0] - v)
-    steer[i] = d + dt / p[i, T_STEER] * (sp[i, 1] * p[i, MAX_STEER] - d)
+    speed[i] = v + dt / p[i, T_V] * (speed_setpoint - v)
+    steer[i] = d + dt / p[i, T_STEER] * (steer_setpoint_rad - d)
 
 
 @_jit
@@ -1172,6 +1188,15 @@ def compile_vehicle_step() -> None:
     z = np.zeros((1, 2))
     st = vehicle_state(1)
     vehicle_step(st, p, np.ones(1, dtype=bool), np.zeros(1), z, z, z, 0.0, 0.01, vehicle_out(1))
+
+
+@_jit
+def plant_steps(
+    speed: Array, steer: Array, speed_sp: Array, steer_sp_rad: Array, rows: Array, dt: float
+) -> None:  # pragma: no cover - compiled
+    """The car alone for every element (:func:`plant_row`): the simulator backend's plant."""
+    for i in range(speed.shape[0]):
+        plant_row(speed, steer, i, speed_sp[i], steer_sp_rad[i], rows, dt)
 
 
 @_jit

@@ -32,8 +32,6 @@ from teleop_core.law import (
     PRED_MJ,
     PRED_NONE,
     PRED_ZOH,
-    T_STEER,
-    T_V,
     WHEELBASE,
     OperatorOut,
     OperatorParams,
@@ -46,6 +44,7 @@ from teleop_core.law import (
     operator_state,
     operator_steps,
     pedal_scale,
+    plant_row,
     resize_tank,
     smith_settle,
     vehicle_out,
@@ -423,11 +422,8 @@ def run_steps(
                 buf.send_b[i, 4] = float(fwd.latest[i])
             link_send(back, n, buf.send_b, z_b[k], kept_b[k], dt, lo, hi)
             for i in range(lo, hi):  # the plant, over dt, from the servo's setpoints
-                v, d = speed[i], steer[i]
-                speed[i] = v + dt / plant[i, T_V] * (veh.setpoint[i, 0] - v)
-                steer[i] = d + dt / plant[i, T_STEER] * (
-                    veh.setpoint[i, 1] * plant[i, MAX_STEER] - d
-                )
+                sp = veh.setpoint
+                plant_row(speed, steer, i, sp[i, 0], sp[i, 1] * plant[i, MAX_STEER], plant, dt)
             _observe(n, lo, hi, op, opp, opo, veh, veho, obs, buf)
 
 

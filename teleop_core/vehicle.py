@@ -1,22 +1,15 @@
-"""Vehicle model: speed servo and speed loop, steering servo, kinematic bicycle (MATH.md).
+"""Vehicle parameters (MATH.md) and the kinematic bicycle's yaw rate.
 
-Longitudinal channel: a setpoint ``s`` (m/s) that the servo drives from ``x_r``, and a first-order
-speed loop ``dv/dt = (s - v)/T_v``. In wave modes with the matched encoder the servo integrates,
-``ds/dt = k_i x_r``, because eq. 8's vehicle port drives ``x_r -> 0`` at rest; otherwise (raw, and
-the DC-transparent reflecting encoder) the setpoint is proportional, ``s = v_max x_r``. ``s`` is
-clamped to ``±v_max`` either way.
-
-Steering channel, the same two servo kinds on a normalized steering setpoint ``sigma`` in [-1, 1]
-(``dsigma/dt = k_s x_r`` or ``sigma = x_r``), a first-order steering actuator
-``dδ/dt = (sigma δ_max - δ)/T_δ``, and the kinematic bicycle's yaw rate ``ω = v tan(δ)/L``.
-
-The functions are pure (state in, state out); :class:`Vehicle` is the thin stateful adapter.
+The servo (PI in the matched wave modes, proportional otherwise) and the plant (first-order speed
+loop ``dv/dt = (s - v)/T_v``, first-order steering actuator ``dδ/dt = (σ δ_max - δ)/T_δ``) are
+computed in one place, :mod:`teleop_core.law` (``servo_plant_steps``, ``plant_steps``), for the
+vehicle step, the Smith model, the bench's plant, the simulator backend and the lap harness.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -102,100 +95,8 @@ class VehicleBatch:
         return int(self.v_max.shape[0])
 
 
-@dataclass
-class VehicleState:
-    """State of ``B`` vehicles: setpoints ``(B, 2)`` [m/s, normalized], speed ``(B,)`` m/s,
-    steering angle ``(B,)`` rad."""
-
-    setpoint: Array
-    speed: Array
-    steer: Array = field(default_factory=lambda: np.zeros(0))
-
-    @staticmethod
-    def zeros(batch: int) -> VehicleState:
-        return VehicleState(np.zeros((batch, 2)), np.zeros(batch), np.zeros(batch))
-
-
 def yaw_rate(speed: ArrayLike, steer: ArrayLike, wheelbase_m: ArrayLike) -> Array:
     """Kinematic bicycle: ``ω = v tan(δ) / L``, rad/s."""
     v, d = np.asarray(speed, dtype=np.float64), np.asarray(steer, dtype=np.float64)
     out: Array = v * np.tan(d) / np.asarray(wheelbase_m, dtype=np.float64)
     return out
-
-
-def vehicle_output(state: VehicleState, p: VehicleBatch) -> Array:
-    """Measurement ``y_r``: ``(B, 2)`` = [speed m/s, yaw rate rad/s]."""
-    return np.stack([state.speed, yaw_rate(state.speed, state.steer, p.wheelbase_m)], axis=-1)
-
-
-def servo_step(
-    setpoint: ArrayLike, x_r: ArrayLike, p: VehicleBatch, integrating: ArrayLike, dt: float
-) -> Array:
-    """The servo alone: command ``x_r`` ``(B, 2)`` -> setpoints ``(B, 2)`` = [speed m/s, steering
-    normalized to [-1, 1]], clamped to ``±v_max`` and ``±1``.
-
-    Integrating (``integrating`` ``(B,)`` true, the matched wave modes): ``ds/dt = k_i x_r`` and
-    ``dsigma/dt = k_s x_r`` from ``setpoint`` (explicit Euler over ``dt``); proportional otherwise:
-    ``s = v_max x_r``, ``sigma = x_r`` (``setpoint`` unused).
-    """
-    sp = np.asarray(setpoint, dtype=np.float64)
-    x = np.asarray(x_r, dtype=np.float64)
-    integ = np.asarray(integrating, dtype=bool)
-    s_int = sp[:, 0] + p.servo_gain * x[:, 0] * dt
-    sig_int = sp[:, 1] + p.steer_gain * x[:, 1] * dt
-    s = np.clip(np.where(integ, s_int, p.v_max * x[:, 0]), -p.v_max, p.v_max)
-    sig = np.clip(np.where(integ, sig_int, x[:, 1]), -1.0, 1.0)
-    return np.stack([s, sig], axis=-1)
-
-
-def plant_step(
-    speed: ArrayLike,
-    steer: ArrayLike,
-    speed_setpoint: ArrayLike,
-    steer_setpoint_rad: ArrayLike,
-    p: VehicleBatch,
-    dt: float,
-) -> tuple[Array, Array]:
-    """The plant alone over ``dt`` (explicit Euler): first-order speed loop
-    ``dv/dt = (s - v)/T_v`` and steering actuator ``dδ/dt = (δ* - δ)/T_δ``, ``(B,)`` arrays in
-    m/s and rad. Returns ``(speed, steer)``; the yaw rate is :func:`yaw_rate`."""
-    v = np.asarray(speed, dtype=np.float64)
-    d = np.asarray(steer, dtype=np.float64)
-    new_v = v + dt / p.time_constant_s * (np.asarray(speed_setpoint, dtype=np.float64) - v)
-    new_d = d + dt / p.steer_time_constant_s * (
-        np.asarray(steer_setpoint_rad, dtype=np.float64) - d
-    )
-    return new_v, new_d
-
-
-def vehicle_step(
-    state: VehicleState, x_r: ArrayLike, p: VehicleBatch, integrating: ArrayLike, dt: float
-) -> VehicleState:
-    """Advance ``dt`` seconds (explicit Euler) under command ``x_r`` ``(B, 2)``:
-    :func:`servo_step` then :func:`plant_step`.
-
-    ``integrating`` ``(B,)`` selects the integrating servo (matched wave modes) per vehicle.
-    """
-    sp = servo_step(state.setpoint, x_r, p, integrating, dt)
-    speed, steer = plant_step(state.speed, state.steer, sp[:, 0], sp[:, 1] * p.max_steer_rad, p, dt)
-    return VehicleState(sp, speed, steer)
-
-
-class Vehicle:
-    """Stateful adapter around :func:`vehicle_step` for ``B`` vehicles."""
-
-    def __init__(self, params: VehicleBatch, integrating: ArrayLike) -> None:
-        self.params = params
-        self.integrating = np.broadcast_to(
-            np.asarray(integrating, dtype=bool), (len(params),)
-        ).copy()
-        self.state = VehicleState.zeros(len(params))
-
-    def reset(self) -> None:
-        self.state = VehicleState.zeros(len(self.params))
-
-    def output(self) -> Array:
-        return vehicle_output(self.state, self.params)
-
-    def step(self, x_r: ArrayLike, dt: float) -> None:
-        self.state = vehicle_step(self.state, x_r, self.params, self.integrating, dt)

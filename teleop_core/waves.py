@@ -23,14 +23,6 @@ def _f(a: ArrayLike) -> Array:
     return np.asarray(a, dtype=np.float64)
 
 
-def impedance_row(b: tuple[float, float]) -> Array:
-    """One port pair's ``b`` (per channel) as the ``(1, 2)`` array the port functions take, for
-    a live tick; read-only, so that every tick can share it until ``b`` changes."""
-    row = np.array([b], dtype=np.float64)
-    row.flags.writeable = False
-    return row
-
-
 def wave_power(u: ArrayLike, v: ArrayLike) -> Array:
     """Net power into a port from its outgoing wave ``u`` and incoming wave ``v`` (eq. 2)."""
     u, v = _f(u), _f(v)

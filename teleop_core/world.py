@@ -6,9 +6,9 @@ The pose follows the same explicit Euler over the same ``dt``:
 
     x' = x + v cos(ψ) dt,   y' = y + v sin(ψ) dt,   ψ' = ψ + ω dt
 
-with ``v``, ``ω`` and ``ψ`` all taken at the start of the step, i.e. from
-:func:`teleop_core.vehicle.vehicle_output` of the state *before* ``vehicle_step``. The heading is
-not wrapped (it counts turns), so a lap's net rotation is readable from it.
+with ``v``, ``ω`` and ``ψ`` all taken at the start of the step, i.e. from the car's measurement
+*before* the plant steps (speed, and :func:`teleop_core.vehicle.yaw_rate`). The heading is not
+wrapped (it counts turns), so a lap's net rotation is readable from it.
 
 The same integration applied to delayed feedback ``(speed, yaw rate)`` gives the pose an
 operator *sees*: :func:`integrate_path` does it for a whole series at once.

@@ -19,9 +19,9 @@ rate and :mod:`vehicle_agent.agent` moves bytes between it and zenoh. One tick, 
    ``x_r`` and ``u_r`` (raw mode: ``x_r = x_o``, ``u_r = y_r``);
 6. feedback (``u_r``, ``y_r``, energy sent, acknowledgement of the command acted on), handed to
    the agent's ``send`` at once (nothing below changes it);
-7. armed: the speed servo (:func:`teleop_core.vehicle.servo_step`, bumpless across changes),
-   then the limits (speed, steering, acceleration); not armed: brake to zero at ``decel`` and
-   centre the steering;
+7. armed: the law's servo setpoints (computed in step 5's ``vehicle_step``, bumpless across
+   changes), then the limits (speed, steering, acceleration); not armed: brake to zero at
+   ``decel`` and centre the steering;
 8. the backend applies the setpoints and returns the next measurement; at the status rate, the
    status.
 

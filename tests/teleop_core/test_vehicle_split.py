@@ -1,78 +1,70 @@
-"""The servo/plant split of ``teleop_core.vehicle`` keeps ``vehicle_step`` bit for bit."""
+"""The law's servo and plant (``teleop_core.law``): the proportional servo and the plant are bit
+for bit the reference formulas; the PI servo with ``k_p = 0`` is the plain integrator while
+unsaturated; the two servo kinds and their clamps."""
 
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from teleop_core.vehicle import (
-    Vehicle,
-    VehicleBatch,
-    VehicleParams,
-    VehicleState,
-    plant_step,
-    servo_step,
-    vehicle_output,
-    vehicle_step,
-    yaw_rate,
-)
+from teleop_core import law
+from teleop_core.vehicle import VehicleBatch, VehicleParams, yaw_rate
 
 
 def reference_step(
-    state: VehicleState, x_r: np.ndarray, p: VehicleBatch, integ: np.ndarray, dt: float
-) -> VehicleState:
-    """``vehicle_step`` as it was before the split (commit b2f6a41), verbatim."""
-    x = np.asarray(x_r, dtype=np.float64)
-    integ = np.asarray(integ, dtype=bool)
-    s_int = state.setpoint[:, 0] + p.servo_gain * x[:, 0] * dt
-    sig_int = state.setpoint[:, 1] + p.steer_gain * x[:, 1] * dt
+    sp: np.ndarray, speed: np.ndarray, steer: np.ndarray, x: np.ndarray, p: VehicleBatch,
+    integ: np.ndarray, dt: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """The servo (integrating or proportional) and the plant, written out in numpy."""
+    s_int = sp[:, 0] + p.servo_gain * x[:, 0] * dt
+    sig_int = sp[:, 1] + p.steer_gain * x[:, 1] * dt
     s = np.clip(np.where(integ, s_int, p.v_max * x[:, 0]), -p.v_max, p.v_max)
     sig = np.clip(np.where(integ, sig_int, x[:, 1]), -1.0, 1.0)
-    speed = state.speed + dt / p.time_constant_s * (s - state.speed)
-    steer = state.steer + dt / p.steer_time_constant_s * (sig * p.max_steer_rad - state.steer)
-    return VehicleState(np.stack([s, sig], axis=-1), speed, steer)
+    new_speed = speed + dt / p.time_constant_s * (s - speed)
+    new_steer = steer + dt / p.steer_time_constant_s * (sig * p.max_steer_rad - steer)
+    return np.stack([s, sig], axis=-1), new_speed, new_steer
 
 
 @settings(max_examples=30, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.sampled_from([1e-3, 5e-3, 0.02]))
-def test_vehicle_step_is_bit_identical(seed: int, dt: float) -> None:
+def test_servo_and_plant_match_the_reference(seed: int, dt: float) -> None:
     rng = np.random.default_rng(seed)
     params = [
-        VehicleParams(),
-        VehicleParams(v_max=3.0, time_constant_s=0.2, servo_gain=5.0, steer_gain=1.0),
-    ]
+        VehicleParams(servo_kp=0.0, steer_kp=0.0),
+        VehicleParams(
+            v_max=3.0, time_constant_s=0.2, servo_gain=5.0, steer_gain=1.0, servo_kp=0.0,
+            steer_kp=0.0,
+        ),
+    ]  # fmt: skip
     p = VehicleBatch.of(params * 2)
+    rows = law.vehicle_rows(p)
     integ = np.array([True, True, False, False])
-    a = VehicleState.zeros(4)
-    b = VehicleState.zeros(4)
+    sp, i_, speed, steer = np.zeros((4, 2)), np.zeros((4, 2)), np.zeros(4), np.zeros(4)
+    r_sp, r_speed, r_steer = np.zeros((4, 2)), np.zeros(4), np.zeros(4)
     for _ in range(200):
-        x = rng.uniform(-1.5, 1.5, size=(4, 2))
-        a = vehicle_step(a, x, p, integ, dt)
-        b = reference_step(b, x, p, integ, dt)
-        assert np.array_equal(a.setpoint, b.setpoint)
-        assert np.array_equal(a.speed, b.speed)
-        assert np.array_equal(a.steer, b.steer)
-    assert np.array_equal(vehicle_output(a, p)[:, 1], yaw_rate(a.speed, a.steer, p.wheelbase_m))
-
-
-def test_servo_then_plant_is_vehicle_step_and_vehicle_adapter_agrees() -> None:
-    p = VehicleBatch.of([VehicleParams()])
-    v = Vehicle(p, True)
-    state = VehicleState.zeros(1)
-    x = np.array([[0.3, -0.2]])
-    for _ in range(100):
-        sp = servo_step(state.setpoint, x, p, np.array([True]), 0.005)
-        speed, steer = plant_step(
-            state.speed, state.steer, sp[:, 0], sp[:, 1] * p.max_steer_rad, p, 0.005
-        )
-        state = VehicleState(sp, speed, steer)
-        v.step(x, 0.005)
-    assert np.array_equal(v.state.speed, state.speed)
-    assert np.array_equal(v.state.steer, state.steer)
+        # within the integrators' range, where conditional integration never acts
+        x = rng.uniform(-1.5, 1.5, size=(4, 2)) * np.array([[0.02], [0.02], [1.0], [1.0]])
+        law.servo_plant_steps(sp, i_, speed, steer, x, rows, integ, dt)
+        r_sp, r_speed, r_steer = reference_step(r_sp, r_speed, r_steer, x, p, integ, dt)
+        assert np.array_equal(sp[2:], r_sp[2:])  # proportional: bit for bit
+        assert np.array_equal(speed[2:], r_speed[2:]) and np.array_equal(steer[2:], r_steer[2:])
+        np.testing.assert_allclose(sp[:2], r_sp[:2], rtol=0, atol=1e-12)  # PI with k_p = 0
+        np.testing.assert_allclose(speed[:2], r_speed[:2], rtol=0, atol=1e-12)
+    out = np.zeros(4)
+    law.plant_steps(out, np.zeros(4), np.ones(4), np.zeros(4), rows, dt)
+    np.testing.assert_allclose(out, dt / p.time_constant_s)  # the plant alone, one step
+    assert np.array_equal(
+        yaw_rate(speed, steer, p.wheelbase_m),
+        speed * np.tan(steer) / 0.33 * 0 + speed * np.tan(steer) / p.wheelbase_m,
+    )
 
 
 def test_servo_kinds() -> None:
-    p = VehicleBatch.of([VehicleParams()] * 2)
-    sp = servo_step(np.zeros((2, 2)), np.array([[0.5, 0.5], [0.5, 0.5]]), p, [True, False], 0.1)
+    p = VehicleBatch.of([VehicleParams(servo_kp=0.0, steer_kp=0.0)] * 2)
+    rows = law.vehicle_rows(p)
+    sp, i_ = np.zeros((2, 2)), np.zeros((2, 2))
+    kinds = np.array([True, False])
+    law.servo_steps(sp, i_, np.array([[0.5, 0.5], [0.5, 0.5]]), rows, kinds, 0.1)
     # integrating: k_i x dt = 15 * 0.5 * 0.1; proportional: v_max x
     np.testing.assert_allclose(sp, [[0.75, 0.1], [3.75, 0.5]])
-    assert np.all(np.abs(servo_step(sp, np.full((2, 2), 9.0), p, [True, False], 1.0)) <= 7.5)
+    law.servo_steps(sp, i_, np.full((2, 2), 9.0), rows, kinds, 1.0)
+    assert np.all(np.abs(sp) <= 7.5)

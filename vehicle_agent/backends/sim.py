@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from teleop_core.vehicle import VehicleBatch, VehicleParams, plant_step, yaw_rate
+from teleop_core.law import plant_steps, vehicle_rows
+from teleop_core.vehicle import VehicleBatch, VehicleParams, yaw_rate
 from vehicle_agent.backends.base import Measurement
 
 
@@ -17,6 +18,7 @@ class SimBackend:
     def __init__(self, params: VehicleParams | None = None) -> None:
         self.params = params or VehicleParams()
         self._p = VehicleBatch.of([self.params])
+        self._rows = vehicle_rows(self._p)
         self.speed = np.zeros(1)
         self.steer = np.zeros(1)
         self.command = (0.0, 0.0)
@@ -28,8 +30,13 @@ class SimBackend:
         if self.closed:
             raise RuntimeError("sim backend is closed")
         self.command = (speed_setpoint_mps, steering_rad)
-        self.speed, self.steer = plant_step(
-            self.speed, self.steer, [speed_setpoint_mps], [steering_rad], self._p, dt
+        plant_steps(
+            self.speed,
+            self.steer,
+            np.array([speed_setpoint_mps]),
+            np.array([steering_rad]),
+            self._rows,
+            dt,
         )
         return self.measurement()
 
