@@ -41,13 +41,13 @@ from teleop_core.law import (
     operator_step,
     pedal_scale,
     resize_tank,
+    smith_history_steps,
     smith_settle,
     vehicle_rows,
 )
 from teleop_core.livelink import LiveLink
 from teleop_core.modes import Encoder
 from teleop_core.passivity import tank_capacity
-from teleop_core.sim import smith_history_steps
 from teleop_core.vehicle import VehicleBatch, VehicleParams
 from teleop_core.wire import (
     DROP_REASONS,

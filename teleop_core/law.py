@@ -26,6 +26,8 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from teleop_core.link import JITTER_TAIL_SIGMAS
+from teleop_core.modes import Mode, Predictor
 from teleop_core.vehicle import VehicleBatch
 
 Array = NDArray[np.float64]
@@ -66,6 +68,29 @@ _LEADS = np.linspace(0.0, MAX_LEAD_S, N_LEADS)
 _LOCAL = np.linspace(-1.0, 1.0, LOCAL)
 _LEAD_STEP = MAX_LEAD_S / max(N_LEADS - 1, 1)
 _LOG_RATIO = float(np.log(_DURATIONS[1] / _DURATIONS[0]))
+
+
+# how the adapters and the simulator configure the law
+
+
+PREDICTOR_CODES = {Predictor.ZOH: PRED_ZOH, Predictor.LINEAR: PRED_LINEAR, Predictor.MJ: PRED_MJ}
+
+
+def predictor_code(mode: Mode, predictor: Predictor) -> int:
+    """The law's predictor code for a mode and the configured vehicle-side predictor."""
+    return PREDICTOR_CODES[predictor] if mode.uses_vehicle_predictor else PRED_NONE
+
+
+def smith_history_steps(round_trip_max_s: float, jitter_max_s: float, dt: float) -> int:
+    """Smith history length (model steps) for the longest round trip, with the jitter tail."""
+    return int(np.ceil((round_trip_max_s + 2 * JITTER_TAIL_SIGMAS * jitter_max_s + 4 * dt) / dt))
+
+
+def predictor_horizon_s(delay_s: ArrayLike, jitter_s: ArrayLike, dt: float) -> Array:
+    """The vehicle-side predictor's horizon cap: the configured forward delay with the jitter
+    tail and two loop periods (a sample can be acted on up to a period late at each end)."""
+    d = np.asarray(delay_s, dtype=np.float64)
+    return d + JITTER_TAIL_SIGMAS * np.asarray(jitter_s, dtype=np.float64) + 2.0 * dt
 
 
 def vehicle_rows(params: VehicleBatch) -> Array:

@@ -28,10 +28,6 @@ from numpy.typing import ArrayLike, NDArray
 from teleop_core import params
 from teleop_core.law import (
     MAX_STEER,
-    PRED_LINEAR,
-    PRED_MJ,
-    PRED_NONE,
-    PRED_ZOH,
     WHEELBASE,
     OperatorOut,
     OperatorParams,
@@ -45,7 +41,10 @@ from teleop_core.law import (
     operator_steps,
     pedal_scale,
     plant_row,
+    predictor_code,
+    predictor_horizon_s,
     resize_tank,
+    smith_history_steps,
     smith_settle,
     vehicle_out,
     vehicle_rows,
@@ -53,7 +52,6 @@ from teleop_core.law import (
     vehicle_steps,
 )
 from teleop_core.link import (
-    JITTER_TAIL_SIGMAS,
     DelayLink,
     LinkState,
     link_receive,
@@ -232,26 +230,6 @@ class CaseOutcome:
     prediction_rms: float | None
     prediction_max_abs: float | None
     trace: Trace
-
-
-PREDICTOR_CODES = {Predictor.ZOH: PRED_ZOH, Predictor.LINEAR: PRED_LINEAR, Predictor.MJ: PRED_MJ}
-
-
-def predictor_code(mode: Mode, predictor: Predictor) -> int:
-    """The law's predictor code for a mode and the configured vehicle-side predictor."""
-    return PREDICTOR_CODES[predictor] if mode.uses_vehicle_predictor else PRED_NONE
-
-
-def smith_history_steps(round_trip_max_s: float, jitter_max_s: float, dt: float) -> int:
-    """Smith history length (model steps) for the longest round trip, with the jitter tail."""
-    return int(np.ceil((round_trip_max_s + 2 * JITTER_TAIL_SIGMAS * jitter_max_s + 4 * dt) / dt))
-
-
-def predictor_horizon_s(delay_s: ArrayLike, jitter_s: ArrayLike, dt: float) -> Array:
-    """The vehicle-side predictor's horizon cap: the configured forward delay with the jitter
-    tail and two loop periods (a sample can be acted on up to a period late at each end)."""
-    d = np.asarray(delay_s, dtype=np.float64)
-    return d + JITTER_TAIL_SIGMAS * np.asarray(jitter_s, dtype=np.float64) + 2.0 * dt
 
 
 class Scenario(NamedTuple):

@@ -45,6 +45,8 @@ from teleop_core.law import (
     VehicleLawParams,
     compile_vehicle_step,
     filter_gain,
+    predictor_code,
+    predictor_horizon_s,
     reset_guard,
     reset_predictor,
     resize_tank,
@@ -57,7 +59,6 @@ from teleop_core.livelink import LiveLink, Released
 from teleop_core.modes import Encoder, Mode, Predictor
 from teleop_core.params import WAVE_FILTER_HZ
 from teleop_core.phaselock import PhaseLock
-from teleop_core.sim import predictor_code, predictor_horizon_s
 from teleop_core.vehicle import VehicleBatch, VehicleParams
 from teleop_core.waves import wave_from_command
 from teleop_core.wire import (
