@@ -122,10 +122,12 @@ def _yaw_rate(speed: float, steer: float, wheelbase: float) -> float:
 
 
 @_jit
-def _remote_port(
+def remote_port(
     v_r: float, y_r: float, b: float, matched: bool
 ) -> tuple[float, float]:  # pragma: no cover - compiled
-    """Vehicle port: ``(x_r, u_r)`` of eq. 8 (matched) or eq. 4 solved causally."""
+    """Vehicle port: ``(x_r, u_r)`` of eq. 8 (matched: ``x_r = -y_r/(2b) + v_r/sqrt(2b)``,
+    ``u_r = y_r/sqrt(2b)``) or eq. 4 solved causally (``x_r = sqrt(2/b) v_r - y_r/b``,
+    ``u_r = -v_r + sqrt(2/b) y_r``), one channel."""
     if matched:
         inv = 1.0 / math.sqrt(2.0 * b)
         return -y_r / (2.0 * b) + inv * v_r, inv * y_r
@@ -134,10 +136,12 @@ def _remote_port(
 
 
 @_jit
-def _operator_port(
+def operator_port(
     x_o: float, v_o: float, b: float, matched: bool
 ) -> tuple[float, float]:  # pragma: no cover - compiled
-    """Operator port: ``(y_o, u_o)`` of eq. 8 (matched) or eq. 3 solved causally."""
+    """Operator port: ``(y_o, u_o)`` of eq. 8 (matched: ``y_o = (b/2) x_o + sqrt(b/2) v_o``,
+    ``u_o = sqrt(b/2) x_o``) or eq. 3 solved causally (``y_o = b x_o + sqrt(2b) v_o``,
+    ``u_o = sqrt(2b) x_o + v_o``), one channel."""
     if matched:
         beta = math.sqrt(b / 2.0)
         return 0.5 * b * x_o + beta * v_o, beta * x_o
@@ -486,8 +490,8 @@ def _model_wave(st: OperatorState, p: OperatorParams, i: int) -> None:  # pragma
     m = p.model
     y0 = st.m_speed[i]
     y1 = _yaw_rate(st.m_speed[i], st.m_steer[i], m[i, WHEELBASE])
-    _, u0 = _remote_port(st.last_u[i, 0], y0, p.b[i, 0], p.matched[i])
-    _, u1 = _remote_port(st.last_u[i, 1], y1, p.b[i, 1], p.matched[i])
+    _, u0 = remote_port(st.last_u[i, 0], y0, p.b[i, 0], p.matched[i])
+    _, u1 = remote_port(st.last_u[i, 1], y1, p.b[i, 1], p.matched[i])
     st.current[i, 0] = u0
     st.current[i, 1] = u1
 
@@ -551,8 +555,8 @@ def _smith_advance(
     m = p.model
     y0 = st.m_speed[i]
     y1 = _yaw_rate(st.m_speed[i], st.m_steer[i], m[i, WHEELBASE])
-    x0, _ = _remote_port(u0, y0, p.b[i, 0], p.matched[i])
-    x1, _ = _remote_port(u1, y1, p.b[i, 1], p.matched[i])
+    x0, _ = remote_port(u0, y0, p.b[i, 0], p.matched[i])
+    x1, _ = remote_port(u1, y1, p.b[i, 1], p.matched[i])
     servo_plant_row(
         st.m_sp, st.m_int, st.m_speed, st.m_steer, i, x0, x1, m, p.model_integrating[i], dt
     )
@@ -635,7 +639,7 @@ def operator_steps(
                     )  # fmt: skip
                     if scaled:
                         st.scaled[i, c] += 1
-                y, u = _operator_port(x, v, p.b[i, c], p.matched[i])
+                y, u = operator_port(x, v, p.b[i, c], p.matched[i])
             else:
                 y, u = u_recv[i, c], x
                 if p.tdpa[i]:
@@ -1071,7 +1075,7 @@ def vehicle_steps(
                     )  # fmt: skip
                     if scaled:
                         st.scaled[i, c] += 1
-                x, u = _remote_port(v, y_r[i, c], p.b[i, c], p.matched[i])
+                x, u = remote_port(v, y_r[i, c], p.b[i, c], p.matched[i])
             else:
                 x, u = v_recv[i, c], y_r[i, c]
                 if p.tdpa[i]:  # the channel delivers x into the car: power in = -x y_r

@@ -1,25 +1,37 @@
-"""Wave transforms: power identity, causal solutions, port dissipation (MATH.md)."""
+"""Wave transforms: power identity, the law's causal port solutions, port dissipation
+(MATH.md)."""
 
 from __future__ import annotations
 
 import numpy as np
-import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from teleop_core.law import operator_port, remote_port
 from teleop_core.waves import (
     command_from_wave,
-    operator_matched,
-    operator_port,
-    operator_reflecting,
     reflecting_waves_operator,
     reflecting_waves_remote,
-    remote_matched,
-    remote_port,
-    remote_reflecting,
     wave_from_command,
     wave_power,
 )
+
+
+def operator_matched(x: float, v: float, b: float) -> tuple[float, float]:
+    return operator_port(x, v, b, True)  # type: ignore[no-any-return]
+
+
+def operator_reflecting(x: float, v: float, b: float) -> tuple[float, float]:
+    return operator_port(x, v, b, False)  # type: ignore[no-any-return]
+
+
+def remote_matched(v: float, y: float, b: float) -> tuple[float, float]:
+    return remote_port(v, y, b, True)  # type: ignore[no-any-return]
+
+
+def remote_reflecting(v: float, y: float, b: float) -> tuple[float, float]:
+    return remote_port(v, y, b, False)  # type: ignore[no-any-return]
+
 
 num = st.floats(-50, 50, allow_nan=False)
 imp = st.floats(0.01, 100, allow_nan=False)
@@ -87,34 +99,6 @@ def test_proportional_vehicle_reaches_a_third() -> None:
         x_r, _ = remote_matched(np.sqrt(b / 2) * 1.0, y, b)
         y = float(k * x_r)
     assert np.isclose(y / b, 1 / 3, rtol=1e-6)
-
-
-def test_selectors_pick_each_encoder() -> None:
-    x = np.array([[0.3, -0.2], [0.3, -0.2]])
-    v = np.array([[0.1, 0.4], [0.1, 0.4]])
-    b = np.array([[7.5, 5.0], [7.5, 5.0]])
-    matched = np.array([[True], [False]])
-    y, u = operator_port(x, v, b, matched)
-    assert np.allclose(y[0], operator_matched(x[0], v[0], b[0])[0])
-    assert np.allclose(u[1], operator_reflecting(x[1], v[1], b[1])[1])
-    xr, ur = remote_port(v, x, b, matched)
-    assert np.allclose(xr[0], remote_matched(v[0], x[0], b[0])[0])
-    assert np.allclose(ur[1], remote_reflecting(v[1], x[1], b[1])[1])
-
-
-@pytest.mark.parametrize("matched", [True, False])
-def test_one_bool_for_all_gives_what_the_mask_gives(matched: bool) -> None:
-    """The live ticks pass one ``bool`` (only that encoder is computed): the same arrays, to the
-    bit, as a mask of that value."""
-    rng = np.random.default_rng(3)
-    x, v = rng.normal(size=(2, 1, 2))
-    b = rng.uniform(0.5, 10.0, size=(1, 2))
-    mask = np.array([[matched]])
-    for port in (operator_port, remote_port):
-        got, want = port(x, v, b, matched), port(x, v, b, mask)
-        for g, w in zip(got, want, strict=True):
-            assert g.shape == w.shape and g.dtype == w.dtype
-            assert np.array_equal(g, w)
 
 
 @given(num, imp, st.booleans())

@@ -21,8 +21,8 @@ import zenoh
 
 from teleop_core.energy import EnergySent
 from teleop_core.keys import vehicle_keys
+from teleop_core.law import operator_port
 from teleop_core.modes import Encoder, Mode
-from teleop_core.waves import operator_port
 from teleop_core.wire import (
     CommandFlags,
     LinkConfig,
@@ -138,9 +138,9 @@ class StationPeer:
         now = time.monotonic() if now is None else now
         it = self.intent
         x = np.array([it.x_o])
-        b = np.array([it.b])
         if it.mode.uses_waves:
-            _, u = operator_port(x, np.zeros((1, 2)), b, it.encoder is Encoder.MATCHED)
+            matched = it.encoder is Encoder.MATCHED
+            u = np.array([[operator_port(x[0, c], 0.0, it.b[c], matched)[1] for c in range(2)]])
         else:
             u = x
         energy = self._energy.add(u, self.period_s)
