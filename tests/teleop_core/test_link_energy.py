@@ -8,9 +8,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from teleop_core import law
-from teleop_core.energy import ChannelEnergy, EnergySent
 from teleop_core.link import DelayLink
 from teleop_core.waves import wave_power
+from tests.energy_reference import ChannelEnergy, EnergySent
 
 
 class Guard:

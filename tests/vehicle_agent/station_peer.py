@@ -19,7 +19,6 @@ from typing import TypeVar
 import numpy as np
 import zenoh
 
-from teleop_core.energy import EnergySent
 from teleop_core.keys import vehicle_keys
 from teleop_core.law import operator_port
 from teleop_core.modes import Encoder, Mode
@@ -34,6 +33,7 @@ from teleop_core.wire import (
     encode,
 )
 from teleop_runtime.zenoh_io import declare_control_publisher, zenoh_config
+from tests.energy_reference import EnergySent
 
 T = TypeVar("T")
 

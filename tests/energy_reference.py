@@ -1,4 +1,5 @@
-"""Channel energy, port dissipation (passivity observer) and the energy guard.
+"""Reference energy sums for the tests: a channel's stored energy and a sender's stamped energy,
+written out independently of the control law (which keeps its own in ``teleop_core.law``).
 
 Discrete time uses the rectangle rule with the loop period on every side, so that a constant-delay
 channel stores exactly the energy of the samples in flight and ``E_c >= 0`` holds to rounding
