@@ -33,7 +33,6 @@ from teleop_core.wire import (
     encode,
 )
 from teleop_runtime.zenoh_io import declare_control_publisher, zenoh_config
-from tests.energy_reference import EnergySent
 
 T = TypeVar("T")
 
@@ -87,7 +86,11 @@ class StationPeer:
         self.session_id = random.randrange(1, 1 << 32)
         self.seq = 0
         self._pulse_until = -math.inf
-        self._energy = EnergySent((1, 2))
+        # load the law's compiled port now: the first command must not wait for it, or a short
+        # arm pulse can end before anything is sent
+        operator_port(0.0, 0.0, 1.0, True)
+        self._energy = np.zeros((1, 2))
+        """The wave energy sent so far, stamped on every command (as the station does)."""
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -143,7 +146,8 @@ class StationPeer:
             u = np.array([[operator_port(x[0, c], 0.0, it.b[c], matched)[1] for c in range(2)]])
         else:
             u = x
-        energy = self._energy.add(u, self.period_s)
+        self._energy += 0.5 * u * u * self.period_s
+        energy = self._energy.copy()
         flags = CommandFlags.NONE
         if it.arm:
             flags |= CommandFlags.ARM
