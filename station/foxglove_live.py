@@ -62,6 +62,7 @@ class FoxgloveLive:
         self._stopped = False
         runtime.listeners.append(self._on_tick)
         runtime.message_sinks.append(self._on_message)
+        runtime.video.listeners.append(self._on_frame)
         log.info("foxglove live server on ws://%s:%d", host, self.port)
 
     def _epoch_ns(self, t_station_s: float) -> int:
@@ -88,6 +89,11 @@ class FoxgloveLive:
             entry = scene.event_log(t_ns, str(message["event"]), str(message["detail"]))
             self._messages[scene.LOG_TOPIC].log(entry.encode(), log_time=t_ns)
 
+    def _on_frame(self, shown: Any) -> None:
+        t_ns = self._epoch_ns(shown.captured_s)
+        msg = scene.camera_image(t_ns, shown.frame.jpeg)
+        self._messages[scene.CAMERA_TOPIC].log(msg.encode(), log_time=t_ns)
+
     def stop(self) -> None:
         if self._stopped:
             return
@@ -95,6 +101,7 @@ class FoxgloveLive:
         for registry, item in (
             (self.runtime.listeners, self._on_tick),
             (self.runtime.message_sinks, self._on_message),
+            (self.runtime.video.listeners, self._on_frame),
         ):
             if item in registry:
                 registry.remove(item)  # type: ignore[arg-type]

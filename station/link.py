@@ -49,6 +49,8 @@ class StationLink:
         self.status_at = -1e9
         self.on_status: Callable[[Status, float], None] | None = None
         """Called with each valid status and its arrival time (station clock), in zenoh's thread."""
+        self.on_video: Callable[[bytes], None] | None = None
+        """Called with each camera frame's bytes as they arrive, in zenoh's thread."""
         self.status_dropped = 0
         self.alive = False
         self._stop = threading.Event()
@@ -75,6 +77,7 @@ class StationLink:
             self._faults_pub,
             self.session.declare_subscriber(k.feedback, self._on_feedback),
             self.session.declare_subscriber(k.status, self._on_status),
+            self.session.declare_subscriber(k.video, self._on_video),
             self.session.liveliness().declare_subscriber(k.alive, self._on_alive, history=True),
         ]
         self._sync_thread = threading.Thread(target=self._sync_loop, name="time-sync", daemon=True)
@@ -128,6 +131,10 @@ class StationLink:
         self.status_at = time.monotonic()
         if self.on_status is not None:
             self.on_status(status, self.status_at)
+
+    def _on_video(self, sample: zenoh.Sample) -> None:
+        if self.on_video is not None:
+            self.on_video(sample.payload.to_bytes())
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         self.alive = sample.kind == zenoh.SampleKind.PUT

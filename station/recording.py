@@ -391,6 +391,14 @@ class Recorder(ClosesOnExit):
         data = self._drive.encode(epoch_ns, speed, steering_angle)
         self._enqueue([(self._channels[scene.DRIVE_TOPIC], epoch_ns, data)])
 
+    def log_image(self, t_station_s: float, jpeg: bytes) -> None:
+        """A camera frame captured at ``t_station_s`` (station clock) on ``/camera/image``."""
+        if not math.isfinite(t_station_s) or t_station_s < 0:
+            raise ValueError(f"log_image: t_station_s must be finite and >= 0, got {t_station_s}")
+        epoch_ns = self.epoch_ns(t_station_s)
+        data = scene.camera_image(epoch_ns, jpeg).encode()
+        self._enqueue([(self._channels[scene.CAMERA_TOPIC], epoch_ns, data)])
+
     def _enqueue(self, items: list[tuple[int, int, bytes]]) -> None:
         with self._lock:
             if self._closed:

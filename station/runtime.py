@@ -31,6 +31,7 @@ from station.operator import OperatorController, Snapshot, live_tank
 from station.recording import Recorder, export_csv
 from station.runs import Run, RunRegistry, RunRequest, run_metrics
 from station.settings import StationSettings
+from station.video import ShownFrame, VideoFeed
 from teleop_core.wire import LinkConfig, Status, VehicleFeedback
 from teleop_runtime.loop import FixedRateLoop, control_loop
 from teleop_runtime.perf import PerfProbe
@@ -119,6 +120,17 @@ class StationRuntime:
         """Timing samples for ``teleop-bench live`` (``GET /api/perf``)."""
         self.link = StationLink(settings, self.controller, self.perf)
         self.link.on_status = self._on_status
+        self.video = VideoFeed(
+            settings.vehicle_id,
+            np.random.default_rng(None if settings.seed is None else settings.seed + 1),
+            self.controller.clock_offset,
+            lambda: self.controller.clock_offset_s,
+            settings.video_timeout_s,
+        )
+        """The car's camera through the back-link emulation (``station.video``)."""
+        self.link.on_video = self.video.submit
+        self.video.listeners.append(self._record_frame)
+        self._frames_seen = 0
         self.faults = FaultBoard(settings.vehicle_id)
         self._faults_applied = -1
         self.loop = control_loop(
@@ -144,11 +156,14 @@ class StationRuntime:
         self._vehicle_seen: tuple[bool, bool, bool, int | None] | None = None
         self._input_disarms_seen = 0
         self.store.subscribe(self._on_config)
+        cfg = self.store.current
+        self.video.configure(cfg.back_delay_s, cfg.jitter_s, cfg.loss)
         settings.record_dir.mkdir(parents=True, exist_ok=True)
 
     # lifecycle ----------------------------------------------------------------------------
 
     def start(self) -> None:
+        self.video.start()
         self.link.open()
         self.loop.start()
         log.info(
@@ -175,6 +190,7 @@ class StationRuntime:
         if self.session_recorder is not None:
             self.session_recorder.close()
         self.link.close()
+        self.video.stop()
         self.inputs.close()
         log.info("station stopped: the car was sent an e-stop, zenoh is closed")
 
@@ -202,7 +218,9 @@ class StationRuntime:
         faults_changed = faults.version != self._faults_applied
         if faults_changed:
             self._faults_applied = faults.version
-            self.controller.faults.set(faults.back_faults(now))
+            back = faults.back_faults(now)
+            self.controller.faults.set(back)
+            self.video.set_faults(back)
         if faults_changed or self._config_dirty or now >= self._next_config_s:
             self._config_dirty = False
             self._next_config_s = now + self.settings.config_publish_s
@@ -239,6 +257,7 @@ class StationRuntime:
 
     def _on_config(self, old: LiveConfig, new: LiveConfig, source: str) -> None:
         self._config_dirty = True
+        self.video.configure(new.back_delay_s, new.jitter_s, new.loss)
         if source not in ("api", "run"):  # REST and runs record with their client themselves
             self.audit.record("config", _config_source(source), detail=_changed(old, new))
         if new.input != old.input and source != "run":
@@ -339,6 +358,15 @@ class StationRuntime:
         """The car's setpoint into the recordings' ``/drive`` (those with ROS 2 channels)."""
         for rec in self._recorders():
             rec.log_drive(t_station, status.setpoint[0], status.setpoint[1])
+
+    def _record_frame(self, shown: ShownFrame) -> None:
+        """Every ``record_video_every``-th frame shown into the recordings (pump thread)."""
+        every = self.settings.record_video_every
+        self._frames_seen += 1
+        if every == 0 or (self._frames_seen - 1) % every:
+            return
+        for rec in self._recorders():
+            rec.log_image(shown.captured_s, shown.frame.jpeg)
 
     def event(self, name: str, detail: str = "") -> None:
         message = {"t_station_s": time.monotonic(), "event": name, "detail": detail}

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from typing import Any, Final
 
 from foxglove.messages import (
+    CompressedImage,
     FrameTransform,
     Log,
     LogLevel,
@@ -36,6 +37,8 @@ LOG_TOPIC: Final = "/foxglove/log"
 CAR_POSE_TOPIC: Final = "/car/pose"
 GHOST_POSE_TOPIC: Final = "/ghost/pose"
 ODOM_TOPIC: Final = "/odom"
+CAMERA_TOPIC: Final = "/camera/image"
+CAMERA_FRAME: Final = "camera"
 ODOM_TYPE: Final = "nav_msgs/msg/Odometry"
 
 WARNING_EVENTS: Final = frozenset({"estop", "watchdog", "run_end", "disconnected"})
@@ -45,6 +48,7 @@ FOXGLOVE_CHANNELS: Final[dict[str, Any]] = {
     LOG_TOPIC: Log,
     CAR_POSE_TOPIC: PoseInFrame,
     GHOST_POSE_TOPIC: PoseInFrame,
+    CAMERA_TOPIC: CompressedImage,
 }
 """Topic -> the Foxglove message class on it (``get_schema()`` gives the protobuf schema)."""
 
@@ -230,3 +234,10 @@ class RosOdometry:
             ),
         )
         return bytes(self.store.serialize_cdr(msg, ODOM_TYPE))
+
+
+def camera_image(epoch_ns: int, jpeg: bytes) -> CompressedImage:
+    """A camera frame as ``foxglove.CompressedImage`` (JPEG), stamped with its capture time."""
+    return CompressedImage(
+        timestamp=timestamp(epoch_ns), frame_id=CAMERA_FRAME, data=jpeg, format="jpeg"
+    )

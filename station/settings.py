@@ -89,6 +89,13 @@ class StationSettings(ZenohSettings):
     """Directory the MCAP recordings are written to."""
     record_ros2: bool = False
     """Also record the car's odometry as ROS 2 nav_msgs/Odometry (CDR) on /odom, for ROS tools."""
+    record_video_every: Annotated[int, Field(ge=0, le=1000)] = 1
+    """Record every Nth camera frame the station shows as foxglove.CompressedImage on
+    /camera/image (1: full rate; 0: no video in the recordings)."""
+    video_timeout_s: Positive = 1.0
+    """No camera frame shown for this long is a video outage (the dashboard says so), s."""
+    viser_video_rate_hz: Annotated[float, Field(ge=0, le=30, allow_inf_nan=False)] = 10.0
+    """Camera frames per second the viser view shows (each is decoded there; 0: no video)."""
     foxglove_port: Annotated[int, Field(ge=0, le=65535)] | None = None
     """TCP port of the Foxglove WebSocket server (live channels as in the recordings); None: off."""
     web_dir: Path | None = None

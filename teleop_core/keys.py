@@ -12,6 +12,7 @@ key                direction                  payload
 ``time``           queryable on the vehicle    :class:`teleop_core.wire.TimeReply`, binary
 ``status``         vehicle -> anyone, 10 Hz    :class:`teleop_core.wire.Status`, JSON
 ``perf``           queryable on the vehicle    timing samples (``teleop_runtime.perf``), JSON
+``video``          vehicle -> station          :class:`teleop_core.wire.VideoFrame`, binary
 ``alive``          liveliness token            (none)
 =================  =========================  ==================================================
 
@@ -55,6 +56,7 @@ class VehicleKeys:
     time: str
     status: str
     perf: str
+    video: str
     alive: str
 
 
@@ -71,6 +73,7 @@ def vehicle_keys(vehicle_id: str) -> VehicleKeys:
         time=f"{root}/time",
         status=f"{root}/status",
         perf=f"{root}/perf",
+        video=f"{root}/video",
         alive=f"{root}/alive",
     )
 

@@ -156,6 +156,13 @@ class LiveLink(Generic[T]):
     def in_flight(self) -> int:
         return len(self._heap)
 
+    @property
+    def next_due_s(self) -> float | None:
+        """When the earliest sample in flight falls due (receiver clock, s; ``-inf``: at once),
+        None when nothing is in flight: a receiver that is not a fixed-rate loop sleeps until
+        then."""
+        return self._heap[0][0] if self._heap else None
+
     def push(
         self, seq: int, sent_s: float, payload: T, now_s: float, arrived_s: float | None = None
     ) -> bool:

@@ -66,6 +66,7 @@ class Kind(IntEnum):
     COMMAND = 1
     FEEDBACK = 2
     TIME = 3
+    VIDEO = 4
 
 
 class CommandFlags(IntFlag):
@@ -542,6 +543,79 @@ def decode_time_reply(data: bytes, vehicle_id: str | None = None) -> TimeReply:
     if not isinstance(msg, TimeReply):
         raise WireError("malformed", f"expected a time reply, got {type(msg).__name__}")
     return msg
+
+
+# video ----------------------------------------------------------------------------------------
+
+MAX_VIDEO_FRAME_BYTES = 4 << 20
+"""Largest JPEG a :class:`VideoFrame` may carry on the wire, bytes (the vehicle's own cap,
+``video_max_frame_bytes``, is usually far lower)."""
+_VIDEO = struct.Struct("<QddHH")
+_JPEG_SOI = b"\xff\xd8"
+
+
+@dataclass(frozen=True)
+class VideoFrame:
+    """Vehicle -> station, one per camera frame, on key ``video``.
+
+    Body after the header (little-endian, 28 bytes, then the image):
+
+    ====================  ========  ==========================================================
+    ``seq``               uint64    frame number, +1 per frame captured (gaps: frames dropped)
+    ``capture_stamp_s``   float64   when the frame was captured, vehicle clock, s
+    ``encode_s``          float64   capture -> JPEG ready (render or read, and encode), s
+    ``width``             uint16    pixels
+    ``height``            uint16    pixels
+    ``jpeg``              rest      the JPEG file (starts with FF D8), at most
+                                    :data:`MAX_VIDEO_FRAME_BYTES`
+    ====================  ========  ==========================================================
+    """
+
+    vehicle_id: str
+    seq: int
+    capture_stamp_s: float
+    encode_s: float
+    width: int
+    height: int
+    jpeg: bytes = field(repr=False)
+
+    def __post_init__(self) -> None:
+        validate_vehicle_id(self.vehicle_id)
+        _uint("seq", self.seq, 64)
+        _finite("capture_stamp_s", self.capture_stamp_s, self.encode_s)
+        if self.encode_s < 0:
+            raise ValueError(f"require encode_s >= 0, got {self.encode_s!r}")
+        _uint("width", self.width, 16)
+        _uint("height", self.height, 16)
+        if self.width == 0 or self.height == 0:
+            raise ValueError("require a frame of at least 1x1 pixels")
+        if not isinstance(self.jpeg, bytes) or not self.jpeg.startswith(_JPEG_SOI):
+            raise ValueError("require a JPEG image (bytes starting with FF D8)")
+        if len(self.jpeg) > MAX_VIDEO_FRAME_BYTES:
+            raise ValueError(
+                f"require a JPEG of at most {MAX_VIDEO_FRAME_BYTES} bytes, got {len(self.jpeg)}"
+            )
+
+
+def encode_video(frame: VideoFrame) -> bytes:
+    """Serialize a :class:`VideoFrame` (validated when it was constructed)."""
+    body = _VIDEO.pack(frame.seq, frame.capture_stamp_s, frame.encode_s, frame.width, frame.height)
+    return _header(Kind.VIDEO, frame.vehicle_id) + body + frame.jpeg
+
+
+def decode_video(data: bytes, vehicle_id: str | None = None) -> VideoFrame:
+    """Parse a :class:`VideoFrame`; :class:`WireError` on anything it cannot accept (the JPEG
+    itself is not decoded here: the receiver does that when it needs the pixels)."""
+    kind, vid, body = _split(bytes(data), vehicle_id)
+    if kind is not Kind.VIDEO:
+        raise WireError("malformed", f"expected a video frame, got {kind.name.lower()}")
+    if len(body) < _VIDEO.size:
+        raise WireError("malformed", f"video body of {len(body)} bytes is shorter than its header")
+    seq, stamp, enc, w, h = _VIDEO.unpack_from(body)
+    try:
+        return VideoFrame(vid, seq, stamp, enc, w, h, body[_VIDEO.size :])
+    except ValueError as e:
+        raise WireError("malformed", f"video: {e}") from None
 
 
 # JSON messages ---------------------------------------------------------------------------------

@@ -11,8 +11,8 @@ Writes into ``OUT_DIR`` (which must not hold any of these files yet: keys are ne
   zenoh access control keyed on the certificates' common names:
 
   - a car accepts ``put`` on ``teleop/<id>/command``, ``config``, ``faults`` only from
-    ``station``, and sends its ``feedback`` and ``status`` only to ``station``;
-  - the station accepts ``put`` on ``teleop/<id>/feedback`` and ``status`` only from
+    ``station``, and sends its ``feedback``, ``status`` and ``video`` only to ``station``;
+  - the station accepts ``put`` on ``teleop/<id>/feedback``, ``status`` and ``video`` only from
     ``vehicle-<id>``, and sends commands, config and faults for ``<id>`` only to it;
   - declarations, queries (clock sync), replies and liveliness under ``teleop/<id>/`` pass
     between the station and that car; everything else is denied.
@@ -55,7 +55,7 @@ ALL_MESSAGES_BUT_PUT = [
     "declare_liveliness_subscriber",
 ]
 TO_VEHICLE = ("command", "config", "faults")
-FROM_VEHICLE = ("feedback", "status")
+FROM_VEHICLE = ("feedback", "status", "video")
 
 
 def vehicle_cn(vehicle_id: str) -> str:

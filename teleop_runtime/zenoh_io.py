@@ -60,3 +60,15 @@ def declare_telemetry_publisher(session: zenoh.Session, key: str) -> zenoh.Publi
     return session.declare_publisher(
         key, priority=zenoh.Priority.DATA, congestion_control=zenoh.CongestionControl.DROP
     )
+
+
+def declare_video_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """A publisher for camera frames: the lowest data priority (below status and far below
+    control, so zenoh sends control samples first), batched (not express), and dropped on
+    congestion: a frame that cannot go now is worth nothing later."""
+    return session.declare_publisher(
+        key,
+        priority=zenoh.Priority.DATA_LOW,
+        congestion_control=zenoh.CongestionControl.DROP,
+        express=False,
+    )

@@ -24,6 +24,7 @@ from teleop_runtime.perf import PerfProbe
 from teleop_runtime.zenoh_io import (
     declare_control_publisher,
     declare_telemetry_publisher,
+    declare_video_publisher,
     zenoh_config,
 )
 from vehicle_agent.audit import SafetyAudit
@@ -33,6 +34,7 @@ from vehicle_agent.backends import (
     max_speed_mps,
     steering_range_rad,
 )
+from vehicle_agent.camera import CameraSource, CameraStreamer
 from vehicle_agent.control import ControllerConfig, Limits, VehicleController
 from vehicle_agent.settings import VehicleSettings
 
@@ -101,7 +103,9 @@ class VehicleAgent(ClosesOnExit):
     stopped on an error (the backend has then been stopped already).
     """
 
-    def __init__(self, settings: VehicleSettings, backend: DriveBackend) -> None:
+    def __init__(
+        self, settings: VehicleSettings, backend: DriveBackend, camera: CameraSource | None = None
+    ) -> None:
         self.settings = settings
         self.backend = backend
         self.keys: VehicleKeys = vehicle_keys(settings.vehicle_id)
@@ -121,6 +125,18 @@ class VehicleAgent(ClosesOnExit):
         ] = []
         self._feedback_pub: zenoh.Publisher | None = None
         self._status_pub: zenoh.Publisher | None = None
+        self._video_pub: zenoh.Publisher | None = None
+        self.camera: CameraStreamer | None = None
+        """The camera's own loop thread (``--camera``), started after the control loop."""
+        if camera is not None:
+            self.camera = CameraStreamer(
+                settings.vehicle_id,
+                camera,
+                settings.camera_fps,
+                settings.video_max_frame_bytes,
+                self._send_video,
+                lambda: self.controller.clock_offset_s,
+            )
         self._closed = False
 
     def __enter__(self) -> VehicleAgent:
@@ -144,7 +160,12 @@ class VehicleAgent(ClosesOnExit):
             session.declare_queryable(k.perf, self._on_perf_query),
             session.liveliness().declare_token(k.alive),
         ]
+        if self.camera is not None:
+            self._video_pub = declare_video_publisher(session, k.video)
+            self._declared.append(self._video_pub)
         self.loop.start()
+        if self.camera is not None:
+            self.camera.start()
         log.info(
             "vehicle agent %s up: backend %s, %g Hz, keys %s/*, listen %s, connect %s",
             s.vehicle_id,
@@ -159,6 +180,8 @@ class VehicleAgent(ClosesOnExit):
         if self._closed:
             return
         self._closed = True
+        if self.camera is not None:
+            self.camera.stop()
         if not self.loop.stop(timeout_s=1.0):
             log.error("vehicle loop did not stop within 1 s")
         self.controller.stop()
@@ -208,6 +231,7 @@ class VehicleAgent(ClosesOnExit):
                 scheduling=loop.policy,
                 phase_error_s=self.controller.phase.phase_s,
                 phase_shifted_s=loop.shifted_s,
+                video=self._video_perf(),
             ),
         )
 
@@ -248,6 +272,18 @@ class VehicleAgent(ClosesOnExit):
         except zenoh.ZError as e:
             self.publish_errors += 1
             log.warning("publish failed: %s", e)
+
+    def _video_perf(self) -> dict[str, object] | None:
+        cam = self.camera
+        if cam is None:
+            return None
+        return {**cam.stats(), "encode_s": cam.encode_s.drain()}
+
+    def _send_video(self, data: bytes) -> None:
+        """The camera thread's ``send``: one encoded frame to the video publisher."""
+        pub = self._video_pub
+        if pub is not None:
+            pub.put(data)
 
     def _loop_failed(self, exc: BaseException) -> None:
         try:

@@ -24,7 +24,8 @@ from teleop_runtime.logfmt import LOG_FORMATS, configure_logging
 from teleop_runtime.realtime import freeze_heap
 from teleop_runtime.settings import link_refusal_of
 from vehicle_agent.agent import VehicleAgent, limits_from
-from vehicle_agent.backends import make_backend
+from vehicle_agent.backends import SimBackend, make_backend
+from vehicle_agent.camera import CameraError, CameraSource, open_camera
 from vehicle_agent.settings import VehicleSettings
 from vehicle_agent.vesc_yaml import apply_vesc_file
 
@@ -71,6 +72,26 @@ def load_settings(argv: Sequence[str] | None = None) -> tuple[VehicleSettings, s
     return settings, str(args.log_level)
 
 
+def _camera(settings: VehicleSettings, backend: object) -> CameraSource | None:
+    """The ``--camera`` source; the sim camera looks from the sim backend's pose."""
+    pose = None
+    if isinstance(backend, SimBackend):
+        sim = backend
+
+        def pose() -> tuple[float, float, float]:
+            return sim.pose
+
+    return open_camera(
+        settings.camera,
+        settings.camera_width,
+        settings.camera_height,
+        settings.camera_fps,
+        settings.camera_quality,
+        pose,
+        str(getattr(settings, "track", "oval")),
+    )
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     settings, level = load_settings(argv)
     configure_logging(level, _parser().parse_args(argv).log_format)
@@ -87,8 +108,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as e:
         log.error("cannot open the %s backend: %s", settings.backend, e)
         return 1
+    try:
+        camera = _camera(settings, backend)
+    except CameraError as e:
+        log.error("%s", e)
+        backend.close()
+        return 1
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    agent = VehicleAgent(settings, backend)
+    agent = VehicleAgent(settings, backend, camera)
     freeze_heap()  # before the loop starts: the collection it does takes tens of ms
     try:
         try:

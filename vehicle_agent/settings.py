@@ -109,6 +109,21 @@ class VehicleSettings(ZenohSettings):
     """An f1tenth_system vesc.yaml whose calibration (speed_to_erpm_gain, ...,
     servo_min/max, speed_min/max) replaces the VEHICLE_VESC_* values above."""
 
+    camera: str = "none"
+    """The car's camera: ``none``, ``sim`` (the simulator's synthetic forward camera; needs
+    ``--backend sim``) or a V4L2 device such as ``/dev/video0`` (PyAV, the ``camera`` extra)."""
+    camera_width: Annotated[int, Field(ge=16, le=4096)] = 640
+    """Camera image width, pixels."""
+    camera_height: Annotated[int, Field(ge=16, le=4096)] = 480
+    """Camera image height, pixels."""
+    camera_fps: Annotated[float, Field(gt=0, le=120, allow_inf_nan=False)] = 30.0
+    """Camera frame rate, frames/s."""
+    camera_quality: Annotated[int, Field(ge=10, le=100)] = 80
+    """JPEG quality of the frames this process encodes (a V4L2 camera's own MJPEG is sent as
+    it comes), 10..100."""
+    video_max_frame_bytes: Annotated[int, Field(ge=1024, le=4 << 20)] = 256 * 1024
+    """Largest JPEG frame sent on ``video``, bytes; a larger one is dropped and counted."""
+
     ros_router: str = "tcp/127.0.0.1:7447"
     """Zenoh endpoint of the car's rmw_zenoh router (``--backend ros2``)."""
     ros_domain_id: Annotated[int, Field(ge=0, le=232)] = 0
@@ -128,6 +143,13 @@ class VehicleSettings(ZenohSettings):
     def _topic(cls, v: str) -> str:
         return validate_topic(v)
 
+    @field_validator("camera")
+    @classmethod
+    def _camera(cls, v: str) -> str:
+        if v in ("none", "sim") or (v.startswith("/dev/") and len(v) > 5):
+            return v
+        raise ValueError(f"require none, sim or a V4L2 device path like /dev/video0, got {v!r}")
+
     @field_validator("ros_router")
     @classmethod
     def _router(cls, v: str) -> str:
@@ -142,6 +164,8 @@ class VehicleSettings(ZenohSettings):
             raise ValueError("watchdog_s: require watchdog_s >= two loop periods")
         if not self.phase_lock_margin_s < 0.5 / self.rate:
             raise ValueError("phase_lock_margin_s: require less than half a loop period")
+        if self.camera == "sim" and self.backend != "sim":
+            raise ValueError("camera: the sim camera renders the simulator's pose: --backend sim")
         if self.vesc_servo_min >= self.vesc_servo_max:
             raise ValueError("vesc_servo_min: require vesc_servo_min < vesc_servo_max")
         if not math.isfinite(self.max_speed * self.max_accel):

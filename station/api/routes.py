@@ -109,6 +109,7 @@ async def get_state(rt: Runtime) -> dict[str, Any]:
     snap["config_version"] = rt.store.version
     snap["faults"] = faults.state(rt, now)
     snap["insecure_link"] = rt.settings.insecure_link
+    snap["video"] = rt.video.state(now)
     return snap
 
 

@@ -74,10 +74,22 @@ def max_speed_mps(settings: VehicleSettings) -> float | None:
     return limit
 
 
+def start_pose(settings: VehicleSettings) -> tuple[float, float, float]:
+    """Where the simulated car starts: on the start line of its track (the ``track`` setting
+    where there is one, else the oval), facing along it; at the origin with ``--camera none``,
+    where nothing looks at the world."""
+    if settings.camera != "sim":
+        return (0.0, 0.0, 0.0)
+    from teleop_core.track import load_track
+
+    t = load_track(str(getattr(settings, "track", "oval")))
+    return (float(t.xy[0, 0]), float(t.xy[0, 1]), float(t.tangent[0]))
+
+
 def make_backend(settings: VehicleSettings) -> DriveBackend:
     """Open the backend the settings name."""
     if settings.backend == "sim":
-        return SimBackend(settings.vehicle_params())
+        return SimBackend(settings.vehicle_params(), start_pose(settings))
     if settings.backend == "ros2":
         ros2 = importlib.import_module("vehicle_agent.backends.ros2")
         return cast(DriveBackend, ros2.Ros2Backend(ros2_config(settings)))

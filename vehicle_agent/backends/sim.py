@@ -7,6 +7,7 @@ import numpy as np
 
 from teleop_core.law import plant_steps, vehicle_rows
 from teleop_core.vehicle import VehicleBatch, VehicleParams, yaw_rate
+from teleop_core.world import Pose, pose_step
 from vehicle_agent.backends.base import Measurement
 
 
@@ -15,7 +16,11 @@ class SimBackend:
 
     name = "sim"
 
-    def __init__(self, params: VehicleParams | None = None) -> None:
+    def __init__(
+        self,
+        params: VehicleParams | None = None,
+        start: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    ) -> None:
         self.params = params or VehicleParams()
         self._p = VehicleBatch.of([self.params])
         self._rows = vehicle_rows(self._p)
@@ -23,6 +28,11 @@ class SimBackend:
         self.steer = np.zeros(1)
         self.command = (0.0, 0.0)
         """Last (speed setpoint m/s, steering rad) applied."""
+        self._pose = Pose.of(*start)
+        self.pose = (float(start[0]), float(start[1]), float(start[2]))
+        """The car's planar pose ``(x m, y m, heading rad)`` in the world, integrated from its
+        speed and yaw rate (:func:`teleop_core.world.pose_step`); replaced whole each step, so
+        another thread (the camera) reads a consistent one."""
         self.stops = 0
         self.closed = False
 
@@ -30,6 +40,10 @@ class SimBackend:
         if self.closed:
             raise RuntimeError("sim backend is closed")
         self.command = (speed_setpoint_mps, steering_rad)
+        # the pose steps with the speed and yaw rate at the start of the step (world.py)
+        yaw = yaw_rate(self.speed, self.steer, self._p.wheelbase_m)
+        p = self._pose = pose_step(self._pose, self.speed, yaw, dt)
+        self.pose = (float(p.x[0]), float(p.y[0]), float(p.heading[0]))
         plant_steps(
             self.speed,
             self.steer,

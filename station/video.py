@@ -1,0 +1,263 @@
+"""The car's camera at the station: frames from ``teleop/<id>/video`` through the back-link
+emulation, the latest one for the API, the live view and the recordings, and the frame ages.
+
+Frames take the feedback's path through the link emulator: each is decoded on arrival (zenoh's
+thread), its capture stamp mapped onto the station clock with the measured offset (and this
+side's injected clock offset), and pushed into a :class:`teleop_core.livelink.LiveLink` that the
+runtime configures with the same back delay, jitter, loss and back-direction faults as the
+operator's feedback link, at the same moments (a configuration change, a fault board change).
+A separate emulator instance, because frames are a separate stream (their own sequence numbers,
+their own loss draws), and its own thread (the *pump*): it sleeps until the next frame falls due
+or a new one arrives, so frames never cost the operator loop a tick.
+
+Age of a frame as the operator sees it, and its split (s, station clock):
+
+    capture -> encoded       ``encode``    the vehicle's render or read and JPEG encode
+    encoded -> arrived       ``transport`` zenoh, vehicle to station
+    arrived -> released      ``emulated``  the link emulator's delay (back delay, jitter, faults)
+    released -> served       ``serve``     waiting for and handing to an HTTP client
+
+``age`` = served - capture = the sum. Served is when a response hands the frame's bytes to the
+server (``GET /api/video/frame.jpg``, each part of ``GET /api/video.mjpeg``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from teleop_core.faults import Fault, FaultModel
+from teleop_core.livelink import LiveLink
+from teleop_core.wire import DROP_REASONS, VideoFrame, WireError, decode_video
+
+log = logging.getLogger(__name__)
+
+STATS_WINDOW = 300
+"""Frames kept for the age percentiles (10 s at 30 fps)."""
+
+
+@dataclass(frozen=True)
+class ShownFrame:
+    """A frame the emulator released: the frame, and on the station clock (s) when it was
+    captured, encoded, reached the station and was released."""
+
+    frame: VideoFrame
+    captured_s: float
+    arrived_s: float
+    released_s: float
+
+    @property
+    def encoded_s(self) -> float:
+        return self.captured_s + self.frame.encode_s
+
+    def age_s(self, now_s: float) -> float:
+        return now_s - self.captured_s
+
+
+class VideoFeed:
+    """Start with :meth:`start`, stop with :meth:`stop`. ``submit`` is zenoh's callback;
+    ``configure`` and ``set_faults`` may be called from any thread and apply in the pump."""
+
+    def __init__(
+        self,
+        vehicle_id: str,
+        rng: np.random.Generator,
+        clock_offset: Callable[[], float | None],
+        skew: Callable[[], float],
+        timeout_s: float = 1.0,
+    ) -> None:
+        self.vehicle_id = vehicle_id
+        self.link: LiveLink[VideoFrame] = LiveLink(rng)
+        self.faults = FaultModel(rng.spawn(1)[0])
+        self.link.faults = self.faults
+        self.timeout_s = timeout_s
+        """No frame released for this long is an outage (the dashboard says so), s."""
+        self._clock_offset = clock_offset
+        self._skew = skew
+        self._inbox: deque[tuple[bytes, float]] = deque(maxlen=64)
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._pending_config: tuple[float, float, float] | None = None
+        self._pending_faults: list[Fault] | None = None
+        self._thread: threading.Thread | None = None
+        self.latest: ShownFrame | None = None
+        """The newest released frame (replaced whole)."""
+        self.received = 0
+        self.dropped = dict.fromkeys(DROP_REASONS, 0)
+        self.listeners: list[Callable[[ShownFrame], None]] = []
+        """Called in the pump's thread with each released frame (recordings)."""
+        self._waiters: set[tuple[asyncio.AbstractEventLoop, asyncio.Event]] = set()
+        self._released_at: deque[float] = deque(maxlen=64)
+        self._split: deque[tuple[float, float, float, float]] = deque(maxlen=STATS_WINDOW)
+        self.served = 0
+
+    # any thread --------------------------------------------------------------------------
+
+    def submit(self, data: bytes) -> None:
+        """A frame's bytes as they arrive (zenoh's thread): queued with the arrival time."""
+        self._inbox.append((data, time.monotonic()))
+        self._wake.set()
+
+    def configure(self, delay_s: float, jitter_s: float, loss: float) -> None:
+        """The back direction's emulation (as the operator's feedback link has it)."""
+        with self._lock:
+            self._pending_config = (delay_s, jitter_s, loss)
+        self._wake.set()
+
+    def set_faults(self, faults: Iterable[Fault]) -> None:
+        """The back direction's injected faults."""
+        with self._lock:
+            self._pending_faults = list(faults)
+        self._wake.set()
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._pump, name="video-pump", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(2.0)
+        for loop, event in list(self._waiters):
+            loop.call_soon_threadsafe(event.set)
+
+    def outage(self, now_s: float) -> bool:
+        """No frame released within :attr:`timeout_s`."""
+        shown = self.latest
+        return shown is None or now_s - shown.released_s > self.timeout_s
+
+    # the pump ----------------------------------------------------------------------------
+
+    def _apply_pending(self) -> None:
+        with self._lock:
+            cfg, self._pending_config = self._pending_config, None
+            faults, self._pending_faults = self._pending_faults, None
+        if cfg is not None:
+            self.link.configure(*cfg)
+        if faults is not None:
+            self.faults.set(faults)
+
+    def _pump(self) -> None:
+        while not self._stop.is_set():
+            self._wake.clear()
+            self._apply_pending()
+            now = time.monotonic()
+            while self._inbox:
+                data, arrived = self._inbox.popleft()
+                self._push(data, arrived, now)
+            shown = self.link.release(now)
+            if shown is not None:
+                self._show(ShownFrame(shown.payload, shown.sent_s, shown.arrived_s, now))
+            due = self.link.next_due_s
+            wait = 1.0 if due is None else min(max(due - time.monotonic(), 0.0), 1.0)
+            if wait > 0:
+                self._wake.wait(wait)
+
+    def _push(self, data: bytes, arrived_s: float, now_s: float) -> None:
+        try:
+            frame = decode_video(data, self.vehicle_id)
+        except WireError as e:
+            self.dropped[e.reason] += 1
+            return
+        self.received += 1
+        offset = self._clock_offset() or 0.0
+        captured = frame.capture_stamp_s - offset - self._skew()
+        self.link.push(frame.seq, captured, frame, now_s, arrived_s)
+
+    def _show(self, shown: ShownFrame) -> None:
+        self.latest = shown
+        self._released_at.append(shown.released_s)
+        for listener in list(self.listeners):
+            try:
+                listener(shown)
+            except Exception as e:  # a failing listener must not stop the video
+                log.warning("video listener failed: %s", e)
+        for loop, event in list(self._waiters):
+            loop.call_soon_threadsafe(event.set)
+
+    # serving -----------------------------------------------------------------------------
+
+    def waiter(self, loop: asyncio.AbstractEventLoop) -> asyncio.Event:
+        """An event set (in ``loop``) whenever a frame is released; :meth:`forget` it after."""
+        event = asyncio.Event()
+        self._waiters.add((loop, event))
+        return event
+
+    def forget(self, loop: asyncio.AbstractEventLoop, event: asyncio.Event) -> None:
+        self._waiters.discard((loop, event))
+
+    def served_now(self, shown: ShownFrame, now_s: float) -> float:
+        """Count ``shown`` as served at ``now_s``; returns its age, s."""
+        self.served += 1
+        self._split.append(
+            (
+                shown.frame.encode_s,
+                shown.arrived_s - shown.encoded_s,
+                shown.released_s - shown.arrived_s,
+                now_s - shown.released_s,
+            )
+        )
+        return now_s - shown.captured_s
+
+    def fps(self, now_s: float) -> float:
+        """Frames released per second over the last two seconds."""
+        times = [t for t in self._released_at if now_s - t <= 2.0]
+        if len(times) < 2:
+            return 0.0
+        return (len(times) - 1) / max(times[-1] - times[0], 1e-9)
+
+    def state(self, now_s: float) -> dict[str, Any]:
+        """For ``/api/state``: counters, the latest frame, fps, outage, and the served frames'
+        age and split (p50, p99, s)."""
+        shown = self.latest
+        latest = None
+        if shown is not None:
+            f = shown.frame
+            latest = {
+                "seq": f.seq,
+                "width": f.width,
+                "height": f.height,
+                "bytes": len(f.jpeg),
+                "age_s": shown.age_s(now_s),
+                "released_age_s": now_s - shown.released_s,
+            }
+        split: dict[str, dict[str, float | None]] = {}
+        rows = np.array(self._split, dtype=float).reshape(-1, 4)
+        names = ("encode", "transport", "emulated", "serve")
+        for i, name in enumerate(names):
+            split[name] = _pct(rows[:, i])
+        return {
+            "received": self.received,
+            "released": self.link.counters.released,
+            "served": self.served,
+            "dropped": self.link.counters.with_decode_drops(self.dropped),
+            "faulted": self.link.counters.faulted,
+            "superseded": self.link.counters.superseded,
+            "fps": self.fps(now_s),
+            "outage": self.outage(now_s),
+            "latest": latest,
+            "age_s": _pct(rows.sum(axis=1)),
+            "split_s": split,
+        }
+
+
+def _pct(values: np.ndarray) -> dict[str, float | None]:
+    if values.size == 0:
+        return {"p50": None, "p99": None}
+    p50, p99 = np.percentile(values, [50, 99])
+    return {"p50": _finite(float(p50)), "p99": _finite(float(p99))}
+
+
+def _finite(x: float) -> float | None:
+    return x if math.isfinite(x) else None
