@@ -5,6 +5,8 @@
   dissipation; measured forward and back delay. A selector picks the channel (speed/steering).
 - 3D: the car's pose integrated from its measured speed and yaw rate on a grid and, with the
   Smith predictor on, a ghost at the pose the operator's prediction implies.
+- The car's camera as the station shows it (after the back-link emulation), at most
+  ``viser_video_rate_hz`` frames a second, decoded at half size.
 - Controls: delay and ``b`` sliders, mode and encoder dropdowns, arm and e-stop. They follow
   changes made elsewhere, so every browser shows the same values. Only the e-stop acts unless the
   station runs with ``viser_controls`` (viser's server checks no token, Host or Origin); then the
@@ -19,9 +21,11 @@ from __future__ import annotations
 import logging
 import math
 import threading
+import time
 from typing import Any
 
 import numpy as np
+import simplejpeg
 import viser
 import viser.uplot
 
@@ -121,6 +125,10 @@ class LiveView:
         self._last_t: float | None = None
         self._syncing = False
         self.frames = 0
+        self.video_frames = 0
+        """Camera frames shown in the view so far."""
+        self._video_seq: int | None = None
+        self._next_video_s = -math.inf
         self._build_gui()
         self._build_scene()
         runtime.listeners.append(self._on_tick)
@@ -135,6 +143,11 @@ class LiveView:
         gui = self.server.gui
         cfg = self.runtime.store.current
         self.status = gui.add_markdown(self._status_text())
+        self.video: viser.GuiImageHandle | None = None
+        if self.runtime.settings.viser_video_rate_hz > 0:
+            self.video = gui.add_image(
+                np.zeros((240, 320, 3), dtype=np.uint8), label="camera", format="jpeg"
+            )
         # viser's server checks no token, Host or Origin: unless the operator asks for them, the
         # controls that arm or reconfigure the car only show the configuration (the dashboard
         # has them); the e-stop is always live, since stopping is safe from anyone
@@ -307,6 +320,7 @@ class LiveView:
         while not self._stop.wait(period):
             try:
                 self.draw()
+                self.draw_video()
             except Exception:  # a view must never take the station down
                 log.exception("live view update failed")
 
@@ -337,6 +351,20 @@ class LiveView:
         if self.follow.value and self.frames % FOLLOW_EVERY == 0:
             self._follow()
         self.frames += 1
+
+    def draw_video(self) -> None:
+        """The newest camera frame, if there is one not shown yet and the rate allows."""
+        shown = self.runtime.video.latest
+        now = time.monotonic()
+        if self.video is None or shown is None or shown.frame.seq == self._video_seq:
+            return
+        if now < self._next_video_s:
+            return
+        self._next_video_s = now + 1.0 / self.runtime.settings.viser_video_rate_hz
+        self._video_seq = shown.frame.seq
+        image = simplejpeg.decode_jpeg(shown.frame.jpeg, colorspace="RGB", min_factor=2)
+        self.video.image = image
+        self.video_frames += 1
 
     def _follow(self) -> None:
         """Chase camera: behind and above the car, looking at it."""

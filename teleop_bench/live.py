@@ -1,4 +1,4 @@
-"""``teleop-bench live [--duration S] [--rate HZ] [--flood HZ] [--json FILE]``: the live benchmark.
+"""``teleop-bench live [--duration S] [--rate HZ] [--flood HZ] [--video] [--json F]``: live bench.
 
 One run on this machine (docs/performance.md):
 
@@ -28,6 +28,16 @@ a fifth of the run, at most 60 s) times the time after the warm-up, and
 ``rss_growth_by_phase_mb`` the same within each phase (zero delay, 0.5 s, 1 s); ``flood``
 (with ``--flood``) = the rate asked and reached, the answers' status counts, and the station
 loop's jitter p99 just before and during the flood.
+
+``--video`` runs the whole thing twice, without and then with the car's camera (``--camera
+sim``, 640x480 at 30 fps) and a client reading ``GET /api/video.mjpeg`` as the dashboard does;
+its figures are both runs' (``without_video``, ``with_video``), the change of the control
+figures between them (``control_change``: loop jitter p99 and added latency p99, ms), and
+``video``: the frames' age at display (``X-Frame-Age-S`` of each part as served) minus the
+configured back delay per phase, p50/p99/max in ms, the station's split of the age (encode,
+transport, emulated, serve) at the end of each phase, the frame rate served, and the camera
+thread's CPU time over wall time (``camera_thread_cpu_pct``) beside the vehicle process's CPU
+rise (``vehicle_cpu_rise_pct``, with minus without).
 """
 
 from __future__ import annotations
@@ -109,6 +119,11 @@ def build_parser() -> argparse.ArgumentParser:
         type=_positive("--flood", 5000),
         default=None,
         help="then flood the REST API with this many requests/s and measure the loop under it",
+    )
+    p.add_argument(
+        "--video",
+        action="store_true",
+        help="run twice, without and with the car's sim camera streamed to an MJPEG client",
     )
     p.add_argument("--json", type=Path, help="write the figures to this file")
     return p
@@ -245,8 +260,11 @@ class Collected:
 class Stack:
     """The two processes, the input and telemetry clients, and the probes' readers."""
 
-    def __init__(self, rate_hz: float, workdir: Path) -> None:
+    def __init__(self, rate_hz: float, workdir: Path, video: bool = False) -> None:
         self.rate_hz = rate_hz
+        self.video = video
+        self.frames: list[tuple[float, float]] = []
+        """(arrival at the client, X-Frame-Age-S) of each MJPEG part read (``--video``)."""
         self.workdir = workdir
         self.zenoh_port = free_port()
         self.http_port = free_port()
@@ -271,6 +289,7 @@ class Stack:
             [
                 *(py, "-m", "vehicle_agent.cli", "--backend", "sim", "--vehicle-id", VEHICLE_ID),
                 *("--listen", endpoint, "--rate", rate, "--log-level", "WARNING"),
+                *(("--camera", "sim") if self.video else ()),
             ],
         )
         self._spawn(
@@ -345,7 +364,10 @@ class Stack:
     def drive(self) -> None:
         """Arm, and start the input sender, the telemetry reader and the RSS sampler."""
         self.http("POST", "/api/arm")
-        for target in (self._send_input, self._read_telemetry, self._sample_rss):
+        targets = [self._send_input, self._read_telemetry, self._sample_rss]
+        if self.video:
+            targets.append(self._read_video)
+        for target in targets:
             t = threading.Thread(target=target, daemon=True)
             t.start()
             self._threads.append(t)
@@ -374,6 +396,24 @@ class Stack:
                     ws.recv(timeout=0.5)
                     self.telemetry_frames += 1
 
+    def _read_video(self) -> None:
+        """Read ``/api/video.mjpeg`` as a browser would, keeping each part's age."""
+        with urllib.request.urlopen(self.base + "/api/video.mjpeg", timeout=10.0) as resp:
+            while not self._stop.is_set():
+                headers: dict[str, str] = {}
+                while True:
+                    line = resp.readline()
+                    if not line:
+                        return
+                    text = line.decode("latin-1").strip()
+                    if not text and headers:
+                        break
+                    name, sep, value = text.partition(":")
+                    if sep:
+                        headers[name.strip().lower()] = value.strip()
+                resp.read(int(headers["content-length"]))
+                self.frames.append((time.monotonic(), float(headers["x-frame-age-s"])))
+
     def _sample_rss(self) -> None:
         ps = {name: psutil.Process(p.pid) for name, p in self.procs.items()}
         while not self._stop.wait(1.0):
@@ -381,6 +421,13 @@ class Stack:
             for name, proc in ps.items():
                 with contextlib.suppress(psutil.Error):
                     self.rss[name].append((t, proc.memory_info().rss))
+
+    def camera_cpu_s(self) -> float:
+        """CPU time of the vehicle's camera thread so far, s (0 without video)."""
+        if not self.video:
+            return 0.0
+        video = self.vehicle_perf().get("video") or {}
+        return float(video.get("thread_cpu_s", 0.0))
 
     def cpu_seconds(self) -> dict[str, float]:
         out = {}
@@ -479,7 +526,9 @@ def flood_phase(stack: Stack, rate_hz: float, seconds: float) -> dict[str, Any]:
     }
 
 
-def run_live(duration_s: float, rate_hz: float, flood_hz: float | None = None) -> dict[str, Any]:
+def run_live(
+    duration_s: float, rate_hz: float, flood_hz: float | None = None, video: bool = False
+) -> dict[str, Any]:
     size = command_size()
     baseline_s = min(max(2.0, 0.1 * duration_s), 20.0)
     baseline = zenoh_baseline(rate_hz, baseline_s, size)
@@ -491,16 +540,20 @@ def run_live(duration_s: float, rate_hz: float, flood_hz: float | None = None) -
     # on a terminal only (disable=None): the driven part, phase by phase
     bar = tqdm(total=round(total_s), unit="s", desc="driving", file=sys.stderr, disable=None)
     with tempfile.TemporaryDirectory(prefix="teleop-bench-live-") as tmp:
-        stack = Stack(rate_hz, Path(tmp))
+        stack = Stack(rate_hz, Path(tmp), video)
+        splits: dict[str, Any] = {}
         try:
             stack.start()
             stack.drive()
             time.sleep(1.0)  # armed, moving
             stack.drain(None)
+            cam0 = stack.camera_cpu_s()
             cpu0, t_cpu0 = stack.cpu_seconds(), time.monotonic()
             zero = Collected()
             measure(stack, zero_s, zero, bar)
             windows = {"0": (t_cpu0, time.monotonic())}
+            if video:
+                splits["0"] = stack.http("GET", "/api/video")
             delayed: dict[float, Collected] = {}
             ramps = Collected()
             previous = 0.0
@@ -516,8 +569,11 @@ def run_live(duration_s: float, rate_hz: float, flood_hz: float | None = None) -
                 t_phase = time.monotonic()
                 measure(stack, delay_s, delayed[d], bar)
                 windows[f"{d:g}"] = (t_phase, time.monotonic())
+                if video:
+                    splits[f"{d:g}"] = stack.http("GET", "/api/video")
                 previous = d
             cpu1, t_cpu1 = stack.cpu_seconds(), time.monotonic()
+            cam1 = stack.camera_cpu_s()
             final_state = stack.http("GET", "/api/state")
             flood = flood_phase(stack, flood_hz, flood_seconds(duration_s)) if flood_hz else None
         finally:
@@ -561,7 +617,67 @@ def run_live(duration_s: float, rate_hz: float, flood_hz: float | None = None) -
     )
     if flood is not None:
         fig["flood"] = flood
+    if video:
+        fig["video"] = video_figures(stack.frames, windows, splits, (cam1 - cam0) / wall)
     return fig
+
+
+def video_figures(
+    frames: list[tuple[float, float]],
+    windows: dict[str, tuple[float, float]],
+    splits: dict[str, Any],
+    camera_cpu_share: float,
+) -> dict[str, Any]:
+    """Per phase (configured delay): the frames' age when served minus that delay (ms), the
+    rate they were served at, and the station's split at the phase's end."""
+    phases: dict[str, Any] = {}
+    for name, (t0, t1) in windows.items():
+        d = float(name)
+        excess = [age - d for t, age in frames if t0 <= t <= t1]
+        split = splits.get(name, {}).get("split_s", {})
+        phases[name] = {
+            "age_minus_delay_ms": summary(excess),
+            "fps_served": len(excess) / (t1 - t0) if t1 > t0 else math.nan,
+            "split_ms": {
+                k: {q: (None if v is None else 1000.0 * v) for q, v in qs.items()}
+                for k, qs in split.items()
+            },
+        }
+    excess_all = [age - float(n) for n, (t0, t1) in windows.items() for t, age in frames
+                  if t0 <= t <= t1]  # fmt: skip
+    return {
+        "frames_read": len(frames),
+        "age_minus_delay_ms": {"p50": pct(excess_all, 50), "p99": pct(excess_all, 99)},
+        "by_delay": phases,
+        "camera_thread_cpu_pct": 100.0 * camera_cpu_share,
+    }
+
+
+def compare_video(without: dict[str, Any], with_video: dict[str, Any]) -> dict[str, Any]:
+    """``--video``: both runs, and how the control figures changed with video on (ms)."""
+    jw, jv = without["loop_jitter_p99_ms"], with_video["loop_jitter_p99_ms"]
+    return {
+        "without_video": without,
+        "with_video": with_video,
+        "control_change": {
+            "loop_jitter_p99_ms": {w: jv[w] - jw[w] for w in jw},
+            "added_latency_p99_ms": (
+                with_video["added_latency_ms"]["p99"] - without["added_latency_ms"]["p99"]
+            ),
+            "delay_error_p99_ms": (
+                with_video["delay_error_ms"]["p99"] - without["delay_error_ms"]["p99"]
+            ),
+        },
+        "video": {
+            **with_video["video"],
+            "vehicle_cpu_rise_pct": (
+                with_video["cpu_pct"]["vehicle"] - without["cpu_pct"]["vehicle"]
+            ),
+            "station_cpu_rise_pct": (
+                with_video["cpu_pct"]["station"] - without["cpu_pct"]["station"]
+            ),
+        },
+    }
 
 
 def figures(
@@ -653,6 +769,29 @@ def report(fig: dict[str, Any]) -> Iterator[str]:
         )
 
 
+def video_report(fig: dict[str, Any]) -> Iterator[str]:
+    v, c = fig["video"], fig["control_change"]
+    yield (
+        f"  video: {v['frames_read']} frames read; age at display - back delay "
+        f"p50 {v['age_minus_delay_ms']['p50']:.1f} p99 {v['age_minus_delay_ms']['p99']:.1f} ms"
+    )
+    for d, ph in v["by_delay"].items():
+        a = ph["age_minus_delay_ms"]
+        yield (
+            f"    delay {d} s: p50 {a['p50']:.1f} p99 {a['p99']:.1f} max {a['max']:.1f} ms, "
+            f"{ph['fps_served']:.1f} fps served"
+        )
+    yield (
+        f"  camera thread {v['camera_thread_cpu_pct']:.1f}% of a core; vehicle process "
+        f"{v['vehicle_cpu_rise_pct']:+.1f}%, station {v['station_cpu_rise_pct']:+.1f}% with video"
+    )
+    j = c["loop_jitter_p99_ms"]
+    yield (
+        f"  with video: loop jitter p99 station {j['station']:+.3f} vehicle {j['vehicle']:+.3f} "
+        f"ms, added latency p99 {c['added_latency_p99_ms']:+.3f} ms"
+    )
+
+
 def _exit_on_sigterm(signum: int, _frame: object) -> None:
     """SIGTERM (``timeout``, a CI runner, ``kill``) unwinds like Ctrl-C: the ``finally`` that
     stops the station and vehicle processes runs, instead of leaving them orphaned."""
@@ -665,8 +804,20 @@ def main(argv: Sequence[str]) -> int:
     if args.json is not None and not args.json.parent.exists():
         print(f"teleop-bench live: --json: no directory {args.json.parent}", file=sys.stderr)
         return 2
-    fig = run_live(args.duration, args.rate, args.flood)
-    for line in report(fig):
+    if args.video:
+        without = run_live(args.duration, args.rate, args.flood)
+        fig = compare_video(without, run_live(args.duration, args.rate, args.flood, video=True))
+        lines = [
+            "without video:",
+            *report(without),
+            "with video:",
+            *report(fig["with_video"]),
+            *video_report(fig),
+        ]
+    else:
+        fig = run_live(args.duration, args.rate, args.flood)
+        lines = list(report(fig))
+    for line in lines:
         print(line)
     if args.json is not None:
         args.json.write_text(json.dumps(fig, indent=2) + "\n", encoding="utf-8")

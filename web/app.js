@@ -2,6 +2,7 @@
 // browser driving over /ws/input, scripted runs and the viser view.
 
 import { ApiError, Socket, get, patch, post, setToken, token } from "./api.js";
+import { restartVideo } from "./video.js";
 import {
   Calibration, Keyboard, currentPad, describeCal, gamepads, isTyping, loadCalibration, readPad,
 } from "./input.js";
@@ -398,6 +399,7 @@ tokenInput.addEventListener("change", () => {
   banner("");
   telemetry.reconnect();
   inputSocket.reconnect();
+  restartVideo();
   refreshConfig();
 });
 
