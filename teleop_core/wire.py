@@ -490,6 +490,8 @@ def _build(kind: Kind, vid: str, body: bytes) -> Message:
     if kind is Kind.FEEDBACK:
         fb: VehicleFeedback = _FEEDBACK.unpack(vid, body, "feedback")
         return fb
+    if kind is Kind.VIDEO:
+        raise WireError("malformed", "a video frame is not a control message (decode_video)")
     (stamp,) = _unpack(_TIME, body, "time")
     return TimeReply(vehicle_id=vid, stamp_s=stamp)
 

@@ -66,7 +66,7 @@ def _headers(feed: VideoFeed, shown: ShownFrame) -> dict[str, str]:
     responses={
         200: {"content": {"image/jpeg": {}}, "description": "the latest frame shown"},
         401: {"description": "missing or wrong token"},
-        503: {"description": "no camera frame yet"},
+        404: {"description": "no camera frame yet"},
     },
 )
 async def frame_jpg(rt: Runtime) -> Response:
@@ -74,7 +74,7 @@ async def frame_jpg(rt: Runtime) -> Response:
     its age since capture (station clock, s), ``X-Frame-Seq`` its number."""
     shown = rt.video.latest
     if shown is None:
-        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, "no camera frame yet")
+        raise HTTPException(status.HTTP_404_NOT_FOUND, "no camera frame yet")
     return Response(shown.frame.jpeg, media_type="image/jpeg", headers=_headers(rt.video, shown))
 
 
@@ -106,18 +106,9 @@ async def _parts(request: Request, feed: VideoFeed) -> AsyncIterator[bytes]:
         feed.forget(loop, event)
 
 
-@router.get(
-    "/video.mjpeg",
-    dependencies=[Viewer],
-    response_class=StreamingResponse,
-    responses={
-        200: {
-            "content": {f"multipart/x-mixed-replace; boundary={BOUNDARY}": {}},
-            "description": "each frame as it is released, one JPEG part each",
-        },
-        401: {"description": "missing or wrong token"},
-    },
-)
+# not in the OpenAPI document, like the WebSockets: a response that never ends is no operation
+# a schema client (Swagger, schemathesis) can call
+@router.get("/video.mjpeg", dependencies=[Viewer], include_in_schema=False)
 async def video_mjpeg(request: Request, rt: Runtime) -> StreamingResponse:
     """MJPEG (``multipart/x-mixed-replace``): every frame as the back-link emulation releases
     it; each part has ``X-Frame-Age-S`` and ``X-Frame-Seq`` like ``frame.jpg``."""
