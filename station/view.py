@@ -362,7 +362,14 @@ class LiveView:
             return
         self._next_video_s = now + 1.0 / self.runtime.settings.viser_video_rate_hz
         self._video_seq = shown.frame.seq
-        image = simplejpeg.decode_jpeg(shown.frame.jpeg, colorspace="RGB", min_factor=2)
+        f = shown.frame
+        image = simplejpeg.decode_jpeg(
+            f.jpeg,
+            colorspace="RGB",
+            fastdct=True,
+            min_width=max(f.width // 2, 1),
+            min_height=max(f.height // 2, 1),
+        )
         self.video.image = image
         self.video_frames += 1
 

@@ -47,7 +47,12 @@ def video(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[LiveStatio
         )
         assert vehicle.p.poll() is None, vehicle.output
         with live_station(
-            connect=[endpoint], record_dir=record_dir, token=TOKEN, video_timeout_s=0.5
+            connect=[endpoint],
+            record_dir=record_dir,
+            token=TOKEN,
+            video_timeout_s=0.5,
+            viser=True,
+            viser_port=free_port(),
         ) as st:
             with st.client(headers=AUTH) as c:
                 wait_until(
@@ -110,6 +115,14 @@ def test_frames_decode_and_need_the_token(video: tuple[LiveStation, Proc]) -> No
         assert state["received"] > 0 and state["dropped"]["malformed"] == 0
         assert set(state["split_s"]) == {"encode", "transport", "emulated", "serve"}
         assert state["split_s"]["encode"]["p50"] > 0
+
+
+def test_the_viser_view_shows_the_camera(video: tuple[LiveStation, Proc]) -> None:
+    st, _ = video
+    view = st.server.config.app.state.view
+    wait_until(lambda: view.video_frames >= 3, 5, "the live view to show camera frames")
+    assert view.video is not None and view.video.image.shape == (240, 320, 3)
+    assert view.video.image.std() > 10  # a picture, not the blank placeholder
 
 
 def test_frame_age_follows_the_back_delay(video: tuple[LiveStation, Proc]) -> None:
