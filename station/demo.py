@@ -61,6 +61,12 @@ def main(argv: Sequence[str] | None = None) -> None:
     ap.add_argument("--zenoh-port", type=int, default=0, help="vehicle's zenoh port (0: any free)")
     ap.add_argument("--vehicle-id", default="car0")
     ap.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for the vehicle")
+    ap.add_argument(
+        "--camera",
+        choices=("sim", "none"),
+        default="sim",
+        help="the simulated car's camera (default: sim, the synthetic forward camera)",
+    )
     args = ap.parse_args(argv)
     zport = args.zenoh_port or free_port()
     endpoint = f"tcp/127.0.0.1:{zport}"
@@ -76,6 +82,8 @@ def main(argv: Sequence[str] | None = None) -> None:
             args.vehicle_id,
             "--listen",
             endpoint,
+            "--camera",
+            args.camera,
         ],
         env=env,
         preexec_fn=die_with_parent,
