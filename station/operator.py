@@ -21,7 +21,7 @@ import secrets
 import threading
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import MISSING, dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -35,6 +35,7 @@ from teleop_core.faults import FaultModel
 from teleop_core.law import (
     OperatorParams,
     compile_operator_step,
+    entry_for,
     filter_gain,
     operator_out,
     operator_state,
@@ -59,6 +60,7 @@ from teleop_core.wire import (
     WireError,
     decode_feedback,
     encode,
+    unchecked,
 )
 
 Array = NDArray[np.float64]
@@ -128,6 +130,21 @@ class Snapshot:
     feedback_seq: int | None = None
     torque: float = 0.0
 
+    @classmethod
+    def of(cls, **fields: Any) -> Snapshot:
+        """A snapshot of the given fields and the defaults of the others, without the frozen
+        dataclass's ``__init__`` (a ``object.__setattr__`` per field: most of the time the loop
+        spends on its snapshot otherwise). Unknown field names are refused."""
+        if not _SNAPSHOT_REQUIRED <= fields.keys() <= _SNAPSHOT_NAMES:
+            raise TypeError(
+                f"snapshot fields: missing {sorted(_SNAPSHOT_REQUIRED - fields.keys())}, "
+                f"unknown {sorted(fields.keys() - _SNAPSHOT_NAMES)}"
+            )
+        snap = object.__new__(cls)
+        snap.__dict__.update(_SNAPSHOT_DEFAULTS)
+        snap.__dict__.update(fields)
+        return snap
+
     def as_dict(self) -> dict[str, Any]:
         m = self.measured
         return {
@@ -168,6 +185,14 @@ class Snapshot:
             "feedback_seq": self.feedback_seq,
             "torque": self.torque,
         }
+
+
+_SNAPSHOT_DEFAULTS: dict[str, Any] = {
+    f.name: f.default for f in fields(Snapshot) if f.name != "measured" and f.default is not MISSING
+} | {"measured": Measured()}
+"""Every field's default; ``measured`` is immutable, so one default instance serves all."""
+_SNAPSHOT_NAMES = frozenset(f.name for f in fields(Snapshot))
+_SNAPSHOT_REQUIRED = _SNAPSHOT_NAMES - _SNAPSHOT_DEFAULTS.keys()
 
 
 class OperatorController:
@@ -225,6 +250,7 @@ class OperatorController:
         self._budget = np.zeros((1, 2))
         self._rtt = np.zeros(1)
         self._advance = np.ones(1, dtype=np.int64)
+        self._step = self._bind()
         self.smith_on = False
         """The Smith predictor is on (the active mode uses it)."""
         self._smith_step0 = 0
@@ -309,6 +335,21 @@ class OperatorController:
             pedal=pedal_scale(np.array([cfg.b_pair]), self.model.v_max, [wave], [matched], [False]),
         )
 
+    def _bind(self) -> Callable[..., None]:
+        """The law's compiled step for this controller's arguments (:func:`entry_for`)."""
+        return entry_for(
+            operator_step,
+            self.law,
+            self._law_params,
+            self._x_o,
+            self._u_recv,
+            self._budget,
+            self._rtt,
+            self._advance,
+            self.period_s,
+            self._law_out,
+        )
+
     def _apply_config(self, cfg: LiveConfig, now_s: float) -> None:
         """A new configuration at the tick boundary. Switching the Smith predictor on (or
         changing its encoder) settles its model on the car's last measured response."""
@@ -316,6 +357,7 @@ class OperatorController:
         self.back.configure(cfg.back_delay_s, cfg.jitter_s, cfg.loss)
         old_cap = self._law_params.tank_cap
         self._law_params = self._params_for(cfg)
+        self._step = self._bind()
         cap = self._law_params.tank_cap
         if old is None or (cfg.energy_guard and not old.energy_guard):
             self.law.tank[:] = cap  # the tank starts full
@@ -376,7 +418,7 @@ class OperatorController:
             done = int(self.law.step[0]) - self._smith_step0
             self._advance[0] = min(max(1, target - done), MAX_CATCH_UP)
         out = self._law_out
-        operator_step(
+        self._step(
             self.law,
             self._law_params,
             x_o,
@@ -399,7 +441,8 @@ class OperatorController:
                 if now_s <= self._arm_until:
                     flags |= CommandFlags.ARM_PULSE
             armed, estop = self._armed, self._estop
-        cmd = OperatorCommand(
+        cmd = unchecked(
+            OperatorCommand,
             vehicle_id=self.vehicle_id,
             session=self.session,
             seq=self.seq,
@@ -415,7 +458,7 @@ class OperatorController:
         self.publish(encode(cmd))
         self.seq += 1
         yhat = out.yhat
-        torque = float(np.clip(y_o[0, STEERING] / cfg.b.steering, -1.0, 1.0))
+        torque = min(max(float(y_o[0, STEERING]) / cfg.b.steering, -1.0), 1.0)
         self.inputs.feedback(torque)
         source = self.inputs.source
         observe = getattr(source, "observe", None)
@@ -467,46 +510,51 @@ class OperatorController:
             round_trip_s=rtt if math.isfinite(rtt) else None,
             clock_offset_s=offset,
         )
-        base = Snapshot(
-            t=now_s,
-            tick=self.tick_count,
-            x_o=_pair(x_o[0]),
-            y_o=_pair(y_o[0]),
-            u_o=_pair(u_o[0]),
-            v_o=_pair(v_o[0]),
-            yhat=_pair(yhat[0]),
-            measured=measured,
-            armed=armed,
-            estop=estop,
-            vehicle_connected=self.vehicle_connected(now_s),
-            input_name=self.inputs.source.name,
-            input_connected=inp.connected,
-            input_warning=inp.warning,
-            torque=torque,
-            dissipation_operator=_pair(self.law.dissipation[0]),
-        )
+        law = self.law
+        common = {
+            "t": now_s,
+            "tick": self.tick_count,
+            "x_o": _pair(x_o[0]),
+            "y_o": _pair(y_o[0]),
+            "u_o": _pair(u_o[0]),
+            "v_o": _pair(v_o[0]),
+            "yhat": _pair(yhat[0]),
+            "measured": measured,
+            "armed": armed,
+            "estop": estop,
+            "vehicle_connected": self.vehicle_connected(now_s),
+            "input_name": self.inputs.source.name,
+            "input_connected": inp.connected,
+            "input_warning": inp.warning,
+            "torque": torque,
+            "dissipation_operator": _pair(law.dissipation[0]),
+        }
         if fb is None:
-            return replace(
-                base,
-                channel_energy=_pair(self.law.in_channel[0]),
-                terminal_energy=_pair(self.law.in_terminal[0]),
+            return Snapshot.of(
+                channel_energy=_pair(law.in_channel[0]),
+                terminal_energy=_pair(law.in_terminal[0]),
+                **common,
             )
         # the vehicle end's net power in, Σ(u_r² - v_r²)/2 dt, is known as of its latest feedback
-        sent_r = np.array(fb.energy)
-        vehicle_channel = sent_r - np.array(fb.energy_received)
-        vehicle_terminal = sent_r - np.array(fb.energy_delivered)
-        return replace(
-            base,
+        sent0, sent1 = fb.energy
+        return Snapshot.of(
             x_r=fb.x_r,
             y_r=fb.y_r,
             u_r=fb.u_r,
             v_r=fb.v_r,
-            channel_energy=_pair(self.law.in_channel[0] + vehicle_channel),
-            terminal_energy=_pair(self.law.in_terminal[0] + vehicle_terminal),
+            channel_energy=(
+                float(law.in_channel[0, 0]) + (sent0 - fb.energy_received[0]),
+                float(law.in_channel[0, 1]) + (sent1 - fb.energy_received[1]),
+            ),
+            terminal_energy=(
+                float(law.in_terminal[0, 0]) + (sent0 - fb.energy_delivered[0]),
+                float(law.in_terminal[0, 1]) + (sent1 - fb.energy_delivered[1]),
+            ),
             dissipation_vehicle=fb.dissipation,
             vehicle_termination=fb.termination,
             vehicle_armed=fb.armed,
             vehicle_estop=fb.estop,
             vehicle_watchdog=fb.watchdog_tripped,
             feedback_seq=fb.seq,
+            **common,
         )

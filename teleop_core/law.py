@@ -20,7 +20,8 @@ Channels: index 0 = longitudinal (speed), 1 = steering (yaw rate), as everywhere
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import numba
 import numpy as np
@@ -1174,6 +1175,22 @@ def servo_plant_steps(
     under command ``x_r`` ``(B, 2)``: what the vehicle port sees as ``x_r -> y_r``."""
     for i in range(speed.shape[0]):
         servo_plant_row(sp, integ, speed, steer, i, x_r[i, 0], x_r[i, 1], rows, integrating[i], dt)
+
+
+def entry_for(dispatcher: Any, *args: Any) -> Callable[..., None]:
+    """The compiled machine code of ``dispatcher`` for exactly the types of ``args`` (loaded from
+    the cache or compiled now), callable with arguments of those types.
+
+    A live loop calls its step at batch 1 every tick with arguments whose types never change.
+    Through the dispatcher each call first resolves the types of about forty arrays in its
+    tuples (7 of the 12 us a call costs); the entry point only unboxes them. Bind again when an
+    argument is replaced by one of another type (the loops bind again whenever they rebuild their
+    parameters).
+    """
+    sig = tuple(numba.typeof(a) for a in args)  # type: ignore[no-untyped-call]
+    dispatcher.compile(sig)
+    entry: Callable[..., None] = dispatcher.overloads[sig].entry_point
+    return entry
 
 
 def compile_operator_step() -> None:

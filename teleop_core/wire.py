@@ -27,12 +27,11 @@ from __future__ import annotations
 
 import json
 import math
-import operator
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum, IntEnum, IntFlag
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 from teleop_core import params
 from teleop_core.keys import validate_vehicle_id
@@ -208,15 +207,15 @@ class OperatorCommand:
 
     @property
     def armed_request(self) -> bool:
-        return CommandFlags.ARM in self.flags
+        return int(self.flags) & CommandFlags.ARM.value != 0
 
     @property
     def estop(self) -> bool:
-        return CommandFlags.ESTOP in self.flags
+        return int(self.flags) & CommandFlags.ESTOP.value != 0
 
     @property
     def arm_pulse(self) -> bool:
-        return CommandFlags.ARM_PULSE in self.flags
+        return int(self.flags) & CommandFlags.ARM_PULSE.value != 0
 
 
 @dataclass(frozen=True)
@@ -308,19 +307,19 @@ class VehicleFeedback:
 
     @property
     def has_ack(self) -> bool:
-        return FeedbackFlags.HAS_ACK in self.flags
+        return int(self.flags) & FeedbackFlags.HAS_ACK.value != 0
 
     @property
     def armed(self) -> bool:
-        return FeedbackFlags.ARMED in self.flags
+        return int(self.flags) & FeedbackFlags.ARMED.value != 0
 
     @property
     def estop(self) -> bool:
-        return FeedbackFlags.ESTOP in self.flags
+        return int(self.flags) & FeedbackFlags.ESTOP.value != 0
 
     @property
     def watchdog_tripped(self) -> bool:
-        return FeedbackFlags.WATCHDOG in self.flags
+        return int(self.flags) & FeedbackFlags.WATCHDOG.value != 0
 
 
 @dataclass(frozen=True)
@@ -341,6 +340,7 @@ class TimeReply:
 
 
 Message = OperatorCommand | VehicleFeedback | TimeReply
+M = TypeVar("M", OperatorCommand, VehicleFeedback)
 
 
 @dataclass(frozen=True)
@@ -356,11 +356,13 @@ class _Field:
 
 
 def _mode_code(m: Mode) -> int:
-    return MODE_CODES[Mode(m)]
+    code = MODE_CODES.get(m)  # a member (the usual case) without the enum's lookup
+    return MODE_CODES[Mode(m)] if code is None else code
 
 
 def _encoder_code(e: Encoder) -> int:
-    return ENCODER_CODES[Encoder(e)]
+    code = ENCODER_CODES.get(e)
+    return ENCODER_CODES[Encoder(e)] if code is None else code
 
 
 _COMMAND_FIELDS = (
@@ -408,16 +410,24 @@ class _Layout:
         self.fields = fields
         self.cls = cls
         self.struct = struct.Struct("<" + "".join(f"{f.n}{f.code}" for f in fields))
-        self._get = operator.attrgetter(*(f.name for f in fields))
+        self.pack = self._packer()
 
-    def pack(self, msg: Any) -> bytes:
-        flat: list[Any] = []
-        for f, v in zip(self.fields, self._get(msg), strict=True):
+    def _packer(self) -> Callable[[Any], bytes]:
+        """``msg -> body``, generated from the field table as one expression (the way
+        ``dataclasses`` writes ``__init__``): every message sent goes through it, and a loop over
+        the fields costs several times more."""
+        args, env = [], {"_pack": self.struct.pack}
+        for k, f in enumerate(self.fields):
             if f.n == 2:
-                flat.extend(v)
+                args += [f"m.{f.name}[0]", f"m.{f.name}[1]"]
+            elif f.to_wire is None:
+                args.append(f"m.{f.name}")
             else:
-                flat.append(v if f.to_wire is None else f.to_wire(v))
-        return self.struct.pack(*flat)
+                env[f"_w{k}"] = f.to_wire
+                args.append(f"_w{k}(m.{f.name})")
+        code = f"lambda m: _pack({', '.join(args)})"
+        packer: Callable[[Any], bytes] = eval(code, env)
+        return packer
 
     def unpack(self, vehicle_id: str, body: bytes, what: str) -> Any:
         raw = _unpack(self.struct, body, what)
@@ -436,9 +446,43 @@ _COMMAND = _Layout(_COMMAND_FIELDS, OperatorCommand)
 _FEEDBACK = _Layout(_FEEDBACK_FIELDS, VehicleFeedback)
 
 
+_HEADERS: dict[tuple[Kind, str], bytes] = {}
+
+
 def _header(kind: Kind, vehicle_id: str) -> bytes:
-    vid = vehicle_id.encode("ascii")
-    return _HEADER.pack(MAGIC, WIRE_VERSION, int(kind), len(vid)) + vid
+    # a process sends for one or a few vehicle ids: each header is built once
+    h = _HEADERS.get((kind, vehicle_id))
+    if h is None:
+        vid = vehicle_id.encode("ascii")
+        h = _HEADER.pack(MAGIC, WIRE_VERSION, int(kind), len(vid)) + vid
+        if len(_HEADERS) < 1024:
+            _HEADERS[(kind, vehicle_id)] = h
+    return h
+
+
+_FIELD_NAMES: dict[type[Any], frozenset[str]] = {
+    cls: frozenset(f.name for f in layout.fields) | {"vehicle_id"}
+    for cls, layout in ((OperatorCommand, _COMMAND), (VehicleFeedback, _FEEDBACK))
+}
+
+
+def unchecked(cls: type[M], **fields: Any) -> M:
+    """A command or feedback built from values its own process computed (the control law's
+    output, its own counters and configuration), without the field checks of its constructor.
+
+    The loops build one per tick on the path to the hand-off to zenoh, where those checks cost
+    more than the rest of the message; they protect receivers, and every receiver still runs
+    them on what it decodes (a non-finite value is dropped and counted there). Every field must
+    be given. ``tests/teleop_core/test_wire.py`` checks that the loops' messages pass the
+    checks.
+    """
+    if fields.keys() != _FIELD_NAMES[cls]:
+        missing = sorted(_FIELD_NAMES[cls] - fields.keys())
+        extra = sorted(fields.keys() - _FIELD_NAMES[cls])
+        raise TypeError(f"{cls.__name__}: missing {missing}, unknown {extra}")
+    msg = object.__new__(cls)
+    msg.__dict__.update(fields)
+    return msg
 
 
 def encode(msg: Message) -> bytes:

@@ -39,6 +39,11 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 
+STOP_POLL_S = 0.05
+"""Longest sleep between two looks at the stop request, s (loops slower than 20 Hz sleep in
+slices)."""
+
+
 class FixedRateLoop:
     """Call ``step(now)`` every ``period_s`` seconds in a thread.
 
@@ -97,6 +102,20 @@ class FixedRateLoop:
         self._t0 += delta_s
         self.shifted_s += delta_s
 
+    def _sleep(self, wait_s: float) -> bool:
+        """Sleep ``wait_s``, in slices of at most :data:`STOP_POLL_S`; True if asked to stop.
+
+        ``time.sleep`` is one ``clock_nanosleep``, where ``Event.wait(timeout)`` takes and
+        releases Python-level locks around its wait on every tick (a fifth of the loop thread's
+        time at 200 Hz, measured); a stop waits at most one slice.
+        """
+        while wait_s > 0:
+            time.sleep(min(wait_s, STOP_POLL_S))
+            if self._stop.is_set():
+                return True
+            wait_s -= STOP_POLL_S
+        return False
+
     @property
     def running(self) -> bool:
         return self._thread.is_alive()
@@ -110,7 +129,7 @@ class FixedRateLoop:
         k = 0
         while not self._stop.is_set():
             wait = self._t0 + k * self.period_s - self._clock()
-            if wait > 0 and self._stop.wait(wait):
+            if wait > 0 and self._sleep(wait):
                 break
             try:
                 if self.switch_intervals is None:

@@ -44,6 +44,7 @@ from teleop_core.faults import FAULT_LEASE_S, FaultConfig, FaultModel
 from teleop_core.law import (
     VehicleLawParams,
     compile_vehicle_step,
+    entry_for,
     filter_gain,
     predictor_code,
     predictor_horizon_s,
@@ -70,6 +71,7 @@ from teleop_core.wire import (
     VehicleFeedback,
     WireError,
     decode_command,
+    unchecked,
 )
 from vehicle_agent.backends.base import DriveBackend, Measurement
 from vehicle_agent.watchdog import SafetyLatch, Watchdog
@@ -231,6 +233,8 @@ class VehicleController:
         self._servo_rows = vehicle_rows(VehicleBatch.of([servo]))
         self._law_key: tuple[object, ...] | None = None
         self._law_params: VehicleLawParams | None = None
+        self._step: Callable[..., None] = vehicle_step
+        """The law's compiled step for the current parameters (:func:`entry_for`)."""
         self._new = np.zeros(1, dtype=bool)
         self._stamp = np.zeros(1)
         self._v_recv = np.zeros((1, 2))
@@ -341,6 +345,19 @@ class VehicleController:
         elif old is not None:
             resize_tank(self.law.tank, old.tank_cap, params.tank_cap)
         self._law_key, self._law_params = key, params
+        self._step = entry_for(
+            vehicle_step,
+            self.law,
+            params,
+            self._new,
+            self._stamp,
+            self._v_recv,
+            self._budget,
+            self._y_r,
+            0.0,
+            self.cfg.period_s,
+            self._law_out,
+        )
         return params
 
     def link_ok(self, now_s: float) -> bool:
@@ -393,7 +410,7 @@ class VehicleController:
         out = self._law_out
         # the law runs at the nominal period: a late tick is an overrun (counted), not a
         # longer step of the controller
-        vehicle_step(
+        self._step(
             self.law,
             params,
             self._new,
@@ -591,7 +608,8 @@ class VehicleController:
         cmd = self.acting
         law, law_out = self.law, self._law_out
         flags = _FEEDBACK_FLAGS[s.armed, s.estop, s.watchdog_tripped, cmd is not None]
-        return VehicleFeedback(
+        return unchecked(
+            VehicleFeedback,
             vehicle_id=self.vehicle_id,
             session=cmd.session if cmd is not None else 0,
             seq=self.seq,

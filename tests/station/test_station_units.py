@@ -7,12 +7,13 @@ import asyncio
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from station.api.ws import TelemetryHub, parse_input
 from station.config import ConfigStore
 from station.inputs.base import OperatorInput
 from station.inputs.manager import InputManager
-from station.operator import OperatorController
+from station.operator import Measured, OperatorController, Snapshot
 from station.runtime import StationRuntime
 from station.settings import StationSettings
 from teleop_core.vehicle import VehicleParams
@@ -100,3 +101,13 @@ def test_malformed_and_foreign_feedback_is_counted_and_ignored() -> None:
     assert c.dropped["malformed"] + c.dropped["version"] == 3
     assert c.feedback is None and snap.y_r == (0.0, 0.0)
     assert len(sent) == 1  # the loop went on and published its command
+
+
+def test_a_snapshot_built_by_of_is_the_constructed_one() -> None:
+    kw = {"t": 1.0, "tick": 3, "x_o": (0.1, 0.2), "measured": Measured(round_trip_s=0.5)}
+    assert Snapshot.of(**kw) == Snapshot(**kw)  # type: ignore[arg-type]
+    assert Snapshot.of(t=0.0, tick=0) == Snapshot(t=0.0, tick=0)
+    with pytest.raises(TypeError, match="unknown \\['speed'\\]"):
+        Snapshot.of(t=0.0, tick=0, speed=1.0)
+    with pytest.raises(TypeError, match="missing \\['tick'\\]"):
+        Snapshot.of(t=0.0)

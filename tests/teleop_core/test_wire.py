@@ -25,6 +25,7 @@ from teleop_core.wire import (
     decode_feedback,
     decode_time_reply,
     encode,
+    unchecked,
 )
 
 fin = st.floats(-1e9, 1e9, allow_nan=False)
@@ -94,6 +95,38 @@ def test_feedback_round_trip(fb: VehicleFeedback) -> None:
     data = encode(fb)
     assert _same(decode_feedback(data, fb.vehicle_id), fb)
     assert len(data) == 5 + len(fb.vehicle_id) + 195
+
+
+@given(commands, feedbacks())
+def test_unchecked_messages_are_the_checked_ones(cmd: OperatorCommand, fb: VehicleFeedback) -> None:
+    """What the loops build without the checks is the same message, field for field and byte for
+    byte, as the checked constructor builds from the same values."""
+    for msg in (cmd, fb):
+        fields = {k: getattr(msg, k) for k in msg.__dataclass_fields__}
+        built = unchecked(type(msg), **fields)
+        assert type(built) is type(msg)
+        assert _same(built, msg)
+        assert encode(built) == encode(msg)
+
+
+def test_unchecked_refuses_missing_and_unknown_fields() -> None:
+    cmd = OperatorCommand(
+        vehicle_id="car0",
+        session=7,
+        seq=3,
+        stamp_s=1.5,
+        clock_offset_s=0.0,
+        u_o=(0.1, -0.2),
+        energy=(0.01, 0.0),
+        mode=Mode.WAVE,
+        encoder=Encoder.MATCHED,
+        b=(7.5, 5.0),
+    )
+    fields = {k: getattr(cmd, k) for k in cmd.__dataclass_fields__}
+    with pytest.raises(TypeError, match="missing \\['flags'\\]"):
+        unchecked(OperatorCommand, **{k: v for k, v in fields.items() if k != "flags"})
+    with pytest.raises(TypeError, match="unknown \\['speed'\\]"):
+        unchecked(OperatorCommand, speed=1.0, **fields)
 
 
 @given(ids, fin)
