@@ -74,12 +74,12 @@ def max_speed_mps(settings: VehicleSettings) -> float | None:
     return limit
 
 
-def start_pose(settings: VehicleSettings) -> tuple[float, float, float]:
-    """Where the simulated car starts: on the start line of its track (the ``track`` setting
-    where there is one, else the oval), facing along it; at the origin with ``--camera none``,
-    where nothing looks at the world."""
+def start_pose(settings: VehicleSettings) -> tuple[float, float, float] | None:
+    """Where the simulated car starts when something looks at the world (the sim camera): on
+    the start line of its track (the ``track`` setting where there is one, else the oval),
+    facing along it; None otherwise (no pose is integrated)."""
     if settings.camera != "sim":
-        return (0.0, 0.0, 0.0)
+        return None
     from teleop_core.track import load_track
 
     t = load_track(str(getattr(settings, "track", "oval")))

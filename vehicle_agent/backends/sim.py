@@ -19,7 +19,7 @@ class SimBackend:
     def __init__(
         self,
         params: VehicleParams | None = None,
-        start: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        start: tuple[float, float, float] | None = None,
     ) -> None:
         self.params = params or VehicleParams()
         self._p = VehicleBatch.of([self.params])
@@ -28,11 +28,15 @@ class SimBackend:
         self.steer = np.zeros(1)
         self.command = (0.0, 0.0)
         """Last (speed setpoint m/s, steering rad) applied."""
-        self._pose = Pose.of(*start)
-        self.pose = (float(start[0]), float(start[1]), float(start[2]))
-        """The car's planar pose ``(x m, y m, heading rad)`` in the world, integrated from its
-        speed and yaw rate (:func:`teleop_core.world.pose_step`); replaced whole each step, so
-        another thread (the camera) reads a consistent one."""
+        self.tracks_pose = start is not None
+        """Whether :attr:`pose` is integrated (only when something looks at it: the sim
+        camera), so a car without one spends no time on it per tick."""
+        x0, y0, h0 = start if start is not None else (0.0, 0.0, 0.0)
+        self._pose = Pose.of(x0, y0, h0)
+        self.pose = (float(x0), float(y0), float(h0))
+        """The car's planar pose ``(x m, y m, heading rad)`` in the world from ``start``,
+        integrated from its speed and yaw rate (:func:`teleop_core.world.pose_step`); replaced
+        whole each step, so another thread (the camera) reads a consistent one."""
         self.stops = 0
         self.closed = False
 
@@ -40,10 +44,11 @@ class SimBackend:
         if self.closed:
             raise RuntimeError("sim backend is closed")
         self.command = (speed_setpoint_mps, steering_rad)
-        # the pose steps with the speed and yaw rate at the start of the step (world.py)
-        yaw = yaw_rate(self.speed, self.steer, self._p.wheelbase_m)
-        p = self._pose = pose_step(self._pose, self.speed, yaw, dt)
-        self.pose = (float(p.x[0]), float(p.y[0]), float(p.heading[0]))
+        if self.tracks_pose:
+            # the pose steps with the speed and yaw rate at the start of the step (world.py)
+            yaw = yaw_rate(self.speed, self.steer, self._p.wheelbase_m)
+            p = self._pose = pose_step(self._pose, self.speed, yaw, dt)
+            self.pose = (float(p.x[0]), float(p.y[0]), float(p.heading[0]))
         plant_steps(
             self.speed,
             self.steer,
