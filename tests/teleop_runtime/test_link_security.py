@@ -147,7 +147,8 @@ def car0(pair: Path) -> Iterator[str]:
     """The car0 agent on TLS, with its ``teleop-certs`` config; yields its endpoint."""
     endpoint = f"tls/127.0.0.1:{free_port()}"
     conf = str(pair / "vehicle-car0.json5")
-    agent = Proc([*AGENT, "--zenoh-config", conf, "--listen", endpoint, "--seed", "0"])
+    camera = ["--camera", "sim", "--camera-fps", "10"]
+    agent = Proc([*AGENT, "--zenoh-config", conf, "--listen", endpoint, "--seed", "0", *camera])
     try:
         wait_until(lambda: "ready" in agent.output or agent.p.poll() is not None, 20, "agent")
         assert agent.p.poll() is None, agent.output
@@ -205,6 +206,11 @@ def test_a_peer_with_another_cars_certificate_cannot_command_car0(car0: str, pai
     with _session(car0, pair / "vehicle-car1.json5") as intruder:
         seen = _observe_attack(car0, pair, intruder)
         assert len(_statuses(intruder, 1.0)) == 0, "car1's certificate must not read car0's status"
+        frames: list[bytes] = []
+        sub = intruder.declare_subscriber("teleop/car0/video", lambda x: frames.append(b""))
+        time.sleep(0.5)
+        sub.undeclare()  # type: ignore[no-untyped-call]
+        assert not frames, "car1's certificate must not see car0's camera"
     assert seen, "the station's certificate reads the status"
     assert all(s.received == 0 and not s.armed for s in seen), [s.received for s in seen]
 
@@ -252,6 +258,7 @@ def test_the_paired_station_drives_car0_over_tls(car0: str, pair: Path) -> None:
             )
             assert state["vehicle"]["status"]["received"] > 0
             assert state["insecure_link"] is False
+            assert state["video"]["received"] > 0, "the camera's frames pass the paired link"
         finally:
             stop.set()
             t.join(5)
