@@ -128,6 +128,11 @@ class StationServer(uvicorn.Server):
             timer.start()
         self.should_exit = True
 
+    async def shutdown(self, sockets: list[socket.socket] | None = None) -> None:
+        # uvicorn waits for open responses before the lifespan ends: end the video streams
+        self.runtime.video.close_streams()
+        await super().shutdown(sockets)
+
     async def startup(self, sockets: list[socket.socket] | None = None) -> None:
         await super().startup(sockets)
         for s in self.servers:

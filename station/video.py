@@ -100,6 +100,8 @@ class VideoFeed:
         self._released_at: deque[float] = deque(maxlen=64)
         self._split: deque[tuple[float, float, float, float]] = deque(maxlen=STATS_WINDOW)
         self.served = 0
+        self.streams_closed = False
+        """Set by :meth:`close_streams`: every open stream ends, new ones end at once."""
 
     # any thread --------------------------------------------------------------------------
 
@@ -193,6 +195,13 @@ class VideoFeed:
         event = asyncio.Event()
         self._waiters.add((loop, event))
         return event
+
+    def close_streams(self) -> None:
+        """End every open stream (the server is shutting down: it waits for open responses,
+        and an MJPEG stream would otherwise hold it for its whole graceful timeout)."""
+        self.streams_closed = True
+        for loop, event in list(self._waiters):
+            loop.call_soon_threadsafe(event.set)
 
     def forget(self, loop: asyncio.AbstractEventLoop, event: asyncio.Event) -> None:
         self._waiters.discard((loop, event))

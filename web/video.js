@@ -55,4 +55,7 @@ async function poll() {
 
 setInterval(poll, POLL_MS);
 poll();
-restartVideo();
+// after the page's load event: a stream that has not sent its first frame (no camera yet)
+// would otherwise hold the load event forever
+if (document.readyState === "complete") restartVideo();
+else window.addEventListener("load", restartVideo, { once: true });

@@ -83,7 +83,7 @@ async def _parts(request: Request, feed: VideoFeed) -> AsyncIterator[bytes]:
     event = feed.waiter(loop)
     sent: int | None = None
     try:
-        while True:
+        while not feed.streams_closed:
             shown = feed.latest
             if shown is not None and shown.frame.seq != sent:
                 sent = shown.frame.seq

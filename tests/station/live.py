@@ -152,5 +152,6 @@ def live_station(**overrides: Any) -> Iterator[LiveStation]:
     try:
         yield LiveStation(settings, runtime, server, thread, f"http://127.0.0.1:{port}")
     finally:
+        runtime.video.close_streams()  # as StationServer.shutdown does: open MJPEG streams end
         server.should_exit = True
         thread.join(10)
