@@ -144,10 +144,8 @@ class LiveView:
         cfg = self.runtime.store.current
         self.status = gui.add_markdown(self._status_text())
         self.video: viser.GuiImageHandle | None = None
-        if self.runtime.settings.viser_video_rate_hz > 0:
-            self.video = gui.add_image(
-                np.zeros((240, 320, 3), dtype=np.uint8), label="camera", format="jpeg"
-            )
+        """The camera image, added below the status with the first frame (a station whose car
+        has no camera shows no empty box)."""
         # viser's server checks no token, Host or Origin: unless the operator asks for them, the
         # controls that arm or reconfigure the car only show the configuration (the dashboard
         # has them); the e-stop is always live, since stopping is safe from anyone
@@ -356,11 +354,12 @@ class LiveView:
         """The newest camera frame, if there is one not shown yet and the rate allows."""
         shown = self.runtime.video.latest
         now = time.monotonic()
-        if self.video is None or shown is None or shown.frame.seq == self._video_seq:
+        rate = self.runtime.settings.viser_video_rate_hz
+        if rate <= 0 or shown is None or shown.frame.seq == self._video_seq:
             return
         if now < self._next_video_s:
             return
-        self._next_video_s = now + 1.0 / self.runtime.settings.viser_video_rate_hz
+        self._next_video_s = now + 1.0 / rate
         self._video_seq = shown.frame.seq
         f = shown.frame
         image = simplejpeg.decode_jpeg(
@@ -370,7 +369,12 @@ class LiveView:
             min_width=max(f.width // 2, 1),
             min_height=max(f.height // 2, 1),
         )
-        self.video.image = image
+        if self.video is None:
+            self.video = self.server.gui.add_image(
+                image, label="camera", format="jpeg", order=self.status.order + 0.5
+            )
+        else:
+            self.video.image = image
         self.video_frames += 1
 
     def _follow(self) -> None:
