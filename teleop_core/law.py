@@ -889,11 +889,14 @@ def _mj_grid(
     J = t0.shape[0]
     ss[:J] = 0.0
     sd[:J] = 0.0
+    rate = np.empty(J)  # 1/D: a multiplication in the inner loop is several times a division
+    for j in range(J):
+        rate[j] = 1.0 / dur[j]
     for k in range(m):
         t = tt[k]
         dk = d[k]
         for j in range(J):
-            g = min(max((t - t0[j]) / dur[j], 0.0), 1.0)
+            g = min(max((t - t0[j]) * rate[j], 0.0), 1.0)
             sv = g * g * g * ((g * 6.0 + -15.0) * g + 10.0)
             ss[j] += sv * sv
             sd[j] += sv * dk
