@@ -27,6 +27,7 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from teleop_core.jit import jit
 from teleop_core.link import JITTER_TAIL_SIGMAS
 from teleop_core.modes import Mode, Predictor
 from teleop_core.vehicle import VehicleBatch
@@ -35,7 +36,7 @@ Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
 
-_jit = numba.njit(cache=True, nogil=True)
+_jit = jit
 
 # Columns of a vehicle parameter row (``VehicleParams`` order).
 V_MAX, T_V, K_I, WHEELBASE, MAX_STEER, T_STEER, K_S, K_P, K_P_S, ACCEL = range(10)

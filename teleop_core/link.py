@@ -14,9 +14,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import NamedTuple
 
-import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from teleop_core.jit import jit
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -46,7 +47,7 @@ class LinkState(NamedTuple):
     min_steps: int
 
 
-@numba.njit(cache=True, nogil=True)
+@jit
 def link_send(
     ls: LinkState,
     step: int,
@@ -73,7 +74,7 @@ def link_send(
             ls.payload[i, row, k] = payload[i, k]
 
 
-@numba.njit(cache=True, nogil=True)
+@jit
 def link_receive(
     ls: LinkState, step: int, new: NDArray[np.bool_], lo: int, hi: int
 ) -> None:  # pragma: no cover - compiled

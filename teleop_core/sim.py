@@ -21,11 +21,11 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
-import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from teleop_core import params
+from teleop_core.jit import jit
 from teleop_core.law import (
     MAX_STEER,
     WHEELBASE,
@@ -306,7 +306,7 @@ GROUP = 64
 cache through a block of steps, enough that each call of the law's steps serves several."""
 
 
-@numba.njit(cache=True, nogil=True)
+@jit
 def run_steps(
     n0: int,
     n1: int,
@@ -405,7 +405,7 @@ def run_steps(
             _observe(n, lo, hi, op, opp, opo, veh, veho, obs, buf)
 
 
-@numba.njit(cache=True, nogil=True)
+@jit
 def _observe(
     n: int,
     lo: int,
