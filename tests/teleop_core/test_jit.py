@@ -19,6 +19,11 @@ def test_every_module_with_compiled_code_is_in_the_cache_key() -> None:
         if re.search(r"^(@jit|@_jit|_jit = jit)", p.read_text(), re.MULTILINE)
     }
     assert compiled <= set(jit.COMPILED_MODULES)
+    # numba's own decorator would bypass the key
+    direct = [
+        p.name for p in here.rglob("*.py") if p.name != "jit.py" and "numba.njit" in p.read_text()
+    ]
+    assert not direct
     assert {"law.py", "sim.py", "link.py"} <= compiled
 
 
