@@ -10,6 +10,7 @@ import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
+from teleop_core import params
 from teleop_core.metrics import ResponseMetrics
 from teleop_core.modes import Encoder, Mode, Predictor
 from teleop_core.sim import CaseOutcome, SimCase
@@ -452,6 +453,8 @@ def claim_comparators(outcomes: Sequence[CaseOutcome]) -> Claim:
                     f"{c.name}: vehicle {_ts(o.vehicle)}, terminal {o.terminal_energy_min:.1e}",
                 )
             )
+        if c.b != params.B_SPEED.default or c.encoder is not Encoder.MATCHED:
+            continue  # the ranking compares the modes at the default settings (not a b sweep)
         t = o.vehicle.settling_time_s
         best.setdefault(c.delay_s, []).append((math.inf if t is None else t, str(c.mode)))
     ranking = "; ".join(

@@ -209,3 +209,18 @@ def test_check_flag_fails_when_a_claim_fails(tmp_path: Path) -> None:
     assert (
         run([str(f), "--out", str(tmp_path / "o"), "--no-plots", "--workers", "1", "--check"]) == 1
     )
+
+
+def test_the_comparators_ranking_lists_each_mode_once_at_the_default_b() -> None:
+    """A b sweep in a case file does not turn the per-delay ranking into a list of its cases."""
+    from teleop_bench.claims import claim_comparators
+    from teleop_core.modes import Mode
+    from teleop_core.sim import SimCase, simulate
+
+    cases = [
+        SimCase(name=f"{m}-b{b}", scenario="tracking", mode=m, delay_s=0.0, duration_s=4.0, b=b)
+        for m, b in ((Mode.WAVE, 7.5), (Mode.WAVE, 3.0), (Mode.WAVE, 12.0), (Mode.WAVE_FILTER, 7.5))
+    ]
+    ranking = claim_comparators(simulate(cases)).details.split("ranking: ")[1]
+    assert ranking.startswith("0 s: ")
+    assert ranking.count("wave ") == 1 and ranking.count("wave+filter ") == 1, ranking
