@@ -27,6 +27,7 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from teleop_core.jit import jit
 from teleop_core.link import JITTER_TAIL_SIGMAS
 from teleop_core.modes import Mode, Predictor
 from teleop_core.vehicle import VehicleBatch
@@ -35,7 +36,7 @@ Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
 
-_jit = numba.njit(cache=True, nogil=True)
+_jit = jit
 
 # Columns of a vehicle parameter row (``VehicleParams`` order).
 V_MAX, T_V, K_I, WHEELBASE, MAX_STEER, T_STEER, K_S, K_P, K_P_S, ACCEL = range(10)
@@ -889,11 +890,14 @@ def _mj_grid(
     J = t0.shape[0]
     ss[:J] = 0.0
     sd[:J] = 0.0
+    rate = np.empty(J)  # 1/D: a multiplication in the inner loop is several times a division
+    for j in range(J):
+        rate[j] = 1.0 / dur[j]
     for k in range(m):
         t = tt[k]
         dk = d[k]
         for j in range(J):
-            g = min(max((t - t0[j]) / dur[j], 0.0), 1.0)
+            g = min(max((t - t0[j]) * rate[j], 0.0), 1.0)
             sv = g * g * g * ((g * 6.0 + -15.0) * g + 10.0)
             ss[j] += sv * sv
             sd[j] += sv * dk
