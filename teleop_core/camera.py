@@ -25,14 +25,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from teleop_core.jit import jit
 from teleop_core.track import Track
 
 Image = NDArray[np.uint8]
-_jit = numba.njit(cache=True, nogil=True)
+_jit = jit
 
 SKY_TOP = (96, 150, 215)
 SKY_HORIZON = (190, 212, 232)
