@@ -221,7 +221,8 @@ class VideoFeed:
 
     def fps(self, now_s: float) -> float:
         """Frames released per second over the last two seconds."""
-        times = [t for t in self._released_at if now_s - t <= 2.0]
+        # tuple() copies in one step: the pump thread appends meanwhile
+        times = [t for t in tuple(self._released_at) if now_s - t <= 2.0]
         if len(times) < 2:
             return 0.0
         return (len(times) - 1) / max(times[-1] - times[0], 1e-9)
@@ -242,7 +243,7 @@ class VideoFeed:
                 "released_age_s": now_s - shown.released_s,
             }
         split: dict[str, dict[str, float | None]] = {}
-        rows = np.array(self._split, dtype=float).reshape(-1, 4)
+        rows = np.array(tuple(self._split), dtype=float).reshape(-1, 4)
         names = ("encode", "transport", "emulated", "serve")
         for i, name in enumerate(names):
             split[name] = _pct(rows[:, i])
