@@ -336,19 +336,13 @@ class OperatorController:
         )
 
     def _bind(self) -> Callable[..., None]:
-        """The law's compiled step for this controller's arguments (:func:`entry_for`)."""
-        return entry_for(
-            operator_step,
-            self.law,
-            self._law_params,
-            self._x_o,
-            self._u_recv,
-            self._budget,
-            self._rtt,
-            self._advance,
-            self.period_s,
-            self._law_out,
-        )
+        """The law's compiled step for this controller's arguments (:func:`entry_for`): the same
+        arrays every tick, refilled in place."""
+        self._law_args = (
+            self.law, self._law_params, self._x_o, self._u_recv, self._budget, self._rtt,
+            self._advance, self.period_s, self._law_out,
+        )  # fmt: skip
+        return entry_for(operator_step, *self._law_args)
 
     def _apply_config(self, cfg: LiveConfig, now_s: float) -> None:
         """A new configuration at the tick boundary. Switching the Smith predictor on (or
@@ -418,17 +412,7 @@ class OperatorController:
             done = int(self.law.step[0]) - self._smith_step0
             self._advance[0] = min(max(1, target - done), MAX_CATCH_UP)
         out = self._law_out
-        self._step(
-            self.law,
-            self._law_params,
-            x_o,
-            self._u_recv,
-            self._budget,
-            self._rtt,
-            self._advance,
-            self.period_s,
-            out,
-        )
+        self._step(*self._law_args)
         x_o, u_o, y_o, v_o = out.x_o, out.u_o, out.y_o, out.v_o
         energy = out.energy
 

@@ -234,6 +234,7 @@ class VehicleController:
         self._law_key: tuple[object, ...] | None = None
         self._law_params: VehicleLawParams | None = None
         self._step: Callable[..., None] = vehicle_step
+        self._law_args: tuple[object, ...] = ()
         """The law's compiled step for the current parameters (:func:`entry_for`)."""
         self._new = np.zeros(1, dtype=bool)
         self._stamp = np.zeros(1)
@@ -345,8 +346,8 @@ class VehicleController:
         elif old is not None:
             resize_tank(self.law.tank, old.tank_cap, params.tank_cap)
         self._law_key, self._law_params = key, params
-        self._step = entry_for(
-            vehicle_step,
+        # the step's arguments but the time: the same arrays every tick, refilled in place
+        self._law_args = (
             self.law,
             params,
             self._new,
@@ -354,10 +355,8 @@ class VehicleController:
             self._v_recv,
             self._budget,
             self._y_r,
-            0.0,
-            self.cfg.period_s,
-            self._law_out,
         )
+        self._step = entry_for(vehicle_step, *self._law_args, 0.0, self.cfg.period_s, self._law_out)
         return params
 
     def link_ok(self, now_s: float) -> bool:
@@ -394,7 +393,7 @@ class VehicleController:
             self._start_braking()
 
         mode, encoder, _ = self.active
-        params = self._params()
+        self._params()  # rebuilt (and the step bound to it) when the configuration changed
         wave = mode.uses_waves
         matched = encoder is Encoder.MATCHED
         cmd = self.acting
@@ -410,18 +409,7 @@ class VehicleController:
         out = self._law_out
         # the law runs at the nominal period: a late tick is an overrun (counted), not a
         # longer step of the controller
-        self._step(
-            self.law,
-            params,
-            self._new,
-            self._stamp,
-            self._v_recv,
-            self._budget,
-            y_r,
-            now_s,
-            period,
-            out,
-        )
+        self._step(*self._law_args, now_s, period, out)
         u_r = out.u_r
         energy = out.energy
         # the feedback carries the last measurement and this tick's port output, nothing the
