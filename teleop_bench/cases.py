@@ -17,8 +17,10 @@ from pydantic import Field, ValidationError
 
 from teleop_core import params
 from teleop_core.delaytrace import ramp, read_trace
+from teleop_core.driver import DriverParams
 from teleop_core.modes import Encoder, Mode, Predictor
 from teleop_core.sim import SimCase
+from teleop_core.track import load_track
 from teleop_runtime.params import limits
 from teleop_runtime.specs import (
     ManeuverSpec,
@@ -30,6 +32,8 @@ from teleop_runtime.specs import (
 PAPER_CASES = "paper_cases.json"
 ROBUSTNESS_CASES = "robustness_cases.json"
 PASSIVITY_CASES = "passivity_cases.json"
+COURSE_CASES = "course_cases.json"
+"""The course matrix (every mode x 5 delays x 3 tracks): its own file, not in the default run."""
 
 
 TRACES = "traces"
@@ -45,11 +49,37 @@ class DelayRampSpec(Strict):
     over_s: Annotated[float, Field(ge=0, le=3600)] = 5.0
 
 
+class DriverSpec(Strict):
+    """The course scenario's driver model (:class:`teleop_core.driver.DriverParams`: fields,
+    defaults, units and bounds; a value out of bounds is refused naming the field)."""
+
+    lookahead_min_m: float = DriverParams.lookahead_min_m
+    lookahead_time_s: float = DriverParams.lookahead_time_s
+    lateral_accel_mps2: float = DriverParams.lateral_accel_mps2
+    decel_mps2: float = DriverParams.decel_mps2
+    brake_lead_s: float = DriverParams.brake_lead_s
+    max_speed_mps: float = DriverParams.max_speed_mps
+    min_speed_mps: float = DriverParams.min_speed_mps
+    reaction_s: float = DriverParams.reaction_s
+    steer_rate_per_s: float = DriverParams.steer_rate_per_s
+    speed_kp: float = DriverParams.speed_kp
+    speed_ki: float = DriverParams.speed_ki
+    throttle_per_mps: float = DriverParams.throttle_per_mps
+    wheelbase_m: float = DriverParams.wheelbase_m
+    max_steer_rad: float = DriverParams.max_steer_rad
+
+    def to_core(self) -> DriverParams:
+        try:
+            return DriverParams(**self.model_dump())
+        except ValueError as exc:
+            raise ValueError(f"field 'driver': {exc}") from None
+
+
 class CaseSpec(Strict):
     """One bench case, as BENCH.md documents it."""
 
     name: Annotated[str, Field(min_length=1)]
-    scenario: Literal["step", "tracking", "maneuver"] = "step"
+    scenario: Literal["step", "tracking", "maneuver", "course"] = "step"
     mode: Annotated[Mode, Field(strict=False)] = Mode.WAVE
     encoder: Annotated[Encoder, Field(strict=False)] = Encoder.MATCHED
     delay_s: Annotated[float, limits(params.DELAY_S)] = params.DELAY_S.default
@@ -76,6 +106,18 @@ class CaseSpec(Strict):
     maneuver: ManeuverSpec = ManeuverSpec()
     predictor: Annotated[Predictor, Field(strict=False)] = Predictor.MJ
     seed: Annotated[int, Field(ge=0)] = 0
+    track: Annotated[str, Field(min_length=1)] = "oval"
+    """Scenario course: a shipped track (oval, figure_eight, circuit) or a track CSV file."""
+    driver: DriverSpec = DriverSpec()
+    seen_pose: Literal["feedback", "integrated"] = "feedback"
+
+    def course_track(self) -> None:
+        """Refuse a course case whose track cannot be loaded, naming the field."""
+        if self.scenario == "course":
+            try:
+                load_track(self.track)
+            except (ValueError, OSError) as exc:
+                raise ValueError(f"field 'track': {exc}") from None
 
     def to_core(self) -> SimCase:
         return SimCase(
@@ -106,6 +148,9 @@ class CaseSpec(Strict):
             maneuver=self.maneuver.to_core(),
             predictor=self.predictor,
             seed=self.seed,
+            track=self.track,
+            driver=self.driver.to_core(),
+            seen_pose=self.seen_pose,
         )
 
     def schedule(self) -> tuple[float, ...] | None:
@@ -157,6 +202,7 @@ def parse_cases(data: Any, source: str = "cases") -> list[CaseSpec]:
         try:
             spec = CaseSpec.model_validate(raw)
             spec.to_core()
+            spec.course_track()
         except ValidationError as exc:
             first = exc.errors()[0]
             raise CaseError(
@@ -197,6 +243,37 @@ def builtin_cases(name: str) -> list[CaseSpec]:
     """A case file shipped with the package (:data:`PAPER_CASES`, :data:`ROBUSTNESS_CASES`)."""
     text = resources.files("teleop_bench").joinpath("cases", name).read_text(encoding="utf-8")
     return parse_cases(_check_finite_json(text, name), name)
+
+
+COURSE_MODES = tuple(Mode)
+COURSE_DELAYS = (0.0, 0.25, 0.5, 1.0, 2.0)
+COURSE_TRACKS = ("oval", "figure_eight", "circuit")
+COURSE_STEERING = {"steer_gain": 8.0, "steer_kp": 0.8}
+"""The course cases' steering servo (car and Smith model): four times the reference gains, so
+that the matched wave modes' yaw-rate loop (time constant ``2 b L / (k_s v δ_max)``, 0.8 s at
+5 m/s with the reference ``k_s = 2``) is fast enough to steer with; ``k_p = k_s T_δ`` keeps
+it passive (docs/course.md)."""
+
+
+def course_case_file() -> dict[str, Any]:
+    """The course matrix as a case file (``teleop_bench/cases/course_cases.json`` is this)."""
+    cases = []
+    for track in COURSE_TRACKS:
+        for mode in COURSE_MODES:
+            for d in COURSE_DELAYS:
+                cases.append(
+                    {
+                        "name": f"course-{track}-{mode}-{d:g}s",
+                        "scenario": "course",
+                        "track": track,
+                        "mode": str(mode),
+                        "delay_s": d,
+                        "duration_s": 45.0,
+                        "vehicle": dict(COURSE_STEERING),
+                        "model": dict(COURSE_STEERING),
+                    }
+                )
+    return {"cases": cases}
 
 
 def default_cases() -> list[CaseSpec]:

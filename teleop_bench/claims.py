@@ -471,8 +471,96 @@ def claim_comparators(outcomes: Sequence[CaseOutcome]) -> Claim:
     return Claim(claim.id, claim.text, claim.passed, claim.details + "; ranking: " + ranking)
 
 
+COURSE_DELAY_S = 1.0
+COURSE_LAP_REL = 0.15
+DEFAULT_MODE = Mode.WAVE_PREDICTORS
+"""The project's default predictor mode (the station's and the live bench's)."""
+
+
+def _course(outcomes: Sequence[CaseOutcome]) -> dict[tuple[str, Mode, float], CaseOutcome]:
+    found: dict[tuple[str, Mode, float], CaseOutcome] = {}
+    for o in outcomes:
+        c = o.case
+        if c.scenario == "course" and o.course is not None and is_nominal(c):
+            found.setdefault((c.track, c.mode, c.delay_s), o)
+    return found
+
+
+def _lap(o: CaseOutcome) -> str:
+    assert o.course is not None
+    m = o.course.metrics
+    lap = f"lap {m['lap_time_s']:.2f} s" if m["completed"] else "not completed"
+    return f"{lap}, off track {m['off_track_s']:.2f} s, lateral max {m['lateral_max_m']:.2f} m"
+
+
+def _lap_ok(o: CaseOutcome, zero: CaseOutcome) -> bool:
+    assert o.course is not None and zero.course is not None
+    m, m0 = o.course.metrics, zero.course.metrics
+    return (
+        bool(m["completed"])
+        and m["off_track_s"] == 0
+        and bool(m0["completed"])
+        and float(m["lap_time_s"]) <= (1 + COURSE_LAP_REL) * float(m0["lap_time_s"])
+    )
+
+
+def claim_course_goal(outcomes: Sequence[CaseOutcome], mode: Mode = DEFAULT_MODE) -> Claim:
+    """Issue 18's goal: at 1 s each way the driver model completes the lap in ``mode`` without
+    leaving the track, within 15% of the zero-delay lap, on every track."""
+    found = _course(outcomes)
+    checks = []
+    for track in sorted({k[0] for k in found}):
+        o, zero = found.get((track, mode, COURSE_DELAY_S)), found.get((track, mode, 0.0))
+        if o is None or zero is None:
+            continue
+        assert zero.course is not None
+        checks.append(
+            (
+                _lap_ok(o, zero),
+                f"{track}: {_lap(o)} (zero delay {zero.course.metrics['lap_time_s']:.2f} s)",
+            )
+        )
+    return _claim(
+        "14" if mode is DEFAULT_MODE else "15",
+        f"course: in {mode} at {COURSE_DELAY_S:g} s each way the driver model completes the "
+        f"lap without leaving the track, within {COURSE_LAP_REL:.0%} of its zero-delay lap "
+        "time, on every track",
+        checks,
+    )
+
+
+def claim_course_contrast(outcomes: Sequence[CaseOutcome]) -> Claim:
+    """Raw and plain waves at 1 s: off the track, lost or much slower (the contrast)."""
+    found = _course(outcomes)
+    checks = []
+    for (track, mode, d), o in sorted(found.items()):
+        if mode in (Mode.RAW, Mode.WAVE) and d == COURSE_DELAY_S:
+            zero = found.get((track, mode, 0.0))
+            if zero is not None:
+                checks.append((not _lap_ok(o, zero), f"{track} {mode}: {_lap(o)}"))
+    return _claim(
+        "16",
+        f"course contrast: raw and plain waves at {COURSE_DELAY_S:g} s leave the track, are "
+        f"lost or are more than {COURSE_LAP_REL:.0%} slower",
+        checks,
+    )
+
+
+def course_claims(outcomes: Sequence[CaseOutcome]) -> list[Claim]:
+    """The course claims, when the run has course cases: the goal in the default mode, the
+    same in wave+smith (the Smith predictor alone), and the contrast."""
+    if not _course(outcomes):
+        return []
+    return [
+        claim_course_goal(outcomes),
+        claim_course_goal(outcomes, Mode.WAVE_SMITH),
+        claim_course_contrast(outcomes),
+    ]
+
+
 def evaluate(outcomes: Sequence[CaseOutcome]) -> list[Claim]:
-    """All claims, in BENCH.md's order (then the project's own)."""
+    """All claims, in BENCH.md's order (then the project's own; the course claims only when
+    the run has course cases)."""
     t = _Table(outcomes)
     return [
         claim_raw(t),
@@ -488,4 +576,5 @@ def evaluate(outcomes: Sequence[CaseOutcome]) -> list[Claim]:
         claim_step_structural(t),
         claim_varying_delay(outcomes),
         claim_comparators(outcomes),
+        *course_claims(outcomes),
     ]

@@ -47,8 +47,39 @@ def case_record(r: CaseResult) -> dict[str, Any]:
         "initial_energy": o.initial_energy,
         "prediction_rms": o.prediction_rms,
         "prediction_max_abs": o.prediction_max_abs,
+        "course": None if o.course is None else course_record(o),
         "wall_s": r.wall_s,
     }
+
+
+def course_record(o: CaseOutcome) -> dict[str, Any]:
+    """A course case's lap metrics (NaN lap time as null) and its track's lap length."""
+    assert o.course is not None
+    m = {k: (_num(v) if isinstance(v, float) else v) for k, v in o.course.metrics.items()}
+    return {**m, "lap_length_m": o.course.lap_length_m}
+
+
+def course_table(results: Sequence[CaseResult]) -> str:
+    """The course cases, one row each (empty when there are none)."""
+    rows = [r for r in results if r.outcome.course is not None]
+    if not rows:
+        return ""
+    lines = [
+        "| track | mode | delay s | lap s | completed | lateral RMS m | lateral max m "
+        "| off track s | heading RMS rad |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        c, course = r.outcome.case, r.outcome.course
+        assert course is not None
+        m = course.metrics
+        lines.append(
+            f"| {c.track} | {c.mode} | {c.delay_s:g} | {_f(float(m['lap_time_s']))} | "
+            f"{'yes' if m['completed'] else 'no'} | {_f(float(m['lateral_rms_m']))} | "
+            f"{_f(float(m['lateral_max_m']))} | {_f(float(m['off_track_s']))} | "
+            f"{_f(float(m['heading_rms_rad']))} |"
+        )
+    return "\n".join(lines) + "\n"
 
 
 def results_document(
@@ -145,6 +176,11 @@ def report_markdown(
         summary_table(results),
         "## The paper's claims\n",
         claims_section(claims),
+    ]
+    course = course_table(results)
+    if course:
+        parts += ["## Course laps\n", course]
+    parts += [
         "## All cases\n",
         table(results),
     ]

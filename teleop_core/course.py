@@ -23,7 +23,7 @@ at ``time_limit_s``. Metrics are over the driven time of each case.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -31,7 +31,9 @@ from numpy.typing import NDArray
 
 from teleop_core.driver import Driver, DriverBatch, DriverParams
 from teleop_core.law import servo_plant_steps, vehicle_rows
-from teleop_core.track import Track, project
+from teleop_core.modes import Encoder
+from teleop_core.sim import CaseOutcome, ClosedLoop, SimCase, outcomes_of
+from teleop_core.track import Track, load_track, project
 from teleop_core.vehicle import VehicleBatch, VehicleParams, yaw_rate
 from teleop_core.world import Pose, pose_step
 
@@ -209,3 +211,166 @@ def drive_lap(
         command=np.array(rec["cmd"]),
         active=np.array(rec["act"]),
     )
+
+
+# ------------------------------------------------------------------------------------------
+# the bench's course scenario: the same models through each mode's law and channel
+
+DRIVER_PERIOD_S = 0.005
+"""The driver model and the projection run at the live loops' period (a human does not act at
+1 kHz); the law, the link and the plant run at the case's ``dt_s`` with the command held."""
+RECORD_PERIOD_S = 0.05
+"""The driven paths are recorded this often."""
+MARGIN_M = 0.15
+"""The car's half width for the off-track test, m (an F1TENTH chassis is about 0.3 m wide)."""
+ABANDON_M = 5.0
+"""A case whose car is further than this from the centreline is lost, m."""
+
+
+@dataclass
+class CoursePath:
+    """One course case's recorded run every :data:`RECORD_PERIOD_S`: ``t`` ``(T,)`` s; ``pose``
+    and ``seen`` ``(T, 3)`` the car's true pose and the pose the driver saw [x m, y m, rad];
+    ``progress``, ``lateral`` ``(T,)`` m; ``active`` ``(T,)`` the case was still driving."""
+
+    t: Array
+    pose: Array
+    seen: Array
+    progress: Array
+    lateral: Array
+    active: BoolArray
+
+
+@dataclass
+class CourseResult:
+    """A course case's lap metrics (:meth:`LapMetrics.case`) and its path."""
+
+    metrics: dict[str, float | bool]
+    path: CoursePath
+    lap_length_m: float
+
+
+def steering_is_yaw_rate(case: SimCase) -> bool:
+    """In the matched wave modes the steering channel's servo integrates until the port's DC
+    relation holds, ``y_r = b_steering · x_o``: the steering command is a yaw-rate demand
+    (rad/s per unit), as the speed command is a speed demand. Elsewhere (raw, the reflecting
+    encoder) it is the steering angle, ``δ = x_r δ_max``."""
+    return case.mode.uses_waves and case.encoder is Encoder.MATCHED
+
+
+def simulate_course(
+    cases: Sequence[SimCase], progress: Callable[[int], None] | None = None
+) -> list[CaseOutcome]:
+    """Run course cases (one ``dt_s``) as one batch: every :data:`DRIVER_PERIOD_S` the driver
+    of each case acts on what its mode shows it (:mod:`teleop_core.seen`: the car's pose as
+    received, or Smith-corrected) and on the speed feedback ``y_o``, and its command is held
+    through the law's steps until the next; the car's true pose is projected on its track for
+    the lap metrics. Stops when every case has completed, been lost or reached its
+    ``duration_s`` (the time limit)."""
+    if not cases or any(c.scenario != "course" for c in cases):
+        raise ValueError("require course cases")
+    loop = ClosedLoop(cases)
+    dt, B = loop.dt, loop.batch
+    hold = max(1, round(DRIVER_PERIOD_S / dt))
+    period = hold * dt
+    tracks: dict[str, Track] = {}
+    groups: dict[str, list[int]] = {}
+    for i, c in enumerate(cases):
+        tracks.setdefault(c.track, load_track(c.track))
+        groups.setdefault(c.track, []).append(i)
+    idx = {k: np.array(v) for k, v in groups.items()}
+    drivers = {
+        k: Driver(DriverBatch.of([cases[i].driver for i in v]), tracks[k], period)
+        for k, v in groups.items()
+    }
+    for key, d in drivers.items():
+        p = loop.seen.seen[idx[key]]
+        d.reset(Pose(p[:, 0], p[:, 1], p[:, 2]), s0=np.zeros(len(idx[key])))
+    yaw_cmd = np.array([steering_is_yaw_rate(c) for c in cases])
+    b_steer = loop.b[:, 1]
+    max_steer = np.array([c.driver.max_steer_rad for c in cases])
+    wheelbase = np.array([c.driver.wheelbase_m for c in cases])
+    length = np.array([tracks[c.track].length for c in cases])
+    limit = np.array([round(c.duration_s / period) for c in cases])
+
+    s_true = np.zeros(B)
+    active = np.ones(B, dtype=bool)
+    completed = np.zeros(B, dtype=bool)
+    lap_time = np.full(B, np.nan)
+    n_active, sum_lat2, max_lat = np.zeros(B), np.zeros(B), np.zeros(B)
+    sum_head2, off_ticks = np.zeros(B), np.zeros(B)
+    lateral = np.zeros(B)
+    rec: dict[str, list[Array]] = {k: [] for k in ("t", "pose", "seen", "s", "lat", "act")}
+    every = max(1, round(RECORD_PERIOD_S / period))
+    x_o = np.zeros((B, 2))
+    tick = 0
+    while active.any():
+        seen = loop.seen.seen
+        v_seen = loop.obs.y_o[:, 0]
+        for key, d in drivers.items():
+            ii = idx[key]
+            x_o[ii] = d.step(Pose(seen[ii, 0], seen[ii, 1], seen[ii, 2]), v_seen[ii])
+        # the pure-pursuit arc's yaw rate at the seen speed, where the command is a yaw rate
+        curvature = np.tan(x_o[:, 1] * max_steer) / wheelbase
+        x_o[:, 1] = np.where(yaw_cmd, np.clip(v_seen * curvature / b_steer, -1.0, 1.0), x_o[:, 1])
+        if tick % every == 0:
+            rec["t"].append(np.array(loop.n * dt))
+            rec["pose"].append(loop.pose.copy())
+            rec["seen"].append(seen.copy())
+            rec["s"].append(s_true.copy())
+            rec["lat"].append(lateral.copy())
+            rec["act"].append(active.copy())
+        loop.advance(hold, x_o)
+        if progress is not None:
+            progress(hold)
+        tick += 1
+        for key, ii in idx.items():
+            p = loop.pose[ii]
+            proj = project(
+                tracks[key], p[:, 0], p[:, 1], p[:, 2], s_prev=s_true[ii], margin_m=MARGIN_M
+            )
+            s_true[ii] = proj.s
+            lateral[ii] = proj.lateral
+            sum_head2[ii] += np.where(active[ii], proj.heading_error**2, 0.0)
+            off_ticks[ii] += active[ii] & proj.off_track
+        lat = np.abs(lateral)
+        n_active += active
+        sum_lat2 += np.where(active, lat**2, 0.0)
+        max_lat = np.where(active, np.maximum(max_lat, lat), max_lat)
+        done = active & (s_true >= length)
+        lap_time = np.where(done, tick * period, lap_time)
+        completed |= done
+        active &= ~(done | (lat > ABANDON_M) | (tick >= limit))
+    rec["t"].append(np.array(loop.n * dt))
+    rec["pose"].append(loop.pose.copy())
+    rec["seen"].append(loop.seen.seen.copy())
+    rec["s"].append(s_true.copy())
+    rec["lat"].append(lateral.copy())
+    rec["act"].append(active.copy())
+
+    n = np.maximum(n_active, 1)
+    metrics = LapMetrics(
+        lap_time_s=lap_time,
+        completed=completed,
+        lateral_rms_m=np.sqrt(sum_lat2 / n),
+        lateral_max_m=max_lat,
+        off_track_s=off_ticks * period,
+        heading_rms_rad=np.sqrt(sum_head2 / n),
+    )
+    arr = {key: np.array(v) for key, v in rec.items()}
+    n_run = np.minimum(loop.n_steps, np.maximum(n_active.astype(np.int64) * hold, 1))
+    outcomes = outcomes_of(loop, n_run)
+    for i, o in enumerate(outcomes):
+        o.course = CourseResult(
+            metrics=metrics.case(i),
+            path=CoursePath(
+                t=arr["t"],
+                pose=arr["pose"][:, i],
+                seen=arr["seen"][:, i],
+                progress=arr["s"][:, i],
+                lateral=arr["lat"][:, i],
+                active=arr["act"][:, i].astype(bool),
+            ),
+            lap_length_m=float(length[i]),
+        )
+    return outcomes

@@ -19,13 +19,14 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from teleop_core import params
+from teleop_core.driver import DriverParams
 from teleop_core.law import (
     MAX_STEER,
     WHEELBASE,
@@ -61,14 +62,23 @@ from teleop_core.metrics import ResponseMetrics, response_metrics
 from teleop_core.modes import Encoder, Mode, Predictor, check_mode_encoder
 from teleop_core.operators import ManeuverParams, maneuver_command
 from teleop_core.passivity import guard_by_default, tank_capacity
+from teleop_core.seen import SeenState, pose_euler_row, seen_row, seen_state
+from teleop_core.track import load_track, start_pose
 from teleop_core.vehicle import VehicleBatch, VehicleParams
 from teleop_core.waves import wave_from_command
+
+if TYPE_CHECKING:
+    from teleop_core.course import CourseResult
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
 
-SCENARIOS = ("step", "tracking", "maneuver")
+SCENARIOS = ("step", "tracking", "maneuver", "course")
+SEEN_POSES = ("feedback", "integrated")
+BACK_WIDTH = 8
+"""Back link payload: ``u_r`` (2), sent energy (2), the forward stamp acted on, the car's pose
+(x, y, heading) when it sent."""
 PLOT_PERIOD_S = 0.01
 
 
@@ -117,10 +127,21 @@ class SimCase:
     maneuver: ManeuverParams = field(default_factory=ManeuverParams)
     predictor: Predictor = Predictor.MJ
     seed: int = 0
+    track: str = "oval"
+    """Scenario course: a shipped track's name or a track CSV file
+    (:func:`teleop_core.track.load_track`)."""
+    driver: DriverParams = field(default_factory=DriverParams)
+    """Scenario course: the driver model."""
+    seen_pose: str = "feedback"
+    """Scenario course, modes without Smith: the driver sees the newest pose received
+    (``"feedback"``) or the pose integrated from ``y_o`` (``"integrated"``),
+    :mod:`teleop_core.seen`."""
 
     def __post_init__(self) -> None:
         if self.scenario not in SCENARIOS:
             raise ValueError(f"require scenario in {SCENARIOS}")
+        if self.seen_pose not in SEEN_POSES:
+            raise ValueError(f"require seen_pose in {SEEN_POSES}")
         for name in ("delay_s", "jitter_s", "loss"):
             v = getattr(self, name)
             if not np.isfinite(v) or v < 0:
@@ -186,6 +207,8 @@ class SimCase:
         ``v_max·step``, or ``b·step`` with the paper's coupling in the matched wave modes."""
         if self.scenario == "tracking":
             return self.target_speed
+        if self.scenario == "course":
+            return self.driver.max_speed_mps
         coupled = self.pedal_coupled and self.mode.uses_waves and self.encoder is Encoder.MATCHED
         return (self.b if coupled else self.vehicle.v_max) * self.step
 
@@ -230,6 +253,8 @@ class CaseOutcome:
     prediction_rms: float | None
     prediction_max_abs: float | None
     trace: Trace
+    course: CourseResult | None = None
+    """Scenario course: the lap metrics and the driven path."""
 
 
 class Scenario(NamedTuple):
@@ -331,6 +356,8 @@ def run_steps(
     obs: Observed,
     buf: Buffers,
     x_in: Array,
+    pose: Array,
+    seen: SeenState,
 ) -> None:  # pragma: no cover - compiled
     """Steps ``n0 .. n1-1`` of the closed loop (the class docstring's order); ``k0`` is step
     ``n0``'s row in the links' draw blocks ``z_*, kept_*`` ``(block, B)``. ``x_in``
@@ -373,6 +400,11 @@ def run_steps(
                 for c in range(2):
                     buf.send_f[i, c] = opo.u_o[i, c]
                     buf.send_f[i, 2 + c] = opo.energy[i, c]
+                h = back.held
+                seen_row(
+                    seen, i, opp.smith[i], opo.y_o[i, 0], opo.y_o[i, 1], opo.yhat[i, 0],
+                    opo.yhat[i, 1], back.latest[i] >= 0, h[i, 5], h[i, 6], h[i, 7], buf.rtt[i], dt,
+                )  # fmt: skip
             for i in range(lo, hi):  # a scheduled delay applies to what is sent from now on
                 row = sc.sched_row[i]
                 if row >= 0:
@@ -398,8 +430,11 @@ def run_steps(
                     buf.send_b[i, c] = veho.u_r[i, c]
                     buf.send_b[i, 2 + c] = veho.energy[i, c]
                 buf.send_b[i, 4] = float(fwd.latest[i])
+                for j in range(3):
+                    buf.send_b[i, 5 + j] = pose[i, j]
             link_send(back, n, buf.send_b, z_b[k], kept_b[k], dt, lo, hi)
-            for i in range(lo, hi):  # the plant, over dt, from the servo's setpoints
+            for i in range(lo, hi):  # pose and plant, over dt, from the measurement and setpoints
+                pose_euler_row(pose, i, buf.y_r[i, 0], buf.y_r[i, 1], dt)
                 sp = veh.setpoint
                 plant_row(speed, steer, i, sp[i, 0], sp[i, 1] * plant[i, MAX_STEER], plant, dt)
             _observe(n, lo, hi, op, opp, opo, veh, veho, obs, buf)
@@ -502,7 +537,9 @@ class ClosedLoop:
         d_f = col([c.max_delay_s for c in cases], dtype=np.float64)
         d_b = col([c.max_back_delay_s for c in cases], dtype=np.float64)
         self.fwd = DelayLink(B, 4, dt, float(d_f.max()), fwd_rngs, jitter, loss)
-        self.back = DelayLink(B, 5, dt, float(d_b.max()), back_rngs, jitter, loss, min_steps=1)
+        self.back = DelayLink(
+            B, BACK_WIDTH, dt, float(d_b.max()), back_rngs, jitter, loss, min_steps=1
+        )
         self.fwd.set_delay([c.delay_s for c in cases])
         self.back.set_delay([c.back_delay_s for c in cases])
         self._block = -1
@@ -617,8 +654,14 @@ class ClosedLoop:
             np.zeros(B),
             z2.copy(),
             np.zeros((B, 4)),
-            np.zeros((B, 5)),
+            np.zeros((B, BACK_WIDTH)),
         )
+        self.pose = np.zeros((B, 3))
+        """``(B, 3)`` the car's pose [x m, y m, heading rad] (course: the track's start)."""
+        for i, c in enumerate(cases):
+            if c.scenario == "course":
+                self.pose[i] = start_pose(load_track(c.track))
+        self.seen = seen_state(self.pose, history, [c.seen_pose == "integrated" for c in cases])
         self._no_input = np.zeros((B, 0, 2))
         self.n = 0
 
@@ -689,8 +732,15 @@ class ClosedLoop:
                 self.obs,
                 self.buf,
                 x_in if x_in.shape[1] else self._no_input,
+                self.pose,
+                self.seen,
             )
             self.n = end
+
+    def advance(self, steps: int, x_o: Array) -> None:
+        """``steps`` steps with the operator's command ``x_o`` ``(B, 2)`` held over them."""
+        x_in = np.ascontiguousarray(np.broadcast_to(x_o[:, None, :], (x_o.shape[0], steps, 2)))
+        self._run(self.n + steps, x_in)  # every row is the same command
 
     def tick(self, x_o: Array | None = None) -> None:
         """One step; ``x_o`` ``(B, 2)``, if given, replaces the operator models' command."""
@@ -714,9 +764,9 @@ def simulate(
     ``progress`` is called with the number of steps done since its previous call.
     """
     out: dict[int, CaseOutcome] = {}
-    groups: dict[float, list[int]] = {}
+    groups: dict[tuple[float, bool], list[int]] = {}
     for i, c in enumerate(cases):
-        groups.setdefault(c.dt_s, []).append(i)
+        groups.setdefault((c.dt_s, c.scenario == "course"), []).append(i)
     for idxs in groups.values():
         for i, o in zip(idxs, _simulate_batch([cases[i] for i in idxs], progress), strict=True):
             out[i] = o
@@ -726,12 +776,21 @@ def simulate(
 def _simulate_batch(
     cases: Sequence[SimCase], progress: Callable[[int], None] | None
 ) -> list[CaseOutcome]:
+    if cases[0].scenario == "course":
+        from teleop_core.course import simulate_course  # the course runner builds on this module
+
+        return simulate_course(cases, progress)
     loop = ClosedLoop(cases)
     loop.run(progress)
+    return outcomes_of(loop, loop.n_steps)
+
+
+def outcomes_of(loop: ClosedLoop, n_steps: IntArray) -> list[CaseOutcome]:
+    """Each case's outcome from a loop that ran case ``i`` for ``n_steps[i]`` steps."""
     dt, obs, every = loop.dt, loop.obs, loop.obs.every
     outcomes = []
-    for i, c in enumerate(cases):
-        n_i = int(loop.n_steps[i])
+    for i, c in enumerate(loop.cases):
+        n_i = max(1, int(n_steps[i]))
         m_plot = (n_i + every - 1) // every
         vehicle = response_metrics(obs.y_r_speed[i, :n_i], dt, c.target)
         operator = response_metrics(obs.y_o_speed[i, :n_i], dt, c.target)

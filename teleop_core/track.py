@@ -496,6 +496,12 @@ def load_track(name_or_path: str | pathlib.Path) -> Track:
     return read_track_csv(p)
 
 
+def start_pose(track: Track) -> Array:
+    """``(3,)`` the lap's start: the centreline at ``s = 0``, heading along it [x m, y m, rad]."""
+    xy = track.point_at(np.zeros(1))[0]
+    return np.array([xy[0], xy[1], float(track.heading_at(np.zeros(1))[0])])
+
+
 def write_shipped_tracks(directory: str | pathlib.Path = TRACKS_DIR) -> None:
     """Write the shipped tracks' CSV files into ``directory``, 6 decimals (1 µm: the rounding
     changes the vertex curvature by about 0.1%; 4 decimals would change it by 10%)."""
