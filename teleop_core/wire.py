@@ -606,6 +606,18 @@ def _num_pair(obj: dict[str, Any], key: str, what: str) -> Pair:
     return (float(a), float(b))
 
 
+def _pose(obj: dict[str, Any], what: str) -> tuple[float, float, float] | None:
+    """The optional ``pose``: absent or null, or three finite numbers."""
+    v = obj.get("pose")
+    if v is None:
+        return None
+    ok = isinstance(v, list) and len(v) == 3
+    ok = ok and all(not isinstance(x, bool) and isinstance(x, int | float) for x in v)
+    if not ok or not all(math.isfinite(x) for x in v):
+        raise WireError("malformed", f"{what}: pose must be a list of three finite numbers")
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
 def _b_object(obj: dict[str, Any], what: str) -> Pair:
     b = obj.get("b")
     if not isinstance(b, dict) or set(b) != {"speed", "steering"}:
@@ -778,6 +790,15 @@ class Status:
     setpoint: Pair = (0.0, 0.0)
     """What the car was told last: speed setpoint (m/s) and steering angle (rad), after the
     limits (optional when parsing)."""
+    pose: tuple[float, float, float] | None = None
+    """The car's pose in its world, ``[x m, y m, heading rad]`` (the simulator on a track;
+    null for backends without one; optional when parsing)."""
+    progress_m: float | None = None
+    """Progress along the track's centreline, m, unwrapped (optional when parsing)."""
+    off_track: bool | None = None
+    """Beyond the track's edges (optional when parsing)."""
+    track: str | None = None
+    """The track's name (optional when parsing)."""
 
     def to_json(self) -> bytes:
         return json.dumps(
@@ -808,6 +829,10 @@ class Status:
                 "backend_health": self.backend_health,
                 "insecure_link": self.insecure_link,
                 "setpoint": list(self.setpoint),
+                "pose": None if self.pose is None else list(self.pose),
+                "progress_m": self.progress_m,
+                "off_track": self.off_track,
+                "track": self.track,
             }
         ).encode()
 
@@ -857,4 +882,8 @@ class Status:
             backend_health=backend_health,
             insecure_link=_boolean(obj, "insecure_link", w) if "insecure_link" in obj else False,
             setpoint=_num_pair(obj, "setpoint", w) if "setpoint" in obj else (0.0, 0.0),
+            pose=_pose(obj, w),
+            progress_m=_number(obj, "progress_m", w, allow_none=True),
+            off_track=_boolean(obj, "off_track", w) if obj.get("off_track") is not None else None,
+            track=_string(obj, "track", w) if obj.get("track") is not None else None,
         )

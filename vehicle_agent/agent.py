@@ -30,6 +30,7 @@ from vehicle_agent.audit import SafetyAudit
 from vehicle_agent.backends import (
     DriveBackend,
     ReportsHealth,
+    ReportsWorld,
     max_speed_mps,
     steering_range_rad,
 )
@@ -226,6 +227,15 @@ class VehicleAgent(ClosesOnExit):
             status = result.status
             if isinstance(self.backend, ReportsHealth):
                 status = dataclasses.replace(status, backend_health=self.backend.health())
+            if isinstance(self.backend, ReportsWorld):
+                w = self.backend.world()
+                status = dataclasses.replace(
+                    status,
+                    pose=w.pose,
+                    progress_m=w.progress_m,
+                    off_track=w.off_track,
+                    track=w.track,
+                )
             if self.settings.insecure_link:
                 status = dataclasses.replace(status, insecure_link=True)
             self._put(self._status_pub, status.to_json())

@@ -11,6 +11,7 @@ from pydantic import Field, field_validator, model_validator
 from pydantic_settings import SettingsConfigDict
 
 from teleop_core import params
+from teleop_core.track import load_track
 from teleop_core.vehicle import VehicleParams
 from teleop_runtime.params import limits
 from teleop_runtime.settings import ZenohSettings
@@ -35,6 +36,10 @@ class VehicleSettings(ZenohSettings):
     """Status publication rate, Hz."""
     serial: str = "/dev/ttyACM0"
     """Serial port of the VESC (``--backend vesc``)."""
+    track: str = "oval"
+    """Track the simulated car drives on (``--backend sim``): a shipped track (oval,
+    figure_eight, circuit) or a track CSV file (docs/course.md's format); it starts at the
+    track's start, and its status carries its pose, progress and off-track state."""
     seed: int | None = None
     """Seed of the link emulator's jitter and loss draws; None: fresh entropy."""
 
@@ -127,6 +132,12 @@ class VehicleSettings(ZenohSettings):
     @classmethod
     def _topic(cls, v: str) -> str:
         return validate_topic(v)
+
+    @field_validator("track")
+    @classmethod
+    def _track(cls, v: str) -> str:
+        load_track(v)  # a ValueError names the file and line, or the unknown name
+        return v
 
     @field_validator("ros_router")
     @classmethod

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import statistics
 import time
 from collections.abc import Callable
@@ -48,6 +49,10 @@ def test_commands_drive_the_simulated_car(start_agent: StartAgent, station: Stat
     assert st.speed > 2.5
     assert st.link_ok
     assert st.mode == Mode.WAVE
+    # the simulated car drives on its track (the oval by default) and reports where it is
+    assert st.track == "oval" and st.pose is not None and st.progress_m is not None
+    assert st.progress_m > 0.5 and math.hypot(st.pose[0], st.pose[1] + 6.0) > 0.5
+    assert st.off_track is not None
 
 
 @pytest.mark.parametrize("delay_s", [0.0, 0.5, 1.0])

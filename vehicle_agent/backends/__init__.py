@@ -10,7 +10,14 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any, cast
 
-from vehicle_agent.backends.base import DriveBackend, Measurement, ReportsHealth
+from teleop_core.track import load_track
+from vehicle_agent.backends.base import (
+    DriveBackend,
+    Measurement,
+    ReportsHealth,
+    ReportsWorld,
+    WorldState,
+)
 from vehicle_agent.backends.sim import SimBackend
 
 if TYPE_CHECKING:
@@ -20,7 +27,9 @@ __all__ = [
     "DriveBackend",
     "Measurement",
     "ReportsHealth",
+    "ReportsWorld",
     "SimBackend",
+    "WorldState",
     "make_backend",
     "ros2_config",
     "vesc_config",
@@ -77,7 +86,7 @@ def max_speed_mps(settings: VehicleSettings) -> float | None:
 def make_backend(settings: VehicleSettings) -> DriveBackend:
     """Open the backend the settings name."""
     if settings.backend == "sim":
-        return SimBackend(settings.vehicle_params())
+        return SimBackend(settings.vehicle_params(), load_track(settings.track))
     if settings.backend == "ros2":
         ros2 = importlib.import_module("vehicle_agent.backends.ros2")
         return cast(DriveBackend, ros2.Ros2Backend(ros2_config(settings)))

@@ -42,3 +42,25 @@ class ReportsHealth(Protocol):
     odometry) reports it; the agent puts the result in its status as ``backend_health``."""
 
     def health(self) -> dict[str, Any]: ...
+
+
+@dataclass(frozen=True)
+class WorldState:
+    """Where a car that knows its world (the simulator on a track) is."""
+
+    pose: tuple[float, float, float]
+    """x, y (m) and heading (rad, unwrapped, counter-clockwise) in the track's frame."""
+    progress_m: float
+    """Progress along the track's centreline from its start, m (unwrapped)."""
+    off_track: bool
+    """Beyond the track's edges less the car's half width."""
+    track: str
+    """The track's name."""
+
+
+@runtime_checkable
+class ReportsWorld(Protocol):
+    """A backend that knows the car's pose in a world reports it; the agent puts it in its
+    status (``pose``, ``progress_m``, ``off_track``, ``track``)."""
+
+    def world(self) -> WorldState: ...
