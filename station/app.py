@@ -22,7 +22,7 @@ from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
-from station.api import dashboard, faults, routes, ws
+from station.api import dashboard, faults, routes, world, ws
 from station.api.deps import allowed_origins
 from station.api.guard import BrowserGuard, allowed_hosts
 from station.runtime import StationRuntime
@@ -95,6 +95,7 @@ def create_app(settings: StationSettings, runtime: StationRuntime | None = None)
     app.include_router(ws.router)
     app.include_router(dashboard.router)
     app.include_router(faults.router)
+    app.include_router(world.router)
     _docs(app)
     web = settings.web_dir or WEB_DIR
     if (web / "index.html").exists():

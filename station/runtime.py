@@ -31,6 +31,8 @@ from station.operator import OperatorController, Snapshot, live_tank
 from station.recording import Recorder, export_csv
 from station.runs import Run, RunRegistry, RunRequest, run_metrics
 from station.settings import StationSettings
+from station.world import WorldView
+from teleop_core import params
 from teleop_core.wire import LinkConfig, Status, VehicleFeedback
 from teleop_runtime.loop import FixedRateLoop, control_loop
 from teleop_runtime.perf import PerfProbe
@@ -119,6 +121,8 @@ class StationRuntime:
         """Timing samples for ``teleop-bench live`` (``GET /api/perf``)."""
         self.link = StationLink(settings, self.controller, self.perf)
         self.link.on_status = self._on_status
+        self.world = WorldView(math.ceil(params.DELAY_S.upper / settings.period_s) + 4)
+        """The car on its track for the views (the sim backend's status pose)."""
         self.faults = FaultBoard(settings.vehicle_id)
         self._faults_applied = -1
         self.loop = control_loop(
@@ -214,6 +218,7 @@ class StationRuntime:
         rec = self.session_recorder
         if rec is not None:
             log_snapshot(rec, snap, self.controller.smith_on)
+        self.world.on_tick(snap, self.controller.smith_on)
         for listener in list(self.listeners):
             listener(snap)
         end = time.monotonic()
@@ -336,7 +341,9 @@ class StationRuntime:
         return out
 
     def _on_status(self, status: Status, t_station: float) -> None:
-        """The car's setpoint into the recordings' ``/drive`` (those with ROS 2 channels)."""
+        """The car's setpoint into the recordings' ``/drive`` (those with ROS 2 channels), its
+        pose into the views' world."""
+        self.world.on_status(status)
         for rec in self._recorders():
             rec.log_drive(t_station, status.setpoint[0], status.setpoint[1])
 

@@ -526,3 +526,38 @@ def test_token_and_vehicle_disconnected(browser: Browser, tmp_path: Path) -> Non
         if station.poll() is None:
             station.send_signal(signal.SIGTERM)
         assert station.wait(10) in (0, -signal.SIGTERM)
+
+
+def test_the_map_draws_the_track_and_the_car_where_its_status_says(
+    dash: Dashboard, live: Live
+) -> None:
+    """The simulated car drives on the oval (its default track): the map fetches the track and
+    draws its surface and borders, and the car at the pose its status reports."""
+    page = dash.page
+    page.wait_for_function(
+        "(c => c.dataset.track === 'oval' && Number(c.dataset.trackPoints) > 100 && c.dataset.car)"
+        "(document.querySelector('#map-canvas'))",
+        timeout=WAIT * 1000,
+    )
+    world = live.api.get("/api/world").json()
+    assert world["track"] == "oval" and world["track_known"]
+    drawn = [float(v) for v in page.locator("#map-canvas").get_attribute("data-car").split(",")]
+    assert drawn[:2] == pytest.approx(world["pose"][:2], abs=0.05)  # the car is at rest
+    track = live.api.get("/api/world/track").json()
+    assert len(track["left"]) == len(track["right"]) > 100
+    # pixels: the track's surface colour and the car's are on the canvas, not just a blank
+    counts = page.evaluate(
+        """() => {
+          const c = document.querySelector('#map-canvas');
+          const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+          let surface = 0, car = 0;
+          for (let i = 0; i < d.length; i += 4) {
+            if (d[i] === 0x39 && d[i + 1] === 0x42 && d[i + 2] === 0x4f) surface++;
+            if (d[i] === 0x4f && d[i + 1] === 0xa3 && d[i + 2] === 0xff) car++;
+          }
+          return {surface, car};
+        }"""
+    )
+    assert counts["surface"] > 5000 and counts["car"] > 10, counts
+    assert "oval" in dash.text("#map-info")
+    page.locator("#map").screenshot(path=str(ARTIFACTS / "dashboard-map.png"))

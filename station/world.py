@@ -1,0 +1,138 @@
+"""The car in its world, for the live views (viser's scene, the dashboard's map).
+
+The car's pose comes from its status (``pose``, ``track``, ``progress_m``, ``off_track``: the
+sim backend on a track, docs/course.md); the track's geometry from the shipped track of that
+name (a car on a track file the station does not have shows without the track). The ghost is
+the Smith correction on poses (:mod:`teleop_core.seen`, at batch 1, every station tick): the
+car's pose composed with the Smith model's motion over the measured forward delay, i.e. where
+the car will be when the command sent now arrives. The status is not delayed by the station's
+emulated delay (only by the real network), hence the forward delay rather than the round
+trip. Without the Smith predictor there is no ghost.
+
+Thread-safe: the zenoh thread delivers statuses, the control loop ticks, the views read.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import deque
+from typing import Any
+
+import numpy as np
+
+from station.operator import Snapshot
+from teleop_core.seen import reset_seen, seen_state, seen_steps
+from teleop_core.track import SHIPPED, Track, load_track
+from teleop_core.wire import Status
+
+TRAIL_POINTS = 600
+"""Poses kept for the trail (a minute of statuses at 10 Hz)."""
+TRAIL_STEP_M = 0.05
+"""A status pose joins the trail once the car moved this far from the last point, m."""
+GEOMETRY_STEP_M = 0.25
+"""The track's polylines for drawing are decimated to about this spacing, m."""
+
+
+def track_geometry(track: Track) -> dict[str, Any]:
+    """The centreline and both borders as ``[[x, y], ...]`` (m), about every
+    :data:`GEOMETRY_STEP_M`, plus the lap length (m) and the start pose."""
+    spacing = float(np.median(track.seg_len))
+    every = max(1, round(GEOMETRY_STEP_M / spacing))
+    right, left = track.borders()
+
+    def pts(a: np.ndarray) -> list[list[float]]:
+        return [[round(float(x), 3), round(float(y), 3)] for x, y in a[::every]]
+
+    return {
+        "name": track.name,
+        "length_m": track.length,
+        "centre": pts(track.xy),
+        "left": pts(left),
+        "right": pts(right),
+    }
+
+
+class WorldView:
+    """The latest car pose, its trail, the ghost and the track, for drawing."""
+
+    def __init__(self, history_steps: int) -> None:
+        """``history_steps``: station ticks the ghost's history covers (the longest forward
+        delay)."""
+        self._lock = threading.Lock()
+        self.track_name: str | None = None
+        self.track: Track | None = None
+        self._geometry: dict[str, Any] | None = None
+        self.pose: tuple[float, float, float] | None = None
+        self.progress_m: float | None = None
+        self.off_track: bool | None = None
+        self.trail: deque[tuple[float, float]] = deque(maxlen=TRAIL_POINTS)
+        self.ghost: tuple[float, float, float] | None = None
+        self._seen = seen_state(np.zeros((1, 3)), history_steps)
+        self._last_t: float | None = None
+        self._received = np.zeros(1, dtype=bool)
+        self._pose = np.zeros((1, 3))
+
+    def on_status(self, status: Status) -> None:
+        """Take a status (the zenoh thread); statuses without a pose are ignored."""
+        if status.pose is None:
+            return
+        with self._lock:
+            changed = status.track != self.track_name
+            if changed:
+                self.track_name = status.track
+                self.track = None
+                self._geometry = None
+                if status.track in SHIPPED:
+                    self.track = load_track(status.track)
+                    self._geometry = track_geometry(self.track)
+                self.trail.clear()
+            if changed or not self._received[0]:
+                reset_seen(self._seen, np.array([status.pose]))
+            self.pose = status.pose
+            self.progress_m = status.progress_m
+            self.off_track = status.off_track
+            x, y, _ = status.pose
+            if not self.trail or math.dist(self.trail[-1], (x, y)) >= TRAIL_STEP_M:
+                self.trail.append((x, y))
+            self._pose[0] = status.pose
+            self._received[0] = True
+
+    def on_tick(self, s: Snapshot, smith_on: bool) -> None:
+        """Advance the ghost by one station tick (the control loop's thread)."""
+        dt = 0.0 if self._last_t is None else max(s.t - self._last_t, 0.0)
+        self._last_t = s.t
+        with self._lock:
+            if not self._received[0] or dt <= 0.0:
+                return
+            fwd = s.measured.delay_forward_s
+            seen_steps(
+                self._seen,
+                np.array([smith_on]),
+                np.array([s.y_o], dtype=np.float64),
+                np.array([s.yhat], dtype=np.float64),
+                self._received,
+                self._pose,
+                np.array([math.nan if fwd is None else fwd]),
+                dt,
+            )
+            p = self._seen.seen[0]
+            self.ghost = (float(p[0]), float(p[1]), float(p[2])) if smith_on else None
+
+    def state(self) -> dict[str, Any]:
+        """What the map draws (``GET /api/world``)."""
+        with self._lock:
+            return {
+                "track": self.track_name,
+                "track_known": self._geometry is not None,
+                "pose": None if self.pose is None else list(self.pose),
+                "progress_m": self.progress_m,
+                "off_track": self.off_track,
+                "ghost": None if self.ghost is None else list(self.ghost),
+                "trail": [list(p) for p in self.trail],
+            }
+
+    def geometry(self) -> dict[str, Any] | None:
+        """The track's polylines (``GET /api/world/track``), None before a known track."""
+        with self._lock:
+            return self._geometry

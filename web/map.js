@@ -1,0 +1,118 @@
+// Top-down map of the car on its track (docs/course.md): the track's surface and borders from
+// GET /api/world/track, the car, its trail and the Smith ghost from GET /api/world, 10 times a
+// second. Self-contained: it only reads the API and draws into #map-canvas.
+
+import { get } from "./api.js";
+
+const POLL_MS = 100;
+const canvas = document.getElementById("map-canvas");
+const info = document.getElementById("map-info");
+const ctx = canvas.getContext("2d");
+let geometry = null; // {name, centre, left, right, length_m}
+let trackName = null;
+let view = null; // {scale, ox, oy}: world metres -> canvas pixels
+
+function fit(points) {
+  let [x0, y0, x1, y1] = [Infinity, Infinity, -Infinity, -Infinity];
+  for (const [x, y] of points) {
+    x0 = Math.min(x0, x); x1 = Math.max(x1, x);
+    y0 = Math.min(y0, y); y1 = Math.max(y1, y);
+  }
+  const pad = 20;
+  const scale = Math.min((canvas.width - 2 * pad) / (x1 - x0 || 1), (canvas.height - 2 * pad) / (y1 - y0 || 1));
+  // centred; y up in the world, down on the canvas
+  const ox = pad + (canvas.width - 2 * pad - scale * (x1 - x0)) / 2 - scale * x0;
+  const oy = canvas.height - pad - (canvas.height - 2 * pad - scale * (y1 - y0)) / 2 + scale * y0;
+  return { scale, ox, oy };
+}
+
+const px = ([x, y]) => [view.ox + view.scale * x, view.oy - view.scale * y];
+
+function path(points, close) {
+  ctx.beginPath();
+  points.forEach((p, i) => {
+    const [u, v] = px(p);
+    if (i === 0) ctx.moveTo(u, v); else ctx.lineTo(u, v);
+  });
+  if (close) ctx.closePath();
+}
+
+function car(pose, fill, stroke) {
+  const [u, v] = px(pose);
+  const size = Math.max(6, 0.5 * view.scale);
+  ctx.save();
+  ctx.translate(u, v);
+  ctx.rotate(-pose[2]);
+  ctx.beginPath();
+  ctx.moveTo(size, 0);
+  ctx.lineTo(-0.6 * size, 0.5 * size);
+  ctx.lineTo(-0.6 * size, -0.5 * size);
+  ctx.closePath();
+  if (fill) { ctx.fillStyle = fill; ctx.fill(); }
+  if (stroke) { ctx.strokeStyle = stroke; ctx.lineWidth = 2; ctx.stroke(); }
+  ctx.restore();
+}
+
+function draw(state) {
+  ctx.clearRect(0, 0, canvas.width, canvas.height);
+  if (!view) return;
+  let drawn = 0;
+  if (geometry) {
+    // the surface: both borders as one even-odd path (a ring on a loop)
+    ctx.beginPath();
+    for (const edge of [geometry.left, geometry.right]) {
+      edge.forEach((p, i) => {
+        const [u, v] = px(p);
+        if (i === 0) ctx.moveTo(u, v); else ctx.lineTo(u, v);
+      });
+      ctx.closePath();
+    }
+    ctx.fillStyle = "#39424f";
+    ctx.fill("evenodd");
+    ctx.strokeStyle = "#d8dee9";
+    ctx.lineWidth = 1.5;
+    for (const edge of [geometry.left, geometry.right]) { path(edge, true); ctx.stroke(); }
+    ctx.setLineDash([4, 6]);
+    ctx.strokeStyle = "#7b8595";
+    path(geometry.centre, true);
+    ctx.stroke();
+    ctx.setLineDash([]);
+    drawn += geometry.left.length + geometry.right.length;
+  }
+  if (state.trail.length > 1) {
+    ctx.strokeStyle = "#4fa3ff";
+    ctx.lineWidth = 2;
+    path(state.trail, false);
+    ctx.stroke();
+  }
+  if (state.ghost) car(state.ghost, null, "#f0a028");
+  if (state.pose) car(state.pose, state.off_track ? "#e5484d" : "#4fa3ff", "#ffffff");
+  canvas.dataset.track = trackName || "";
+  canvas.dataset.trackPoints = String(drawn);
+  canvas.dataset.trail = String(state.trail.length);
+  canvas.dataset.car = state.pose ? state.pose.map((v) => v.toFixed(3)).join(",") : "";
+  canvas.dataset.ghost = state.ghost ? "1" : "";
+}
+
+async function poll() {
+  try {
+    const state = await get("/api/world");
+    if (state.track !== trackName) {
+      trackName = state.track;
+      geometry = state.track_known ? await get("/api/world/track") : null;
+      view = geometry ? fit(geometry.left.concat(geometry.right)) : null;
+    }
+    if (!view && state.pose) view = fit([[state.pose[0] - 10, state.pose[1] - 10], [state.pose[0] + 10, state.pose[1] + 10]]);
+    if (state.pose) {
+      const lap = geometry ? ` of ${geometry.length_m.toFixed(1)} m` : "";
+      info.textContent = `${trackName || "unknown track"} · progress ${state.progress_m.toFixed(1)} m${lap}` +
+        (state.off_track ? " · OFF TRACK" : "") + (state.ghost ? " · ghost: Smith prediction" : "");
+    }
+    draw(state);
+  } catch (e) {
+    info.textContent = `map: ${e.message}`;
+  }
+  setTimeout(poll, POLL_MS);
+}
+
+poll();
