@@ -4,7 +4,10 @@
   ``x_o, y_o, x_r, y_r``; wave variables ``u_o, v_o, u_r, v_r``; channel energy and both ports'
   dissipation; measured forward and back delay. A selector picks the channel (speed/steering).
 - 3D: the car's pose integrated from its measured speed and yaw rate on a grid and, with the
-  Smith predictor on, a ghost at the pose the operator's prediction implies.
+  Smith predictor on, a ghost at the pose the operator's prediction implies. When the car
+  reports its pose on a track (the sim backend, :mod:`station.world`), the scene draws the
+  track's surface, borders and centreline, the car at its reported pose, its trail, and the
+  ghost from the Smith correction on poses.
 - Controls: delay and ``b`` sliders, mode and encoder dropdowns, arm and e-stop. They follow
   changes made elsewhere, so every browser shows the same values. Only the e-stop acts unless the
   station runs with ``viser_controls`` (viser's server checks no token, Host or Origin); then the
@@ -29,6 +32,7 @@ from station.config import ConfigError, LiveConfig
 from station.operator import Snapshot
 from station.runtime import StationRuntime
 from station.scene import PlanarPose
+from station.world import polyline_segments, surface_mesh
 from teleop_core.modes import Encoder, Mode
 
 log = logging.getLogger(__name__)
@@ -121,6 +125,8 @@ class LiveView:
         self._last_t: float | None = None
         self._syncing = False
         self.frames = 0
+        self.track_drawn: str | None = None
+        """The track whose geometry the scene shows (None: none yet)."""
         self._build_gui()
         self._build_scene()
         runtime.listeners.append(self._on_tick)
@@ -287,15 +293,18 @@ class LiveView:
             self.runtime.settings.period_s if self._last_t is None else max(s.t - self._last_t, 0.0)
         )
         self._last_t = s.t
-        self.pose.step(s.y_r[0], s.y_r[1], dt)
-        if self.runtime.controller.smith_on:
-            self.ghost_pose.step(s.yhat[0], s.yhat[1], dt)
+        if self.runtime.world.pose is not None:
+            pass  # the car reports its pose: the draw thread places car and ghost from it
         else:
-            self.ghost_pose.x, self.ghost_pose.y, self.ghost_pose.heading = (
-                self.pose.x,
-                self.pose.y,
-                self.pose.heading,
-            )
+            self.pose.step(s.y_r[0], s.y_r[1], dt)
+            if self.runtime.controller.smith_on:
+                self.ghost_pose.step(s.yhat[0], s.yhat[1], dt)
+            else:
+                self.ghost_pose.x, self.ghost_pose.y, self.ghost_pose.heading = (
+                    self.pose.x,
+                    self.pose.y,
+                    self.pose.heading,
+                )
         self._ticks += 1
         if self._ticks % self._keep_every == 0:
             self.history.append(s)
@@ -328,6 +337,7 @@ class LiveView:
                 t, col("channel"), col("diss_o"), col("diss_r"), col("term_r")
             )  # fmt: skip
             self.plots["delay"].data = (t, np.nan_to_num(delays[0]), np.nan_to_num(delays[1]))
+            self._place_from_world()
             self.car.position = (self.pose.x, self.pose.y, 0.075)
             self.car.wxyz = self.pose.wxyz()
             self.ghost.visible = self.runtime.controller.smith_on
@@ -337,6 +347,49 @@ class LiveView:
         if self.follow.value and self.frames % FOLLOW_EVERY == 0:
             self._follow()
         self.frames += 1
+
+    def _place_from_world(self) -> None:
+        """With a pose from the car (a track world): draw the track once per track, the car and
+        the ghost at the world's poses, and the trail (5 times a second)."""
+        world = self.runtime.world
+        state = world.state()
+        if state["pose"] is None:
+            return
+        if state["track"] != self.track_drawn:
+            self._draw_track(world.geometry())
+            self.track_drawn = state["track"]
+        self.pose.x, self.pose.y, self.pose.heading = state["pose"]
+        ghost = state["ghost"] or state["pose"]
+        self.ghost_pose.x, self.ghost_pose.y, self.ghost_pose.heading = ghost
+        if self.frames % FOLLOW_EVERY == 0 and len(state["trail"]) > 1:
+            self.server.scene.add_line_segments(
+                "/trail",
+                polyline_segments(state["trail"], False, 0.02),
+                (80, 160, 255),
+                thickness=0.04,
+            )
+
+    def _draw_track(self, geometry: dict[str, Any] | None) -> None:
+        scene = self.server.scene
+        if geometry is None:
+            for name in ("/track/surface", "/track/left", "/track/right", "/track/centre"):
+                scene.remove_by_name(name)
+            return
+        vertices, faces = surface_mesh(geometry, 0.001)
+        scene.add_mesh_simple("/track/surface", vertices, faces, color=(70, 78, 90), side="double")
+        for edge in ("left", "right"):
+            scene.add_line_segments(
+                f"/track/{edge}",
+                polyline_segments(geometry[edge], True, 0.01),
+                (235, 235, 235),
+                thickness=0.05,
+            )
+        scene.add_line_segments(
+            "/track/centre",
+            polyline_segments(geometry["centre"][::2], True, 0.01),
+            (150, 150, 150),
+            thickness=0.02,
+        )
 
     def _follow(self) -> None:
         """Chase camera: behind and above the car, looking at it."""

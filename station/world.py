@@ -53,6 +53,30 @@ def track_geometry(track: Track) -> dict[str, Any]:
     }
 
 
+def surface_mesh(geometry: dict[str, Any], z: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """The track's surface as a triangle strip between its borders: vertices ``(2N, 3)``
+    (left, right alternating) and faces ``(2N, 3)`` (closed around the loop)."""
+    left = np.asarray(geometry["left"], dtype=np.float64)
+    right = np.asarray(geometry["right"], dtype=np.float64)
+    n = left.shape[0]
+    v = np.empty((2 * n, 3))
+    v[0::2, :2], v[1::2, :2], v[:, 2] = left, right, z
+    i = np.arange(n)
+    a, b, c, d = 2 * i, 2 * i + 1, (2 * i + 2) % (2 * n), (2 * i + 3) % (2 * n)
+    faces = np.concatenate([np.stack([a, b, c], 1), np.stack([b, d, c], 1)]).astype(np.int32)
+    return v, faces
+
+
+def polyline_segments(points: Any, closed: bool, z: float = 0.0) -> np.ndarray:
+    """``(M, 2, 3)`` line segments through ``points`` ``[[x, y], ...]`` (joined back to the first
+    if ``closed``), at height ``z``."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    q = np.concatenate([p, p[:1]]) if closed else p
+    seg = np.zeros((max(q.shape[0] - 1, 0), 2, 3))
+    seg[:, 0, :2], seg[:, 1, :2], seg[:, :, 2] = q[:-1], q[1:], z
+    return seg
+
+
 class WorldView:
     """The latest car pose, its trail, the ghost and the track, for drawing."""
 

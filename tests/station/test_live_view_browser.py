@@ -114,3 +114,20 @@ def test_rest_changes_show_in_the_live_view_and_back(viser_system: LiveStation, 
             "the viser control to reach the config",
         )
         c.patch("/api/config", json={"delay_s": 0.0, "b": {"speed": 7.5}})
+
+
+def test_the_scene_draws_the_track_and_puts_the_car_at_its_reported_pose(
+    viser_system: LiveStation, page: Page
+) -> None:
+    view = viser_system.server.config.app.state.view  # type: ignore[attr-defined]
+    world = viser_system.runtime.world
+    wait_until(lambda: view.track_drawn == "oval", 10, "the oval in the scene")
+    pose = world.state()["pose"]
+    wait_until(
+        lambda: abs(view.car.position[0] - pose[0]) + abs(view.car.position[1] - pose[1]) < 0.05,
+        5,
+        "the car box at the status pose",
+    )
+    assert view.car.position[1] == pytest.approx(-6.0, abs=1.0)  # on the oval's lower straight
+    page.add_style_tag(content='[class*="Notification"] { display: none !important; }')
+    page.screenshot(path=str(ARTIFACTS / "live_view_track.png"), timeout=90_000)
