@@ -100,3 +100,34 @@ def test_malformed_and_foreign_feedback_is_counted_and_ignored() -> None:
     assert c.dropped["malformed"] + c.dropped["version"] == 3
     assert c.feedback is None and snap.y_r == (0.0, 0.0)
     assert len(sent) == 1  # the loop went on and published its command
+
+
+class Steered(Held):
+    """A steering source that records the torque it is asked for (the wheel's force feedback)."""
+
+    def __init__(self, steering: float) -> None:
+        self.value = OperatorInput(0.0, steering, connected=True)
+        self.torques: list[float] = []
+
+    def feedback(self, torque: float) -> None:
+        self.torques.append(torque)
+
+
+def test_the_wheel_is_asked_for_the_steering_channels_y_o_over_b() -> None:
+    """Force feedback: every tick the input is asked for ``y_o[steering] / b_steering``
+    (docs/g29.md), clamped to [-1, 1]; with a left steering command and nothing back from the
+    car, the matched port's ``y_o = (b/2) x_o`` pulls the wheel with half the command."""
+    store = ConfigStore()
+    wheel = Steered(0.5)
+    c = OperatorController(
+        "car0", 0.005, store, InputManager(wheel), lambda _: None, VehicleParams(),
+        np.random.default_rng(0),
+    )  # fmt: skip
+    snaps = [c.tick(1.0 + 0.005 * k) for k in range(5)]
+    b = store.current.b.steering
+    assert wheel.torques[-1] == snaps[-1].torque
+    assert snaps[-1].torque == np.clip(snaps[-1].y_o[1] / b, -1, 1)
+    assert snaps[-1].x_o[1] == 0.5 and snaps[-1].torque > 0  # positive: toward the left
+    wheel.value = OperatorInput(0.0, -1.0, connected=True)
+    c.tick(1.03)
+    assert wheel.torques[-1] < 0
