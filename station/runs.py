@@ -20,12 +20,13 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from station.inputs.course import CourseInput
 from station.inputs.script import ScriptedInput, ScriptSpec
 from station.recording import Recorder
 from teleop_core import params
 from teleop_core.metrics import ResponseMetrics, response_metrics
 from teleop_runtime.params import limits
-from teleop_runtime.specs import ManeuverSpec, OperatorSpec
+from teleop_runtime.specs import DriverSpec, ManeuverSpec, OperatorSpec
 
 
 class _Strict(BaseModel):
@@ -36,12 +37,14 @@ class RunRequest(_Strict):
     """A scripted run: the bench's scenario fields (BENCH.md), plus an optional configuration
     change applied first (same rules as ``PATCH /api/config``)."""
 
-    scenario: Literal["step", "tracking", "maneuver"] = "step"
+    scenario: Literal["step", "tracking", "maneuver", "course"] = "step"
     duration_s: Annotated[float, Field(gt=1, le=600)] = 15.0
     step: Annotated[float, limits(params.STEP)] = params.STEP.default
     target_speed: Annotated[float, limits(params.TARGET_SPEED)] = params.TARGET_SPEED.default
     operator: OperatorSpec = OperatorSpec()
     maneuver: ManeuverSpec = ManeuverSpec()
+    driver: DriverSpec = DriverSpec()
+    """Scenario course: the driver model (docs/course.md), on the track the car reports."""
     seed: Annotated[int, Field(ge=0)] = 0
     config: dict[str, Any] | None = None
 
@@ -58,6 +61,8 @@ class RunRequest(_Strict):
         )
 
     def target(self, v_max: float) -> float:
+        if self.scenario == "course":
+            return self.driver.max_speed_mps
         return self.target_speed if self.scenario == "tracking" else v_max * self.step
 
 
@@ -67,13 +72,16 @@ class Run:
     request: RunRequest
     config: dict[str, Any]
     recording: Path
-    script: ScriptedInput
+    script: ScriptedInput | CourseInput
     status: Literal["running", "done", "failed"] = "running"
     error: str | None = None
     t0: float | None = None
     operator_samples: list[tuple[float, float]] = field(default_factory=list)
     vehicle_samples: list[tuple[float, float]] = field(default_factory=list)
     metrics: dict[str, Any] | None = None
+    course_samples: list[tuple[float, float, bool]] = field(default_factory=list)
+    """Scenario course: ``(t, progress_m, off_track)`` from each status during the run."""
+    lap_length_m: float | None = None
     recorder: Recorder | None = None
     requested_at: float = 0.0
     started: bool = False
@@ -112,9 +120,32 @@ def _metrics(
     return response_metrics(np.interp(grid, t, y), dt, target)
 
 
+def course_metrics(run: Run) -> dict[str, Any]:
+    """A course run's lap figures from the car's statuses: ``progress_m`` driven along the
+    centreline, ``completed`` (a whole lap), ``lap_time_s`` (null if not), ``off_track_s``
+    (statuses off the track times their spacing)."""
+    samples = run.course_samples
+    if not samples or run.lap_length_m is None:
+        return {"progress_m": 0.0, "completed": False, "lap_time_s": None, "off_track_s": 0.0}
+    t = np.array([x[0] for x in samples])
+    s = np.array([x[1] for x in samples]) - samples[0][1]
+    off = np.array([x[2] for x in samples])
+    spacing = np.diff(t, prepend=t[0])
+    done = np.nonzero(s >= run.lap_length_m)[0]
+    return {
+        "progress_m": float(s.max()),
+        "completed": bool(done.size),
+        "lap_time_s": float(t[done[0]]) if done.size else None,
+        "off_track_s": float(spacing[off].sum()),
+        "lap_length_m": run.lap_length_m,
+    }
+
+
 def run_metrics(run: Run, dt: float, v_max: float) -> dict[str, Any]:
     target = run.request.target(v_max)
     out: dict[str, Any] = {"target": target}
+    if run.request.scenario == "course":
+        out["course"] = course_metrics(run)
     for key, samples in (("operator", run.operator_samples), ("vehicle", run.vehicle_samples)):
         m = _metrics(samples, run.request.duration_s, dt, target)
         out[key] = (

@@ -24,6 +24,7 @@ from station.config import ConfigStore, LiveConfig
 from station.faults import FaultBoard
 from station.inputs.base import InputSource
 from station.inputs.browser import BrowserInput
+from station.inputs.course import CourseInput
 from station.inputs.manager import InputManager, NoInput
 from station.inputs.script import ScriptedInput
 from station.link import StationLink
@@ -33,6 +34,7 @@ from station.runs import Run, RunRegistry, RunRequest, run_metrics
 from station.settings import StationSettings
 from station.world import WorldView
 from teleop_core import params
+from teleop_core.modes import Encoder
 from teleop_core.wire import LinkConfig, Status, VehicleFeedback
 from teleop_runtime.loop import FixedRateLoop, control_loop
 from teleop_runtime.perf import PerfProbe
@@ -344,6 +346,16 @@ class StationRuntime:
         """The car's setpoint into the recordings' ``/drive`` (those with ROS 2 channels), its
         pose into the views' world."""
         self.world.on_status(status)
+        run = self.runs.active
+        if (
+            run is not None
+            and run.status == "running"
+            and run.t0 is not None
+            and status.progress_m is not None
+        ):
+            run.course_samples.append(
+                (t_station - run.t0, status.progress_m, bool(status.off_track))
+            )
         for rec in self._recorders():
             rec.log_drive(t_station, status.setpoint[0], status.setpoint[1])
 
@@ -430,12 +442,29 @@ class StationRuntime:
         why = self.run_refusal()
         if why is not None:
             raise RuntimeError(why)
+        if req.scenario == "course" and self.world.track is None:
+            raise RuntimeError(
+                "a course run needs the car on a known track: its status reports no pose on a "
+                "shipped track (run the sim backend with --track)"
+            )
         if req.config:
             self.store.patch(req.config, source="run")
         run_id = self.runs.new_id()
-        script = ScriptedInput(req.spec(), self.settings.period_s)
+        script: ScriptedInput | CourseInput = ScriptedInput(req.spec(), self.settings.period_s)
+        if req.scenario == "course":
+            assert self.world.track is not None and self.world.pose is not None
+            script = CourseInput(
+                self.world.track,
+                req.driver.to_core(),
+                req.duration_s,
+                self.settings.period_s,
+                self.world.pose,
+                math.ceil(2 * params.DELAY_S.upper / self.settings.period_s) + 4,
+            )
         path = self.settings.record_dir / f"{run_id}.mcap"
         run = Run(run_id, req, self.store.current.model_dump(mode="json"), path, script)
+        if self.world.track is not None:
+            run.lap_length_m = self.world.track.length
         run.recorder = Recorder(
             path, {**self._metadata(), "run": req.model_dump_json()}, ros2=self.settings.record_ros2
         )
@@ -480,6 +509,10 @@ class StationRuntime:
             return
         if run.t0 is None and script.t0 is not None:
             run.t0 = script.t0
+        if isinstance(script, CourseInput):
+            cfg = self.store.current
+            yaw = cfg.mode.uses_waves and cfg.encoder is Encoder.MATCHED
+            script.observe_tick(snap, self.controller.smith_on, yaw, cfg.b.steering)
         if run.t0 is not None and now - run.t0 < run.request.duration_s:
             run.operator_samples.append((now - run.t0, snap.y_o[0]))
             if run.recorder is not None:

@@ -17,12 +17,12 @@ from pydantic import Field, ValidationError
 
 from teleop_core import params
 from teleop_core.delaytrace import ramp, read_trace
-from teleop_core.driver import DriverParams
 from teleop_core.modes import Encoder, Mode, Predictor
 from teleop_core.sim import SimCase
 from teleop_core.track import load_track
 from teleop_runtime.params import limits
 from teleop_runtime.specs import (
+    DriverSpec,
     ManeuverSpec,
     OperatorSpec,
     Strict,
@@ -47,32 +47,6 @@ class DelayRampSpec(Strict):
     to_s: Annotated[float, limits(params.DELAY_S)]
     start_s: Annotated[float, Field(ge=0, le=3600)] = 0.0
     over_s: Annotated[float, Field(ge=0, le=3600)] = 5.0
-
-
-class DriverSpec(Strict):
-    """The course scenario's driver model (:class:`teleop_core.driver.DriverParams`: fields,
-    defaults, units and bounds; a value out of bounds is refused naming the field)."""
-
-    lookahead_min_m: float = DriverParams.lookahead_min_m
-    lookahead_time_s: float = DriverParams.lookahead_time_s
-    lateral_accel_mps2: float = DriverParams.lateral_accel_mps2
-    decel_mps2: float = DriverParams.decel_mps2
-    brake_lead_s: float = DriverParams.brake_lead_s
-    max_speed_mps: float = DriverParams.max_speed_mps
-    min_speed_mps: float = DriverParams.min_speed_mps
-    reaction_s: float = DriverParams.reaction_s
-    steer_rate_per_s: float = DriverParams.steer_rate_per_s
-    speed_kp: float = DriverParams.speed_kp
-    speed_ki: float = DriverParams.speed_ki
-    throttle_per_mps: float = DriverParams.throttle_per_mps
-    wheelbase_m: float = DriverParams.wheelbase_m
-    max_steer_rad: float = DriverParams.max_steer_rad
-
-    def to_core(self) -> DriverParams:
-        try:
-            return DriverParams(**self.model_dump())
-        except ValueError as exc:
-            raise ValueError(f"field 'driver': {exc}") from None
 
 
 class CaseSpec(Strict):

@@ -1,14 +1,16 @@
 """Validated parameter groups shared by the bench's case files and the station's scripted runs:
-the operator model, the vehicle (and its model) and the random maneuvers (pydantic, strict).
+the operator model, the vehicle (and its model), the random maneuvers and the course driver
+(pydantic, strict).
 """
 
 from __future__ import annotations
 
 from typing import Annotated
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from teleop_core import params
+from teleop_core.driver import DriverParams
 from teleop_core.operators import ManeuverParams
 from teleop_core.vehicle import VehicleParams
 from teleop_runtime.params import limits
@@ -58,3 +60,31 @@ class ManeuverSpec(Strict):
 
     def to_core(self) -> ManeuverParams:
         return ManeuverParams(**self.model_dump())
+
+
+class DriverSpec(Strict):
+    """The course scenario's driver model (:class:`teleop_core.driver.DriverParams`: fields,
+    defaults, units and bounds; a value out of bounds is refused naming the field)."""
+
+    lookahead_min_m: float = DriverParams.lookahead_min_m
+    lookahead_time_s: float = DriverParams.lookahead_time_s
+    lateral_accel_mps2: float = DriverParams.lateral_accel_mps2
+    decel_mps2: float = DriverParams.decel_mps2
+    brake_lead_s: float = DriverParams.brake_lead_s
+    max_speed_mps: float = DriverParams.max_speed_mps
+    min_speed_mps: float = DriverParams.min_speed_mps
+    reaction_s: float = DriverParams.reaction_s
+    steer_rate_per_s: float = DriverParams.steer_rate_per_s
+    speed_kp: float = DriverParams.speed_kp
+    speed_ki: float = DriverParams.speed_ki
+    throttle_per_mps: float = DriverParams.throttle_per_mps
+    wheelbase_m: float = DriverParams.wheelbase_m
+    max_steer_rad: float = DriverParams.max_steer_rad
+
+    @model_validator(mode="after")
+    def _bounds(self) -> DriverSpec:
+        DriverParams(**self.model_dump())  # its ValueError names the field and the bounds
+        return self
+
+    def to_core(self) -> DriverParams:
+        return DriverParams(**self.model_dump())

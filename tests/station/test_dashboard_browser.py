@@ -314,6 +314,39 @@ def _stops(live: Live, timeout_s: float = 3.0) -> float:
     return time.monotonic() - start
 
 
+def test_a_course_run_drives_the_simulated_car_along_its_track(dash: Dashboard, live: Live) -> None:
+    """``{"scenario": "course"}``: the driver model drives the car through the real link on the
+    track its status reports (the oval), seeing the pose integrated from the delayed feedback.
+    Runs before the keyboard test, while the car still stands where it started."""
+    world = live.api.get("/api/world").json()
+    assert world["track"] == "oval" and world["off_track"] is False, world  # precondition
+    r = live.api.post("/api/runs", json={"scenario": "course", "duration_s": 6})
+    assert r.status_code == 409 and "arm" in r.text  # a run never arms the car
+    live.api.post("/api/arm").raise_for_status()
+    wait_until(lambda: live.state()["vehicle_flags"]["armed"], WAIT, "the vehicle to arm")
+    # raw mode: the steering command is the steering angle, so the driver is the bench's at zero
+    # delay (in the matched wave modes the reference steering servo's slow yaw-rate loop takes
+    # the car off the oval's turns: docs/course.md)
+    req = {"scenario": "course", "duration_s": 6, "config": {"mode": "raw"}}
+    r = live.api.post("/api/runs", json=req)
+    assert r.status_code == 202, r.text
+    run_id = r.json()["id"]
+    wait_until(
+        lambda: live.api.get(f"/api/runs/{run_id}").json()["status"] != "running",
+        30,
+        "the course run to end",
+    )
+    run = live.api.get(f"/api/runs/{run_id}").json()
+    assert run["status"] == "done", run
+    course = run["metrics"]["course"]
+    # 6 s from rest towards the driver's 5 m/s: well past 10 m along the centreline
+    assert course["progress_m"] > 10.0, course
+    assert course["off_track_s"] == 0.0, course
+    assert course["completed"] is False and course["lap_length_m"] == pytest.approx(77.7, 0.01)
+    bad = live.api.post("/api/runs", json={"scenario": "course", "driver": {"reaction_s": 9}})
+    assert bad.status_code == 422 and "reaction_s" in bad.text
+
+
 def test_keyboard_drives_and_the_estop_stops_the_car(dash: Dashboard, live: Live) -> None:
     page = dash.page
     _drive_until_moving(live, dash)
