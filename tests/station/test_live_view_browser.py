@@ -117,8 +117,10 @@ def test_rest_changes_show_in_the_live_view_and_back(viser_system: LiveStation, 
 
 
 def test_the_scene_draws_the_track_and_puts_the_car_at_its_reported_pose(
-    viser_system: LiveStation, page: Page
+    viser_system: LiveStation,
 ) -> None:
+    """Server side (the scene's handles): the track is drawn once the car reports its pose on
+    the oval, and the car box sits at that pose (the picture in docs/course.md is this scene)."""
     view = viser_system.server.config.app.state.view  # type: ignore[attr-defined]
     world = viser_system.runtime.world
     wait_until(lambda: view.track_drawn == "oval", 10, "the oval in the scene")
@@ -129,5 +131,3 @@ def test_the_scene_draws_the_track_and_puts_the_car_at_its_reported_pose(
         "the car box at the status pose",
     )
     assert view.car.position[1] == pytest.approx(-6.0, abs=1.0)  # on the oval's lower straight
-    page.add_style_tag(content='[class*="Notification"] { display: none !important; }')
-    page.screenshot(path=str(ARTIFACTS / "live_view_track.png"), timeout=90_000)
