@@ -314,6 +314,39 @@ def _stops(live: Live, timeout_s: float = 3.0) -> float:
     return time.monotonic() - start
 
 
+def test_a_course_run_drives_the_simulated_car_along_its_track(dash: Dashboard, live: Live) -> None:
+    """``{"scenario": "course"}``: the driver model drives the car through the real link on the
+    track its status reports (the oval), seeing the pose integrated from the delayed feedback.
+    Runs before the keyboard test, while the car still stands where it started."""
+    world = live.api.get("/api/world").json()
+    assert world["track"] == "oval" and world["off_track"] is False, world  # precondition
+    r = live.api.post("/api/runs", json={"scenario": "course", "duration_s": 6})
+    assert r.status_code == 409 and "arm" in r.text  # a run never arms the car
+    live.api.post("/api/arm").raise_for_status()
+    wait_until(lambda: live.state()["vehicle_flags"]["armed"], WAIT, "the vehicle to arm")
+    # raw mode: the steering command is the steering angle, so the driver is the bench's at zero
+    # delay (in the matched wave modes the reference steering servo's slow yaw-rate loop takes
+    # the car off the oval's turns: docs/course.md)
+    req = {"scenario": "course", "duration_s": 6, "config": {"mode": "raw"}}
+    r = live.api.post("/api/runs", json=req)
+    assert r.status_code == 202, r.text
+    run_id = r.json()["id"]
+    wait_until(
+        lambda: live.api.get(f"/api/runs/{run_id}").json()["status"] != "running",
+        30,
+        "the course run to end",
+    )
+    run = live.api.get(f"/api/runs/{run_id}").json()
+    assert run["status"] == "done", run
+    course = run["metrics"]["course"]
+    # 6 s from rest towards the driver's 5 m/s: well past 10 m along the centreline
+    assert course["progress_m"] > 10.0, course
+    assert course["off_track_s"] == 0.0, course
+    assert course["completed"] is False and course["lap_length_m"] == pytest.approx(77.7, 0.01)
+    bad = live.api.post("/api/runs", json={"scenario": "course", "driver": {"reaction_s": 9}})
+    assert bad.status_code == 422 and "reaction_s" in bad.text
+
+
 def test_keyboard_drives_and_the_estop_stops_the_car(dash: Dashboard, live: Live) -> None:
     page = dash.page
     _drive_until_moving(live, dash)
@@ -526,3 +559,38 @@ def test_token_and_vehicle_disconnected(browser: Browser, tmp_path: Path) -> Non
         if station.poll() is None:
             station.send_signal(signal.SIGTERM)
         assert station.wait(10) in (0, -signal.SIGTERM)
+
+
+def test_the_map_draws_the_track_and_the_car_where_its_status_says(
+    dash: Dashboard, live: Live
+) -> None:
+    """The simulated car drives on the oval (its default track): the map fetches the track and
+    draws its surface and borders, and the car at the pose its status reports."""
+    page = dash.page
+    page.wait_for_function(
+        "(c => c.dataset.track === 'oval' && Number(c.dataset.trackPoints) > 100 && c.dataset.car)"
+        "(document.querySelector('#map-canvas'))",
+        timeout=WAIT * 1000,
+    )
+    world = live.api.get("/api/world").json()
+    assert world["track"] == "oval" and world["track_known"]
+    drawn = [float(v) for v in page.locator("#map-canvas").get_attribute("data-car").split(",")]
+    assert drawn[:2] == pytest.approx(world["pose"][:2], abs=0.05)  # the car is at rest
+    track = live.api.get("/api/world/track").json()
+    assert len(track["left"]) == len(track["right"]) > 100
+    # pixels: the track's surface colour and the car's are on the canvas, not just a blank
+    counts = page.evaluate(
+        """() => {
+          const c = document.querySelector('#map-canvas');
+          const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+          let surface = 0, car = 0;
+          for (let i = 0; i < d.length; i += 4) {
+            if (d[i] === 0x39 && d[i + 1] === 0x42 && d[i + 2] === 0x4f) surface++;
+            if (d[i] === 0x4f && d[i + 1] === 0xa3 && d[i + 2] === 0xff) car++;
+          }
+          return {surface, car};
+        }"""
+    )
+    assert counts["surface"] > 5000 and counts["car"] > 10, counts
+    assert "oval" in dash.text("#map-info")
+    page.locator("#map").screenshot(path=str(ARTIFACTS / "dashboard-map.png"))
