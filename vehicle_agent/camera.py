@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from teleop_core.camera import CameraScene, Intrinsics, prepare_scene, render
-from teleop_core.track import Track, load_track
+from teleop_core.track import Track
 from teleop_core.wire import VideoFrame, encode_video
 from teleop_runtime.loop import FixedRateLoop
 from teleop_runtime.perf import SampleRing
@@ -174,20 +174,17 @@ def open_camera(
     fps: float,
     quality: int,
     pose: Callable[[], Pose] | None,
-    track: str = "oval",
+    track: Track | None = None,
 ) -> CameraSource | None:
-    """The source ``camera`` names (``none``, ``sim``, a V4L2 device path); ``pose`` is the
-    simulated car's (required for ``sim``). CameraError when it cannot be opened."""
+    """The source ``camera`` names (``none``, ``sim``, a V4L2 device path); ``pose`` and
+    ``track`` are the simulated car's (required for ``sim``). CameraError when it cannot be
+    opened."""
     if camera == "none":
         return None
     if camera == "sim":
-        if pose is None:
+        if pose is None or track is None:
             raise CameraError("camera sim: the drive backend has no simulated pose")
-        try:
-            t = load_track(track)
-        except (OSError, ValueError) as e:
-            raise CameraError(f"camera sim: cannot load track {track!r}: {e}") from None
-        return SimCamera(t, Intrinsics(width=width, height=height), pose, quality)
+        return SimCamera(track, Intrinsics(width=width, height=height), pose, quality)
     return V4l2Camera(camera, width, height, fps, quality)
 
 

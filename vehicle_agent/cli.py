@@ -73,10 +73,12 @@ def load_settings(argv: Sequence[str] | None = None) -> tuple[VehicleSettings, s
 
 
 def _camera(settings: VehicleSettings, backend: object) -> CameraSource | None:
-    """The ``--camera`` source; the sim camera looks from the sim backend's pose."""
+    """The ``--camera`` source; the sim camera looks at the sim backend's track from its pose."""
     pose = None
+    track = None
     if isinstance(backend, SimBackend):
         sim = backend
+        track = sim.track
 
         def pose() -> tuple[float, float, float]:
             return sim.pose
@@ -88,7 +90,7 @@ def _camera(settings: VehicleSettings, backend: object) -> CameraSource | None:
         settings.camera_fps,
         settings.camera_quality,
         pose,
-        str(getattr(settings, "track", "oval")),
+        track,
     )
 
 

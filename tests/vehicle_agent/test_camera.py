@@ -4,7 +4,6 @@ the hardware boundary, the sim backend's pose, and the streamer's frames and siz
 from __future__ import annotations
 
 import logging
-import math
 import time
 from types import SimpleNamespace
 from typing import Any
@@ -13,12 +12,17 @@ import numpy as np
 import pytest
 import simplejpeg
 
-from teleop_core.track import load_track
-from teleop_core.vehicle import yaw_rate
 from teleop_core.wire import decode_video
 from vehicle_agent.backends import SimBackend, make_backend
-from vehicle_agent.camera import CameraError, CameraStreamer, Shot, V4l2Camera, open_camera
-from vehicle_agent.cli import load_settings, main
+from vehicle_agent.camera import (
+    CameraError,
+    CameraStreamer,
+    Shot,
+    SimCamera,
+    V4l2Camera,
+    open_camera,
+)
+from vehicle_agent.cli import _camera, load_settings, main
 
 
 @pytest.mark.parametrize(
@@ -117,22 +121,20 @@ def test_v4l2_failure_names_the_device_and_the_cause(monkeypatch: pytest.MonkeyP
     assert open_camera("none", 640, 480, 30, 80, None) is None
 
 
-def test_the_sim_backend_starts_on_the_track_and_integrates_its_pose() -> None:
-    settings, _ = load_settings(["--camera", "sim"])
+def test_the_sim_camera_looks_at_the_backends_track_from_its_pose() -> None:
+    settings, _ = load_settings(["--camera", "sim", "--track", "figure_eight"])
     backend = make_backend(settings)
     assert isinstance(backend, SimBackend)
-    track = load_track("oval")
-    assert backend.pose == pytest.approx((track.xy[0, 0], track.xy[0, 1], track.tangent[0]))
-    x, y, h = backend.pose
-    dt = 0.005
+    camera = _camera(settings, backend)
+    assert isinstance(camera, SimCamera)
+    assert camera.track is backend.track and camera.track.name == "figure_eight"
+    first = simplejpeg.decode_jpeg(camera.grab().jpeg)
     for _ in range(400):
-        v = float(backend.speed[0])
-        w = float(yaw_rate(backend.speed, backend.steer, backend._p.wheelbase_m)[0])
-        backend.apply(2.0, 0.2, dt)
-        # explicit Euler from the start of the step (teleop_core.world)
-        x, y, h = x + v * math.cos(h) * dt, y + v * math.sin(h) * dt, h + w * dt
-    assert backend.pose == pytest.approx((x, y, h), abs=1e-9)
-    assert backend.pose[2] - track.tangent[0] > 0.1  # it turned left
+        backend.apply(2.0, 0.2, 0.005)
+    assert camera.pose() == backend.pose and backend.pose[2] != 0.0
+    moved = simplejpeg.decode_jpeg(camera.grab().jpeg)
+    assert first.shape == moved.shape == (480, 640, 3)
+    assert np.abs(first.astype(int) - moved.astype(int)).mean() > 5  # the view moved with the car
 
 
 class Source:
