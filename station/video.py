@@ -2,13 +2,16 @@
 emulation, the latest one for the API, the live view and the recordings, and the frame ages.
 
 Frames take the feedback's path through the link emulator: each is decoded on arrival (zenoh's
-thread), its capture stamp mapped onto the station clock with the measured offset (and this
-side's injected clock offset), and pushed into a :class:`teleop_core.livelink.LiveLink` that the
-runtime configures with the same back delay, jitter, loss and back-direction faults as the
-operator's feedback link, at the same moments (a configuration change, a fault board change).
-A separate emulator instance, because frames are a separate stream (their own sequence numbers,
-their own loss draws), and its own thread (the *pump*): it sleeps until the next frame falls due
-or a new one arrives, so frames never cost the operator loop a tick.
+thread, as the feedback is), its capture stamp mapped onto the station clock with the measured
+offset (and this side's injected clock offset), and pushed into a
+:class:`teleop_core.livelink.LiveLink` that the runtime configures with the same back delay,
+jitter, loss and back-direction faults as the operator's feedback link, at the same moments (a
+configuration change, a fault board change). A separate emulator instance, because frames are a
+separate stream (their own sequence numbers, their own loss draws). A frame already due (no
+delay) is released right there; delayed ones by the *pump* thread, which sleeps until the next
+one falls due and is woken by an arrival only when that arrival falls due sooner. Frames never
+cost the operator loop a tick, and every step that takes the interpreter lock is one the frame
+needs (each wake-up of a thread is a chance to make the operator loop wait for the lock).
 
 Age of a frame as the operator sees it, and its split (s, station clock):
 
@@ -83,8 +86,9 @@ class VideoFeed:
         """No frame released for this long is an outage (the dashboard says so), s."""
         self._clock_offset = clock_offset
         self._skew = skew
-        self._inbox: deque[tuple[bytes, float]] = deque(maxlen=64)
         self._wake = threading.Event()
+        self._sleep_until = math.inf
+        """When the pump will wake by itself (station clock, s); an arrival due sooner wakes it."""
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._pending_config: tuple[float, float, float] | None = None
@@ -95,7 +99,7 @@ class VideoFeed:
         self.received = 0
         self.dropped = dict.fromkeys(DROP_REASONS, 0)
         self.listeners: list[Callable[[ShownFrame], None]] = []
-        """Called in the pump's thread with each released frame (recordings)."""
+        """Called with each released frame (recordings), in zenoh's thread or the pump's."""
         self._waiters: set[tuple[asyncio.AbstractEventLoop, asyncio.Event]] = set()
         self._released_at: deque[float] = deque(maxlen=64)
         self._split: deque[tuple[float, float, float, float]] = deque(maxlen=STATS_WINDOW)
@@ -106,21 +110,28 @@ class VideoFeed:
     # any thread --------------------------------------------------------------------------
 
     def submit(self, data: bytes) -> None:
-        """A frame's bytes as they arrive (zenoh's thread): queued with the arrival time."""
-        self._inbox.append((data, time.monotonic()))
-        self._wake.set()
+        """A frame's bytes as they arrive (zenoh's thread): decoded and pushed into the
+        emulator; released at once when already due, else the pump's, sooner if need be."""
+        now = time.monotonic()
+        with self._lock:
+            self._apply_pending()
+            self._push(data, now, now)
+            self._release(now)
+            due = self.link.next_due_s
+            wake = due is not None and due < self._sleep_until
+        if wake:
+            self._wake.set()
 
     def configure(self, delay_s: float, jitter_s: float, loss: float) -> None:
-        """The back direction's emulation (as the operator's feedback link has it)."""
+        """The back direction's emulation (as the operator's feedback link has it), for the
+        frames that arrive from now on."""
         with self._lock:
             self._pending_config = (delay_s, jitter_s, loss)
-        self._wake.set()
 
     def set_faults(self, faults: Iterable[Fault]) -> None:
-        """The back direction's injected faults."""
+        """The back direction's injected faults, for the frames that arrive from now on."""
         with self._lock:
             self._pending_faults = list(faults)
-        self._wake.set()
 
     def start(self) -> None:
         self._thread = threading.Thread(target=self._pump, name="video-pump", daemon=True)
@@ -129,6 +140,7 @@ class VideoFeed:
     def stop(self) -> None:
         self._stop.set()
         self._wake.set()
+        self.streams_closed = True
         if self._thread is not None:
             self._thread.join(2.0)
         for loop, event in list(self._waiters):
@@ -142,29 +154,33 @@ class VideoFeed:
     # the pump ----------------------------------------------------------------------------
 
     def _apply_pending(self) -> None:
-        with self._lock:
-            cfg, self._pending_config = self._pending_config, None
-            faults, self._pending_faults = self._pending_faults, None
+        """With the lock held."""
+        cfg, self._pending_config = self._pending_config, None
+        faults, self._pending_faults = self._pending_faults, None
         if cfg is not None:
             self.link.configure(*cfg)
         if faults is not None:
             self.faults.set(faults)
 
+    def _release(self, now_s: float) -> None:
+        """With the lock held: the newest frame due, if any, is shown."""
+        shown = self.link.release(now_s)
+        if shown is not None:
+            self._show(ShownFrame(shown.payload, shown.sent_s, shown.arrived_s, now_s))
+
     def _pump(self) -> None:
         while not self._stop.is_set():
             self._wake.clear()
-            self._apply_pending()
-            now = time.monotonic()
-            while self._inbox:
-                data, arrived = self._inbox.popleft()
-                self._push(data, arrived, now)
-            shown = self.link.release(now)
-            if shown is not None:
-                self._show(ShownFrame(shown.payload, shown.sent_s, shown.arrived_s, now))
-            due = self.link.next_due_s
-            wait = 1.0 if due is None else min(max(due - time.monotonic(), 0.0), 1.0)
-            if wait > 0:
-                self._wake.wait(wait)
+            with self._lock:
+                self._release(time.monotonic())
+                due = self.link.next_due_s
+                self._sleep_until = math.inf if due is None else due
+            if due is None:
+                self._wake.wait()
+            else:
+                wait = due - time.monotonic()
+                if wait > 0:
+                    self._wake.wait(wait)
 
     def _push(self, data: bytes, arrived_s: float, now_s: float) -> None:
         try:
