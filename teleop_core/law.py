@@ -289,24 +289,46 @@ def plant_row(
 
 
 @_jit
-def _pi(
-    integ: NDArray[np.float64],
-    i: int,
-    c: int,
-    x: float,
-    kp: float,
-    ki: float,
-    lim: float,
-    dt: float,
-) -> float:  # pragma: no cover - compiled
+def _pi_out(
+    integ: float, x: float, kp: float, ki: float, lim: float, dt: float
+) -> tuple[float, float]:  # pragma: no cover - compiled
     """``s = sat(k_p x + k_i ∫x dt)`` with conditional integration: no integration while the
     output is saturated and ``x`` pushes it further (MATH.md: positive real for
-    ``k_p >= k_i T``, and passive through the saturation with this anti-windup)."""
-    u = kp * x + integ[i, c]
+    ``k_p >= k_i T``, and passive through the saturation with this anti-windup). Returns the
+    output and the new integral."""
+    u = kp * x + integ
     if not ((u >= lim and x > 0) or (u <= -lim and x < 0)):
-        integ[i, c] += ki * x * dt
-    s: float = min(max(kp * x + integ[i, c], -lim), lim)
-    return s
+        integ += ki * x * dt
+    s: float = min(max(kp * x + integ, -lim), lim)
+    return s, integ
+
+
+@_jit
+def _speed_servo(
+    integ: float,
+    before: float,
+    x: float,
+    p: NDArray[np.float64],
+    i: int,
+    integrating: bool,
+    dt: float,
+) -> tuple[float, float]:  # pragma: no cover - compiled
+    """The speed servo of vehicle ``i`` for command ``x``, from its integral and the setpoint it
+    applied last step (``before``), without changing any state: the PI (or ``s = v_max x``)
+    clamped to ``±v_max``, then rate-limited to ``±ACCEL dt`` with the PI's integral set back to
+    what was applied. Returns the setpoint and the new integral."""
+    vmax = p[i, V_MAX]
+    if integrating:
+        s, integ = _pi_out(integ, x, p[i, K_P], p[i, K_I], vmax, dt)
+    else:
+        s = min(max(vmax * x, -vmax), vmax)
+    step = p[i, ACCEL] * dt
+    limited = min(max(s, before - step), before + step)
+    if limited != s:
+        s = limited
+        if integrating:
+            integ = limited - p[i, K_P] * x
+    return s, integ
 
 
 @_jit
@@ -325,20 +347,82 @@ def _servo_row(
     reflecting encoder, DC-transparent by themselves), clamped to ``±v_max`` and ``±1``; the
     speed setpoint then rate-limited to ``±ACCEL dt`` per step (the PI's integral set back to
     what was applied, so it does not wind up against the limit)."""
-    vmax = p[i, V_MAX]
-    before = sp[i, 0]
+    sp[i, 0], integ[i, 0] = _speed_servo(integ[i, 0], sp[i, 0], x0, p, i, integrating, dt)
     if integrating:
-        sp[i, 0] = _pi(integ, i, 0, x0, p[i, K_P], p[i, K_I], vmax, dt)
-        sp[i, 1] = _pi(integ, i, 1, x1, p[i, K_P_S], p[i, K_S], 1.0, dt)
+        sp[i, 1], integ[i, 1] = _pi_out(integ[i, 1], x1, p[i, K_P_S], p[i, K_S], 1.0, dt)
     else:
-        sp[i, 0] = min(max(vmax * x0, -vmax), vmax)
         sp[i, 1] = min(max(x1, -1.0), 1.0)
-    step = p[i, ACCEL] * dt
-    limited = min(max(sp[i, 0], before - step), before + step)
-    if limited != sp[i, 0]:
-        sp[i, 0] = limited
-        if integrating:
-            integ[i, 0] = limited - p[i, K_P] * x0
+
+
+PC_BISECTIONS = 40
+"""Bisection steps of the termination's passivity controller (a feasible scale to 1e-12)."""
+
+
+@_jit
+def _speed_supply(
+    x: float,
+    y: float,
+    integ: float,
+    before: float,
+    p: NDArray[np.float64],
+    i: int,
+    integrating: bool,
+    dt: float,
+) -> float:  # pragma: no cover - compiled
+    """The least energy into the speed termination over the coming period for command ``x``,
+    ``x (y_n + y_{n+1}) dt / 2``, over every first-order lag up to the configured ``T_v``:
+    the next speed is ``y + a (s - y)`` with ``a`` in ``[dt/T_v, 1]`` (explicit Euler, or the
+    exact zero-order-hold step of such a lag), and the supply is linear in ``a``, so its least
+    value is at one end."""
+    s, _ = _speed_servo(integ, before, x, p, i, integrating, dt)
+    a = min(dt / p[i, T_V], 1.0)
+    slow = y + a * (s - y)
+    least: float = min(x * (y + slow), x * (y + s)) * 0.5 * dt
+    return least
+
+
+@_jit
+def _termination_pc(
+    energy: float,
+    x0: float,
+    y: float,
+    g: float,
+    integ: float,
+    before: float,
+    p: NDArray[np.float64],
+    i: int,
+    integrating: bool,
+    dt: float,
+) -> tuple[float, float]:  # pragma: no cover - compiled
+    """Passivity controller of the speed termination (servo and car), after Ryu and Hannaford.
+
+    ``energy`` is ``∫ x_r y_r`` observed so far (complete up to this step); ``x0`` the command
+    the port gives for the measured response ``y``, and ``g >= 0`` how the port's command falls
+    with the response it is shown (``1/(2b)`` matched, ``1/b`` reflecting, 0 for a command that
+    does not depend on it). If the coming period could take the balance below zero
+    (:func:`_speed_supply`), the port is shown ``y' = y + α x_r`` instead, a damper ``α >= 0`` in
+    parallel with the car, whose energy ``α x_r² dt`` is the termination's too; the command
+    becomes ``x_r = x0 / (1 + α g)``. With ``g = 0`` the ``α`` that closes the balance is
+    explicit; with ``g > 0`` the command is ``β x0``, ``β = 1/(1 + α g)``, and the damper takes
+    ``β (1 - β) x0² / g · dt``: ``β = 0`` (no command, the wave reflected whole, no power) always
+    keeps the balance, so a feasible ``β`` exists, and the largest one bisection finds is used.
+    Returns the command and the response shown (``(x0, y)``: unchanged)."""
+    w = _speed_supply(x0, y, integ, before, p, i, integrating, dt)
+    if energy + w >= 0.0:
+        return x0, y
+    if g <= 0.0:
+        alpha = -(energy + w) / (x0 * x0 * dt)
+        return x0, y + alpha * x0
+    lo, hi = 0.0, 1.0
+    for _ in range(PC_BISECTIONS):
+        beta = 0.5 * (lo + hi)
+        damper = beta * (1.0 - beta) * x0 * x0 / g * dt
+        w = _speed_supply(beta * x0, y, integ, before, p, i, integrating, dt)
+        if energy + damper + w >= 0.0:
+            lo = beta
+        else:
+            hi = beta
+    return lo * x0, y + (1.0 - lo) * x0 / g
 
 
 # ------------------------------------------------------------------------------------------
@@ -743,6 +827,8 @@ class VehicleLawState(NamedTuple):
     measurements at its ends (a tick late: the next measurement closes the period)."""
     prev_x: Array
     prev_y: Array
+    damped: IntArray
+    """``(B,)`` steps in which the speed termination's passivity controller damped the port."""
     filtered: Array
     """``(B, 2)`` the low-pass filtered received wave (mode wave+filter)."""
 
@@ -789,6 +875,7 @@ def vehicle_state(batch: int, tank_full: float = 0.0) -> VehicleLawState:
         termination=z2.copy(),
         prev_x=z2.copy(),
         prev_y=z2.copy(),
+        damped=np.zeros(batch, dtype=np.int64),
         filtered=z2.copy(),
     )
 
@@ -1082,22 +1169,33 @@ def vehicle_steps(
                     x = _tdpa_out(
                         -y_r[i, c], x, budget[i, c], st.sent, st.delivered, st.scaled, i, c, dt
                     )
+            y = y_r[i, c]
+            st.termination[i, c] += st.prev_x[i, c] * (st.prev_y[i, c] + y) * 0.5 * dt
+            y_port = y
+            if wave and c == 0:  # the speed termination's passivity controller (MATH.md)
+                g = 0.5 / p.b[i, 0] if p.matched[i] else 1.0 / p.b[i, 0]
+                _, y_port = _termination_pc(
+                    st.termination[i, 0], x, y, g, st.integral[i, 0], st.setpoint[i, 0],
+                    p.servo, i, p.integrating[i], dt,
+                )  # fmt: skip
+                if y_port != y:  # the port is shown y' = y + α x_r, the damper's power its own
+                    x, u = remote_port(v, y_port, p.b[i, 0], p.matched[i])
+                    st.termination[i, 0] += x * (y_port - y) * dt
+                    st.damped[i] += 1
             out.x_r[i, c] = x
             out.u_r[i, c] = u
             out.v_r[i, c] = v
             if not p.tdpa[i]:
                 st.sent[i, c] += 0.5 * u * u * dt
             out.energy[i, c] = st.sent[i, c]
-            power = x * y_r[i, c]
-            st.raw_power[i, c] += power * dt
-            st.termination[i, c] += st.prev_x[i, c] * (st.prev_y[i, c] + y_r[i, c]) * 0.5 * dt
+            st.raw_power[i, c] += x * y * dt
             st.prev_x[i, c] = x
-            st.prev_y[i, c] = y_r[i, c]
+            st.prev_y[i, c] = y
             if wave:
                 vr = v_recv[i, c]
                 st.received[i, c] += 0.5 * vr * vr * dt
                 st.delivered_total[i, c] += 0.5 * v * v * dt
-                st.dissipation[i, c] += (0.5 * (v * v - u * u) - power) * dt
+                st.dissipation[i, c] += (0.5 * (v * v - u * u) - x * y_port) * dt
         _servo_row(
             st.setpoint, st.integral, i, out.x_r[i, 0], out.x_r[i, 1], p.servo,
             p.integrating[i], dt,
@@ -1235,3 +1333,34 @@ def servo_steps(
     """The law's servo alone for every element: setpoints ``sp`` from ``x_r`` ``(B, 2)``."""
     for i in range(sp.shape[0]):
         _servo_row(sp, integ, i, x_r[i, 0], x_r[i, 1], rows, integrating[i], dt)
+
+
+@_jit
+def termination_pc(
+    energy: Array,
+    x_r: Array,
+    y_r: Array,
+    integ: Array,
+    sp: Array,
+    rows: Array,
+    integrating: BoolArray,
+    dt: float,
+    out: Array,
+) -> None:  # pragma: no cover - compiled
+    """The speed termination's passivity controller for a command that does not depend on the
+    response (``g = 0``): the response shown to the source, ``(B,)`` into ``out``, given the
+    observed ``∫ x_r y_r`` ``energy`` ``(B,)``, the commands and measurements ``(B, 2)`` and the
+    servo's state before its step."""
+    for i in range(out.shape[0]):
+        _, out[i] = _termination_pc(
+            energy[i],
+            x_r[i, 0],
+            y_r[i, 0],
+            0.0,
+            integ[i, 0],
+            sp[i, 0],
+            rows,
+            i,
+            integrating[i],
+            dt,
+        )

@@ -1,0 +1,220 @@
+"""The vehicle termination is passive through the servo's saturation and the setpoint rate limit,
+in discrete time as the law steps it (docs/math.md, "The termination's passivity controller").
+
+The PI servo and the speed lag are passive in the linear range; the clamp and the rate limit
+between them are not (the cascade's energy dips by thousandths through the clamp and by up to
+several joules against a rate limit). The law's passivity controller shows the port a damper,
+``y' = y + α x_r``, when the coming period could take ``∫ x_r y_r`` below zero. Tested two ways:
+
+- the termination alone, driven by a command that does not depend on its response (the
+  controller's ``g = 0`` form, :func:`teleop_core.law.termination_pc`), its energy summed here
+  independently of the law: the trapezoid of the measured speed plus the damper's rectangle;
+- the law's vehicle step (matched port, PI servo; reflecting port, proportional servo) driven by
+  random incoming waves, the plant stepped as the bench does: the law's own ``termination`` and
+  a sum recomputed from the step's outputs, and the port's own balance.
+
+Each hypothesis example asserts that the input really saturated the servo or hit the rate limit,
+and fixed seeds show that the same inputs without the controller do go negative.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from teleop_core import law
+from teleop_core.vehicle import VehicleBatch, VehicleParams
+
+DT = 0.001
+TOL = 1e-9
+
+
+def multisine(seed: int, seconds: float, amplitude: float) -> np.ndarray:
+    """``(n, 2)``: five random sines on the speed channel scaled to ``amplitude``, steering 0."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(round(seconds / DT)) * DT
+    x = np.zeros((t.size, 2))
+    for _ in range(5):
+        w = rng.uniform(0.2, 20.0)
+        x[:, 0] += rng.uniform(0.2, 1.0) * np.sin(w * t + rng.uniform(0, 2 * np.pi))
+    x[:, 0] *= amplitude / np.abs(x[:, 0]).max()
+    return x
+
+
+class Run:
+    """What a run measured: the energy after every step and how the servo was driven."""
+
+    def __init__(self, energy: np.ndarray, setpoints: np.ndarray, damped: int) -> None:
+        self.energy = energy
+        self.setpoints = setpoints
+        self.damped = damped
+
+    def saturated(self, v_max: float) -> bool:
+        return bool(np.any(np.abs(self.setpoints) >= v_max * (1 - 1e-12)))
+
+    def rate_limited(self, accel: float) -> bool:
+        steps = np.abs(np.diff(self.setpoints, prepend=0.0))
+        return bool(np.any(steps >= accel * DT * (1 - 1e-9)))
+
+
+def alone(servo: VehicleParams, car: VehicleParams, x: np.ndarray, controlled: bool = True) -> Run:
+    """The servo (rows of ``servo``) and the car (rows of ``car``, its own lag) under command
+    ``x``, with or without the passivity controller. Energy: ``x_n (y_n + y_{n+1}) dt / 2``
+    (the car's speed, the command held over the step) plus the damper's ``x_n (y'_n - y_n) dt``."""
+    servo_rows = law.vehicle_rows(VehicleBatch.of([servo]))
+    car_rows = law.vehicle_rows(VehicleBatch.of([car]))
+    sp, integ = np.zeros((1, 2)), np.zeros((1, 2))
+    speed, steer = np.zeros(1), np.zeros(1)
+    xr, y, shown = np.zeros((1, 2)), np.zeros((1, 2)), np.zeros(1)
+    integrating = np.ones(1, dtype=bool)
+    energy, setpoints = np.zeros(len(x)), np.zeros(len(x))
+    total, damped = 0.0, 0
+    for n, xn in enumerate(x):
+        xr[0] = xn
+        y[0, 0] = before = speed[0]
+        shown[0] = before
+        if controlled:
+            seen = np.array([total])
+            law.termination_pc(seen, xr, y, integ, sp, servo_rows, integrating, DT, shown)
+        damped += shown[0] != before
+        total += xn[0] * (shown[0] - before) * DT
+        law.servo_steps(sp, integ, xr, servo_rows, integrating, DT)
+        law.plant_steps(speed, steer, sp[:, 0].copy(), sp[:, 1] * car.max_steer_rad, car_rows, DT)
+        total += xn[0] * (before + speed[0]) * 0.5 * DT
+        energy[n] = total
+        setpoints[n] = sp[0, 0]
+    return Run(energy, setpoints, damped)
+
+
+def law_params(car: VehicleParams, b: float, matched: bool) -> law.VehicleLawParams:
+    one = np.ones(1, dtype=bool)
+    return law.VehicleLawParams(
+        b=np.full((1, 2), b),
+        matched=one if matched else ~one,
+        wave=one,
+        guard=~one,
+        tank_cap=np.zeros((1, 2)),
+        filter_alpha=np.zeros(1),
+        tdpa=~one,
+        predictor=np.full(1, law.PRED_NONE, dtype=np.int64),
+        horizon_cap_s=np.ones(1),
+        scale=np.ones((1, 2)),
+        servo=law.vehicle_rows(VehicleBatch.of([car])),
+        integrating=one if matched else ~one,
+    )
+
+
+def through_the_port(car: VehicleParams, waves: np.ndarray, matched: bool = True) -> Run:
+    """The law's vehicle step fed ``waves`` ``(n, 2)`` as the received wave, the plant stepped
+    from its setpoints (as the bench does). Asserts at every step that the law's termination
+    balance equals the one recomputed from the step's outputs (the trapezoid of the measured
+    speed plus ``x_r (y'_r - y_r) dt``, ``y'`` the response the port was shown, recovered from
+    its wave ``u_r``) and that the port still dissipates."""
+    b = 7.5
+    p = law_params(car, b, matched)
+    rows = p.servo
+    st_, out = law.vehicle_state(1), law.vehicle_out(1)
+    speed, steer, y = np.zeros(1), np.zeros(1), np.zeros((1, 2))
+    new, zero = np.ones(1, dtype=bool), np.zeros((1, 2))
+    energy, setpoints = np.zeros(len(waves)), np.zeros(len(waves))
+    mine, prev_x, prev_y = 0.0, 0.0, 0.0
+    for n, vn in enumerate(waves):
+        y[0, 0] = speed[0]
+        y[0, 1] = speed[0] * math.tan(steer[0]) / car.wheelbase_m
+        law.vehicle_step(st_, p, new, np.array([n * DT]), vn[None, :], zero, y, n * DT, DT, out)
+        x, u, v = out.x_r[0, 0], out.u_r[0, 0], out.v_r[0, 0]
+        shown = u * math.sqrt(2 * b) if matched else (u + v) * math.sqrt(b / 2)
+        mine += prev_x * (prev_y + y[0, 0]) * 0.5 * DT + x * (shown - y[0, 0]) * DT
+        prev_x, prev_y = x, y[0, 0]
+        assert st_.termination[0, 0] == pytest.approx(mine, abs=1e-9)
+        assert st_.dissipation[0, 0] >= -TOL
+        law.plant_steps(
+            speed, steer, st_.setpoint[:, 0].copy(), st_.setpoint[:, 1] * car.max_steer_rad,
+            rows, DT,
+        )  # fmt: skip
+        energy[n] = st_.termination[0, 0]
+        setpoints[n] = st_.setpoint[0, 0]
+    return Run(energy, setpoints, int(st_.damped[0]))
+
+
+# the termination alone
+
+
+@settings(max_examples=6, deadline=None)
+@given(st.integers(0, 2**31), st.sampled_from([3.0, 10.0]))
+def test_through_the_clamp_the_controlled_termination_is_passive(seed: int, amp: float) -> None:
+    p = VehicleParams()
+    run = alone(p, p, multisine(seed, 10.0, amp))
+    assert run.saturated(p.v_max)
+    assert run.energy.min() >= -TOL
+
+
+@settings(max_examples=6, deadline=None)
+@given(st.integers(0, 2**31), st.sampled_from([1.0, 3.0]), st.sampled_from([2.0, 8.0]))
+def test_against_the_rate_limit_the_controlled_termination_is_passive(
+    seed: int, amp: float, accel: float
+) -> None:
+    p = VehicleParams(max_accel_mps2=accel)
+    run = alone(p, p, multisine(seed, 10.0, amp))
+    assert run.rate_limited(accel)
+    assert run.energy.min() >= -TOL
+
+
+def test_without_the_controller_the_cascade_generates_energy() -> None:
+    """The same inputs, uncontrolled: the clamp alone (seed 20, ±3) and the rate limit."""
+    p = VehicleParams()
+    x = multisine(20, 20.0, 3.0)
+    assert alone(p, p, x, controlled=False).energy.min() < -1e-3
+    controlled = alone(p, p, x)
+    assert controlled.energy.min() >= -TOL
+    assert 0 < controlled.damped < 100  # a few steps through the clamp, not a damped run
+    limited = VehicleParams(max_accel_mps2=5.0)
+    assert alone(limited, limited, multisine(0, 10.0, 1.0), controlled=False).energy.min() < -0.1
+
+
+@pytest.mark.parametrize("lag", [0.05, 0.2, 0.5])
+def test_one_controller_for_every_lag_within_the_bound(lag: float) -> None:
+    """The controller is configured with the largest lag (the servo's row, 0.5 s: the bound);
+    the car's own lag is anything up to it, and the controller does not know it."""
+    servo = VehicleParams(max_accel_mps2=4.0)
+    assert servo.time_constant_s == servo.lag_bound_s()
+    car = VehicleParams(time_constant_s=lag, max_accel_mps2=4.0)
+    run = alone(servo, car, multisine(7, 10.0, 3.0))
+    assert run.saturated(servo.v_max) or run.rate_limited(4.0)
+    assert run.energy.min() >= -TOL
+
+
+def test_in_the_linear_range_the_controller_never_acts() -> None:
+    p = VehicleParams()
+    x = multisine(3, 10.0, 0.3)
+    run = alone(p, p, x)
+    assert run.damped == 0
+    assert not run.saturated(p.v_max)
+    np.testing.assert_array_equal(run.energy, alone(p, p, x, controlled=False).energy)
+
+
+# the law's vehicle step: port, controller, servo
+
+
+@settings(max_examples=4, deadline=None)
+@given(st.integers(0, 2**31), st.sampled_from([2.0, 5.0]), st.booleans())
+def test_the_law_keeps_its_termination_passive_against_the_rate_limit(
+    seed: int, accel: float, matched: bool
+) -> None:
+    car = VehicleParams(max_accel_mps2=accel)
+    run = through_the_port(car, 3.0 * multisine(seed, 8.0, 1.0), matched)
+    assert run.rate_limited(accel)
+    assert run.energy.min() >= -TOL
+
+
+def test_the_law_through_the_clamp_and_the_port_reflecting_the_wave() -> None:
+    """Large waves saturate the servo; the balance holds, and with the controller's help only
+    where it is needed (the matched port's own ``-y_r/(2b)`` feedback absorbs most of it)."""
+    car = VehicleParams()
+    run = through_the_port(car, multisine(11, 8.0, 30.0))
+    assert run.saturated(car.v_max)
+    assert run.energy.min() >= -TOL
