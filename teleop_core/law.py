@@ -382,7 +382,69 @@ def _speed_supply(
 
 
 @_jit
+def _steer_supply(
+    x: float,
+    w: float,
+    integ: float,
+    p: NDArray[np.float64],
+    i: int,
+    integrating: bool,
+    v_a: float,
+    v_b: float,
+    d_lo: float,
+    d_hi: float,
+    dt: float,
+) -> float:  # pragma: no cover - compiled
+    """The least energy into the steering termination over the coming period for command ``x``,
+    ``x (ω_n + ω_{n+1}) dt / 2`` with the yaw rate ``ω = v tan(δ) / L``: the next steering
+    angle lies between the slowest actuator lag's Euler step and the servo's target (from each
+    end of ``[d_lo, d_hi]``, the angle now as far as it is known), the next speed between
+    ``v_a`` and ``v_b`` (the speed channel's own bounds); the supply is bilinear in speed and
+    ``tan δ``, so its least value is at a corner."""
+    if integrating:
+        sigma, _ = _pi_out(integ, x, p[i, K_P_S], p[i, K_S], 1.0, dt)
+    else:
+        sigma = min(max(x, -1.0), 1.0)
+    target = sigma * p[i, MAX_STEER]
+    a = min(dt / p[i, T_STEER], 1.0)
+    e1 = d_lo + a * (target - d_lo)
+    e2 = d_hi + a * (target - d_hi)
+    t_lo = math.tan(min(min(e1, e2), target))
+    t_hi = math.tan(max(max(e1, e2), target))
+    k = 0.5 * dt * x
+    length = p[i, WHEELBASE]
+    least: float = min(
+        min(k * (w + v_a * t_lo / length), k * (w + v_a * t_hi / length)),
+        min(k * (w + v_b * t_lo / length), k * (w + v_b * t_hi / length)),
+    )
+    return least
+
+
+@_jit
+def _supply(
+    c: int,
+    x: float,
+    y: float,
+    integ: float,
+    before: float,
+    p: NDArray[np.float64],
+    i: int,
+    integrating: bool,
+    v_a: float,
+    v_b: float,
+    d_lo: float,
+    d_hi: float,
+    dt: float,
+) -> float:  # pragma: no cover - compiled
+    """:func:`_speed_supply` (channel 0) or :func:`_steer_supply` (channel 1)."""
+    if c == 0:
+        return _speed_supply(x, y, integ, before, p, i, integrating, dt)
+    return _steer_supply(x, y, integ, p, i, integrating, v_a, v_b, d_lo, d_hi, dt)
+
+
+@_jit
 def _termination_pc(
+    c: int,
     energy: float,
     x0: float,
     y: float,
@@ -392,22 +454,28 @@ def _termination_pc(
     p: NDArray[np.float64],
     i: int,
     integrating: bool,
+    v_a: float,
+    v_b: float,
+    d_lo: float,
+    d_hi: float,
     dt: float,
 ) -> tuple[float, float]:  # pragma: no cover - compiled
-    """Passivity controller of the speed termination (servo and car), after Ryu and Hannaford.
+    """Passivity controller of the vehicle termination's channel ``c`` (servo and car), after
+    Ryu and Hannaford.
 
     ``energy`` is ``∫ x_r y_r`` observed so far (complete up to this step); ``x0`` the command
     the port gives for the measured response ``y``, and ``g >= 0`` how the port's command falls
     with the response it is shown (``1/(2b)`` matched, ``1/b`` reflecting, 0 for a command that
     does not depend on it). If the coming period could take the balance below zero
-    (:func:`_speed_supply`), the port is shown ``y' = y + α x_r`` instead, a damper ``α >= 0`` in
+    (:func:`_supply`), the port is shown ``y' = y + α x_r`` instead, a damper ``α >= 0`` in
     parallel with the car, whose energy ``α x_r² dt`` is the termination's too; the command
     becomes ``x_r = x0 / (1 + α g)``. With ``g = 0`` the ``α`` that closes the balance is
     explicit; with ``g > 0`` the command is ``β x0``, ``β = 1/(1 + α g)``, and the damper takes
     ``β (1 - β) x0² / g · dt``: ``β = 0`` (no command, the wave reflected whole, no power) always
     keeps the balance, so a feasible ``β`` exists, and the largest one bisection finds is used.
-    Returns the command and the response shown (``(x0, y)``: unchanged)."""
-    w = _speed_supply(x0, y, integ, before, p, i, integrating, dt)
+    ``v_a .. d_hi``: the steering channel's bounds (:func:`_steer_supply`). Returns the command
+    and the response shown (``(x0, y)``: unchanged)."""
+    w = _supply(c, x0, y, integ, before, p, i, integrating, v_a, v_b, d_lo, d_hi, dt)
     if energy + w >= 0.0:
         return x0, y
     if g <= 0.0:
@@ -417,7 +485,7 @@ def _termination_pc(
     for _ in range(PC_BISECTIONS):
         beta = 0.5 * (lo + hi)
         damper = beta * (1.0 - beta) * x0 * x0 / g * dt
-        w = _speed_supply(beta * x0, y, integ, before, p, i, integrating, dt)
+        w = _supply(c, beta * x0, y, integ, before, p, i, integrating, v_a, v_b, d_lo, d_hi, dt)
         if energy + damper + w >= 0.0:
             lo = beta
         else:
@@ -828,7 +896,7 @@ class VehicleLawState(NamedTuple):
     prev_x: Array
     prev_y: Array
     damped: IntArray
-    """``(B,)`` steps in which the speed termination's passivity controller damped the port."""
+    """``(B, 2)`` steps in which the termination's passivity controller damped the port."""
     filtered: Array
     """``(B, 2)`` the low-pass filtered received wave (mode wave+filter)."""
 
@@ -875,7 +943,7 @@ def vehicle_state(batch: int, tank_full: float = 0.0) -> VehicleLawState:
         termination=z2.copy(),
         prev_x=z2.copy(),
         prev_y=z2.copy(),
-        damped=np.zeros(batch, dtype=np.int64),
+        damped=np.zeros((batch, 2), dtype=np.int64),
         filtered=z2.copy(),
     )
 
@@ -1094,6 +1162,26 @@ def _predict(
 
 
 @_jit
+def _steer_bounds(
+    st: VehicleLawState, p: VehicleLawParams, i: int, x0: float, y_r: Array, dt: float
+) -> tuple[float, float, float, float]:  # pragma: no cover - compiled
+    """What the steering termination's controller needs of the rest of the car: the bounds of
+    the next speed (the speed servo's next setpoint for the speed command ``x0`` already given,
+    through every lag up to ``T_v``) and of the steering angle now, from the measured speed and
+    yaw rate (``tan δ = ω L / v``; the whole range while the car stands, where the yaw rate
+    says nothing of it)."""
+    rows = p.servo
+    v = y_r[i, 0]
+    s, _ = _speed_servo(st.integral[i, 0], st.setpoint[i, 0], x0, rows, i, p.integrating[i], dt)
+    v_a = v + min(dt / rows[i, T_V], 1.0) * (s - v)
+    lim = rows[i, MAX_STEER]
+    if v != 0.0:
+        d = min(max(math.atan(y_r[i, 1] * rows[i, WHEELBASE] / v), -lim), lim)
+        return v_a, s, d, d
+    return v_a, s, -lim, lim
+
+
+@_jit
 def vehicle_step(
     st: VehicleLawState,
     p: VehicleLawParams,
@@ -1172,16 +1260,19 @@ def vehicle_steps(
             y = y_r[i, c]
             st.termination[i, c] += st.prev_x[i, c] * (st.prev_y[i, c] + y) * 0.5 * dt
             y_port = y
-            if wave and c == 0:  # the speed termination's passivity controller (MATH.md)
-                g = 0.5 / p.b[i, 0] if p.matched[i] else 1.0 / p.b[i, 0]
+            if wave:  # the termination's passivity controller (MATH.md)
+                v_a, v_b, d_lo, d_hi = 0.0, 0.0, 0.0, 0.0
+                if c == 1:
+                    v_a, v_b, d_lo, d_hi = _steer_bounds(st, p, i, out.x_r[i, 0], y_r, dt)
+                g = 0.5 / p.b[i, c] if p.matched[i] else 1.0 / p.b[i, c]
                 _, y_port = _termination_pc(
-                    st.termination[i, 0], x, y, g, st.integral[i, 0], st.setpoint[i, 0],
-                    p.servo, i, p.integrating[i], dt,
+                    c, st.termination[i, c], x, y, g, st.integral[i, c], st.setpoint[i, c],
+                    p.servo, i, p.integrating[i], v_a, v_b, d_lo, d_hi, dt,
                 )  # fmt: skip
                 if y_port != y:  # the port is shown y' = y + α x_r, the damper's power its own
-                    x, u = remote_port(v, y_port, p.b[i, 0], p.matched[i])
-                    st.termination[i, 0] += x * (y_port - y) * dt
-                    st.damped[i] += 1
+                    x, u = remote_port(v, y_port, p.b[i, c], p.matched[i])
+                    st.termination[i, c] += x * (y_port - y) * dt
+                    st.damped[i, c] += 1
             out.x_r[i, c] = x
             out.u_r[i, c] = u
             out.v_r[i, c] = v
@@ -1353,14 +1444,6 @@ def termination_pc(
     servo's state before its step."""
     for i in range(out.shape[0]):
         _, out[i] = _termination_pc(
-            energy[i],
-            x_r[i, 0],
-            y_r[i, 0],
-            0.0,
-            integ[i, 0],
-            sp[i, 0],
-            rows,
-            i,
-            integrating[i],
-            dt,
-        )
+            0, energy[i], x_r[i, 0], y_r[i, 0], 0.0, integ[i, 0], sp[i, 0], rows, i,
+            integrating[i], 0.0, 0.0, 0.0, 0.0, dt,
+        )  # fmt: skip

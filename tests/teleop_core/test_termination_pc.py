@@ -27,6 +27,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from teleop_core import law
+from teleop_core.modes import Mode
+from teleop_core.sim import ClosedLoop, SimCase
 from teleop_core.vehicle import VehicleBatch, VehicleParams
 
 DT = 0.001
@@ -108,12 +110,15 @@ def law_params(car: VehicleParams, b: float, matched: bool) -> law.VehicleLawPar
     )
 
 
-def through_the_port(car: VehicleParams, waves: np.ndarray, matched: bool = True) -> Run:
+def through_the_port(
+    car: VehicleParams, waves: np.ndarray, matched: bool = True, channel: int = 0
+) -> Run:
     """The law's vehicle step fed ``waves`` ``(n, 2)`` as the received wave, the plant stepped
-    from its setpoints (as the bench does). Asserts at every step that the law's termination
-    balance equals the one recomputed from the step's outputs (the trapezoid of the measured
-    speed plus ``x_r (y'_r - y_r) dt``, ``y'`` the response the port was shown, recovered from
-    its wave ``u_r``) and that the port still dissipates."""
+    from its setpoints (as the bench does). Asserts at every step, on both channels, that the
+    law's termination balance equals the one recomputed from the step's outputs (the trapezoid
+    of the measured response plus ``x_r (y'_r - y_r) dt``, ``y'`` the response the port was
+    shown, recovered from its wave ``u_r``) and that the port still dissipates. The run's
+    energy and setpoints are those of ``channel``."""
     b = 7.5
     p = law_params(car, b, matched)
     rows = p.servo
@@ -121,24 +126,25 @@ def through_the_port(car: VehicleParams, waves: np.ndarray, matched: bool = True
     speed, steer, y = np.zeros(1), np.zeros(1), np.zeros((1, 2))
     new, zero = np.ones(1, dtype=bool), np.zeros((1, 2))
     energy, setpoints = np.zeros(len(waves)), np.zeros(len(waves))
-    mine, prev_x, prev_y = 0.0, 0.0, 0.0
+    mine, prev_x, prev_y = np.zeros(2), np.zeros(2), np.zeros(2)
     for n, vn in enumerate(waves):
         y[0, 0] = speed[0]
         y[0, 1] = speed[0] * math.tan(steer[0]) / car.wheelbase_m
         law.vehicle_step(st_, p, new, np.array([n * DT]), vn[None, :], zero, y, n * DT, DT, out)
-        x, u, v = out.x_r[0, 0], out.u_r[0, 0], out.v_r[0, 0]
-        shown = u * math.sqrt(2 * b) if matched else (u + v) * math.sqrt(b / 2)
-        mine += prev_x * (prev_y + y[0, 0]) * 0.5 * DT + x * (shown - y[0, 0]) * DT
-        prev_x, prev_y = x, y[0, 0]
-        assert st_.termination[0, 0] == pytest.approx(mine, abs=1e-9)
-        assert st_.dissipation[0, 0] >= -TOL
+        for c in range(2):
+            x, u, v = out.x_r[0, c], out.u_r[0, c], out.v_r[0, c]
+            shown = u * math.sqrt(2 * b) if matched else (u + v) * math.sqrt(b / 2)
+            mine[c] += prev_x[c] * (prev_y[c] + y[0, c]) * 0.5 * DT + x * (shown - y[0, c]) * DT
+            prev_x[c], prev_y[c] = x, y[0, c]
+            assert st_.termination[0, c] == pytest.approx(mine[c], abs=1e-9)
+            assert st_.dissipation[0, c] >= -TOL
         law.plant_steps(
             speed, steer, st_.setpoint[:, 0].copy(), st_.setpoint[:, 1] * car.max_steer_rad,
             rows, DT,
         )  # fmt: skip
-        energy[n] = st_.termination[0, 0]
-        setpoints[n] = st_.setpoint[0, 0]
-    return Run(energy, setpoints, int(st_.damped[0]))
+        energy[n] = st_.termination[0, channel]
+        setpoints[n] = st_.setpoint[0, channel]
+    return Run(energy, setpoints, int(st_.damped[0, channel]))
 
 
 # the termination alone
@@ -218,3 +224,32 @@ def test_the_law_through_the_clamp_and_the_port_reflecting_the_wave() -> None:
     run = through_the_port(car, multisine(11, 8.0, 30.0))
     assert run.saturated(car.v_max)
     assert run.energy.min() >= -TOL
+
+
+# the steering channel: its response is the yaw rate v tan(δ) / L
+
+
+def steering_waves(seed: int, seconds: float) -> np.ndarray:
+    """Random waves on both channels: a speed that varies and reverses, steering that swings."""
+    waves = 3.0 * multisine(seed, seconds, 1.0)
+    waves[:, 1] = 2.0 * multisine(seed + 1, seconds, 1.0)[:, 0]
+    return waves
+
+
+@settings(max_examples=4, deadline=None)
+@given(st.integers(0, 2**31), st.booleans())
+def test_the_steering_termination_is_passive_whatever_the_speed(seed: int, matched: bool) -> None:
+    car = VehicleParams(max_accel_mps2=6.0)
+    run = through_the_port(car, steering_waves(seed, 8.0), matched, channel=1)
+    assert run.energy.min() >= -TOL
+
+
+def test_the_steering_controller_acts_in_the_bench_maneuvers() -> None:
+    """The bench's own loop (a maneuver: minimum-jerk steering at 3.75 m/s): the yaw-rate
+    balance went to -0.003 there before the steering channel had its controller."""
+    case = SimCase("m", scenario="maneuver", mode=Mode.WAVE_MJ, delay_s=0.25, duration_s=12.0)
+    loop = ClosedLoop([case])
+    loop.run()
+    assert loop.veh.damped[0, 1] > 0
+    assert loop.veh.damped[0, 0] == 0  # the speed channel never needs it there
+    assert loop.obs.vehicle_energy_min[0].min() >= -TOL
