@@ -359,6 +359,15 @@ PC_BISECTIONS = 40
 
 
 @_jit
+def _slowest_step(lag_s: float, dt: float) -> float:
+    """The smallest fraction of the way to its input that a first-order lag of time constant at
+    most ``lag_s`` covers in one step: ``1 - exp(-dt/lag)``, the exact step of the slowest lag
+    (an explicit Euler step, ``dt/T``, and the exact step of any faster lag cover more)."""
+    a: float = -math.expm1(-dt / lag_s)
+    return a
+
+
+@_jit
 def _speed_supply(
     x: float,
     y: float,
@@ -371,11 +380,11 @@ def _speed_supply(
 ) -> float:  # pragma: no cover - compiled
     """The least energy into the speed termination over the coming period for command ``x``,
     ``x (y_n + y_{n+1}) dt / 2``, over every first-order lag up to the configured ``T_v``:
-    the next speed is ``y + a (s - y)`` with ``a`` in ``[dt/T_v, 1]`` (explicit Euler, or the
-    exact zero-order-hold step of such a lag), and the supply is linear in ``a``, so its least
-    value is at one end."""
+    the next speed is ``y + a (s - y)`` with ``a`` in ``[1 - exp(-dt/T_v), 1]``
+    (:func:`_slowest_step`: an explicit Euler step ``dt/T`` or the exact step of any lag
+    ``T <= T_v``), and the supply is linear in ``a``, so its least value is at one end."""
     s, _ = _speed_servo(integ, before, x, p, i, integrating, dt)
-    a = min(dt / p[i, T_V], 1.0)
+    a = _slowest_step(p[i, T_V], dt)
     slow = y + a * (s - y)
     least: float = min(x * (y + slow), x * (y + s)) * 0.5 * dt
     return least
@@ -397,7 +406,7 @@ def _steer_supply(
 ) -> float:  # pragma: no cover - compiled
     """The least energy into the steering termination over the coming period for command ``x``,
     ``x (ω_n + ω_{n+1}) dt / 2`` with the yaw rate ``ω = v tan(δ) / L``: the next steering
-    angle lies between the slowest actuator lag's Euler step and the servo's target (from each
+    angle lies between the slowest actuator lag's step and the servo's target (from each
     end of ``[d_lo, d_hi]``, the angle now as far as it is known), the next speed between
     ``v_a`` and ``v_b`` (the speed channel's own bounds); the supply is bilinear in speed and
     ``tan δ``, so its least value is at a corner."""
@@ -406,7 +415,7 @@ def _steer_supply(
     else:
         sigma = min(max(x, -1.0), 1.0)
     target = sigma * p[i, MAX_STEER]
-    a = min(dt / p[i, T_STEER], 1.0)
+    a = _slowest_step(p[i, T_STEER], dt)
     e1 = d_lo + a * (target - d_lo)
     e2 = d_hi + a * (target - d_hi)
     t_lo = math.tan(min(min(e1, e2), target))
@@ -1173,7 +1182,7 @@ def _steer_bounds(
     rows = p.servo
     v = y_r[i, 0]
     s, _ = _speed_servo(st.integral[i, 0], st.setpoint[i, 0], x0, rows, i, p.integrating[i], dt)
-    v_a = v + min(dt / rows[i, T_V], 1.0) * (s - v)
+    v_a = v + _slowest_step(rows[i, T_V], dt) * (s - v)
     lim = rows[i, MAX_STEER]
     if v != 0.0:
         d = min(max(math.atan(y_r[i, 1] * rows[i, WHEELBASE] / v), -lim), lim)
