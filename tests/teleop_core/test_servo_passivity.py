@@ -5,6 +5,7 @@ The speed channel is the linear one: its map ``x_r -> speed`` is the servo and t
 steering channel's response, the yaw rate ``v tan(δ) / L``, scales with the speed the other
 channel sets, so its energy balance depends on how the car is driven (docs/math.md); its servo
 gets the same PI form and bound (``steer_kp >= k_s T_δ``), tested here in the frequency domain.
+The servo and the car here run without the port's passivity controller (test_termination_pc.py).
 """
 
 from __future__ import annotations
@@ -113,7 +114,8 @@ def test_the_saturating_servo_stays_passive_with_conditional_integration(
 ) -> None:
     """The PI servo with its clamp: conditional integration keeps ``∫ x_r s dt >= 0`` however
     hard the input saturates it (the cascade with the car's lag is passive in the linear range,
-    above; through a saturation it can dip by a few thousandths: docs/math.md)."""
+    above; through the clamp and the rate limit it needs the law's passivity controller at the
+    port: test_termination_pc.py)."""
     p = VehicleParams()
     x = multisine(np.random.default_rng(seed), 20.0, amp)
     assert energy_into_servo(p, x).min() >= -1e-9
