@@ -354,10 +354,6 @@ def _servo_row(
         sp[i, 1] = min(max(x1, -1.0), 1.0)
 
 
-PC_BISECTIONS = 40
-"""Bisection steps of the termination's passivity controller (a feasible scale to 1e-12)."""
-
-
 @_jit
 def _slowest_step(lag_s: float, dt: float) -> float:
     """The smallest fraction of the way to its input that a first-order lag of time constant at
@@ -453,53 +449,33 @@ def _supply(
 
 @_jit
 def _termination_pc(
-    c: int,
-    energy: float,
-    x0: float,
-    y: float,
-    g: float,
-    integ: float,
-    before: float,
-    p: NDArray[np.float64],
-    i: int,
-    integrating: bool,
-    v_a: float,
-    v_b: float,
-    d_lo: float,
-    d_hi: float,
-    dt: float,
+    energy: float, least: float, x0: float, y: float, g: float, dt: float
 ) -> tuple[float, float]:  # pragma: no cover - compiled
-    """Passivity controller of the vehicle termination's channel ``c`` (servo and car), after
-    Ryu and Hannaford.
+    """Passivity controller of one channel of the vehicle termination, after Ryu and Hannaford.
 
     ``energy`` is ``∫ x_r y_r`` observed so far (complete up to this step); ``x0`` the command
-    the port gives for the measured response ``y``, and ``g >= 0`` how the port's command falls
-    with the response it is shown (``1/(2b)`` matched, ``1/b`` reflecting, 0 for a command that
-    does not depend on it). If the coming period could take the balance below zero
-    (:func:`_supply`), the port is shown ``y' = y + α x_r`` instead, a damper ``α >= 0`` in
-    parallel with the car, whose energy ``α x_r² dt`` is the termination's too; the command
-    becomes ``x_r = x0 / (1 + α g)``. With ``g = 0`` the ``α`` that closes the balance is
-    explicit; with ``g > 0`` the command is ``β x0``, ``β = 1/(1 + α g)``, and the damper takes
-    ``β (1 - β) x0² / g · dt``: ``β = 0`` (no command, the wave reflected whole, no power) always
-    keeps the balance, so a feasible ``β`` exists, and the largest one bisection finds is used.
-    ``v_a .. d_hi``: the steering channel's bounds (:func:`_steer_supply`). Returns the command
-    and the response shown (``(x0, y)``: unchanged)."""
-    w = _supply(c, x0, y, integ, before, p, i, integrating, v_a, v_b, d_lo, d_hi, dt)
-    if energy + w >= 0.0:
+    the port gives for the measured response ``y``, which the servo acts on in any case;
+    ``least`` the least supply of the coming period for it (:func:`_supply`); ``g >= 0`` how the
+    port's command falls with the response it is shown (``1/(2b)`` matched, ``1/b`` reflecting,
+    0 for a command that does not depend on it). If ``energy + least < 0`` the port is shown
+    ``y' = y + α x_r`` instead, a damper ``α >= 0`` in parallel with the car, whose energy
+    ``α x_r² dt`` is the termination's too, and its command becomes ``x_r = β x0`` with
+    ``β = 1/(1 + α g)``. The car still follows ``x0``, so the period's supply is ``β least``
+    (its least value scales with the command the port delivers) and the balance after it is
+    ``energy + β least + β (1 - β) D``, ``D = x0² dt / g``: concave in ``β``, ``energy >= 0`` at
+    ``β = 0`` (no command, the wave reflected whole) and below zero at ``β = 1``, so the largest
+    ``β`` that keeps it is the positive root. With ``g = 0`` the command is unchanged and
+    ``α = -(energy + least) / (x0² dt)``. Returns the command and the response shown (``(x0, y)``:
+    unchanged)."""
+    if energy + least >= 0.0:
         return x0, y
     if g <= 0.0:
-        alpha = -(energy + w) / (x0 * x0 * dt)
-        return x0, y + alpha * x0
-    lo, hi = 0.0, 1.0
-    for _ in range(PC_BISECTIONS):
-        beta = 0.5 * (lo + hi)
-        damper = beta * (1.0 - beta) * x0 * x0 / g * dt
-        w = _supply(c, beta * x0, y, integ, before, p, i, integrating, v_a, v_b, d_lo, d_hi, dt)
-        if energy + damper + w >= 0.0:
-            lo = beta
-        else:
-            hi = beta
-    return lo * x0, y + (1.0 - lo) * x0 / g
+        return x0, y - (energy + least) / (x0 * dt)
+    d = x0 * x0 * dt / g
+    k = least + d
+    beta = (k + math.sqrt(k * k + 4.0 * d * max(energy, 0.0))) / (2.0 * d)
+    beta = min(max(beta, 0.0), 1.0)
+    return beta * x0, y + (1.0 - beta) * x0 / g
 
 
 # ------------------------------------------------------------------------------------------
@@ -904,6 +880,9 @@ class VehicleLawState(NamedTuple):
     measurements at its ends (a tick late: the next measurement closes the period)."""
     prev_x: Array
     prev_y: Array
+    command: Array
+    """``(B, 2)`` the port's command the servo acts on (``x_r`` before the passivity
+    controller scaled what the port delivers)."""
     damped: IntArray
     """``(B, 2)`` steps in which the termination's passivity controller damped the port."""
     filtered: Array
@@ -952,6 +931,7 @@ def vehicle_state(batch: int, tank_full: float = 0.0) -> VehicleLawState:
         termination=z2.copy(),
         prev_x=z2.copy(),
         prev_y=z2.copy(),
+        command=z2.copy(),
         damped=np.zeros((batch, 2), dtype=np.int64),
         filtered=z2.copy(),
     )
@@ -1269,15 +1249,17 @@ def vehicle_steps(
             y = y_r[i, c]
             st.termination[i, c] += st.prev_x[i, c] * (st.prev_y[i, c] + y) * 0.5 * dt
             y_port = y
+            st.command[i, c] = x
             if wave:  # the termination's passivity controller (MATH.md)
                 v_a, v_b, d_lo, d_hi = 0.0, 0.0, 0.0, 0.0
                 if c == 1:
-                    v_a, v_b, d_lo, d_hi = _steer_bounds(st, p, i, out.x_r[i, 0], y_r, dt)
-                g = 0.5 / p.b[i, c] if p.matched[i] else 1.0 / p.b[i, c]
-                _, y_port = _termination_pc(
-                    c, st.termination[i, c], x, y, g, st.integral[i, c], st.setpoint[i, c],
-                    p.servo, i, p.integrating[i], v_a, v_b, d_lo, d_hi, dt,
+                    v_a, v_b, d_lo, d_hi = _steer_bounds(st, p, i, st.command[i, 0], y_r, dt)
+                least = _supply(
+                    c, x, y, st.integral[i, c], st.setpoint[i, c], p.servo, i, p.integrating[i],
+                    v_a, v_b, d_lo, d_hi, dt,
                 )  # fmt: skip
+                g = 0.5 / p.b[i, c] if p.matched[i] else 1.0 / p.b[i, c]
+                _, y_port = _termination_pc(st.termination[i, c], least, x, y, g, dt)
                 if y_port != y:  # the port is shown y' = y + α x_r, the damper's power its own
                     x, u = remote_port(v, y_port, p.b[i, c], p.matched[i])
                     st.termination[i, c] += x * (y_port - y) * dt
@@ -1297,7 +1279,7 @@ def vehicle_steps(
                 st.delivered_total[i, c] += 0.5 * v * v * dt
                 st.dissipation[i, c] += (0.5 * (v * v - u * u) - x * y_port) * dt
         _servo_row(
-            st.setpoint, st.integral, i, out.x_r[i, 0], out.x_r[i, 1], p.servo,
+            st.setpoint, st.integral, i, st.command[i, 0], st.command[i, 1], p.servo,
             p.integrating[i], dt,
         )  # fmt: skip
 
@@ -1452,7 +1434,6 @@ def termination_pc(
     observed ``∫ x_r y_r`` ``energy`` ``(B,)``, the commands and measurements ``(B, 2)`` and the
     servo's state before its step."""
     for i in range(out.shape[0]):
-        _, out[i] = _termination_pc(
-            0, energy[i], x_r[i, 0], y_r[i, 0], 0.0, integ[i, 0], sp[i, 0], rows, i,
-            integrating[i], 0.0, 0.0, 0.0, 0.0, dt,
-        )  # fmt: skip
+        x, y = x_r[i, 0], y_r[i, 0]
+        least = _speed_supply(x, y, integ[i, 0], sp[i, 0], rows, i, integrating[i], dt)
+        _, out[i] = _termination_pc(energy[i], least, x, y, 0.0, dt)

@@ -570,7 +570,8 @@ class VehicleController:
         # changed its output, its integral is set back so that it gives the applied value for
         # this tick's x_r (anti-windup by back-calculation); otherwise it is left exactly as the
         # law made it
-        law, x_r = self.law, self._law_out.x_r
+        law = self.law
+        x_r = law.command  # the command the servo acted on (before the port was damped)
         p = self.cfg.params
         for c, (applied, gain) in enumerate(((speed, p.servo_kp), (steer_norm, p.steer_kp))):
             if applied != law.setpoint[0, c]:

@@ -50,10 +50,20 @@ def multisine(seed: int, seconds: float, amplitude: float) -> np.ndarray:
 class Run:
     """What a run measured: the energy after every step and how the servo was driven."""
 
-    def __init__(self, energy: np.ndarray, setpoints: np.ndarray, damped: int) -> None:
+    def __init__(
+        self,
+        energy: np.ndarray,
+        setpoints: np.ndarray,
+        damped: int,
+        commands: np.ndarray | None = None,
+        speeds: np.ndarray | None = None,
+    ) -> None:
         self.energy = energy
         self.setpoints = setpoints
         self.damped = damped
+        self.commands = commands
+        """``(n, 2)`` the command the servo acted on (the law's ``command``), if recorded."""
+        self.speeds = speeds
 
     def saturated(self, v_max: float) -> bool:
         return bool(np.any(np.abs(self.setpoints) >= v_max * (1 - 1e-12)))
@@ -126,6 +136,7 @@ def through_the_port(
     speed, steer, y = np.zeros(1), np.zeros(1), np.zeros((1, 2))
     new, zero = np.ones(1, dtype=bool), np.zeros((1, 2))
     energy, setpoints = np.zeros(len(waves)), np.zeros(len(waves))
+    commands, speeds = np.zeros((len(waves), 2)), np.zeros(len(waves))
     mine, prev_x, prev_y = np.zeros(2), np.zeros(2), np.zeros(2)
     for n, vn in enumerate(waves):
         y[0, 0] = speed[0]
@@ -144,7 +155,9 @@ def through_the_port(
         )  # fmt: skip
         energy[n] = st_.termination[0, channel]
         setpoints[n] = st_.setpoint[0, channel]
-    return Run(energy, setpoints, int(st_.damped[0, channel]))
+        commands[n] = st_.command[0]
+        speeds[n] = speed[0]
+    return Run(energy, setpoints, int(st_.damped[0, channel]), commands, speeds)
 
 
 # the termination alone
@@ -253,3 +266,23 @@ def test_the_steering_controller_acts_in_the_bench_maneuvers() -> None:
     assert loop.veh.damped[0, 1] > 0
     assert loop.veh.damped[0, 0] == 0  # the speed channel never needs it there
     assert loop.obs.vehicle_energy_min[0].min() >= -TOL
+
+
+def test_the_controller_damps_what_the_port_sees_not_what_the_car_does() -> None:
+    """Where it acts, the car still follows the port's undamped command: replayed through the
+    servo and the car alone, the recorded commands give the same setpoints and speeds, bit for
+    bit. So the controller never jolts an actuator (a proportional servo's setpoint, a
+    steering servo): it changes only the wave sent back."""
+    car = VehicleParams(max_accel_mps2=3.0)
+    run = through_the_port(car, 3.0 * multisine(5, 6.0, 1.0))
+    assert run.damped > 0
+    assert run.commands is not None and run.speeds is not None
+    rows = law.vehicle_rows(VehicleBatch.of([car]))
+    sp, integ, xr = np.zeros((1, 2)), np.zeros((1, 2)), np.zeros((1, 2))
+    speed, steer = np.zeros(1), np.zeros(1)
+    integrating = np.ones(1, dtype=bool)
+    for n, command in enumerate(run.commands):
+        xr[0] = command
+        law.servo_plant_steps(sp, integ, speed, steer, xr, rows, integrating, DT)
+        assert sp[0, 0] == run.setpoints[n]
+        assert speed[0] == run.speeds[n]
