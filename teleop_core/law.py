@@ -466,8 +466,9 @@ def _termination_pc(
     ``β = 0`` (no command, the wave reflected whole) and below zero at ``β = 1``, so the largest
     ``β`` that keeps it is the positive root. With ``g = 0`` the command is unchanged and
     ``α = -(energy + least) / (x0² dt)``. Returns the command and the response shown (``(x0, y)``:
-    unchanged)."""
-    if energy + least >= 0.0:
+    unchanged; also for no command, which puts no power in, whatever rounding left in
+    ``energy``)."""
+    if energy + least >= 0.0 or x0 == 0.0:
         return x0, y
     if g <= 0.0:
         return x0, y - (energy + least) / (x0 * dt)

@@ -286,3 +286,15 @@ def test_the_controller_damps_what_the_port_sees_not_what_the_car_does() -> None
         law.servo_plant_steps(sp, integ, speed, steer, xr, rows, integrating, DT)
         assert sp[0, 0] == run.setpoints[n]
         assert speed[0] == run.speeds[n]
+
+
+def test_no_command_is_left_alone_whatever_rounding_left_in_the_balance() -> None:
+    p = VehicleParams()
+    rows = law.vehicle_rows(VehicleBatch.of([p]))
+    shown = np.zeros(1)
+    y = np.array([[2.0, 0.0]])
+    law.termination_pc(
+        np.array([-1e-19]), np.zeros((1, 2)), y, np.zeros((1, 2)), np.zeros((1, 2)), rows,
+        np.ones(1, dtype=bool), DT, shown,
+    )  # fmt: skip
+    assert shown[0] == 2.0
