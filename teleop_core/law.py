@@ -291,24 +291,46 @@ def plant_row(
 
 
 @_jit
-def _pi(
-    integ: NDArray[np.float64],
-    i: int,
-    c: int,
-    x: float,
-    kp: float,
-    ki: float,
-    lim: float,
-    dt: float,
-) -> float:  # pragma: no cover - compiled
+def _pi_out(
+    integ: float, x: float, kp: float, ki: float, lim: float, dt: float
+) -> tuple[float, float]:  # pragma: no cover - compiled
     """``s = sat(k_p x + k_i ∫x dt)`` with conditional integration: no integration while the
     output is saturated and ``x`` pushes it further (MATH.md: positive real for
-    ``k_p >= k_i T``, and passive through the saturation with this anti-windup)."""
-    u = kp * x + integ[i, c]
+    ``k_p >= k_i T``, and passive through the saturation with this anti-windup). Returns the
+    output and the new integral."""
+    u = kp * x + integ
     if not ((u >= lim and x > 0) or (u <= -lim and x < 0)):
-        integ[i, c] += ki * x * dt
-    s: float = min(max(kp * x + integ[i, c], -lim), lim)
-    return s
+        integ += ki * x * dt
+    s: float = min(max(kp * x + integ, -lim), lim)
+    return s, integ
+
+
+@_jit
+def _speed_servo(
+    integ: float,
+    before: float,
+    x: float,
+    p: NDArray[np.float64],
+    i: int,
+    integrating: bool,
+    dt: float,
+) -> tuple[float, float]:  # pragma: no cover - compiled
+    """The speed servo of vehicle ``i`` for command ``x``, from its integral and the setpoint it
+    applied last step (``before``), without changing any state: the PI (or ``s = v_max x``)
+    clamped to ``±v_max``, then rate-limited to ``±ACCEL dt`` with the PI's integral set back to
+    what was applied. Returns the setpoint and the new integral."""
+    vmax = p[i, V_MAX]
+    if integrating:
+        s, integ = _pi_out(integ, x, p[i, K_P], p[i, K_I], vmax, dt)
+    else:
+        s = min(max(vmax * x, -vmax), vmax)
+    step = p[i, ACCEL] * dt
+    limited = min(max(s, before - step), before + step)
+    if limited != s:
+        s = limited
+        if integrating:
+            integ = limited - p[i, K_P] * x
+    return s, integ
 
 
 @_jit
@@ -327,20 +349,136 @@ def _servo_row(
     reflecting encoder, DC-transparent by themselves), clamped to ``±v_max`` and ``±1``; the
     speed setpoint then rate-limited to ``±ACCEL dt`` per step (the PI's integral set back to
     what was applied, so it does not wind up against the limit)."""
-    vmax = p[i, V_MAX]
-    before = sp[i, 0]
+    sp[i, 0], integ[i, 0] = _speed_servo(integ[i, 0], sp[i, 0], x0, p, i, integrating, dt)
     if integrating:
-        sp[i, 0] = _pi(integ, i, 0, x0, p[i, K_P], p[i, K_I], vmax, dt)
-        sp[i, 1] = _pi(integ, i, 1, x1, p[i, K_P_S], p[i, K_S], 1.0, dt)
+        sp[i, 1], integ[i, 1] = _pi_out(integ[i, 1], x1, p[i, K_P_S], p[i, K_S], 1.0, dt)
     else:
-        sp[i, 0] = min(max(vmax * x0, -vmax), vmax)
         sp[i, 1] = min(max(x1, -1.0), 1.0)
-    step = p[i, ACCEL] * dt
-    limited = min(max(sp[i, 0], before - step), before + step)
-    if limited != sp[i, 0]:
-        sp[i, 0] = limited
-        if integrating:
-            integ[i, 0] = limited - p[i, K_P] * x0
+
+
+@_jit
+def _slowest_step(lag_s: float, dt: float) -> float:
+    """The smallest fraction of the way to its input that a first-order lag of time constant at
+    most ``lag_s`` covers in one step: ``1 - exp(-dt/lag)``, the exact step of the slowest lag
+    (an explicit Euler step, ``dt/T``, and the exact step of any faster lag cover more)."""
+    a: float = -math.expm1(-dt / lag_s)
+    return a
+
+
+@_jit
+def _speed_supply(
+    x: float,
+    y: float,
+    integ: float,
+    before: float,
+    p: NDArray[np.float64],
+    i: int,
+    integrating: bool,
+    dt: float,
+) -> float:  # pragma: no cover - compiled
+    """The least energy into the speed termination over the coming period for command ``x``,
+    ``x (y_n + y_{n+1}) dt / 2``, over every first-order lag up to the configured ``T_v``:
+    the next speed is ``y + a (s - y)`` with ``a`` in ``[1 - exp(-dt/T_v), 1]``
+    (:func:`_slowest_step`: an explicit Euler step ``dt/T`` or the exact step of any lag
+    ``T <= T_v``), and the supply is linear in ``a``, so its least value is at one end."""
+    s, _ = _speed_servo(integ, before, x, p, i, integrating, dt)
+    a = _slowest_step(p[i, T_V], dt)
+    slow = y + a * (s - y)
+    least: float = min(x * (y + slow), x * (y + s)) * 0.5 * dt
+    return least
+
+
+@_jit
+def _steer_supply(
+    x: float,
+    w: float,
+    integ: float,
+    p: NDArray[np.float64],
+    i: int,
+    integrating: bool,
+    v_a: float,
+    v_b: float,
+    d_lo: float,
+    d_hi: float,
+    dt: float,
+) -> float:  # pragma: no cover - compiled
+    """The least energy into the steering termination over the coming period for command ``x``,
+    ``x (ω_n + ω_{n+1}) dt / 2`` with the yaw rate ``ω = v tan(δ) / L``: the next steering
+    angle lies between the slowest actuator lag's step and the servo's target (from each
+    end of ``[d_lo, d_hi]``, the angle now as far as it is known), the next speed between
+    ``v_a`` and ``v_b`` (the speed channel's own bounds); the supply is bilinear in speed and
+    ``tan δ``, so its least value is at a corner."""
+    if integrating:
+        sigma, _ = _pi_out(integ, x, p[i, K_P_S], p[i, K_S], 1.0, dt)
+    else:
+        sigma = min(max(x, -1.0), 1.0)
+    target = sigma * p[i, MAX_STEER]
+    a = _slowest_step(p[i, T_STEER], dt)
+    e1 = d_lo + a * (target - d_lo)
+    e2 = d_hi + a * (target - d_hi)
+    t_lo = math.tan(min(min(e1, e2), target))
+    t_hi = math.tan(max(max(e1, e2), target))
+    k = 0.5 * dt * x
+    length = p[i, WHEELBASE]
+    least: float = min(
+        min(k * (w + v_a * t_lo / length), k * (w + v_a * t_hi / length)),
+        min(k * (w + v_b * t_lo / length), k * (w + v_b * t_hi / length)),
+    )
+    return least
+
+
+@_jit
+def _supply(
+    c: int,
+    x: float,
+    y: float,
+    integ: float,
+    before: float,
+    p: NDArray[np.float64],
+    i: int,
+    integrating: bool,
+    v_a: float,
+    v_b: float,
+    d_lo: float,
+    d_hi: float,
+    dt: float,
+) -> float:  # pragma: no cover - compiled
+    """:func:`_speed_supply` (channel 0) or :func:`_steer_supply` (channel 1)."""
+    if c == 0:
+        return _speed_supply(x, y, integ, before, p, i, integrating, dt)
+    return _steer_supply(x, y, integ, p, i, integrating, v_a, v_b, d_lo, d_hi, dt)
+
+
+@_jit
+def _termination_pc(
+    energy: float, least: float, x0: float, y: float, g: float, dt: float
+) -> tuple[float, float]:  # pragma: no cover - compiled
+    """Passivity controller of one channel of the vehicle termination, after Ryu and Hannaford.
+
+    ``energy`` is ``∫ x_r y_r`` observed so far (complete up to this step); ``x0`` the command
+    the port gives for the measured response ``y``, which the servo acts on in any case;
+    ``least`` the least supply of the coming period for it (:func:`_supply`); ``g >= 0`` how the
+    port's command falls with the response it is shown (``1/(2b)`` matched, ``1/b`` reflecting,
+    0 for a command that does not depend on it). If ``energy + least < 0`` the port is shown
+    ``y' = y + α x_r`` instead, a damper ``α >= 0`` in parallel with the car, whose energy
+    ``α x_r² dt`` is the termination's too, and its command becomes ``x_r = β x0`` with
+    ``β = 1/(1 + α g)``. The car still follows ``x0``, so the period's supply is ``β least``
+    (its least value scales with the command the port delivers) and the balance after it is
+    ``energy + β least + β (1 - β) D``, ``D = x0² dt / g``: concave in ``β``, ``energy >= 0`` at
+    ``β = 0`` (no command, the wave reflected whole) and below zero at ``β = 1``, so the largest
+    ``β`` that keeps it is the positive root. With ``g = 0`` the command is unchanged and
+    ``α = -(energy + least) / (x0² dt)``. Returns the command and the response shown (``(x0, y)``:
+    unchanged; also for no command, which puts no power in, whatever rounding left in
+    ``energy``)."""
+    if energy + least >= 0.0 or x0 == 0.0:
+        return x0, y
+    if g <= 0.0:
+        return x0, y - (energy + least) / (x0 * dt)
+    d = x0 * x0 * dt / g
+    k = least + d
+    beta = (k + math.sqrt(k * k + 4.0 * d * max(energy, 0.0))) / (2.0 * d)
+    beta = min(max(beta, 0.0), 1.0)
+    return beta * x0, y + (1.0 - beta) * x0 / g
 
 
 # ------------------------------------------------------------------------------------------
@@ -745,6 +883,11 @@ class VehicleLawState(NamedTuple):
     measurements at its ends (a tick late: the next measurement closes the period)."""
     prev_x: Array
     prev_y: Array
+    command: Array
+    """``(B, 2)`` the port's command the servo acts on (``x_r`` before the passivity
+    controller scaled what the port delivers)."""
+    damped: IntArray
+    """``(B, 2)`` steps in which the termination's passivity controller damped the port."""
     filtered: Array
     """``(B, 2)`` the low-pass filtered received wave (mode wave+filter)."""
 
@@ -791,6 +934,8 @@ def vehicle_state(batch: int, tank_full: float = 0.0) -> VehicleLawState:
         termination=z2.copy(),
         prev_x=z2.copy(),
         prev_y=z2.copy(),
+        command=z2.copy(),
+        damped=np.zeros((batch, 2), dtype=np.int64),
         filtered=z2.copy(),
     )
 
@@ -1012,6 +1157,26 @@ def _predict(
 
 
 @_jit
+def _steer_bounds(
+    st: VehicleLawState, p: VehicleLawParams, i: int, x0: float, y_r: Array, dt: float
+) -> tuple[float, float, float, float]:  # pragma: no cover - compiled
+    """What the steering termination's controller needs of the rest of the car: the bounds of
+    the next speed (the speed servo's next setpoint for the speed command ``x0`` already given,
+    through every lag up to ``T_v``) and of the steering angle now, from the measured speed and
+    yaw rate (``tan δ = ω L / v``; the whole range while the car stands, where the yaw rate
+    says nothing of it)."""
+    rows = p.servo
+    v = y_r[i, 0]
+    s, _ = _speed_servo(st.integral[i, 0], st.setpoint[i, 0], x0, rows, i, p.integrating[i], dt)
+    v_a = v + _slowest_step(rows[i, T_V], dt) * (s - v)
+    lim = rows[i, MAX_STEER]
+    if v != 0.0:
+        d = min(max(math.atan(y_r[i, 1] * rows[i, WHEELBASE] / v), -lim), lim)
+        return v_a, s, d, d
+    return v_a, s, -lim, lim
+
+
+@_jit
 def vehicle_step(
     st: VehicleLawState,
     p: VehicleLawParams,
@@ -1087,24 +1252,40 @@ def vehicle_steps(
                     x = _tdpa_out(
                         -y_r[i, c], x, budget[i, c], st.sent, st.delivered, st.scaled, i, c, dt
                     )
+            y = y_r[i, c]
+            st.termination[i, c] += st.prev_x[i, c] * (st.prev_y[i, c] + y) * 0.5 * dt
+            y_port = y
+            st.command[i, c] = x
+            if wave:  # the termination's passivity controller (MATH.md)
+                v_a, v_b, d_lo, d_hi = 0.0, 0.0, 0.0, 0.0
+                if c == 1:
+                    v_a, v_b, d_lo, d_hi = _steer_bounds(st, p, i, st.command[i, 0], y_r, dt)
+                least = _supply(
+                    c, x, y, st.integral[i, c], st.setpoint[i, c], p.servo, i, p.integrating[i],
+                    v_a, v_b, d_lo, d_hi, dt,
+                )  # fmt: skip
+                g = 0.5 / p.b[i, c] if p.matched[i] else 1.0 / p.b[i, c]
+                _, y_port = _termination_pc(st.termination[i, c], least, x, y, g, dt)
+                if y_port != y:  # the port is shown y' = y + α x_r, the damper's power its own
+                    x, u = remote_port(v, y_port, p.b[i, c], p.matched[i])
+                    st.termination[i, c] += x * (y_port - y) * dt
+                    st.damped[i, c] += 1
             out.x_r[i, c] = x
             out.u_r[i, c] = u
             out.v_r[i, c] = v
             if not p.tdpa[i]:
                 st.sent[i, c] += 0.5 * u * u * dt
             out.energy[i, c] = st.sent[i, c]
-            power = x * y_r[i, c]
-            st.raw_power[i, c] += power * dt
-            st.termination[i, c] += st.prev_x[i, c] * (st.prev_y[i, c] + y_r[i, c]) * 0.5 * dt
+            st.raw_power[i, c] += x * y * dt
             st.prev_x[i, c] = x
-            st.prev_y[i, c] = y_r[i, c]
+            st.prev_y[i, c] = y
             if wave:
                 vr = v_recv[i, c]
                 st.received[i, c] += 0.5 * vr * vr * dt
                 st.delivered_total[i, c] += 0.5 * v * v * dt
-                st.dissipation[i, c] += (0.5 * (v * v - u * u) - power) * dt
+                st.dissipation[i, c] += (0.5 * (v * v - u * u) - x * y_port) * dt
         _servo_row(
-            st.setpoint, st.integral, i, out.x_r[i, 0], out.x_r[i, 1], p.servo,
+            st.setpoint, st.integral, i, st.command[i, 0], st.command[i, 1], p.servo,
             p.integrating[i], dt,
         )  # fmt: skip
 
@@ -1256,3 +1437,25 @@ def servo_steps(
     """The law's servo alone for every element: setpoints ``sp`` from ``x_r`` ``(B, 2)``."""
     for i in range(sp.shape[0]):
         _servo_row(sp, integ, i, x_r[i, 0], x_r[i, 1], rows, integrating[i], dt)
+
+
+@_jit
+def termination_pc(
+    energy: Array,
+    x_r: Array,
+    y_r: Array,
+    integ: Array,
+    sp: Array,
+    rows: Array,
+    integrating: BoolArray,
+    dt: float,
+    out: Array,
+) -> None:  # pragma: no cover - compiled
+    """The speed termination's passivity controller for a command that does not depend on the
+    response (``g = 0``): the response shown to the source, ``(B,)`` into ``out``, given the
+    observed ``∫ x_r y_r`` ``energy`` ``(B,)``, the commands and measurements ``(B, 2)`` and the
+    servo's state before its step."""
+    for i in range(out.shape[0]):
+        x, y = x_r[i, 0], y_r[i, 0]
+        least = _speed_supply(x, y, integ[i, 0], sp[i, 0], rows, i, integrating[i], dt)
+        _, out[i] = _termination_pc(energy[i], least, x, y, 0.0, dt)
