@@ -19,8 +19,20 @@ import zenoh
 from station.operator import OperatorController
 from station.settings import StationSettings
 from teleop_core.faults import FaultConfig
-from teleop_core.keys import vehicle_keys
-from teleop_core.wire import LinkConfig, Status, WireError, decode_time_reply, peek_stamp
+from teleop_core.keys import (
+    ALL_VEHICLES_DESCRIBED,
+    ALL_VEHICLES_STATUS,
+    parse_alive,
+    vehicle_keys,
+)
+from teleop_core.wire import (
+    ControlMessage,
+    LinkConfig,
+    Status,
+    WireError,
+    decode_time_reply,
+    peek_stamp,
+)
 from teleop_runtime.perf import PerfProbe
 from teleop_runtime.zenoh_io import declare_control_publisher, zenoh_config
 
@@ -39,9 +51,15 @@ class StationLink:
         self.perf = perf
         self.settings = settings
         self.controller = controller
+        self.vehicle_id = settings.vehicle_id
         self.keys = vehicle_keys(settings.vehicle_id)
         self.session: zenoh.Session | None = None
         self._declared: list[Any] = []
+        """The declarations for the car driven (re-made by :meth:`retarget`)."""
+        self._fleet_declared: list[Any] = []
+        self._ctl_pub: zenoh.Publisher | None = None
+        self.fleet = Fleet()
+        """Every car up, from the liveliness tokens and statuses of all cars."""
         self._cmd_pub: zenoh.Publisher | None = None
         self._cfg_pub: zenoh.Publisher | None = None
         self._faults_pub: zenoh.Publisher | None = None
@@ -51,6 +69,7 @@ class StationLink:
         """Called with each valid status and its arrival time (station clock), in zenoh's thread."""
         self.status_dropped = 0
         self.alive = False
+        self._alive_keys: set[str] = set()
         self._stop = threading.Event()
         self._sync_thread: threading.Thread | None = None
         self.time_queries = 0
@@ -61,6 +80,18 @@ class StationLink:
         self.session = zenoh.open(
             zenoh_config(s.mode, s.listen, s.connect, s.multicast_scouting, s.zenoh_config_file)
         )
+        self._declare_car()
+        self._fleet_declared += [
+            self.session.liveliness().declare_subscriber(
+                ALL_VEHICLES_DESCRIBED, self._on_fleet_alive, history=True
+            ),
+            self.session.declare_subscriber(ALL_VEHICLES_STATUS, self._on_fleet_status),
+        ]
+        self._sync_thread = threading.Thread(target=self._sync_loop, name="time-sync", daemon=True)
+        self._sync_thread.start()
+
+    def _declare_car(self) -> None:
+        assert self.session is not None
         k = self.keys
         self._cmd_pub = declare_control_publisher(self.session, k.command)
         self._cfg_pub = self.session.declare_publisher(
@@ -69,27 +100,47 @@ class StationLink:
         self._faults_pub = self.session.declare_publisher(
             k.faults, congestion_control=zenoh.CongestionControl.BLOCK
         )
+        self._ctl_pub = self.session.declare_publisher(
+            k.control, congestion_control=zenoh.CongestionControl.BLOCK
+        )
         self._declared += [
             self._cmd_pub,
             self._cfg_pub,
             self._faults_pub,
+            self._ctl_pub,
             self.session.declare_subscriber(k.feedback, self._on_feedback),
             self.session.declare_subscriber(k.status, self._on_status),
-            self.session.liveliness().declare_subscriber(k.alive, self._on_alive, history=True),
+            self.session.liveliness().declare_subscriber(
+                k.alive + "/**", self._on_alive, history=True
+            ),
         ]
-        self._sync_thread = threading.Thread(target=self._sync_loop, name="time-sync", daemon=True)
-        self._sync_thread.start()
+
+    def _undeclare(self, declared: list[Any]) -> None:
+        for d in reversed(declared):
+            try:
+                d.undeclare()
+            except Exception as e:  # a session already gone must not stop the shutdown
+                log.warning("undeclare failed: %s", e)
+        declared.clear()
+
+    def retarget(self, vehicle_id: str) -> None:
+        """Drive another car: the publishers and subscribers of the old one are undeclared and
+        the new one's declared on the same session (call between two loop ticks)."""
+        self._undeclare(self._declared)
+        self._cmd_pub = self._cfg_pub = self._faults_pub = self._ctl_pub = None
+        self.vehicle_id = vehicle_id
+        self.keys = vehicle_keys(vehicle_id)
+        self.status, self.status_at, self._alive_keys = None, -1e9, set()
+        self.alive = False
+        if self.session is not None:
+            self._declare_car()
 
     def close(self) -> None:
         self._stop.set()
         if self._sync_thread is not None:
             self._sync_thread.join(2.0)
-        for d in reversed(self._declared):
-            try:
-                d.undeclare()
-            except Exception as e:  # a session already gone must not stop the shutdown
-                log.warning("undeclare failed: %s", e)
-        self._declared.clear()
+        self._undeclare(self._declared)
+        self._undeclare(self._fleet_declared)
         if self.session is not None:
             self.session.close()  # type: ignore[no-untyped-call]
             self.session = None
@@ -106,6 +157,10 @@ class StationLink:
         if self._faults_pub is not None:
             self._faults_pub.put(faults.to_json())
 
+    def publish_control(self, msg: ControlMessage) -> None:
+        if self._ctl_pub is not None:
+            self._ctl_pub.put(msg.to_json())
+
     # callbacks, zenoh's threads -----------------------------------------------------------
 
     def _on_feedback(self, sample: zenoh.Sample) -> None:
@@ -120,7 +175,7 @@ class StationLink:
     def _on_status(self, sample: zenoh.Sample) -> None:
         data = sample.payload.to_bytes()
         try:
-            status = Status.from_json(data, self.settings.vehicle_id)
+            status = Status.from_json(data, self.vehicle_id)
         except WireError:
             self.status_dropped += 1
             return
@@ -130,7 +185,27 @@ class StationLink:
             self.on_status(status, self.status_at)
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
-        self.alive = sample.kind == zenoh.SampleKind.PUT
+        key = str(sample.key_expr)
+        if not key.startswith(self.keys.alive):
+            return  # a token of the car driven before a switch
+        if sample.kind == zenoh.SampleKind.PUT:
+            self._alive_keys.add(key)
+        else:
+            self._alive_keys.discard(key)
+        self.alive = bool(self._alive_keys)
+
+    def _on_fleet_alive(self, sample: zenoh.Sample) -> None:
+        parsed = parse_alive(str(sample.key_expr))
+        if parsed is not None:
+            self.fleet.alive(*parsed, sample.kind == zenoh.SampleKind.PUT, time.monotonic())
+
+    def _on_fleet_status(self, sample: zenoh.Sample) -> None:
+        try:
+            status = Status.from_json(sample.payload.to_bytes())
+        except WireError:
+            self.fleet.status_dropped += 1
+            return
+        self.fleet.status(status, time.monotonic())
 
     def _sync_loop(self) -> None:
         while not self._stop.wait(self.settings.time_sync_s):
@@ -140,20 +215,87 @@ class StationLink:
             t_send = time.monotonic()
             self.time_queries += 1
             try:
+                vehicle_id = self.vehicle_id
                 replies = session.get(self.keys.time, timeout=1.0)
                 for reply in replies:
                     t_recv = time.monotonic()
                     if reply.ok is None:
                         continue
                     try:
-                        tr = decode_time_reply(
-                            reply.ok.payload.to_bytes(), self.settings.vehicle_id
-                        )
+                        tr = decode_time_reply(reply.ok.payload.to_bytes(), vehicle_id)
                     except WireError:
                         self.controller.dropped["malformed"] += 1
                         continue
+                    if vehicle_id != self.vehicle_id:
+                        break  # the station switched cars during the query
                     self.controller.add_clock_sample(t_send, tr.stamp_s, t_recv)
                     self.time_replies += 1
             except Exception as e:  # zenoh closing under us at shutdown
                 if not self._stop.is_set():
                     log.warning("time sync query failed: %s", e)
+
+
+class Fleet:
+    """The cars that are up: a car appears with its liveliness token and goes with it; its
+    descriptive token gives backend, owner and state, its status (all cars' are subscribed)
+    speed, delay and latches. Written in zenoh's threads, read by the API (a lock)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._cars: dict[str, dict[str, Any]] = {}
+        self._status: dict[str, tuple[Status, float]] = {}
+        self.status_dropped = 0
+
+    def alive(self, vehicle_id: str, info: dict[str, str] | None, up: bool, now: float) -> None:
+        with self._lock:
+            car = self._cars.setdefault(vehicle_id, {"tokens": 0, "info": None, "since": now})
+            if info is None:
+                car["tokens"] = 1 if up else 0
+                if not up:
+                    del self._cars[vehicle_id]
+                    self._status.pop(vehicle_id, None)
+            elif up:
+                car["info"] = info
+            elif car["info"] == info:
+                car["info"] = None
+            if vehicle_id in self._cars and not car["tokens"] and car["info"] is None:
+                del self._cars[vehicle_id]
+
+    def status(self, status: Status, now: float) -> None:
+        with self._lock:
+            self._status[status.vehicle_id] = (status, now)
+
+    def vehicles(self, now: float) -> list[dict[str, Any]]:
+        """One row per car that is up, by id."""
+        with self._lock:
+            cars = {k: dict(v) for k, v in self._cars.items()}
+            statuses = dict(self._status)
+        out = []
+        for vid in sorted(cars):
+            info = cars[vid]["info"] or {}
+            st, at = statuses.get(vid, (None, None))
+            control = st.control if st is not None else None
+            owner = control.get("owner") if isinstance(control, dict) else None
+            latch = None
+            if st is not None and (st.estop or st.watchdog_tripped):
+                latch = "estop" if st.estop else "watchdog"
+            out.append(
+                {
+                    "id": vid,
+                    "backend": info.get("backend") or (st.backend if st else None),
+                    "state": info.get("state"),
+                    "owner": (
+                        owner.get("station")
+                        if isinstance(owner, dict) and not control.get("free")  # type: ignore[union-attr]
+                        else (None if info.get("owner") in (None, "free") else info["owner"])
+                    ),
+                    "free": bool(control.get("free")) if isinstance(control, dict) else None,
+                    "owner_session": owner.get("session") if isinstance(owner, dict) else None,
+                    "speed": st.speed if st is not None else None,
+                    "delay_forward_s": st.delay_forward_s if st is not None else None,
+                    "armed": st.armed if st is not None else None,
+                    "latch": latch,
+                    "status_age_s": None if at is None else now - at,
+                }
+            )
+        return out

@@ -127,6 +127,8 @@ class Snapshot:
     input_warning: str | None = None
     feedback_seq: int | None = None
     torque: float = 0.0
+    observer: bool = False
+    """Another station drives the car: this one shows it and sends nothing that moves it."""
 
     def as_dict(self) -> dict[str, Any]:
         m = self.measured
@@ -167,6 +169,7 @@ class Snapshot:
             },
             "feedback_seq": self.feedback_seq,
             "torque": self.torque,
+            "observer": self.observer,
         }
 
 
@@ -235,6 +238,11 @@ class OperatorController:
         self._active: LiveConfig | None = None
         self._t0: float | None = None
         self.snapshot = Snapshot(t=0.0, tick=0)
+        self.observer = False
+        """Set by the runtime when the car follows another station's session: the input is
+        held neutral, nothing is armed, and the snapshot shows the car as measured (no
+        prediction of this station's own, so no ghost)."""
+        self._was_observer = False
 
     # any thread -------------------------------------------------------------------------
 
@@ -246,8 +254,26 @@ class OperatorController:
         except WireError as e:
             self._inbox.append(e)
 
+    def retarget(self, vehicle_id: str) -> None:
+        """Another car, approached like at start: a new session, disarmed, no feedback yet, the
+        clock estimate and the back link empty, the law started afresh on the next tick (call
+        between two ticks)."""
+        with self._lock:
+            self._armed = False
+            self._arm_until = -math.inf
+            self.vehicle_id = vehicle_id
+            self.session = secrets.randbits(32) or 1
+            self.clock = ClockSync(step_tolerance_s=CLOCK_STEP_TOLERANCE_S)
+        self._inbox.clear()
+        self.back.reset()
+        self.feedback = None
+        self.feedback_at = -math.inf
+        self._active = None
+
     def arm(self, now_s: float) -> None:
         """The operator's explicit arm: clears the station's e-stop and sends an arm pulse."""
+        if self.observer:
+            raise RuntimeError("an observer does not arm the car")
         with self._lock:
             self._estop = False
             self._armed = True
@@ -346,6 +372,14 @@ class OperatorController:
         if self._t0 is None:
             self._t0 = now_s
         cfg = self.config.current
+        observer = self.observer
+        if observer != self._was_observer:
+            self._was_observer = observer
+            if observer:
+                with self._lock:
+                    self._armed = False
+                    self._arm_until = -math.inf
+            self._active = None  # the law starts from the car's state either way
         if cfg is not self._active:
             self._apply_config(cfg, now_s)
         self.clock_offset_s = skew = self.faults.clock_offset_s(now_s)
@@ -362,7 +396,10 @@ class OperatorController:
         inp = self.inputs.read(now_s)
         self._disarm_on_disconnect(inp.connected)
         x_o = self._x_o
-        x_o[0, 0], x_o[0, 1] = inp.throttle, inp.steering
+        if observer:  # the input drives nothing: the car is someone else's
+            x_o[0, 0] = x_o[0, 1] = 0.0
+        else:
+            x_o[0, 0], x_o[0, 1] = inp.throttle, inp.steering
         if fb is not None:
             self._u_recv[0] = fb.u_r
             self._budget[0] = fb.energy
@@ -415,17 +452,21 @@ class OperatorController:
         self.publish(encode(cmd))
         self.seq += 1
         yhat = out.yhat
-        torque = float(np.clip(y_o[0, STEERING] / cfg.b.steering, -1.0, 1.0))
+        torque = 0.0 if observer else float(np.clip(y_o[0, STEERING] / cfg.b.steering, -1, 1))
         self.inputs.feedback(torque)
         source = self.inputs.source
         observe = getattr(source, "observe", None)
         if callable(observe):
             observe(float(y_o[0, SPEED]))
         self.tick_count += 1
-        self.snapshot = self._snapshot(
+        snap = self._snapshot(
             now_s, x_o, y_o, u_o, v_o, yhat, fb, rtt, offset, armed, estop, inp, torque
         )
-        return self.snapshot
+        if observer:
+            # the car as measured: this station predicts nothing, so there is no ghost
+            snap = replace(snap, observer=True, x_o=ZERO, y_o=snap.y_r, u_o=ZERO, yhat=snap.y_r)
+        self.snapshot = snap
+        return snap
 
     def _disarm_on_disconnect(self, connected: bool) -> None:
         """A device that says it disarms on disconnect (the G29) and goes from connected to

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import math
+import socket
 import threading
 import time
 from collections import deque
@@ -28,10 +29,12 @@ from station.inputs.manager import InputManager, NoInput
 from station.inputs.script import ScriptedInput
 from station.link import StationLink
 from station.operator import OperatorController, Snapshot, live_tank
+from station.ownership import Ownership, ownership
 from station.recording import Recorder, export_csv
 from station.runs import Run, RunRegistry, RunRequest, run_metrics
 from station.settings import StationSettings
-from teleop_core.wire import LinkConfig, Status, VehicleFeedback
+from teleop_core.keys import validate_vehicle_id
+from teleop_core.wire import ControlMessage, LinkConfig, Status, VehicleFeedback
 from teleop_runtime.loop import FixedRateLoop, control_loop
 from teleop_runtime.perf import PerfProbe
 
@@ -143,18 +146,41 @@ class StationRuntime:
         self.faults.on_expired = self._faults_ran_out
         self._vehicle_seen: tuple[bool, bool, bool, int | None] | None = None
         self._input_disarms_seen = 0
+        self.vehicle_id = settings.vehicle_id
+        """The car this station drives (or observes); :meth:`switch_vehicle` changes it."""
+        self.identity = ""
+        """The common name of this station's certificate, from its zenoh configuration."""
+        self.ownership = Ownership("unknown", settings.vehicle_id)
+        """Who drives the car, as of the last tick (``station.ownership``)."""
+        self.requesting = False
+        """This station (an observer) asks the owner for the car."""
+        self.releasing = False
+        """This station (the owner) lets the car go to a station that asks for it."""
+        self._next_control_s = -math.inf
+        self._control_dirty = True
+        self._tick_lock = threading.Lock()
+        """Held by each tick; a switch of cars happens between two ticks."""
         self.store.subscribe(self._on_config)
         settings.record_dir.mkdir(parents=True, exist_ok=True)
 
     # lifecycle ----------------------------------------------------------------------------
 
+    @property
+    def station_name(self) -> str:
+        """How the cars and other stations name this one (``station_name``, else host:port)."""
+        s = self.settings
+        return s.station_name or f"{socket.gethostname()}:{self.bound_port or s.port}"
+
     def start(self) -> None:
+        from teleop_runtime.linksec import certificate_name
+
+        self.identity = certificate_name(self.settings)
         self.link.open()
         self.loop.start()
         log.info(
             "station loop running at %.0f Hz for vehicle %s",
             self.settings.rate,
-            self.settings.vehicle_id,
+            self.vehicle_id,
         )
 
     def stop(self) -> None:
@@ -188,8 +214,61 @@ class StationRuntime:
         self.link.publish_command(data)
 
     def _tick(self, now: float) -> None:
+        with self._tick_lock:
+            self._tick_locked(now)
+
+    def _update_ownership(self, now: float) -> None:
+        c = self.controller
+        new = ownership(
+            self.vehicle_id,
+            c.session,
+            c.vehicle_connected(now),
+            self.link.status,
+            now - self.link.status_at,
+            c.feedback,
+            time.time(),
+        )
+        old, self.ownership = self.ownership, new
+        c.observer = new.role == "observer"
+        if new.role == old.role:
+            return
+        self._control_dirty = True
+        if new.role == "owner":
+            self.requesting = False
+            self.audit.record("control", "vehicle", detail=f"this station drives {self.vehicle_id}")
+        elif new.role == "observer":
+            self.releasing = False
+            self.audit.record("control", "vehicle", detail=new.refusal() or "observer")
+            run = self.runs.active
+            if run is not None and run.status == "running":
+                self._finish_run(run, "failed", new.refusal() or "the car changed owner")
+        elif old.role in ("owner", "observer"):
+            self.audit.record("control", "vehicle", detail=f"{self.vehicle_id} is {new.role}")
+
+    def control_state(self) -> dict[str, Any]:
+        """``control`` in ``/api/state`` and the telemetry: role, owner, requests."""
+        return self.ownership.as_dict(self.controller.session, self.requesting)
+
+    def _publish_control(self, now: float) -> None:
+        if not self._control_dirty and now < self._next_control_s:
+            return
+        self._control_dirty = False
+        self._next_control_s = now + self.settings.config_publish_s
+        self.link.publish_control(
+            ControlMessage(
+                vehicle_id=self.vehicle_id,
+                session=self.controller.session,
+                station=self.station_name[:64],
+                identity=self.identity[:64],
+                request=self.requesting and self.ownership.role != "owner",
+                release=self.releasing and self.ownership.role == "owner",
+            )
+        )
+
+    def _tick_locked(self, now: float) -> None:
         self.perf.tick_start_s = now
         fb = self.controller.feedback
+        self._update_ownership(now)
         snap = self.controller.tick(now)
         if self.controller.feedback is not fb and self.controller.feedback is not None:
             self.perf.release_s.add(now - self.controller.feedback.stamp_s)
@@ -203,17 +282,20 @@ class StationRuntime:
         if faults_changed:
             self._faults_applied = faults.version
             self.controller.faults.set(faults.back_faults(now))
-        if faults_changed or self._config_dirty or now >= self._next_config_s:
+        observer = self.ownership.role == "observer"
+        if (faults_changed or self._config_dirty or now >= self._next_config_s) and not observer:
+            # an observer's configuration and faults stay here: the car is the owner's
             self._config_dirty = False
             self._next_config_s = now + self.settings.config_publish_s
             self.link.publish_config(self.link_config())
             self.link.publish_faults(faults.forward_config(now))
+        self._publish_control(now)
         run = self.runs.active
         if run is not None and run.status == "running":
             self._run_tick(run, snap, now)
         rec = self.session_recorder
         if rec is not None:
-            log_snapshot(rec, snap, self.controller.smith_on)
+            log_snapshot(rec, snap, self.controller.smith_on and not snap.observer)
         for listener in list(self.listeners):
             listener(snap)
         end = time.monotonic()
@@ -224,7 +306,7 @@ class StationRuntime:
         cfg = self.store.current
         tank = live_tank(cfg)
         return LinkConfig(
-            vehicle_id=self.settings.vehicle_id,
+            vehicle_id=self.vehicle_id,
             version=self.store.version,
             delay_s=cfg.delay_s,
             jitter_s=cfg.jitter_s,
@@ -278,9 +360,20 @@ class StationRuntime:
 
     # safety actions ----------------------------------------------------------------------
 
+    def refusal(self) -> str | None:
+        """Why this station may not drive now (``car0 is driven by <owner> since <time>``)."""
+        return self.ownership.refusal()
+
     def arm(self, source: Source, client: str | None = None) -> None:
         """The operator's explicit arm. The car then holds still until the active input has
-        been neutral once: an arm (or a latch cleared by it) never starts motion by itself."""
+        been neutral once: an arm (or a latch cleared by it) never starts motion by itself.
+        RuntimeError (nothing changed) on an observer."""
+        why = self.refusal()
+        if why is not None:
+            self.audit.record("arm_refused", source, client, why)
+            raise RuntimeError(why)
+        self.releasing = False  # arming takes the car back from a release
+        self._control_dirty = True
         self.inputs.require_neutral()
         self.controller.arm(time.monotonic())
         self.event("arm", source)
@@ -295,6 +388,68 @@ class StationRuntime:
         self.controller.estop()
         self.event("estop", source)
         self.audit.record("estop", source, client)
+
+    # ownership ----------------------------------------------------------------------------
+
+    def request_control(self, client: str | None = None) -> None:
+        """An observer asks the owner for the car (RuntimeError when this station drives it or
+        nothing drives it)."""
+        role = self.ownership.role
+        if role == "owner":
+            raise RuntimeError(f"this station drives {self.vehicle_id} already")
+        if role != "observer":
+            raise RuntimeError(f"{self.vehicle_id} is {role}: nobody to ask")
+        self.requesting = True
+        self._control_dirty = True
+        self.audit.record(
+            "control_request", "rest", client, f"asks {self.ownership.owner_name} for the car"
+        )
+
+    def release_control(self, client: str | None = None) -> None:
+        """The owner lets the car go to the station that asks for it. RuntimeError (nothing
+        changed) unless this station drives it, a station asks, and the car is disarmed and
+        standing; the car hands over at standstill, disarmed, and the new owner must arm."""
+        own = self.ownership
+        if own.role != "owner":
+            raise RuntimeError(f"this station does not drive {self.vehicle_id}")
+        if not own.requests:
+            raise RuntimeError(f"no station asks for {self.vehicle_id}")
+        c = self.controller
+        fb = c.feedback
+        if c.armed or (fb is not None and fb.armed):
+            raise RuntimeError(f"{self.vehicle_id} is armed: disarm it and let it stop first")
+        if fb is None or abs(fb.y_r[0]) >= RUN_REST_SPEED:
+            raise RuntimeError(f"{self.vehicle_id} is moving: let it stop first")
+        self.releasing = True
+        self._control_dirty = True
+        to = own.requests[0].get("station", "a station")
+        self.audit.record("control_release", "rest", client, f"{self.vehicle_id} to {to}")
+
+    def switch_vehicle(self, vehicle_id: str, client: str | None = None) -> None:
+        """Drive (or observe) another car. RuntimeError (nothing changed) while driving: armed,
+        or a run going. The new car is approached like at start: disarmed, a new session."""
+        validate_vehicle_id(vehicle_id)
+        if vehicle_id == self.vehicle_id:
+            return
+        c = self.controller
+        active = self.runs.active
+        if active is not None and active.status == "running":
+            raise RuntimeError(f"run {active.id} is running on {self.vehicle_id}")
+        if c.armed or (self.ownership.role == "owner" and c.feedback and c.feedback.armed):
+            raise RuntimeError(f"{self.vehicle_id} is armed: disarm it before switching")
+        with self._tick_lock:
+            old = self.vehicle_id
+            self.vehicle_id = vehicle_id
+            self.link.retarget(vehicle_id)
+            c.retarget(vehicle_id)
+            self.faults = FaultBoard(vehicle_id)
+            self.faults.on_expired = self._faults_ran_out
+            self._faults_applied = -1
+            self._vehicle_seen = None
+            self.requesting = self.releasing = False
+            self.ownership = Ownership("unknown", vehicle_id)
+            self._config_dirty = self._control_dirty = True
+        self.audit.record("vehicle", "rest", client, f"from {old} to {vehicle_id}")
 
     def _audit_vehicle(self, fb: VehicleFeedback) -> None:
         """Latches set on the car and the car's session changing, as the feedback shows them."""
@@ -388,7 +543,7 @@ class StationRuntime:
         import json
 
         return {
-            "vehicle_id": self.settings.vehicle_id,
+            "vehicle_id": self.vehicle_id,
             "config": json.dumps(self.store.current.model_dump(mode="json")),
         }
 
@@ -399,6 +554,9 @@ class StationRuntime:
         if active is not None and active.status == "running":
             return f"run {active.id} is still running"
         c = self.controller
+        why = self.refusal()
+        if why is not None:
+            return why
         if c.estopped:
             return "the station's e-stop is latched: arm the car, then start the run"
         if not c.armed:

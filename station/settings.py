@@ -58,6 +58,9 @@ class StationSettings(ZenohSettings):
     allowed_hosts: Annotated[list[str], NoDecode] = Field(default_factory=list)
     """Extra ``Host`` names requests may carry (loopback names and ``host`` are always allowed):
     the name the station is reached by through a proxy or on a LAN, e.g. ``station.lan``."""
+    station_name: Annotated[str, Field(min_length=1, max_length=64)] | None = None
+    """How the cars and other stations name this station (who drives a car, who asks for it);
+    None: ``<host name>:<port>``."""
     input: InputName = "browser"
     """Initial input source."""
     rate: Annotated[float, Field(gt=0, le=2000, allow_inf_nan=False)] = 200.0
@@ -126,6 +129,13 @@ class StationSettings(ZenohSettings):
     @classmethod
     def _split(cls, v: object) -> object:
         return split_commas(v)
+
+    @field_validator("station_name")
+    @classmethod
+    def _station_name(cls, v: str | None) -> str | None:
+        if v is not None and not v.isprintable():
+            raise ValueError("require printable characters")
+        return v
 
     @field_validator("token")
     @classmethod

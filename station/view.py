@@ -211,7 +211,10 @@ class LiveView:
         self.encoder.on_update(lambda _: self._patch({"encoder": self.encoder.value}))
 
     def _arm(self) -> None:
-        self.runtime.arm("viser")
+        try:
+            self.runtime.arm("viser")
+        except RuntimeError as exc:  # an observer: another station drives the car
+            self.error.content = f"**refused:** {exc}"
 
     def _estop(self) -> None:
         self.runtime.estop("viser")
@@ -256,6 +259,9 @@ class LiveView:
         if s.vehicle_watchdog:
             flags.append("**watchdog tripped**")
         flags.append("armed" if s.vehicle_armed else "disarmed")
+        why = rt.refusal()
+        if why is not None:
+            flags.insert(0, f"**observer: {why}**")
         link = "vehicle connected" if s.vehicle_connected else "**vehicle disconnected**"
         return (
             f"**teleop-station** · {link} · {' · '.join(flags)}  \n"
@@ -288,7 +294,7 @@ class LiveView:
         )
         self._last_t = s.t
         self.pose.step(s.y_r[0], s.y_r[1], dt)
-        if self.runtime.controller.smith_on:
+        if self.runtime.controller.smith_on and not s.observer:
             self.ghost_pose.step(s.yhat[0], s.yhat[1], dt)
         else:
             self.ghost_pose.x, self.ghost_pose.y, self.ghost_pose.heading = (
@@ -330,7 +336,8 @@ class LiveView:
             self.plots["delay"].data = (t, np.nan_to_num(delays[0]), np.nan_to_num(delays[1]))
             self.car.position = (self.pose.x, self.pose.y, 0.075)
             self.car.wxyz = self.pose.wxyz()
-            self.ghost.visible = self.runtime.controller.smith_on
+            ctl = self.runtime.controller
+            self.ghost.visible = ctl.smith_on and not ctl.observer
             self.ghost.position = (self.ghost_pose.x, self.ghost_pose.y, 0.075)
             self.ghost.wxyz = self.ghost_pose.wxyz()
             self.status.content = self._status_text()

@@ -12,7 +12,9 @@ key                direction                  payload
 ``time``           queryable on the vehicle    :class:`teleop_core.wire.TimeReply`, binary
 ``status``         vehicle -> anyone, 10 Hz    :class:`teleop_core.wire.Status`, JSON
 ``perf``           queryable on the vehicle    timing samples (``teleop_runtime.perf``), JSON
-``alive``          liveliness token            (none)
+``control``        station -> vehicle          :class:`teleop_core.wire.ControlMessage`, JSON
+``alive``          liveliness token            (none): the car is up
+``alive/<backend>/<owner>/<state>``  liveliness   what the car is (:func:`describe_alive`)
 =================  =========================  ==================================================
 
 Pure: strings only, no zenoh import.
@@ -56,6 +58,7 @@ class VehicleKeys:
     status: str
     perf: str
     alive: str
+    control: str
 
 
 def vehicle_keys(vehicle_id: str) -> VehicleKeys:
@@ -72,8 +75,48 @@ def vehicle_keys(vehicle_id: str) -> VehicleKeys:
         status=f"{root}/status",
         perf=f"{root}/perf",
         alive=f"{root}/alive",
+        control=f"{root}/control",
     )
 
 
 ALL_VEHICLES_ALIVE = f"{PREFIX}/*/alive"
 """Liveliness selector matching every vehicle's token (for discovery by a station)."""
+ALL_VEHICLES_DESCRIBED = f"{PREFIX}/*/alive/**"
+"""Liveliness selector matching every vehicle's plain and descriptive tokens."""
+ALL_VEHICLES_STATUS = f"{PREFIX}/*/status"
+"""Every vehicle's status."""
+
+ALIVE_STATES = ("armed", "disarmed", "latched")
+_CHUNK_BAD = re.compile(r"[^A-Za-z0-9_.:-]")
+
+
+def key_chunk(text: str) -> str:
+    """``text`` as one key chunk: characters other than ``[A-Za-z0-9_.:-]`` become ``_``
+    (never ``/``, ``*``, ``$``, ``#`` or ``?``); empty text becomes ``_``."""
+    return _CHUNK_BAD.sub("_", text)[:64] or "_"
+
+
+def describe_alive(vehicle_id: str, backend: str, owner: str | None, state: str) -> str:
+    """The descriptive liveliness key ``teleop/<id>/alive/<backend>/<owner>/<state>``: owner is
+    the driving station's name (``free`` for none), state one of :data:`ALIVE_STATES`."""
+    if state not in ALIVE_STATES:
+        raise ValueError(f"require state in {ALIVE_STATES}, got {state!r}")
+    owner_chunk = "free" if owner is None else key_chunk(owner)
+    return f"{vehicle_keys(vehicle_id).alive}/{key_chunk(backend)}/{owner_chunk}/{state}"
+
+
+def parse_alive(key: str) -> tuple[str, dict[str, str] | None] | None:
+    """``(vehicle_id, None)`` for a plain token, ``(vehicle_id, {"backend", "owner", "state"})``
+    for a descriptive one, None for anything else."""
+    parts = key.split("/")
+    if len(parts) < 3 or parts[0] != PREFIX or parts[2] != "alive":
+        return None
+    try:
+        vid = validate_vehicle_id(parts[1])
+    except ValueError:
+        return None
+    if len(parts) == 3:
+        return vid, None
+    if len(parts) != 6 or parts[5] not in ALIVE_STATES:
+        return None
+    return vid, {"backend": parts[3], "owner": parts[4], "state": parts[5]}

@@ -778,6 +778,12 @@ class Status:
     setpoint: Pair = (0.0, 0.0)
     """What the car was told last: speed setpoint (m/s) and steering angle (rad), after the
     limits (optional when parsing)."""
+    control: dict[str, Any] | None = None
+    """Who drives the car: ``{"owner": {"session", "station", "identity", "since_s"} | null,
+    "free": bool, "release": bool, "requests": [{"session", "station", "identity", "since_s"}]}``;
+    ``since_s`` on the vehicle clock (compare with ``stamp_s``); ``free``: no owner, or the owner
+    silent for the watchdog time, so the next station's commands take the car; ``release``: the
+    owner has let it go. Optional when parsing (None from a car that does not say)."""
 
     def to_json(self) -> bytes:
         return json.dumps(
@@ -808,6 +814,7 @@ class Status:
                 "backend_health": self.backend_health,
                 "insecure_link": self.insecure_link,
                 "setpoint": list(self.setpoint),
+                "control": self.control,
             }
         ).encode()
 
@@ -857,4 +864,117 @@ class Status:
             backend_health=backend_health,
             insecure_link=_boolean(obj, "insecure_link", w) if "insecure_link" in obj else False,
             setpoint=_num_pair(obj, "setpoint", w) if "setpoint" in obj else (0.0, 0.0),
+            control=_control(obj, w),
         )
+
+
+def _control(obj: dict[str, Any], what: str) -> dict[str, Any] | None:
+    try:
+        return parse_control_state(obj.get("control"))
+    except ValueError as e:
+        raise WireError("malformed", f"{what}: {e}") from None
+
+
+STATION_NAME_MAX_LEN = 64
+"""Longest station name a :class:`ControlMessage` may carry."""
+
+
+def _station_name(obj: dict[str, Any], key: str, what: str) -> str:
+    v = _string(obj, key, what)
+    if not 1 <= len(v) <= STATION_NAME_MAX_LEN or not v.isprintable():
+        raise WireError(
+            "malformed", f"{what}: {key} must be 1 to {STATION_NAME_MAX_LEN} printable characters"
+        )
+    return v
+
+
+@dataclass(frozen=True)
+class ControlMessage:
+    """Station -> vehicle on key ``control`` (JSON), about who drives the car.
+
+    ``{"schema": 1, "vehicle_id": "car0", "session": 305419896, "station": "lab-pc:8000",
+    "identity": "station", "request": false, "release": false}``
+
+    Every station sends one at its configuration rate and at once on a change: ``session`` is the
+    station session its commands carry, ``station`` the name it is shown by, ``identity`` the
+    common name of its certificate (``""`` without one). ``request``: an observer asks the owner
+    for the car. ``release``: the owner lets the car go to a requesting station; the car hands
+    over only while disarmed and standing still, and the new owner must arm.
+    """
+
+    vehicle_id: str
+    session: int
+    station: str
+    identity: str = ""
+    request: bool = False
+    release: bool = False
+
+    def __post_init__(self) -> None:
+        validate_vehicle_id(self.vehicle_id)
+        _uint("session", self.session, 32)
+        if self.session == 0:
+            raise ValueError("require session != 0")
+        for name in ("station", "identity"):
+            v = getattr(self, name)
+            if not isinstance(v, str) or len(v) > STATION_NAME_MAX_LEN or not v.isprintable():
+                raise ValueError(f"require {name} of at most {STATION_NAME_MAX_LEN} characters")
+        if not self.station:
+            raise ValueError("require a station name")
+
+    def to_json(self) -> bytes:
+        return json.dumps(
+            {
+                "schema": JSON_SCHEMA,
+                "vehicle_id": self.vehicle_id,
+                "session": self.session,
+                "station": self.station,
+                "identity": self.identity,
+                "request": self.request,
+                "release": self.release,
+            }
+        ).encode()
+
+    @staticmethod
+    def from_json(data: bytes | str, vehicle_id: str | None = None) -> ControlMessage:
+        """Parse and validate; raises :class:`WireError`. Unknown keys are malformed."""
+        w = "control"
+        obj = _load_object(data, w)
+        known = {"schema", "vehicle_id", "session", "station", "identity", "request", "release"}
+        if set(obj) != known:
+            raise WireError("malformed", f"{w}: keys {sorted(set(obj) ^ known)} wrong")
+        session = _integer(obj, "session", w)
+        if session == 0:
+            raise WireError("malformed", f"{w}: session must not be 0")
+        identity = _string(obj, "identity", w)
+        if identity:
+            identity = _station_name(obj, "identity", w)
+        return ControlMessage(
+            vehicle_id=_vehicle(obj, w, vehicle_id),
+            session=session,
+            station=_station_name(obj, "station", w),
+            identity=identity,
+            request=_boolean(obj, "request", w),
+            release=_boolean(obj, "release", w),
+        )
+
+
+def parse_control_state(obj: object) -> dict[str, Any] | None:
+    """Validate a :attr:`Status.control` object (``None`` if absent); raises ValueError."""
+    if obj is None:
+        return None
+    if not isinstance(obj, dict) or not isinstance(obj.get("free"), bool):
+        raise ValueError("control must be an object with a boolean free")
+    owner = obj.get("owner")
+    requests = obj.get("requests", [])
+    if not isinstance(requests, list):
+        raise ValueError("control.requests must be a list")
+    for entry in ([owner] if owner is not None else []) + requests:
+        if not (
+            isinstance(entry, dict)
+            and isinstance(entry.get("session"), int)
+            and isinstance(entry.get("station"), str)
+            and isinstance(entry.get("since_s"), int | float)
+            and math.isfinite(entry["since_s"])
+        ):
+            raise ValueError("control entries need session, station and a finite since_s")
+    return obj

@@ -54,7 +54,7 @@ ALL_MESSAGES_BUT_PUT = [
     "liveliness_query",
     "declare_liveliness_subscriber",
 ]
-TO_VEHICLE = ("command", "config", "faults")
+TO_VEHICLE = ("command", "config", "faults", "control")
 FROM_VEHICLE = ("feedback", "status")
 
 

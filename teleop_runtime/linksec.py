@@ -20,6 +20,8 @@ from typing import Any
 
 import zenoh
 
+from teleop_runtime.settings import ZenohSettings
+
 SECURE_PROTOCOLS = frozenset({"tls", "quic"})
 
 HOW_TO_FIX = (
@@ -96,3 +98,26 @@ def link_refusal(conf: zenoh.Config) -> str | None:
     if not problems:
         return None
     return "; ".join(problems) + ": " + HOW_TO_FIX
+
+
+def certificate_name(settings: ZenohSettings) -> str:
+    """The common name of the certificate this side presents on its zenoh link (its
+    ``--zenoh-config``'s ``connect_certificate``, else ``listen_certificate``), ``""`` without
+    one or when it cannot be read."""
+    if settings.zenoh_config_file is None:
+        return ""
+    from cryptography import x509
+    from cryptography.x509.oid import NameOID
+
+    try:
+        conf = zenoh.Config.from_file(str(settings.zenoh_config_file))
+        tls = _get(conf, "transport/link/tls") or {}
+        path = tls.get("connect_certificate") or tls.get("listen_certificate")
+        if not path:
+            return ""
+        with open(path, "rb") as f:
+            cert = x509.load_pem_x509_certificate(f.read())
+        names = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)
+        return str(names[0].value) if names else ""
+    except (OSError, ValueError, zenoh.ZError):
+        return ""

@@ -16,7 +16,7 @@ import time
 import numpy as np
 import zenoh
 
-from teleop_core.keys import VehicleKeys, vehicle_keys
+from teleop_core.keys import VehicleKeys, describe_alive, vehicle_keys
 from teleop_core.wire import TimeReply, VehicleFeedback, encode, peek_stamp
 from teleop_runtime.closing import ClosesOnExit
 from teleop_runtime.loop import control_loop
@@ -122,6 +122,14 @@ class VehicleAgent(ClosesOnExit):
         self._feedback_pub: zenoh.Publisher | None = None
         self._status_pub: zenoh.Publisher | None = None
         self._closed = False
+        self._declared_alive: str | None = None
+        self._alive_key: str | None = None
+        """The descriptive liveliness token wanted (backend, owner, state); a thread of its own
+        re-declares it when it changes, so the loop never waits on zenoh for it."""
+        self._alive_token: zenoh.LivelinessToken | None = None
+        self._alive_changed = threading.Condition()
+        self._alive_thread: threading.Thread | None = None
+        self._handovers_seen = 0
 
     def __enter__(self) -> VehicleAgent:
         self.start()
@@ -140,10 +148,16 @@ class VehicleAgent(ClosesOnExit):
             session.declare_subscriber(k.command, self._on_command),
             session.declare_subscriber(k.config, self._on_config),
             session.declare_subscriber(k.faults, self._on_faults),
+            session.declare_subscriber(k.control, self._on_control),
             session.declare_queryable(k.time, self._on_time_query),
             session.declare_queryable(k.perf, self._on_perf_query),
             session.liveliness().declare_token(k.alive),
         ]
+        self._alive_key = self._describe(time.monotonic())
+        self._alive_thread = threading.Thread(
+            target=self._alive_loop, name="vehicle-alive", daemon=True
+        )
+        self._alive_thread.start()
         self.loop.start()
         log.info(
             "vehicle agent %s up: backend %s, %g Hz, keys %s/*, listen %s, connect %s",
@@ -163,6 +177,11 @@ class VehicleAgent(ClosesOnExit):
             log.error("vehicle loop did not stop within 1 s")
         self.controller.stop()
         log.info("stop command sent to the %s backend", self.backend.name)
+        with self._alive_changed:
+            self._alive_key = None
+            self._alive_changed.notify()
+        if self._alive_thread is not None:
+            self._alive_thread.join(2.0)
         for d in reversed(self._declared):
             try:
                 d.undeclare()  # type: ignore[no-untyped-call]
@@ -190,6 +209,45 @@ class VehicleAgent(ClosesOnExit):
 
     def _on_faults(self, sample: zenoh.Sample) -> None:
         self.controller.submit_faults(sample.payload.to_bytes())
+
+    def _on_control(self, sample: zenoh.Sample) -> None:
+        self.controller.submit_control(sample.payload.to_bytes())
+
+    def _describe(self, now_s: float) -> str:
+        c = self.controller
+        s = c.safety
+        state = "latched" if s.estop or s.watchdog_tripped else "armed" if s.armed else "disarmed"
+        owner = None
+        if not c.free(now_s) and c.session is not None:
+            claim = c.claims.get(c.session)
+            owner = claim.station if claim is not None else f"session-{c.session:08x}"
+        return describe_alive(self.settings.vehicle_id, self.backend.name, owner, state)
+
+    def _alive_loop(self) -> None:
+        """Keeps one descriptive liveliness token declared, the newest wanted: declares the new
+        one before undeclaring the old, so a watcher never sees the car gone."""
+        while True:
+            with self._alive_changed:
+                while self._alive_key is not None and (
+                    self._alive_token is not None and self._alive_key == self._declared_alive
+                ):
+                    self._alive_changed.wait()
+                want = self._alive_key
+            old = self._alive_token
+            self._alive_token = None
+            if want is not None and self._session is not None:
+                try:
+                    self._alive_token = self._session.liveliness().declare_token(want)
+                except zenoh.ZError as e:
+                    log.warning("liveliness token %s: %s", want, e)
+            self._declared_alive = want
+            if old is not None:
+                try:
+                    old.undeclare()  # type: ignore[no-untyped-call]
+                except zenoh.ZError as e:
+                    log.warning("undeclare failed: %s", e)
+            if want is None:
+                return
 
     def _on_time_query(self, query: zenoh.Query) -> None:
         # the injected clock offset shifts this side's clock as the station sees it
@@ -220,6 +278,9 @@ class VehicleAgent(ClosesOnExit):
         acting = c.acting
         result = c.tick(now_s, self._send_feedback)
         self.audit.observe(c.safety, c.session, now_s)
+        if c.handovers != self._handovers_seen:
+            self._handovers_seen = c.handovers
+            self.audit.handover(c.last_handover, now_s)
         if c.acting is not acting and c.acting is not None:
             perf.release_s.add(now_s - c.acting.stamp_s)
         if result.status is not None:
@@ -229,6 +290,11 @@ class VehicleAgent(ClosesOnExit):
             if self.settings.insecure_link:
                 status = dataclasses.replace(status, insecure_link=True)
             self._put(self._status_pub, status.to_json())
+            key = self._describe(now_s)
+            if key != self._alive_key:
+                with self._alive_changed:
+                    self._alive_key = key
+                    self._alive_changed.notify()
         c.finish_tick()
         if result.phase_shift_s:
             self.loop.shift(result.phase_shift_s)

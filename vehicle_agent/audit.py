@@ -51,3 +51,22 @@ class SafetyAudit:
                     }
                 },
             )
+
+    def handover(self, sessions: tuple[int | None, int] | None, now_s: float) -> None:
+        """The owner released the car to a requesting station."""
+        old, new = sessions if sessions is not None else (None, 0)
+        log.info(
+            "audit handover on %s",
+            self.vehicle_id,
+            extra={
+                "fields": {
+                    "audit": True,
+                    "action": "handover",
+                    "source": "vehicle",
+                    "vehicle_id": self.vehicle_id,
+                    "t_vehicle_s": now_s,
+                    "session": new,
+                    "from_session": old,
+                }
+            },
+        )

@@ -63,6 +63,7 @@ from teleop_core.vehicle import VehicleBatch, VehicleParams
 from teleop_core.waves import wave_from_command
 from teleop_core.wire import (
     DROP_REASONS,
+    ControlMessage,
     FeedbackFlags,
     LinkConfig,
     OperatorCommand,
@@ -175,6 +176,33 @@ class TickResult:
 
 Active = tuple[Mode, Encoder, tuple[float, float]]
 
+STANDSTILL_MPS = 0.02
+"""The car stands still below this measured speed and setpoint, m/s (a handover needs it)."""
+CONTROL_LEASE_S = 3.0
+"""A station's control message (its name, request or release) holds this long, s."""
+MAX_STATIONS = 16
+"""Stations whose control messages the car keeps at once (the oldest heard is forgotten)."""
+
+
+@dataclass
+class StationClaim:
+    """What one station session last said on ``control``, on the vehicle clock."""
+
+    station: str
+    identity: str
+    heard_s: float
+    request: bool = False
+    request_since_s: float = math.nan
+    release: bool = False
+
+    def entry(self, session: int, since_s: float) -> dict[str, object]:
+        return {
+            "session": session,
+            "station": self.station,
+            "identity": self.identity,
+            "since_s": since_s,
+        }
+
 
 def _active_from(src: OperatorCommand | LinkConfig) -> Active:
     return (Mode(src.mode), Encoder(src.encoder), (float(src.b[0]), float(src.b[1])))
@@ -240,13 +268,24 @@ class VehicleController:
         self.link_config = link_config or LinkConfig(vehicle_id=config.vehicle_id)
         self._config_heard = False
         self._apply_link_config(self.link_config)
-        self._inbox: deque[tuple[OperatorCommand, float] | LinkConfig | WireError] = deque()
+        self._inbox: deque[
+            tuple[OperatorCommand, float] | LinkConfig | ControlMessage | WireError
+        ] = deque()
         self._active_of: OperatorCommand | LinkConfig = self.link_config
         self._active = _active_from(self.link_config)
         self.dropped = dict.fromkeys(DROP_REASONS, 0)
         self.received = 0
         self.session: int | None = None
+        """The station session the car obeys (its owner), None before the first."""
         self._session_seen_s = -math.inf
+        self.owner_since_s = math.nan
+        """When the owner took the car, vehicle clock, s."""
+        self.claims: dict[int, StationClaim] = {}
+        """The stations' control messages by session (names, requests, release)."""
+        self.handovers = 0
+        """Times the car changed owner on its owner's release."""
+        self.last_handover: tuple[int | None, int] | None = None
+        """The latest handover's (old session, new session), for the audit line."""
         self.acting: OperatorCommand | None = None
         """The newest command released by the link emulator (the one acted on)."""
         self.acting_sent_s = math.nan
@@ -284,6 +323,12 @@ class VehicleController:
 
     def submit_faults(self, data: bytes) -> None:
         self._fault_inbox.append(data)
+
+    def submit_control(self, data: bytes) -> None:
+        try:
+            self._inbox.append(ControlMessage.from_json(data, self.vehicle_id))
+        except WireError as e:
+            self._inbox.append(e)
 
     # state -------------------------------------------------------------------------------
 
@@ -368,6 +413,7 @@ class VehicleController:
         self._brake_dt = elapsed
 
         self._drain(now_s)
+        self._hand_over(now_s)
         released = self.link.release(now_s, lead_s=0.5 * period)
         if released is not None:
             self._act_on(released, now_s)
@@ -448,6 +494,8 @@ class VehicleController:
                 self.dropped[item.reason] += 1
             elif isinstance(item, tuple):
                 self._receive_command(item[0], now_s, item[1])
+            elif isinstance(item, ControlMessage):
+                self._receive_control(item, now_s)
             else:
                 self._receive_config(item)
 
@@ -461,18 +509,99 @@ class VehicleController:
             # A new station session takes over only once the current one has been silent for a
             # watchdog period: two stations cannot fight, and stale packets of an old session
             # cannot reset the receiver. Latches are untouched either way.
-            if self.session is not None and now_s - self._session_seen_s <= self.cfg.watchdog_s:
+            if not self.free(now_s):
                 self.dropped["session"] += 1
                 return
-            self.session = cmd.session
-            self.link.reset()
-            self.phase.reset()
-            reset_guard(self.law, 0, self._law_params.tank_cap[0] if self._law_params else 0.0)
-            reset_predictor(self.law, 0)
+            if self.safety.armed:
+                # the owner went silent while driving: the car latches as its watchdog would,
+                # and stays stopped until the new owner arms
+                self.safety.trip(now_s)
+                self._start_braking()
+            self._take(cmd.session, now_s)
         self._session_seen_s = now_s
         self.received += 1
         sent_s = cmd.stamp_s + cmd.clock_offset_s - self.clock_offset_s
         self.link.push(cmd.seq, sent_s, cmd, now_s, arrived_s)
+
+    def free(self, now_s: float) -> bool:
+        """No owner, or the owner silent for the watchdog time: the next session's commands
+        take the car."""
+        return self.session is None or now_s - self._session_seen_s > self.cfg.watchdog_s
+
+    def _take(self, session: int, now_s: float) -> None:
+        """``session`` becomes the owner: the receiver starts afresh, latches stay."""
+        self.session = session
+        self.owner_since_s = now_s
+        self._session_seen_s = now_s
+        self.link.reset()
+        self.phase.reset()
+        reset_guard(self.law, 0, self._law_params.tank_cap[0] if self._law_params else 0.0)
+        reset_predictor(self.law, 0)
+
+    def _receive_control(self, msg: ControlMessage, now_s: float) -> None:
+        claim = self.claims.get(msg.session)
+        if claim is None:
+            if len(self.claims) >= MAX_STATIONS:
+                oldest = min(self.claims, key=lambda s: self.claims[s].heard_s)
+                del self.claims[oldest]
+            claim = self.claims[msg.session] = StationClaim(msg.station, msg.identity, now_s)
+        claim.station, claim.identity, claim.heard_s = msg.station, msg.identity, now_s
+        if msg.request and not claim.request:
+            claim.request_since_s = now_s
+        claim.request = msg.request
+        claim.release = msg.release
+
+    def standstill(self) -> bool:
+        return (
+            abs(self.measurement.speed_mps) < STANDSTILL_MPS
+            and abs(self.applied[0]) < STANDSTILL_MPS
+        )
+
+    def _hand_over(self, now_s: float) -> None:
+        """The owner released the car and a station asks for it: hand over, but only while the
+        car is disarmed and standing still. The new owner must arm (an arm pulse after it took
+        over); the old owner's commands are then another session's and dropped."""
+        for session in [s for s, c in self.claims.items() if now_s - c.heard_s > CONTROL_LEASE_S]:
+            del self.claims[session]
+        owner = self.claims.get(self.session) if self.session is not None else None
+        if owner is None or not owner.release or self.safety.armed or not self.standstill():
+            return
+        waiting = [
+            (c.request_since_s, s)
+            for s, c in self.claims.items()
+            if c.request and s != self.session
+        ]
+        if not waiting:
+            return
+        new = min(waiting)[1]
+        self.last_handover = (self.session, new)
+        self.handovers += 1
+        owner.release = False
+        self.claims[new].request = False
+        self._take(new, now_s)
+
+    def control_state(self, now_s: float) -> dict[str, object]:
+        """:attr:`Status.control`."""
+        owner: dict[str, object] | None = None
+        release = False
+        if self.session is not None:
+            claim = self.claims.get(self.session)
+            if claim is None:
+                owner = {
+                    "session": self.session,
+                    "station": f"session {self.session:08x}",
+                    "identity": "",
+                    "since_s": self.owner_since_s + self.clock_offset_s,
+                }
+            else:
+                owner = claim.entry(self.session, self.owner_since_s + self.clock_offset_s)
+                release = claim.release
+        requests = [
+            c.entry(s, c.request_since_s + self.clock_offset_s)
+            for s, c in sorted(self.claims.items(), key=lambda kv: kv[1].request_since_s)
+            if c.request and s != self.session
+        ]
+        return {"owner": owner, "free": self.free(now_s), "release": release, "requests": requests}
 
     def _receive_faults(self, data: bytes, now_s: float) -> None:
         """Faults already known by id keep their end time; new ones start now."""
@@ -649,6 +778,7 @@ class VehicleController:
                 "dropped": self.link.counters.faulted,
                 "clock_offset_s": self.clock_offset_s,
             },
+            control=self.control_state(now_s),
         )
 
 

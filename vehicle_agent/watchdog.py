@@ -81,6 +81,12 @@ class SafetyLatch:
             self.watchdog_tripped = False
             self.armed = True
 
+    def trip(self, now_s: float) -> None:
+        """Latch the watchdog now (its owner lost while armed), as a starved watchdog does."""
+        self.watchdog_tripped = True
+        self.armed = False
+        self.latched_at_s = max(self.latched_at_s, now_s)
+
     def check(self, now_s: float, gap_s: float = 0.0) -> None:
         """Trip the watchdog if armed and starved, or if the loop was away (``gap_s``, the time
         since the previous tick) for longer than its timeout."""

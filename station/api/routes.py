@@ -8,7 +8,7 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Body, HTTPException, Query, status
 from fastapi.responses import FileResponse
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
 
 from station.api import faults
 from station.api.deps import Authorized, Client, Runtime
@@ -19,6 +19,9 @@ router = APIRouter(prefix="/api")
 
 
 class VehicleHealth(BaseModel):
+    id: str
+    role: str
+    """``owner`` (this station drives it), ``observer`` (another does), ``free``, ``unknown``."""
     connected: bool
     alive: bool
     feedback_age_s: float | None
@@ -56,6 +59,8 @@ async def health(rt: Runtime) -> Health:
     return Health(
         status="ok",
         vehicle=VehicleHealth(
+            id=rt.vehicle_id,
+            role=rt.ownership.role,
             connected=c.vehicle_connected(now),
             alive=rt.link.alive,
             feedback_age_s=_finite(age),
@@ -109,6 +114,8 @@ async def get_state(rt: Runtime) -> dict[str, Any]:
     snap["config_version"] = rt.store.version
     snap["faults"] = faults.state(rt, now)
     snap["insecure_link"] = rt.settings.insecure_link
+    snap["control"] = rt.control_state()
+    snap["vehicle_id"] = rt.vehicle_id
     return snap
 
 
@@ -125,11 +132,19 @@ async def get_perf(rt: Runtime) -> dict[str, Any]:
     )
 
 
-@router.post("/arm", response_model=ArmState, dependencies=[Authorized])
+OBSERVER_409: dict[int | str, dict[str, Any]] = {
+    409: {"description": "another station drives the car (this one observes): nothing changed"}
+}
+
+
+@router.post("/arm", response_model=ArmState, dependencies=[Authorized], responses=OBSERVER_409)
 async def arm(rt: Runtime, client: Client) -> ArmState:
     """The explicit arm: clears the station's e-stop and the vehicle's latches. The car then
-    holds still until the operator's input has been neutral once."""
-    rt.arm("rest", client)
+    holds still until the operator's input has been neutral once. 409 on an observer."""
+    try:
+        rt.arm("rest", client)
+    except RuntimeError as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, detail=str(exc)) from None
     return ArmState(armed=rt.controller.armed, estop=rt.controller.estopped)
 
 
@@ -251,3 +266,92 @@ def recording_stop(rt: Runtime, client: Client) -> RecordingState:
     path = rt.stop_session_recording()
     rt.audit.record("recording_stop", "rest", client, "" if path is None else str(path))
     return RecordingState(recording=False, path=None if path is None else str(path))
+
+
+class ControlState(BaseModel):
+    role: str
+    vehicle_id: str
+    session: int
+    owner: dict[str, Any] | None
+    owner_name: str | None
+    owner_since_unix_s: float | None
+    requests: list[dict[str, Any]]
+    releasing: bool
+    requesting: bool
+    refusal: str | None
+
+
+def _control(rt: Runtime) -> ControlState:
+    return ControlState(**rt.control_state())
+
+
+@router.get("/control", response_model=ControlState)
+async def get_control(rt: Runtime) -> ControlState:
+    """Who drives the car: this station's role, the owner as the car names it, the requests."""
+    return _control(rt)
+
+
+@router.post(
+    "/control/request",
+    response_model=ControlState,
+    dependencies=[Authorized],
+    responses={409: {"description": "this station drives the car, or nobody does"}},
+)
+def control_request(rt: Runtime, client: Client) -> ControlState:
+    """An observer asks the owner for the car; the owner's dashboard shows the request."""
+    try:
+        rt.request_control(client)
+    except RuntimeError as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, detail=str(exc)) from None
+    return _control(rt)
+
+
+@router.post(
+    "/control/release",
+    response_model=ControlState,
+    dependencies=[Authorized],
+    responses={
+        409: {
+            "description": "this station does not drive the car, nobody asks for it, or it "
+            "is armed or moving; nothing changed"
+        }
+    },
+)
+def control_release(rt: Runtime, client: Client) -> ControlState:
+    """The owner lets the car go to the station that asks: the car changes owner once it is
+    disarmed and standing still, and the new owner must arm."""
+    try:
+        rt.release_control(client)
+    except RuntimeError as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, detail=str(exc)) from None
+    return _control(rt)
+
+
+@router.get("/vehicles")
+async def vehicles(rt: Runtime) -> list[dict[str, Any]]:
+    """Every car that is up (its zenoh liveliness token): id, backend, owner, state, speed, link
+    delay, latch; ``selected`` marks the car this station drives or observes."""
+    rows = rt.link.fleet.vehicles(time.monotonic())
+    for row in rows:
+        row["selected"] = row["id"] == rt.vehicle_id
+    return rows
+
+
+class VehicleChoice(BaseModel):
+    vehicle_id: Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,32}$")]
+
+
+@router.post(
+    "/vehicle",
+    dependencies=[Authorized],
+    responses={409: {"description": "the station is driving (armed or a run going)"}},
+)
+def choose_vehicle(
+    rt: Runtime, client: Client, choice: Annotated[VehicleChoice, Body()]
+) -> dict[str, Any]:
+    """Drive (or observe) another car: only when not driving. The new car starts disarmed."""
+    try:
+        rt.switch_vehicle(choice.vehicle_id, client)
+    except RuntimeError as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, detail=str(exc)) from None
+    return {"vehicle_id": rt.vehicle_id}

@@ -54,6 +54,8 @@ class TelemetryHub:
         snap = rt.controller.snapshot.as_dict()
         snap["config_version"] = rt.store.version
         snap["vehicle_status"] = rt.link.status
+        snap["control"] = rt.control_state()
+        snap["vehicle_id"] = rt.vehicle_id
         snap["faults"] = faults.state(rt, time.monotonic())
         snap["run"] = (
             None
@@ -155,6 +157,11 @@ async def input_socket(ws: WebSocket) -> None:
             except ValueError as exc:
                 rt.browser.rejected += 1
                 await ws.send_text(json.dumps({"error": str(exc)}))
+                continue
+            why = rt.refusal()
+            if why is not None:  # an observer's input drives nothing
+                rt.browser.rejected += 1
+                await ws.send_text(json.dumps({"error": why, "status": 409}))
                 continue
             rt.browser.submit(throttle, steering, time.monotonic())
     except WebSocketDisconnect:

@@ -29,7 +29,9 @@ def vehicle(endpoint: str) -> Proc:
 class Station:
     """``python -m station`` on a free port, token set, browser input."""
 
-    def __init__(self, endpoint: str, record_dir: Path, viser: bool = False) -> None:
+    def __init__(
+        self, endpoint: str, record_dir: Path, viser: bool = False, extra: tuple[str, ...] = ()
+    ) -> None:
         self.port = free_port()
         self.viser_port = free_port() if viser else None
         args = [
@@ -38,7 +40,7 @@ class Station:
             "--log-level", "warning",
         ]  # fmt: skip
         args += ["--viser-port", str(self.viser_port)] if viser else ["--no-viser"]
-        self.proc = Proc(args)
+        self.proc = Proc(args + list(extra))
         self.url = f"http://127.0.0.1:{self.port}"
         self.ws = f"ws://127.0.0.1:{self.port}"
 
