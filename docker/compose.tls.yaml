@@ -22,7 +22,23 @@ services:
       - ./certs/vehicle.json5:/certs/vehicle.json5:ro
       - ./certs/ca.pem:/certs/ca.pem:ro
 
+  vehicle-2:
+    environment:
+      VEHICLE_CONNECT: tls/zenoh:7447
+      VEHICLE_ZENOH_CONFIG_FILE: /certs/vehicle.json5
+    volumes:
+      - ./certs/vehicle.json5:/certs/vehicle.json5:ro
+      - ./certs/ca.pem:/certs/ca.pem:ro
+
   station:
+    environment:
+      STATION_CONNECT: tls/zenoh:7447
+      STATION_ZENOH_CONFIG_FILE: /certs/station.json5
+    volumes:
+      - ./certs/station.json5:/certs/station.json5:ro
+      - ./certs/ca.pem:/certs/ca.pem:ro
+
+  station-2:
     environment:
       STATION_CONNECT: tls/zenoh:7447
       STATION_ZENOH_CONFIG_FILE: /certs/station.json5

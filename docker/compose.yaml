@@ -1,8 +1,11 @@
-# The demo: a zenoh router, the simulated vehicle and the station, the two apps in client mode
-# through the router (the shape of a deployment: cars and stations meet at routers).
+# The demo: a zenoh router, two simulated cars (car0, car1) and two stations, all in client mode
+# through the router (the shape of a deployment: cars and stations meet at routers). Station 1
+# drives car0, station 2 car1; each lists both cars in its fleet table and can observe the
+# other's car, ask for it, or switch to a free one (docs/station.md, "Many cars, many stations").
 #
 #   docker compose -f docker/compose.yaml up --build
-#   dashboard  http://127.0.0.1:8000/      live view (viser)  http://127.0.0.1:8080/
+#   station 1  http://127.0.0.1:8000/  (live view http://127.0.0.1:8080/)
+#   station 2  http://127.0.0.1:8001/  (live view http://127.0.0.1:8081/)
 #
 # With a G29 on this machine, instead of the browser-input station (see docs/docker.md):
 #   INPUT_GID=$(getent group input | cut -d: -f3) \
@@ -37,7 +40,16 @@ x-station-env: &station-env
   # teleop-certs instead)
   STATION_INSECURE_LINK: "true"
   STATION_VEHICLE_ID: ${VEHICLE_ID:-car0}
+  STATION_STATION_NAME: station-1
   STATION_RECORD_DIR: /data/recordings
+
+x-vehicle-health: &vehicle-health
+  # the agent's liveliness token, seen through the router
+  test: ["CMD", "python", "/opt/teleop/healthcheck.py", "vehicle"]
+  interval: 10s
+  timeout: 8s
+  retries: 3
+  start_period: 10s
 
 x-station-health: &station-health
   test: ["CMD", "python", "/opt/teleop/healthcheck.py", "station"]
@@ -86,13 +98,27 @@ services:
     depends_on:
       zenoh:
         condition: service_healthy
-    healthcheck:
-      # the agent's liveliness token, seen through the router
-      test: ["CMD", "python", "/opt/teleop/healthcheck.py", "vehicle"]
-      interval: 10s
-      timeout: 8s
-      retries: 3
-      start_period: 10s
+    healthcheck: *vehicle-health
+
+  # the second simulated car, its own process through the same router
+  vehicle-2:
+    <<: *app
+    build:
+      context: ..
+      dockerfile: docker/Dockerfile
+      args:
+        EXTRAS: vehicle
+    image: teleop-wave-car:local
+    command: ["vehicle-agent", "--backend", "sim"]
+    environment:
+      VEHICLE_MODE: client
+      VEHICLE_CONNECT: tcp/zenoh:7447
+      VEHICLE_VEHICLE_ID: ${SECOND_VEHICLE_ID:-car1}
+      VEHICLE_INSECURE_LINK: "true"
+    depends_on:
+      zenoh:
+        condition: service_healthy
+    healthcheck: *vehicle-health
 
   station:
     <<: *app
@@ -109,6 +135,27 @@ services:
       zenoh:
         condition: service_healthy
       vehicle:
+        condition: service_healthy
+    healthcheck: *station-health
+
+  # The second station, for the second car (and the fleet table's other row)
+  station-2:
+    <<: *app
+    command: ["teleop-station"]
+    environment:
+      <<: *station-env
+      STATION_INPUT: browser
+      STATION_VEHICLE_ID: ${SECOND_VEHICLE_ID:-car1}
+      STATION_STATION_NAME: station-2
+    ports:
+      - "${STATION_PUBLISH:-127.0.0.1}:8001:8000"
+      - "${STATION_PUBLISH:-127.0.0.1}:8081:8080"
+    volumes:
+      - recordings-2:/data/recordings
+    depends_on:
+      zenoh:
+        condition: service_healthy
+      vehicle-2:
         condition: service_healthy
     healthcheck: *station-health
 
@@ -142,3 +189,4 @@ services:
 
 volumes:
   recordings:
+  recordings-2:

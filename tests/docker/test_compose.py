@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[2]
 DOCKER = ROOT / "docker"
 COMPOSE = DOCKER / "compose.yaml"
 TLS = DOCKER / "compose.tls.yaml"
-APPS = ("vehicle", "station", "station-g29")
+APPS = ("vehicle", "vehicle-2", "station", "station-2", "station-g29")
 SETTINGS: dict[str, type[Any]] = {"STATION_": StationSettings, "VEHICLE_": VehicleSettings}
 INSTALL = "apt-get install -y docker-compose (make test installs it when missing)"
 
@@ -90,7 +90,9 @@ def test_docker_compose_config_accepts_the_files(files: list[Path], tmp_path: Pa
 
 
 def test_the_services_and_their_start_order(services: dict[str, Any]) -> None:
-    assert set(services) == {"zenoh", "vehicle", "station", "station-g29"}
+    assert set(services) == {
+        "zenoh", "vehicle", "vehicle-2", "station", "station-2", "station-g29"
+    }  # fmt: skip
     assert services["station-g29"]["profiles"] == ["g29"]
     for name in APPS:
         s = services[name]
@@ -99,6 +101,7 @@ def test_the_services_and_their_start_order(services: dict[str, Any]) -> None:
         assert s["depends_on"]["zenoh"]["condition"] == "service_healthy"
     for name in ("station", "station-g29"):
         assert services[name]["depends_on"]["vehicle"]["condition"] == "service_healthy"
+    assert services["station-2"]["depends_on"]["vehicle-2"]["condition"] == "service_healthy"
     assert services["zenoh"]["restart"] == "unless-stopped"
     assert "healthcheck" in services["zenoh"]
 
@@ -141,7 +144,7 @@ def _published(service: dict[str, Any]) -> dict[int, tuple[str, int]]:
     return out
 
 
-@pytest.mark.parametrize("name", ["station", "station-g29"])
+@pytest.mark.parametrize("name", ["station", "station-2", "station-g29"])
 def test_the_station_publishes_its_settings_ports_on_loopback(
     services: dict[str, Any], name: str
 ) -> None:
@@ -170,13 +173,32 @@ def test_the_router_image_is_pinned_to_the_python_packages_minor_version(
 
 
 def test_the_apps_connect_to_the_router_in_client_mode(services: dict[str, Any]) -> None:
-    assert services["vehicle"]["environment"]["VEHICLE_MODE"] == "client"
-    assert services["vehicle"]["environment"]["VEHICLE_CONNECT"] == "tcp/zenoh:7447"
-    assert services["station"]["environment"]["STATION_MODE"] == "client"
-    assert services["station"]["environment"]["STATION_CONNECT"] == "tcp/zenoh:7447"
     tls = _load(TLS)["services"]
-    assert tls["vehicle"]["environment"]["VEHICLE_CONNECT"] == "tls/zenoh:7447"
-    assert tls["station"]["environment"]["STATION_CONNECT"] == "tls/zenoh:7447"
+    for name, prefix in (
+        ("vehicle", "VEHICLE_"),
+        ("vehicle-2", "VEHICLE_"),
+        ("station", "STATION_"),
+        ("station-2", "STATION_"),
+    ):
+        assert services[name]["environment"][prefix + "MODE"] == "client"
+        assert services[name]["environment"][prefix + "CONNECT"] == "tcp/zenoh:7447"
+        assert tls[name]["environment"][prefix + "CONNECT"] == "tls/zenoh:7447"
+
+
+def test_two_cars_and_two_stations_each_with_its_own_car_and_ports(
+    services: dict[str, Any],
+) -> None:
+    cars = {services[n]["environment"]["VEHICLE_VEHICLE_ID"] for n in ("vehicle", "vehicle-2")}
+    assert {_interpolate(c) for c in cars} == {"car0", "car1"}
+    driven = {
+        _interpolate(services[n]["environment"]["STATION_VEHICLE_ID"])
+        for n in ("station", "station-2")
+    }
+    assert driven == {"car0", "car1"}
+    names = {services[n]["environment"]["STATION_STATION_NAME"] for n in ("station", "station-2")}
+    assert len(names) == 2
+    hosts = [set(_published(services[n]).values()) for n in ("station", "station-2")]
+    assert not hosts[0] & hosts[1], "each station on its own host ports"
 
 
 def test_the_g29_profile_gives_the_station_the_input_devices(services: dict[str, Any]) -> None:

@@ -15,6 +15,7 @@ import socket
 import subprocess
 import sys
 import time
+import urllib.error
 import urllib.request
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -86,21 +87,24 @@ class Topology:
         self.apps.append(app)
         return app
 
-    def vehicle(self, connect: str, **env: str) -> App:
+    def vehicle(self, connect: str, name: str = "vehicle", **env: str) -> App:
         args = ["-m", "vehicle_agent.cli", "--backend", "sim", "--mode", "client"]
-        return self.spawn("vehicle", [*args, "--connect", connect], clean_env(**env))
+        return self.spawn(name, [*args, "--connect", connect], clean_env(**env))
 
-    def station(self, connect: str, **env: str) -> App:
-        args = ["-m", "station", "--mode", "client", "--connect", connect, "--port", str(self.port)]
-        args += ["--viser-port", str(free_port()), "--record-dir", str(self.tmp / "recordings")]
-        return self.spawn("station", args, clean_env(STATION_TOKEN=TOKEN, **env))
+    def station(
+        self, connect: str, name: str = "station", port: int | None = None, **env: str
+    ) -> App:
+        port = self.port if port is None else port
+        args = ["-m", "station", "--mode", "client", "--connect", connect, "--port", str(port)]
+        args += ["--viser-port", str(free_port()), "--record-dir", str(self.tmp / name)]
+        return self.spawn(name, args, clean_env(STATION_TOKEN=TOKEN, **env))
 
     def logs(self) -> str:
         return "\n".join(a.tail() for a in self.apps)
 
-    def request(self, method: str, path: str, body: Any = None) -> Any:
+    def request(self, method: str, path: str, body: Any = None, url: str | None = None) -> Any:
         data = None if body is None else json.dumps(body).encode()
-        req = urllib.request.Request(self.url + path, data=data, method=method)
+        req = urllib.request.Request((url or self.url) + path, data=data, method=method)
         req.add_header("Authorization", f"Bearer {TOKEN}")
         if data is not None:
             req.add_header("Content-Type", "application/json")
@@ -206,6 +210,58 @@ def test_router_vehicle_and_station_in_client_mode_complete_a_live_run(
         assert abs(final - TARGET) <= FINAL_TOLERANCE, why
         assert abs(metrics["operator"]["final"] - TARGET) <= FINAL_TOLERANCE
 
+        topology.terminate_all()
+    finally:
+        r.close()  # type: ignore[no-untyped-call]
+
+
+def test_two_cars_and_two_stations_through_the_router(topology: Topology) -> None:
+    """The compose demo's fleet as processes: car0 and car1, station-1 and station-2, all
+    clients of one router. Each station drives its car and lists both; a station that switches
+    to the other's car observes it (409 on arm) and the owner keeps it."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    r = router(DOCKER / "zenoh-router.json5", endpoint)
+    second = f"http://127.0.0.1:{free_port()}"
+    try:
+        for vid in ("car0", "car1"):
+            topology.vehicle(
+                endpoint, f"vehicle-{vid}", VEHICLE_VEHICLE_ID=vid, VEHICLE_WATCHDOG_S=WATCHDOG_S
+            )
+        topology.station(endpoint, STATION_STATION_NAME="station-1", STATION_VEHICLE_ID="car0")
+        topology.station(
+            endpoint,
+            "station-2",
+            int(second.rsplit(":", 1)[1]),
+            STATION_STATION_NAME="station-2",
+            STATION_VEHICLE_ID="car1",
+        )
+        topology.wait_connected()
+        deadline = time.monotonic() + 30.0
+        owners: dict[str, Any] = {}
+        while time.monotonic() < deadline:
+            try:
+                owners = {v["id"]: v["owner"] for v in topology.request("GET", "/api/vehicles")}
+                second_health = topology.request("GET", "/api/health", url=second)
+            except OSError:
+                time.sleep(0.2)
+                continue
+            if (
+                owners == {"car0": "station-1", "car1": "station-2"}
+                and second_health["vehicle"]["connected"]
+            ):
+                break
+            time.sleep(0.2)
+        assert owners == {"car0": "station-1", "car1": "station-2"}, topology.logs()
+        topology.request("POST", "/api/vehicle", {"vehicle_id": "car1"})
+        deadline = time.monotonic() + 10.0
+        while topology.request("GET", "/api/control")["role"] != "observer":
+            assert time.monotonic() < deadline, topology.logs()
+            time.sleep(0.1)
+        with pytest.raises(urllib.error.HTTPError) as refused:
+            topology.request("POST", "/api/arm")
+        assert refused.value.code == 409
+        assert "car1 is driven by station-2" in json.load(refused.value)["detail"]
+        assert topology.request("GET", "/api/control", url=second)["role"] == "owner"
         topology.terminate_all()
     finally:
         r.close()  # type: ignore[no-untyped-call]
