@@ -200,12 +200,9 @@ class StationLink:
             self.fleet.alive(*parsed, sample.kind == zenoh.SampleKind.PUT, time.monotonic())
 
     def _on_fleet_status(self, sample: zenoh.Sample) -> None:
-        try:
-            status = Status.from_json(sample.payload.to_bytes())
-        except WireError:
-            self.fleet.status_dropped += 1
-            return
-        self.fleet.status(status, time.monotonic())
+        # every car's status at 10 Hz reaches every station: keep the bytes, decode only the
+        # newest per car, when the fleet is listed
+        self.fleet.status(str(sample.key_expr), sample.payload.to_bytes(), time.monotonic())
 
     def _sync_loop(self) -> None:
         while not self._stop.wait(self.settings.time_sync_s):
@@ -243,6 +240,7 @@ class Fleet:
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._cars: dict[str, dict[str, Any]] = {}
+        self._raw: dict[str, tuple[bytes, float]] = {}
         self._status: dict[str, tuple[Status, float]] = {}
         self.status_dropped = 0
 
@@ -254,6 +252,7 @@ class Fleet:
                 if not up:
                     del self._cars[vehicle_id]
                     self._status.pop(vehicle_id, None)
+                    self._raw.pop(vehicle_id, None)
             elif up:
                 car["info"] = info
             elif car["info"] == info:
@@ -261,15 +260,27 @@ class Fleet:
             if vehicle_id in self._cars and not car["tokens"] and car["info"] is None:
                 del self._cars[vehicle_id]
 
-    def status(self, status: Status, now: float) -> None:
-        with self._lock:
-            self._status[status.vehicle_id] = (status, now)
+    def status(self, key: str, data: bytes, now: float) -> None:
+        """A status as it arrived on ``teleop/<id>/status`` (decoded by :meth:`vehicles`)."""
+        parts = key.split("/")
+        if len(parts) == 3:
+            self._raw[parts[1]] = (data, now)  # one reference swap: no lock needed
+
+    def _decoded(self) -> dict[str, tuple[Status, float]]:
+        for vid, (data, at) in list(self._raw.items()):
+            if vid in self._status and self._status[vid][1] == at:
+                continue
+            try:
+                self._status[vid] = (Status.from_json(data, vid), at)
+            except WireError:
+                self.status_dropped += 1
+        return self._status
 
     def vehicles(self, now: float) -> list[dict[str, Any]]:
         """One row per car that is up, by id."""
         with self._lock:
             cars = {k: dict(v) for k, v in self._cars.items()}
-            statuses = dict(self._status)
+            statuses = dict(self._decoded())
         out = []
         for vid in sorted(cars):
             info = cars[vid]["info"] or {}

@@ -82,11 +82,12 @@ def run(argv: Sequence[str]) -> int:
     return 0
 
 
-USAGE = """usage: teleop-bench {run,live,flood} ...
+USAGE = """usage: teleop-bench {run,live,flood,fleet} ...
 
   teleop-bench run [CASES.json] [--out DIR] ...   the paper matrix or a case file (simulated)
   teleop-bench live [--duration S] ...            the live benchmark: station and vehicle over zenoh
   teleop-bench flood URL RATE SECONDS [CONNS]     a REST flood of the station (used by live)
+  teleop-bench fleet --cars N [N ...] ...         N cars and stations through a zenoh router
 
 A bare ``teleop-bench [CASES.json] [--out DIR]`` is ``teleop-bench run``."""
 
@@ -105,6 +106,10 @@ def main(argv: Sequence[str] | None = None) -> None:
         from teleop_bench.flood import main as flood_main
 
         raise SystemExit(flood_main(args[1:]))
+    if sub == "fleet":
+        from teleop_bench.fleet import main as fleet_main
+
+        raise SystemExit(fleet_main(args[1:]))
     if sub == "run":
         args = args[1:]
     raise SystemExit(run(args))
