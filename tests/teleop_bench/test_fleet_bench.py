@@ -37,8 +37,8 @@ def test_two_cars_through_the_router(tmp_path: Path) -> None:
     (run,) = doc["runs"]
     assert run["cars"] == 2 and run["topology"] == "router" and run["cars_armed"] == 2
     for key in ("command_arrival_ms", "feedback_arrival_ms"):
-        # 50 Hz for 1 s from each of 2 senders, give or take the edges of the window
-        assert run[key]["n"] >= 150 and 0 < run[key]["p50"] < 50, (key, run[key])
+        # 50 Hz for 1 s from each of 2 senders (100), give or take the edges of the window
+        assert run[key]["n"] >= 80 and 0 < run[key]["p50"] < 50, (key, run[key])
     for side in ("vehicle", "station"):
         assert math.isfinite(run["loop_jitter_ms"][side]["p99"])
     assert doc["command"].startswith("teleop-bench fleet --cars 2")
