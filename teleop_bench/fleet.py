@@ -35,7 +35,8 @@ from typing import Any
 import numpy as np
 
 WARMUP_S = 3.0
-"""From every car and station having heard its peer to the start of the measurement, s."""
+"""From every car and station having heard its peer to the start of the measurement, s
+(``--warmup``)."""
 CONNECT_TIMEOUT_S = 60.0
 MAX_CARS = 64
 
@@ -127,10 +128,10 @@ def _drive(runtimes: list[Any], t: float) -> None:
 
 
 def worker(argv: Sequence[str]) -> int:
-    """``python -m teleop_bench.fleet worker ROLE IDS ENDPOINTS MODE RATE SECONDS``."""
-    role, ids_s, eps_s, mode, rate_s, seconds_s = argv
+    """``python -m teleop_bench.fleet worker ROLE IDS ENDPOINTS MODE RATE SECONDS WARMUP``."""
+    role, ids_s, eps_s, mode, rate_s, seconds_s, warmup_s = argv
     ids, endpoints = ids_s.split(","), eps_s.split(",")
-    rate, seconds = float(rate_s), float(seconds_s)
+    rate, seconds, warmup = float(rate_s), float(seconds_s), float(warmup_s)
     with tempfile.TemporaryDirectory() as tmp:
         things = (
             _cars(ids, endpoints, mode, rate)
@@ -148,10 +149,10 @@ def worker(argv: Sequence[str]) -> int:
             if role == "stations":
                 for rt in things:
                     rt.arm("station")
-            while time.monotonic() - t0 < WARMUP_S:
+            while time.monotonic() - t0 < warmup:
                 if role == "stations":
                     _drive(things, time.monotonic() - t0)
-                    if time.monotonic() - t0 > 0.5 * WARMUP_S:
+                    if time.monotonic() - t0 > 0.5 * warmup:
                         for rt in things:  # an arm whose pulse was lost: the operator repeats it
                             fb = rt.controller.feedback
                             if fb is None or not fb.armed:
@@ -215,7 +216,9 @@ def _router(endpoint: str) -> Any:
     return zenoh.open(conf)
 
 
-def run_fleet(cars: int, seconds: float, rate: float, direct: bool) -> dict[str, Any]:
+def run_fleet(
+    cars: int, seconds: float, rate: float, direct: bool, warmup: float = WARMUP_S
+) -> dict[str, Any]:
     ids = [f"car{k}" for k in range(cars)]
     router = None
     if direct:
@@ -226,7 +229,7 @@ def run_fleet(cars: int, seconds: float, rate: float, direct: bool) -> dict[str,
         router = _router(endpoints[0])
         mode = "client"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    common = [",".join(ids), ",".join(endpoints), mode, str(rate), str(seconds)]
+    common = [",".join(ids), ",".join(endpoints), mode, str(rate), str(seconds), str(warmup)]
     procs = {
         role: subprocess.Popen(
             [sys.executable, "-m", "teleop_bench.fleet", "worker", role, *common],
@@ -238,7 +241,7 @@ def run_fleet(cars: int, seconds: float, rate: float, direct: bool) -> dict[str,
     }
     out: dict[str, Any] = {}
     try:
-        limit = CONNECT_TIMEOUT_S + WARMUP_S + seconds + 60.0
+        limit = CONNECT_TIMEOUT_S + warmup + seconds + 60.0
         for role, p in procs.items():
             stdout, _ = p.communicate(timeout=limit)
             lines = [ln for ln in stdout.decode().splitlines() if ln.startswith("{")]
@@ -296,6 +299,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=20.0, help="measured time per N, s")
     p.add_argument("--rate", type=float, default=50.0, help="loop rate of cars and stations, Hz")
     p.add_argument("--direct", action="store_true", help="also each N without the router")
+    p.add_argument("--warmup", type=float, default=WARMUP_S, help="driven time before measuring, s")
     p.add_argument("--json", type=Path, help="write the figures to this file")
     return p
 
@@ -314,13 +318,16 @@ def main(argv: Sequence[str]) -> int:
     if not (math.isfinite(args.rate) and 0 < args.rate <= 1000):
         print("teleop-bench fleet: --rate must be in (0, 1000]", file=sys.stderr)
         return 2
+    if not (math.isfinite(args.warmup) and 0 < args.warmup <= 600):
+        print("teleop-bench fleet: --warmup must be in (0, 600]", file=sys.stderr)
+        return 2
     if args.json is not None and not args.json.parent.exists():
         print(f"teleop-bench fleet: --json: no directory {args.json.parent}", file=sys.stderr)
         return 2
     figures = []
     for n in args.cars:
         for direct in (False, True) if args.direct else (False,):
-            fig = run_fleet(n, args.duration, args.rate, direct)
+            fig = run_fleet(n, args.duration, args.rate, direct, args.warmup)
             print(report(fig), flush=True)
             figures.append(fig)
     if args.json is not None:

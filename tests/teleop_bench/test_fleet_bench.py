@@ -20,6 +20,7 @@ from teleop_bench.fleet import main
         (["--cars", "65"], "--cars"),
         (["--duration", "0"], "--duration"),
         (["--rate", "nan"], "--rate"),
+        (["--warmup", "-1"], "--warmup"),
         (["--json", "/nonexistent/dir/x.json"], "--json"),
     ],
 )
@@ -32,7 +33,7 @@ def test_bad_settings_exit_2_naming_them(
 
 def test_two_cars_through_the_router(tmp_path: Path) -> None:
     out = tmp_path / "fleet.json"
-    assert main(["--cars", "2", "--duration", "1", "--json", str(out)]) == 0
+    assert main(["--cars", "2", "--duration", "1", "--warmup", "1", "--json", str(out)]) == 0
     doc = json.loads(out.read_text())
     (run,) = doc["runs"]
     assert run["cars"] == 2 and run["topology"] == "router" and run["cars_armed"] == 2
