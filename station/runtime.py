@@ -184,8 +184,10 @@ class StationRuntime:
         )
 
     def stop(self) -> None:
-        """Stop the car first, then the loop, recordings, zenoh and the input device."""
-        self.controller.estop()
+        """Stop the car first, then the loop, recordings, zenoh and the input device. An
+        observer sends no e-stop: the car is another station's, and it drives nothing."""
+        if self.ownership.role != "observer":
+            self.controller.estop()
         deadline = time.monotonic() + 0.1
         start_tick = self.controller.tick_count
         while self.loop.running and self.controller.tick_count < start_tick + 3:
@@ -202,7 +204,10 @@ class StationRuntime:
             self.session_recorder.close()
         self.link.close()
         self.inputs.close()
-        log.info("station stopped: the car was sent an e-stop, zenoh is closed")
+        if self.ownership.role == "observer":
+            log.info("station stopped: an observer, so no e-stop was sent; zenoh is closed")
+        else:
+            log.info("station stopped: the car was sent an e-stop, zenoh is closed")
 
     def _on_loop_error(self, exc: BaseException) -> None:
         log.error("operator loop failed: %s; the car will stop on its watchdog", exc)
@@ -282,9 +287,10 @@ class StationRuntime:
         if faults_changed:
             self._faults_applied = faults.version
             self.controller.faults.set(faults.back_faults(now))
-        observer = self.ownership.role == "observer"
-        if (faults_changed or self._config_dirty or now >= self._next_config_s) and not observer:
-            # an observer's configuration and faults stay here: the car is the owner's
+        # the car's link configuration and faults are its owner's: an observer keeps its own
+        # here, and a station that has not yet heard the car waits to learn whether it is one
+        may_configure = self.ownership.role in ("owner", "free")
+        if (faults_changed or self._config_dirty or now >= self._next_config_s) and may_configure:
             self._config_dirty = False
             self._next_config_s = now + self.settings.config_publish_s
             self.link.publish_config(self.link_config())

@@ -26,6 +26,7 @@ from tests.station.live import LiveStation, Proc, free_port, live_station, wait_
 
 @dataclass
 class Lab:
+    endpoint: str
     car: Proc
     a: Station
     b: LiveStation
@@ -58,7 +59,7 @@ def lab(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Lab]:
             b.client(headers=AUTH) as cb,
         ):
             wait_until(lambda: cb.get("/api/control").json()["role"] == "observer", 10, "B")
-            yield Lab(car, a, b, ca, cb)
+            yield Lab(endpoint, car, a, b, ca, cb)
             ca.close()
     finally:
         a.proc.close()
@@ -104,6 +105,12 @@ def test_a_second_station_is_an_observer_with_409s_and_no_ghost(lab: Lab) -> Non
         r = cb.post("/api/runs", json={"scenario": "step", "duration_s": 2.0})
         assert r.status_code == 409 and "driven by station-a" in r.json()["detail"], r.text
         assert lab.b.runtime.store.version == version and not lab.b.runtime.controller.armed
+        # B's configuration stays B's: the car keeps the owner's
+        a_version = _state(ca)["config_version"]
+        assert cb.patch("/api/config", json={"delay_s": 0.25}).status_code == 200
+        time.sleep(0.6)  # more than one re-publication period of every station
+        assert _status(cb)["config_version"] == a_version
+        assert cb.patch("/api/config", json={"delay_s": 0.0}).status_code == 200
         # everywhere: REST state, health, telemetry
         state = _state(cb)
         assert state["control"]["role"] == "observer" and state["observer"] is True
@@ -118,7 +125,17 @@ def test_a_second_station_is_an_observer_with_409s_and_no_ghost(lab: Lab) -> Non
             assert s["yhat"] == s["y_r"] and s["y_o"] == s["y_r"] and s["x_o"] == [0.0, 0.0]
             time.sleep(0.02)
         assert s["y_r"][0] > 1.0
+        # a third station comes and goes: an observer's shutdown does not e-stop A's car
+        with (
+            live_station(
+                connect=[lab.endpoint], record_dir=lab.b.settings.record_dir, station_name="c"
+            ) as c,
+            c.client() as cc,
+        ):
+            wait_until(lambda: cc.get("/api/control").json()["role"] == "observer", 10, "C")
+        time.sleep(0.2)
         car = _status(ca)
+        assert car["armed"] and not car["estop"], car
         assert car["control"]["owner"]["station"] == "station-a"
         assert car["armed"] and car["dropped"]["session"] > 0
         assert _state(ca)["control"]["role"] == "owner"
