@@ -252,6 +252,16 @@ def test_the_paired_station_drives_car0_over_tls(car0: str, pair: Path) -> None:
             )
             assert state["vehicle"]["status"]["received"] > 0
             assert state["insecure_link"] is False
+            # its control message passes the car's access control: the car names the owner by
+            # the station's name and the common name of its certificate
+            owner = wait_until(
+                lambda: (c.get("/api/state").json()["vehicle"]["status"]["control"] or {}).get(
+                    "owner"
+                ),
+                5,
+                "the car to name its owner",
+            )
+            assert owner["identity"] == "station" and owner["station"] == st.runtime.station_name
         finally:
             stop.set()
             t.join(5)
