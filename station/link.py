@@ -286,7 +286,12 @@ class Fleet:
             info = cars[vid]["info"] or {}
             st, at = statuses.get(vid, (None, None))
             control = st.control if st is not None else None
-            owner = control.get("owner") if isinstance(control, dict) else None
+            owner = control.get("owner") if control is not None else None
+            free = bool(control.get("free")) if control is not None else None
+            if isinstance(owner, dict) and not free:
+                owner_name = owner.get("station")
+            else:  # the car's status does not say: its liveliness token's owner chunk
+                owner_name = None if info.get("owner") in (None, "free") else info["owner"]
             latch = None
             if st is not None and (st.estop or st.watchdog_tripped):
                 latch = "estop" if st.estop else "watchdog"
@@ -295,12 +300,8 @@ class Fleet:
                     "id": vid,
                     "backend": info.get("backend") or (st.backend if st else None),
                     "state": info.get("state"),
-                    "owner": (
-                        owner.get("station")
-                        if isinstance(owner, dict) and not control.get("free")  # type: ignore[union-attr]
-                        else (None if info.get("owner") in (None, "free") else info["owner"])
-                    ),
-                    "free": bool(control.get("free")) if isinstance(control, dict) else None,
+                    "owner": owner_name,
+                    "free": free,
                     "owner_session": owner.get("session") if isinstance(owner, dict) else None,
                     "speed": st.speed if st is not None else None,
                     "delay_forward_s": st.delay_forward_s if st is not None else None,

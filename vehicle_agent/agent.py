@@ -228,9 +228,7 @@ class VehicleAgent(ClosesOnExit):
         one before undeclaring the old, so a watcher never sees the car gone."""
         while True:
             with self._alive_changed:
-                while self._alive_key is not None and (
-                    self._alive_token is not None and self._alive_key == self._declared_alive
-                ):
+                while self._alive_key is not None and self._alive_key == self._declared_alive:
                     self._alive_changed.wait()
                 want = self._alive_key
             old = self._alive_token

@@ -39,9 +39,17 @@ class Fleet:
     c2: httpx.Client
 
 
+WATCHDOG_S = "1.5"
+"""Both stations and Chromium share this process and a loaded machine: an owner that stalls for
+the watchdog time loses its car to the station that observes it (as it should), which is not
+what this module tests."""
+
+
 def _car(endpoint: str, vehicle_id: str, *connect: str) -> Proc:
     extra = [a for e in connect for a in ("--connect", e)]
-    return vehicle_process(endpoint, "--vehicle-id", vehicle_id, "--seed", "0", *extra)
+    return vehicle_process(
+        endpoint, "--vehicle-id", vehicle_id, "--seed", "0", "--watchdog-s", WATCHDOG_S, *extra
+    )
 
 
 def _ids(c: httpx.Client) -> list[str]:
