@@ -232,6 +232,10 @@ class StationLink:
                     log.warning("time sync query failed: %s", e)
 
 
+MAX_FLEET = 1024
+"""Cars whose statuses the fleet keeps (statuses under other ids beyond it are ignored)."""
+
+
 class Fleet:
     """The cars that are up: a car appears with its liveliness token and goes with it; its
     descriptive token gives backend, owner and state, its status (all cars' are subscribed)
@@ -263,7 +267,7 @@ class Fleet:
     def status(self, key: str, data: bytes, now: float) -> None:
         """A status as it arrived on ``teleop/<id>/status`` (decoded by :meth:`vehicles`)."""
         parts = key.split("/")
-        if len(parts) == 3:
+        if len(parts) == 3 and (parts[1] in self._raw or len(self._raw) < MAX_FLEET):
             self._raw[parts[1]] = (data, now)  # one reference swap: no lock needed
 
     def _decoded(self) -> dict[str, tuple[Status, float]]:
