@@ -55,6 +55,8 @@ def lab(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Lab]:
                 record_dir=tmp_path_factory.mktemp("b"),
                 station_name="station-b",
                 token=TOKEN,
+                viser=True,
+                viser_port=free_port(),
             ) as b,
             b.client(headers=AUTH) as cb,
         ):
@@ -125,6 +127,13 @@ def test_a_second_station_is_an_observer_with_409s_and_no_ghost(lab: Lab) -> Non
             assert s["yhat"] == s["y_r"] and s["y_o"] == s["y_r"] and s["x_o"] == [0.0, 0.0]
             time.sleep(0.02)
         assert s["y_r"][0] > 1.0
+        # and the viser view: its status line says so, and it hides the ghost (the mode runs
+        # the Smith predictor, whose ghost an owner shows)
+        view = lab.b.server.config.app.state.view  # type: ignore[attr-defined]
+        assert lab.b.runtime.controller.smith_on
+        assert "observer: car0 is driven by station-a since" in view._status_text()
+        wait_until(lambda: view.ghost.visible is False, 2, "the view's next frame")
+        assert view.pose.x > 0.5  # the car itself moves in the view
         # a third station comes and goes: an observer's shutdown does not e-stop A's car
         with (
             live_station(
