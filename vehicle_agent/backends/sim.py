@@ -15,6 +15,8 @@ from vehicle_agent.backends.base import Measurement, WorldState
 
 OFF_TRACK_MARGIN_M = 0.15
 """The car's half width for the off-track test, m (as the course bench)."""
+PROJECT_AT_LEAST_S = 0.2
+"""The pose is projected on the track at least this often while driving, s."""
 
 
 class SimBackend:
@@ -37,10 +39,14 @@ class SimBackend:
         self.track: Track = track if track is not None else load_track("oval")
         self.pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
         """The car's pose: x, y (m) and heading (rad, unwrapped, counter-clockwise)."""
-        self.progress_m = 0.0
-        """Progress along the centreline from the start, m (unwrapped: laps add up)."""
-        self.lateral_m = 0.0
-        self.off_track = False
+        self._progress_m = 0.0
+        self._lateral_m = 0.0
+        self._off_track = False
+        self._unprojected_s = 0.0
+        """Time driven since the pose was last projected on the track, s."""
+        self._pose: Pose | None = None
+        """``pose`` as the arrays :func:`pose_step` takes (kept, to skip rebuilding them)."""
+        self._pose_of: tuple[float, float, float] | None = None
         self.reset_pose()
 
     def reset_pose(self) -> None:
@@ -48,9 +54,26 @@ class SimBackend:
         not touched (call it at rest)."""
         x, y, h = start_pose(self.track)
         self.pose = (float(x), float(y), float(h))
-        self.progress_m = 0.0
-        self.lateral_m = 0.0
-        self.off_track = False
+        self._progress_m = 0.0
+        self._lateral_m = 0.0
+        self._off_track = False
+        self._unprojected_s = 0.0
+
+    @property
+    def progress_m(self) -> float:
+        """Progress along the centreline from the start, m (unwrapped: laps add up)."""
+        self._project()
+        return self._progress_m
+
+    @property
+    def lateral_m(self) -> float:
+        self._project()
+        return self._lateral_m
+
+    @property
+    def off_track(self) -> bool:
+        self._project()
+        return self._off_track
 
     def apply(self, speed_setpoint_mps: float, steering_rad: float, dt: float) -> Measurement:
         if self.closed:
@@ -69,21 +92,37 @@ class SimBackend:
         return self.measurement()
 
     def _move(self, m: Measurement, dt: float) -> None:
-        """The pose over ``dt`` from the measurement before the plant stepped, and its
-        projection (searched near the last progress, so crossings do not jump branches)."""
-        p = pose_step(Pose.of(*self.pose), m.speed_mps, m.yaw_rate_rps, dt)
-        self.pose = (float(p.x[0]), float(p.y[0]), float(p.heading[0]))
+        """The pose over ``dt`` from the measurement before the plant stepped. Its projection
+        on the track waits until someone reads it (the status, 10 times a second), or
+        :data:`PROJECT_AT_LEAST_S` of driving: a projection costs about 0.2 ms, the whole rest
+        of a vehicle tick less, and its search window (4 m around the last progress) is crossed
+        in half a second at full speed."""
+        if self._pose is None or self._pose_of != self.pose:  # the pose was set from outside
+            self._pose = Pose.of(*self.pose)
+        p = self._pose = pose_step(self._pose, m.speed_mps, m.yaw_rate_rps, dt)
+        self.pose = self._pose_of = (float(p.x[0]), float(p.y[0]), float(p.heading[0]))
+        self._unprojected_s += dt
+        if self._unprojected_s >= PROJECT_AT_LEAST_S:
+            self._project()
+
+    def _project(self) -> None:
+        """Progress, lateral error and off track of the current pose (searched near the last
+        progress, so crossings do not jump branches)."""
+        if self._unprojected_s == 0.0:
+            return
+        x, y, h = self.pose
         proj = project(
             self.track,
-            p.x,
-            p.y,
-            p.heading,
-            s_prev=np.array([self.progress_m]),
+            np.array([x]),
+            np.array([y]),
+            np.array([h]),
+            s_prev=np.array([self._progress_m]),
             margin_m=OFF_TRACK_MARGIN_M,
         )
-        self.progress_m = float(proj.s[0])
-        self.lateral_m = float(proj.lateral[0])
-        self.off_track = bool(proj.off_track[0])
+        self._progress_m = float(proj.s[0])
+        self._lateral_m = float(proj.lateral[0])
+        self._off_track = bool(proj.off_track[0])
+        self._unprojected_s = 0.0
 
     def world(self) -> WorldState:
         return WorldState(
