@@ -1157,6 +1157,32 @@ def _predict(
 
 
 @_jit
+def _surely_kept(
+    energy: float,
+    c: int,
+    x: float,
+    y: float,
+    speed_setpoint: float,
+    p: NDArray[np.float64],
+    i: int,
+    y_r: Array,
+    dt: float,
+) -> bool:  # pragma: no cover - compiled
+    """Whether channel ``c``'s balance stays ``>= 0`` over the coming period whatever the car
+    does within its bounds alone: the next speed within ``max(|v|, |s|, v_max)`` (the servo's
+    setpoint moves from ``s`` toward a value clamped to ``±v_max``, the speed toward it), the
+    steering angle within ``±max_steer``. That floor is below the exact least supply
+    (:func:`_supply`), so where it holds the controller would not act: the exact bound, a few
+    times the work, is computed only where this fails (rarely: the balance is mostly far above
+    one period's supply). The margin covers the rounding of the exact computation."""
+    vb = max(abs(y_r[i, 0]), abs(speed_setpoint), p[i, V_MAX])
+    yb = vb if c == 0 else vb * math.tan(p[i, MAX_STEER]) / p[i, WHEELBASE]
+    floor = -abs(x) * (abs(y) + yb) * 0.5 * dt
+    kept: bool = energy + floor > 1e-12 * (1.0 + abs(energy))
+    return kept
+
+
+@_jit
 def _steer_bounds(
     st: VehicleLawState, p: VehicleLawParams, i: int, x0: float, y_r: Array, dt: float
 ) -> tuple[float, float, float, float]:  # pragma: no cover - compiled
@@ -1256,7 +1282,10 @@ def vehicle_steps(
             st.termination[i, c] += st.prev_x[i, c] * (st.prev_y[i, c] + y) * 0.5 * dt
             y_port = y
             st.command[i, c] = x
-            if wave:  # the termination's passivity controller (MATH.md)
+            if wave and not _surely_kept(
+                st.termination[i, c], c, x, y, st.setpoint[i, 0], p.servo, i, y_r, dt
+            ):
+                # the termination's passivity controller (MATH.md)
                 v_a, v_b, d_lo, d_hi = 0.0, 0.0, 0.0, 0.0
                 if c == 1:
                     v_a, v_b, d_lo, d_hi = _steer_bounds(st, p, i, st.command[i, 0], y_r, dt)

@@ -77,8 +77,11 @@ BoolArray = NDArray[np.bool_]
 SCENARIOS = ("step", "tracking", "maneuver", "course")
 SEEN_POSES = ("feedback", "integrated")
 BACK_WIDTH = 8
-"""Back link payload: ``u_r`` (2), sent energy (2), the forward stamp acted on, the car's pose
-(x, y, heading) when it sent."""
+"""Back link payload: ``u_r`` (2), sent energy (2), the forward stamp acted on, and in a course
+batch the car's pose (x, y, heading) when it sent."""
+PLAIN_BACK_WIDTH = 5
+"""The back link payload of a batch without course cases (no pose: the car's pose, the driver's
+view of it and their share of the link's memory are a course's cost only)."""
 PLOT_PERIOD_S = 0.01
 
 
@@ -358,6 +361,7 @@ def run_steps(
     x_in: Array,
     pose: Array,
     seen: SeenState,
+    course: bool,
 ) -> None:  # pragma: no cover - compiled
     """Steps ``n0 .. n1-1`` of the closed loop (the class docstring's order); ``k0`` is step
     ``n0``'s row in the links' draw blocks ``z_*, kept_*`` ``(block, B)``. ``x_in``
@@ -400,11 +404,13 @@ def run_steps(
                 for c in range(2):
                     buf.send_f[i, c] = opo.u_o[i, c]
                     buf.send_f[i, 2 + c] = opo.energy[i, c]
-                h = back.held
-                seen_row(
-                    seen, i, opp.smith[i], opo.y_o[i, 0], opo.y_o[i, 1], opo.yhat[i, 0],
-                    opo.yhat[i, 1], back.latest[i] >= 0, h[i, 5], h[i, 6], h[i, 7], buf.rtt[i], dt,
-                )  # fmt: skip
+                if course:
+                    h = back.held
+                    seen_row(
+                        seen, i, opp.smith[i], opo.y_o[i, 0], opo.y_o[i, 1], opo.yhat[i, 0],
+                        opo.yhat[i, 1], back.latest[i] >= 0, h[i, 5], h[i, 6], h[i, 7], buf.rtt[i],
+                        dt,
+                    )  # fmt: skip
             for i in range(lo, hi):  # a scheduled delay applies to what is sent from now on
                 row = sc.sched_row[i]
                 if row >= 0:
@@ -430,11 +436,13 @@ def run_steps(
                     buf.send_b[i, c] = veho.u_r[i, c]
                     buf.send_b[i, 2 + c] = veho.energy[i, c]
                 buf.send_b[i, 4] = float(fwd.latest[i])
-                for j in range(3):
-                    buf.send_b[i, 5 + j] = pose[i, j]
+                if course:
+                    for j in range(3):
+                        buf.send_b[i, 5 + j] = pose[i, j]
             link_send(back, n, buf.send_b, z_b[k], kept_b[k], dt, lo, hi)
             for i in range(lo, hi):  # pose and plant, over dt, from the measurement and setpoints
-                pose_euler_row(pose, i, buf.y_r[i, 0], buf.y_r[i, 1], dt)
+                if course:
+                    pose_euler_row(pose, i, buf.y_r[i, 0], buf.y_r[i, 1], dt)
                 sp = veh.setpoint
                 plant_row(speed, steer, i, sp[i, 0], sp[i, 1] * plant[i, MAX_STEER], plant, dt)
             _observe(n, lo, hi, op, opp, opo, veh, veho, obs, buf)
@@ -537,8 +545,11 @@ class ClosedLoop:
         d_f = col([c.max_delay_s for c in cases], dtype=np.float64)
         d_b = col([c.max_back_delay_s for c in cases], dtype=np.float64)
         self.fwd = DelayLink(B, 4, dt, float(d_f.max()), fwd_rngs, jitter, loss)
+        self.course = any(c.scenario == "course" for c in cases)
+        """The batch has course cases: the car's pose and what the driver sees are stepped."""
+        back_width = BACK_WIDTH if self.course else PLAIN_BACK_WIDTH
         self.back = DelayLink(
-            B, BACK_WIDTH, dt, float(d_b.max()), back_rngs, jitter, loss, min_steps=1
+            B, back_width, dt, float(d_b.max()), back_rngs, jitter, loss, min_steps=1
         )
         self.fwd.set_delay([c.delay_s for c in cases])
         self.back.set_delay([c.back_delay_s for c in cases])
@@ -654,7 +665,7 @@ class ClosedLoop:
             np.zeros(B),
             z2.copy(),
             np.zeros((B, 4)),
-            np.zeros((B, BACK_WIDTH)),
+            np.zeros((B, back_width)),
         )
         self.pose = np.zeros((B, 3))
         """``(B, 3)`` the car's pose [x m, y m, heading rad] (course: the track's start)."""
@@ -734,6 +745,7 @@ class ClosedLoop:
                 x_in if x_in.shape[1] else self._no_input,
                 self.pose,
                 self.seen,
+                self.course,
             )
             self.n = end
 
