@@ -38,6 +38,9 @@ from teleop_runtime.zenoh_io import declare_control_publisher, zenoh_config
 
 log = logging.getLogger(__name__)
 
+VIDEO_RING = 4
+"""Frames the video subscriber holds for its thread; older ones are dropped."""
+
 
 class StationLink:
     """Open with :meth:`open`, close with :meth:`close` (undeclares all, then the session)."""
@@ -112,11 +115,22 @@ class StationLink:
             self._ctl_pub,
             self.session.declare_subscriber(k.feedback, self._on_feedback),
             self.session.declare_subscriber(k.status, self._on_status),
-            self.session.declare_subscriber(k.video, self._on_video),
             self.session.liveliness().declare_subscriber(
                 k.alive + "/**", self._on_alive, history=True
             ),
         ]
+        # Frames are large and arrive on zenoh's receiving thread like the feedback: handled
+        # there, each frame's copy, decode and recording would hold the interpreter while the
+        # feedback behind it waits. The subscriber only rings them (in zenoh, without the GIL;
+        # the oldest dropped when the station falls behind, as a camera should be) and a thread
+        # of its own takes them.
+        video = self.session.declare_subscriber(k.video, zenoh.handlers.RingChannel(VIDEO_RING))
+        self._declared.append(video)
+        # the thread waits on the subscriber's channel, not on the subscriber (which must stay
+        # free to be undeclared): undeclaring closes the channel and ends the thread
+        threading.Thread(
+            target=self._video_rx, args=(video.handler,), name="video-rx", daemon=True
+        ).start()
 
     def _undeclare(self, declared: list[Any]) -> None:
         for d in reversed(declared):
@@ -187,9 +201,15 @@ class StationLink:
         if self.on_status is not None:
             self.on_status(status, self.status_at)
 
-    def _on_video(self, sample: zenoh.Sample) -> None:
-        if self.on_video is not None:
-            self.on_video(sample.payload.to_bytes())
+    def _video_rx(self, frames: Any) -> None:
+        """The video subscriber's frames, until it is undeclared."""
+        while True:
+            try:
+                sample = frames.recv()
+            except zenoh.ZError:  # closed: undeclared (the link closed, another car driven)
+                return
+            if self.on_video is not None:
+                self.on_video(sample.payload.to_bytes())
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
