@@ -16,7 +16,6 @@ from tqdm import tqdm
 
 from teleop_bench.cases import CaseError, CaseSpec, default_cases, load_cases
 from teleop_bench.claims import evaluate
-from teleop_bench.plots import groups, plot_group
 from teleop_bench.report import (
     CaseResult,
     claims_section,
@@ -64,6 +63,8 @@ def run(argv: Sequence[str]) -> int:
     claims = evaluate(outcomes)
     plots: list[str] = []
     if not args.no_plots:
+        from teleop_bench.plots import groups, plot_group  # matplotlib: a third of the start-up
+
         for stem, members in tqdm(
             groups(outcomes).items(), desc="plotting", file=sys.stderr, disable=None
         ):

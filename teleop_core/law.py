@@ -1175,6 +1175,8 @@ def _surely_kept(
     (:func:`_supply`), so where it holds the controller would not act: the exact bound, a few
     times the work, is computed only where this fails (rarely: the balance is mostly far above
     one period's supply). The margin covers the rounding of the exact computation."""
+    if x == 0.0:  # no command puts no power in: the controller leaves it alone
+        return True
     vb = max(abs(y_r[i, 0]), abs(speed_setpoint), p[i, V_MAX])
     yb = vb if c == 0 else vb * math.tan(p[i, MAX_STEER]) / p[i, WHEELBASE]
     floor = -abs(x) * (abs(y) + yb) * 0.5 * dt
