@@ -84,6 +84,27 @@ class LapMetrics:
         }
 
 
+def lap_metrics(
+    lap_time: Array,
+    completed: BoolArray,
+    n_active: Array,
+    sum_lat2: Array,
+    max_lat: Array,
+    off_track_s: Array,
+    sum_head2: Array,
+) -> LapMetrics:
+    """The lap metrics from a run's per-case sums over the ``n_active`` samples it drove."""
+    n = np.maximum(n_active, 1)
+    return LapMetrics(
+        lap_time_s=lap_time,
+        completed=completed,
+        lateral_rms_m=np.sqrt(sum_lat2 / n),
+        lateral_max_m=max_lat,
+        off_track_s=off_track_s,
+        heading_rms_rad=np.sqrt(sum_head2 / n),
+    )
+
+
 @dataclass(frozen=True)
 class LapRun:
     """A run's metrics and its recorded traces: ``t`` ``(T,)`` s; ``pose`` ``(T, B, 3)``
@@ -192,14 +213,8 @@ def drive_lap(
         if last:
             break
 
-    n = np.maximum(n_active, 1)
-    metrics = LapMetrics(
-        lap_time_s=lap_time,
-        completed=completed,
-        lateral_rms_m=np.sqrt(sum_lat2 / n),
-        lateral_max_m=max_lat,
-        off_track_s=off_steps * dt,
-        heading_rms_rad=np.sqrt(sum_head2 / n),
+    metrics = lap_metrics(
+        lap_time, completed, n_active, sum_lat2, max_lat, off_steps * dt, sum_head2
     )
     return LapRun(
         metrics=metrics,
@@ -348,14 +363,8 @@ def simulate_course(
     rec["lat"].append(lateral.copy())
     rec["act"].append(active.copy())
 
-    n = np.maximum(n_active, 1)
-    metrics = LapMetrics(
-        lap_time_s=lap_time,
-        completed=completed,
-        lateral_rms_m=np.sqrt(sum_lat2 / n),
-        lateral_max_m=max_lat,
-        off_track_s=off_ticks * period,
-        heading_rms_rad=np.sqrt(sum_head2 / n),
+    metrics = lap_metrics(
+        lap_time, completed, n_active, sum_lat2, max_lat, off_ticks * period, sum_head2
     )
     arr = {key: np.array(v) for key, v in rec.items()}
     n_run = np.minimum(loop.n_steps, np.maximum(n_active.astype(np.int64) * hold, 1))
