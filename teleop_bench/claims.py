@@ -508,8 +508,8 @@ def _lap_ok(o: CaseOutcome, zero: CaseOutcome) -> bool:
 
 
 def claim_course_goal(outcomes: Sequence[CaseOutcome], mode: Mode = DEFAULT_MODE) -> Claim:
-    """Issue 18's goal: at 1 s each way the driver model completes the lap in ``mode`` without
-    leaving the track, within 15% of the zero-delay lap, on every track."""
+    """The course goal (docs/course.md): at 1 s each way the driver model completes the lap in
+    ``mode`` without leaving the track, within 15% of the zero-delay lap, on every track."""
     found = _course(outcomes)
     checks = []
     for track in sorted({k[0] for k in found}):
