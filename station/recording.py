@@ -250,47 +250,26 @@ class Recorder(ClosesOnExit):
             )
             self._channels: dict[str, int] = {}
             for topic, schema in SIGNAL_GROUPS.items():
-                schema_id = self._writer.register_schema(
-                    name=schema["title"],
-                    encoding=SchemaEncoding.JSONSchema,
-                    data=json.dumps(schema).encode(),
-                )
-                self._channels[topic] = self._writer.register_channel(
-                    topic=topic, message_encoding=MessageEncoding.JSON, schema_id=schema_id
-                )
+                self._register(
+                    topic, schema["title"], SchemaEncoding.JSONSchema, json.dumps(schema).encode(),
+                    MessageEncoding.JSON,
+                )  # fmt: skip
             for topic, cls in scene.FOXGLOVE_CHANNELS.items():
-                schema = cls.get_schema()
-                schema_id = self._writer.register_schema(
-                    name=schema.name, encoding=schema.encoding, data=schema.data
-                )
-                self._channels[topic] = self._writer.register_channel(
-                    topic=topic, message_encoding=schema.encoding, schema_id=schema_id
-                )
+                fox = cls.get_schema()
+                self._register(topic, fox.name, fox.encoding, fox.data, fox.encoding)
             self._odometry: scene.RosOdometry | None = None
             self._drive: scene.RosDrive | None = None
             if ros2:
                 self._drive = scene.RosDrive()
-                drive_schema = self._writer.register_schema(
-                    name=self._drive.type,
-                    encoding=SchemaEncoding.ROS2,
-                    data=self._drive.schema_text.encode(),
-                )
-                self._channels[scene.DRIVE_TOPIC] = self._writer.register_channel(
-                    topic=scene.DRIVE_TOPIC,
-                    message_encoding=MessageEncoding.CDR,
-                    schema_id=drive_schema,
-                )
+                self._register(
+                    scene.DRIVE_TOPIC, self._drive.type, SchemaEncoding.ROS2,
+                    self._drive.schema_text.encode(), MessageEncoding.CDR,
+                )  # fmt: skip
                 self._odometry = scene.RosOdometry()
-                schema_id = self._writer.register_schema(
-                    name=scene.ODOM_TYPE,
-                    encoding=SchemaEncoding.ROS2,
-                    data=self._odometry.schema_text.encode(),
-                )
-                self._channels[scene.ODOM_TOPIC] = self._writer.register_channel(
-                    topic=scene.ODOM_TOPIC,
-                    message_encoding=MessageEncoding.CDR,
-                    schema_id=schema_id,
-                )
+                self._register(
+                    scene.ODOM_TOPIC, scene.ODOM_TYPE, SchemaEncoding.ROS2,
+                    self._odometry.schema_text.encode(), MessageEncoding.CDR,
+                )  # fmt: skip
             self._writer.add_metadata(METADATA_NAME, entries)
         except BaseException:
             self._stream.close()
@@ -308,6 +287,15 @@ class Recorder(ClosesOnExit):
             target=self._drain, name=f"recorder:{self._path.name}", daemon=True
         )
         self._thread.start()
+
+    def _register(
+        self, topic: str, name: str, encoding: str, schema: bytes, message_encoding: str
+    ) -> None:
+        """One channel of the recording and its schema."""
+        schema_id = self._writer.register_schema(name=name, encoding=encoding, data=schema)
+        self._channels[topic] = self._writer.register_channel(
+            topic=topic, message_encoding=message_encoding, schema_id=schema_id
+        )
 
     @property
     def path(self) -> Path:
