@@ -38,15 +38,15 @@ class SimBackend:
         self.closed = False
         self.track: Track = track if track is not None else load_track("oval")
         self.pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
-        """The car's pose: x, y (m) and heading (rad, unwrapped, counter-clockwise)."""
+        """The car's pose: x, y (m) and heading (rad, unwrapped, counter-clockwise); read it,
+        move it with :meth:`reset_pose`."""
         self._progress_m = 0.0
         self._lateral_m = 0.0
         self._off_track = False
         self._unprojected_s = 0.0
         """Time driven since the pose was last projected on the track, s."""
-        self._pose: Pose | None = None
+        self._pose = Pose.of(0.0, 0.0, 0.0)
         """``pose`` as the arrays :func:`pose_step` takes (kept, to skip rebuilding them)."""
-        self._pose_of: tuple[float, float, float] | None = None
         self.reset_pose()
 
     def reset_pose(self) -> None:
@@ -54,6 +54,7 @@ class SimBackend:
         not touched (call it at rest)."""
         x, y, h = start_pose(self.track)
         self.pose = (float(x), float(y), float(h))
+        self._pose = Pose.of(*self.pose)
         self._progress_m = 0.0
         self._lateral_m = 0.0
         self._off_track = False
@@ -97,10 +98,8 @@ class SimBackend:
         :data:`PROJECT_AT_LEAST_S` of driving: a projection costs about 0.2 ms, the whole rest
         of a vehicle tick less, and its search window (4 m around the last progress) is crossed
         in half a second at full speed."""
-        if self._pose is None or self._pose_of != self.pose:  # the pose was set from outside
-            self._pose = Pose.of(*self.pose)
         p = self._pose = pose_step(self._pose, m.speed_mps, m.yaw_rate_rps, dt)
-        self.pose = self._pose_of = (float(p.x[0]), float(p.y[0]), float(p.heading[0]))
+        self.pose = (float(p.x[0]), float(p.y[0]), float(p.heading[0]))
         self._unprojected_s += dt
         if self._unprojected_s >= PROJECT_AT_LEAST_S:
             self._project()
