@@ -32,6 +32,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from teleop_core.jit import jit
+from teleop_core.world import pose_euler_row
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -88,16 +89,6 @@ def reset_seen(st: SeenState, start: ArrayLike) -> None:
     st.step[:] = 0
     st.integrated[:] = p0
     st.seen[:] = p0
-
-
-@_jit
-def pose_euler_row(p: Array, i: int, v: float, w: float, dt: float) -> None:  # pragma: no cover
-    """Pose ``p[i]`` advanced over ``dt`` at speed ``v`` and yaw rate ``w``: the explicit
-    Euler of :func:`teleop_core.world.pose_step`, one element."""
-    h = p[i, 2]
-    p[i, 0] += v * math.cos(h) * dt
-    p[i, 1] += v * math.sin(h) * dt
-    p[i, 2] = h + w * dt
 
 
 @_jit

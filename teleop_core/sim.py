@@ -62,10 +62,11 @@ from teleop_core.metrics import ResponseMetrics, response_metrics
 from teleop_core.modes import Encoder, Mode, Predictor, check_mode_encoder
 from teleop_core.operators import ManeuverParams, maneuver_command
 from teleop_core.passivity import guard_by_default, tank_capacity
-from teleop_core.seen import SeenState, pose_euler_row, seen_row, seen_state
+from teleop_core.seen import SeenState, seen_row, seen_state
 from teleop_core.track import load_track, start_pose
 from teleop_core.vehicle import VehicleBatch, VehicleParams
 from teleop_core.waves import wave_from_command
+from teleop_core.world import pose_euler_row
 
 if TYPE_CHECKING:
     from teleop_core.course import CourseResult

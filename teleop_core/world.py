@@ -16,10 +16,13 @@ operator *sees*: :func:`integrate_path` does it for a whole series at once.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from teleop_core.jit import jit
 
 Array = NDArray[np.float64]
 
@@ -49,16 +52,32 @@ class Pose:
         return np.stack([self.x, self.y, self.heading], axis=-1)
 
 
+@jit
+def pose_euler_row(p: Array, i: int, v: float, w: float, dt: float) -> None:  # pragma: no cover
+    """Pose ``p[i]`` = [x, y, heading] advanced over ``dt`` at speed ``v`` and yaw rate ``w``,
+    explicit Euler from the start of the step: the one pose integration of the core (the
+    bench's car, the operator's view, :func:`pose_step`)."""
+    h = p[i, 2]
+    p[i, 0] += v * math.cos(h) * dt
+    p[i, 1] += v * math.sin(h) * dt
+    p[i, 2] = h + w * dt
+
+
+@jit
+def _pose_steps(p: Array, v: Array, w: Array, dt: float) -> None:  # pragma: no cover
+    for i in range(p.shape[0]):
+        pose_euler_row(p, i, v[i], w[i], dt)
+
+
 def pose_step(pose: Pose, speed: ArrayLike, yaw_rate: ArrayLike, dt: float) -> Pose:
     """Advance ``B`` poses by ``dt`` (s) at ``speed`` (m/s) and ``yaw_rate`` (rad/s), each
-    ``(B,)``, explicit Euler from the start of the step."""
-    v = np.asarray(speed, dtype=np.float64)
-    w = np.asarray(yaw_rate, dtype=np.float64)
-    return Pose(
-        pose.x + v * np.cos(pose.heading) * dt,
-        pose.y + v * np.sin(pose.heading) * dt,
-        pose.heading + w * dt,
-    )
+    ``(B,)`` (:func:`pose_euler_row`)."""
+    p = np.ascontiguousarray(pose.as_array())
+    b = p.shape[0]
+    v = np.broadcast_to(np.asarray(speed, dtype=np.float64), (b,)).copy()
+    w = np.broadcast_to(np.asarray(yaw_rate, dtype=np.float64), (b,)).copy()
+    _pose_steps(p, v, w, dt)
+    return Pose(p[:, 0].copy(), p[:, 1].copy(), p[:, 2].copy())
 
 
 def integrate_path(pose0: Pose, speed: ArrayLike, yaw_rate: ArrayLike, dt: float) -> Array:

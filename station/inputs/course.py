@@ -19,9 +19,9 @@ import numpy as np
 from station.inputs.base import OperatorInput
 from station.operator import Snapshot
 from teleop_core.driver import Driver, DriverBatch, DriverParams
-from teleop_core.seen import pose_euler_row, seen_state, seen_steps
+from teleop_core.seen import seen_state, seen_steps
 from teleop_core.track import Track
-from teleop_core.world import Pose
+from teleop_core.world import Pose, pose_euler_row
 
 
 class CourseInput:
