@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from station.operator import Snapshot
+from teleop_core.law import entry_for
 from teleop_core.seen import reset_seen, seen_state, seen_steps
 from teleop_core.track import SHIPPED, Track, load_track
 from teleop_core.wire import Status
@@ -96,6 +97,15 @@ class WorldView:
         self._last_t: float | None = None
         self._received = np.zeros(1, dtype=bool)
         self._pose = np.zeros((1, 3))
+        # the step's inputs, refilled every tick, and its compiled entry for them
+        self._smith = np.zeros(1, dtype=bool)
+        self._y_o = np.zeros((1, 2))
+        self._yhat = np.zeros((1, 2))
+        self._lag = np.zeros(1)
+        self._args = (
+            self._seen, self._smith, self._y_o, self._yhat, self._received, self._pose, self._lag,
+        )  # fmt: skip
+        self._step = entry_for(seen_steps, *self._args, 0.01)
 
     def on_status(self, status: Status) -> None:
         """Take a status (the zenoh thread); statuses without a pose are ignored."""
@@ -130,16 +140,11 @@ class WorldView:
             if not self._received[0] or dt <= 0.0:
                 return
             fwd = s.measured.delay_forward_s
-            seen_steps(
-                self._seen,
-                np.array([smith_on]),
-                np.array([s.y_o], dtype=np.float64),
-                np.array([s.yhat], dtype=np.float64),
-                self._received,
-                self._pose,
-                np.array([math.nan if fwd is None else fwd]),
-                dt,
-            )
+            self._smith[0] = smith_on
+            self._y_o[0] = s.y_o
+            self._yhat[0] = s.yhat
+            self._lag[0] = math.nan if fwd is None else fwd
+            self._step(*self._args, dt)
             p = self._seen.seen[0]
             self.ghost = (float(p[0]), float(p[1]), float(p[2])) if smith_on else None
 
