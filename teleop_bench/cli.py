@@ -63,7 +63,7 @@ def run(argv: Sequence[str]) -> int:
     claims = evaluate(outcomes)
     plots: list[str] = []
     if not args.no_plots:
-        from teleop_bench.plots import groups, plot_group  # matplotlib: a third of the start-up
+        from teleop_bench.plots import groups, plot_group  # matplotlib: slow to import
 
         for stem, members in tqdm(
             groups(outcomes).items(), desc="plotting", file=sys.stderr, disable=None

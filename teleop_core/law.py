@@ -1399,9 +1399,9 @@ def entry_for(dispatcher: Any, *args: Any) -> Callable[..., None]:
 
     A live loop calls its step at batch 1 every tick with arguments whose types never change.
     Through the dispatcher each call first resolves the types of about forty arrays in its
-    tuples (7 of the 12 us a call costs); the entry point only unboxes them. Bind again when an
-    argument is replaced by one of another type (the loops bind again whenever they rebuild their
-    parameters).
+    tuples (most of a call's cost, docs/performance.md); the entry point only unboxes them.
+    Bind again when an argument is replaced by one of another type (the loops bind again
+    whenever they rebuild their parameters).
     """
     sig = tuple(numba.typeof(a) for a in args)  # type: ignore[no-untyped-call]
     dispatcher.compile(sig)

@@ -106,8 +106,8 @@ class FixedRateLoop:
         """Sleep ``wait_s``, in slices of at most :data:`STOP_POLL_S`; True if asked to stop.
 
         ``time.sleep`` is one ``clock_nanosleep``, where ``Event.wait(timeout)`` takes and
-        releases Python-level locks around its wait on every tick (a fifth of the loop thread's
-        time at 200 Hz, measured); a stop waits at most one slice.
+        releases Python-level locks around its wait on every tick (docs/performance.md); a stop
+        waits at most one slice.
         """
         while wait_s > 0:
             time.sleep(min(wait_s, STOP_POLL_S))

@@ -95,8 +95,8 @@ class SimBackend:
     def _move(self, m: Measurement, dt: float) -> None:
         """The pose over ``dt`` from the measurement before the plant stepped. Its projection
         on the track waits until someone reads it (the status, 10 times a second), or
-        :data:`PROJECT_AT_LEAST_S` of driving: a projection costs about 0.2 ms, the whole rest
-        of a vehicle tick less, and its search window (4 m around the last progress) is crossed
+        :data:`PROJECT_AT_LEAST_S` of driving: a projection costs more than the rest of a
+        vehicle tick, and its search window (4 m around the last progress) is crossed
         in half a second at full speed."""
         p = self._pose = pose_step(self._pose, m.speed_mps, m.yaw_rate_rps, dt)
         self.pose = (float(p.x[0]), float(p.y[0]), float(p.heading[0]))
