@@ -39,6 +39,7 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from teleop_core.operators import pi_steps
 from teleop_core.track import Track, project
 from teleop_core.world import Pose
 
@@ -255,11 +256,8 @@ class Driver:
         target = speed_target(p, self.track, proj.s, ld, v)
         e = target - v
         ff = p.throttle_per_mps * target
-        trial = self.integral + e * dt
-        x = ff + p.speed_kp * e + p.speed_ki * trial
-        windup = ((x > 1.0) & (e > 0)) | ((x < -1.0) & (e < 0))
-        self.integral = np.where(windup, self.integral, trial)
-        throttle = np.clip(ff + p.speed_kp * e + p.speed_ki * self.integral, -1.0, 1.0)
+        throttle = np.empty_like(self.integral)
+        pi_steps(self.integral, p.speed_kp, p.speed_ki, e, ff, dt, throttle)
         return np.stack([throttle, np.clip(steer, -1.0, 1.0)], axis=-1)
 
     def step(self, seen: Pose, seen_speed: ArrayLike) -> Array:

@@ -19,7 +19,16 @@ from typing import Any, TypeVar, overload
 import numba
 from numba.core.caching import FunctionCache
 
-COMPILED_MODULES = ("law.py", "link.py", "sim.py", "seen.py", "world.py", "camera.py", "jit.py")
+COMPILED_MODULES = (
+    "law.py",
+    "link.py",
+    "sim.py",
+    "seen.py",
+    "world.py",
+    "operators.py",
+    "camera.py",
+    "jit.py",
+)
 """The core's modules that define compiled functions (they call each other's)."""
 
 F = TypeVar("F", bound=Callable[..., Any])

@@ -13,9 +13,35 @@ from dataclasses import dataclass, fields
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from teleop_core.jit import jit
 from teleop_core.predictors import min_jerk
 
 Array = NDArray[np.float64]
+
+
+@jit
+def pi_row(
+    integral: Array, i: int, kp: float, ki: float, e: float, ff: float, dt: float
+) -> float:  # pragma: no cover - compiled
+    """``clip(ff + Kp e + Ki ∫e, -1, 1)`` for element ``i`` of the operator models' speed PI,
+    its ``integral[i]`` advanced by ``e dt`` unless the output is saturated and ``e`` pushes it
+    further (conditional integration); ``ff`` a feed-forward (0: none). The bench's tracker,
+    the scripted live runs' tracker and the course driver's throttle all run this."""
+    trial = integral[i] + e * dt
+    x = ff + kp * e + ki * trial
+    if not ((x > 1.0 and e > 0) or (x < -1.0 and e < 0)):
+        integral[i] = trial
+    out: float = min(max(ff + kp * e + ki * integral[i], -1.0), 1.0)
+    return out
+
+
+@jit
+def pi_steps(
+    integral: Array, kp: Array, ki: Array, e: Array, ff: Array, dt: float, out: Array
+) -> None:  # pragma: no cover - compiled
+    """:func:`pi_row` for every element."""
+    for i in range(out.shape[0]):
+        out[i] = pi_row(integral, i, kp[i], ki[i], e[i], ff[i], dt)
 
 
 class PITracker:
@@ -34,11 +60,9 @@ class PITracker:
 
     def command(self, y_seen: ArrayLike, dt: float) -> Array:
         e = self.target - np.asarray(y_seen, dtype=np.float64)
-        trial = self.integral + e * dt
-        x = self.kp * e + self.ki * trial
-        windup = ((x > 1.0) & (e > 0)) | ((x < -1.0) & (e < 0))
-        self.integral = np.where(windup, self.integral, trial)
-        return np.minimum(np.maximum(self.kp * e + self.ki * self.integral, -1.0), 1.0)
+        out = np.empty_like(self.integral)
+        pi_steps(self.integral, self.kp, self.ki, e, np.zeros_like(e), dt, out)
+        return out
 
 
 @dataclass(frozen=True)

@@ -60,7 +60,7 @@ from teleop_core.link import (
 )
 from teleop_core.metrics import ResponseMetrics, response_metrics
 from teleop_core.modes import Encoder, Mode, Predictor, check_mode_encoder
-from teleop_core.operators import ManeuverParams, maneuver_command
+from teleop_core.operators import ManeuverParams, maneuver_command, pi_row
 from teleop_core.passivity import guard_by_default, tank_capacity
 from teleop_core.seen import SeenState, seen_row, seen_state
 from teleop_core.track import load_track, start_pose
@@ -391,11 +391,7 @@ def run_steps(
                     buf.x_o[i, 1] = x_in[i, n - n0, 1]
                     continue
                 e = sc.target[i] - obs.y_o[i, 0]
-                trial = sc.integral[i] + e * dt
-                x = sc.kp[i] * e + sc.ki[i] * trial
-                if not ((x > 1.0 and e > 0) or (x < -1.0 and e < 0)):
-                    sc.integral[i] = trial
-                pi = min(max(sc.kp[i] * e + sc.ki[i] * sc.integral[i], -1.0), 1.0)
+                pi = pi_row(sc.integral, i, sc.kp[i], sc.ki[i], e, 0.0, dt)
                 buf.x_o[i, 0] = pi if sc.tracking[i] else sc.step_cmd[i]
                 buf.x_o[i, 1] = sc.maneuver[i, min(n, M - 1)]
             operator_steps(
