@@ -16,7 +16,14 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from station.settings import InputName
 from teleop_core import params
-from teleop_core.modes import Encoder, Mode, Predictor, check_mode_encoder
+from teleop_core.modes import (
+    PREDICTOR_DEFAULT,
+    STEERING_PREDICTOR_DEFAULT,
+    Encoder,
+    Mode,
+    Predictor,
+    check_mode_encoder,
+)
 from teleop_runtime.params import limits
 
 Delay = Annotated[float, limits(params.DELAY_S)]
@@ -51,7 +58,11 @@ class LiveConfig(_Strict):
     loss: Loss = 0.0
     mode: Annotated[Mode, Field(strict=False)] = Mode.WAVE_PREDICTORS
     encoder: Annotated[Encoder, Field(strict=False)] = Encoder.MATCHED
-    predictor: Annotated[Predictor, Field(strict=False)] = Predictor.MJ
+    predictor: Annotated[Predictor, Field(strict=False)] = PREDICTOR_DEFAULT
+    """The vehicle-side predictor of the speed channel (modes wave+mj, wave+predictors)."""
+    steering_predictor: Annotated[Predictor, Field(strict=False)] = STEERING_PREDICTOR_DEFAULT
+    """The vehicle-side predictor of the steering channel: hold by default, since a driver's
+    continuous steering is no rest-to-rest movement to extrapolate (docs/course.md)."""
     b: Impedances = Impedances()
     energy_guard: bool = True
     """The passivity layer on the delivered waves (an energy tank sized for the round trip,
@@ -86,6 +97,7 @@ class ConfigPatch(_Strict):
     mode: Annotated[Mode, Field(strict=False)] | None = None
     encoder: Annotated[Encoder, Field(strict=False)] | None = None
     predictor: Annotated[Predictor, Field(strict=False)] | None = None
+    steering_predictor: Annotated[Predictor, Field(strict=False)] | None = None
     b: ImpedancesPatch | None = None
     energy_guard: bool | None = None
     input: InputName | None = None

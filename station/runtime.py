@@ -347,6 +347,7 @@ class StationRuntime:
             b=cfg.b_pair,
             energy_guard=cfg.energy_guard,
             predictor=cfg.predictor,
+            steering_predictor=cfg.steering_predictor,
             tank=(float(tank[0]), float(tank[1])),
         )
 

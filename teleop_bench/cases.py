@@ -17,7 +17,13 @@ from pydantic import Field, ValidationError
 
 from teleop_core import params
 from teleop_core.delaytrace import ramp, read_trace
-from teleop_core.modes import Encoder, Mode, Predictor
+from teleop_core.modes import (
+    PREDICTOR_DEFAULT,
+    STEERING_PREDICTOR_DEFAULT,
+    Encoder,
+    Mode,
+    Predictor,
+)
 from teleop_core.sim import SimCase
 from teleop_core.track import load_track
 from teleop_runtime.params import limits
@@ -78,7 +84,12 @@ class CaseSpec(Strict):
     vehicle: VehicleSpec = VehicleSpec()
     model: VehicleSpec = VehicleSpec()
     maneuver: ManeuverSpec = ManeuverSpec()
-    predictor: Annotated[Predictor, Field(strict=False)] = Predictor.MJ
+    predictor: Annotated[Predictor, Field(strict=False)] = PREDICTOR_DEFAULT
+    """The vehicle-side predictor of the speed channel."""
+    steering_predictor: Annotated[Predictor, Field(strict=False)] | None = None
+    """The vehicle-side predictor of the steering channel; by default hold (``zoh``), but in
+    scenario ``maneuver``, whose movements are of the steering channel, ``predictor`` (the
+    predictor under test)."""
     seed: Annotated[int, Field(ge=0)] = 0
     track: Annotated[str, Field(min_length=1)] = "oval"
     """Scenario course: a shipped track (oval, figure_eight, circuit) or a track CSV file."""
@@ -92,6 +103,13 @@ class CaseSpec(Strict):
                 load_track(self.track)
             except (ValueError, OSError) as exc:
                 raise ValueError(f"field 'track': {exc}") from None
+
+    def steering_predictor_in_effect(self) -> Predictor:
+        """The steering channel's predictor: as given, else the maneuver's predictor under test,
+        else the project's default (hold)."""
+        if self.steering_predictor is not None:
+            return self.steering_predictor
+        return self.predictor if self.scenario == "maneuver" else STEERING_PREDICTOR_DEFAULT
 
     def to_core(self) -> SimCase:
         return SimCase(
@@ -121,6 +139,7 @@ class CaseSpec(Strict):
             model=self.model.to_core(),
             maneuver=self.maneuver.to_core(),
             predictor=self.predictor,
+            steering_predictor=self.steering_predictor_in_effect(),
             seed=self.seed,
             track=self.track,
             driver=self.driver.to_core(),

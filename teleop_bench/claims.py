@@ -12,7 +12,13 @@ from dataclasses import dataclass
 
 from teleop_core import params
 from teleop_core.metrics import ResponseMetrics
-from teleop_core.modes import Encoder, Mode, Predictor
+from teleop_core.modes import (
+    PREDICTOR_DEFAULT,
+    STEERING_PREDICTOR_DEFAULT,
+    Encoder,
+    Mode,
+    Predictor,
+)
 from teleop_core.sim import CaseOutcome, SimCase
 
 ENERGY_TOL = 1e-9
@@ -56,11 +62,13 @@ class _Table:
     def find(
         self, scenario: str, mode: Mode, predictor: Predictor | None = None
     ) -> dict[float, CaseOutcome]:
-        """Nominal cases of ``scenario`` and ``mode``, by delay."""
+        """Nominal cases of ``scenario`` and ``mode``, by delay; with ``predictor``, those whose
+        moving channel has it (the steering channel's in maneuvers, else the speed channel's)."""
         found: dict[float, CaseOutcome] = {}
         for o in self.outcomes:
             c = o.case
-            wanted = predictor is None or c.predictor is predictor
+            moving = c.steering_predictor if c.scenario == "maneuver" else c.predictor
+            wanted = predictor is None or moving is predictor
             if c.scenario == scenario and c.mode is mode and is_nominal(c) and wanted:
                 found.setdefault(c.delay_s, o)
         return dict(sorted(found.items()))
@@ -484,7 +492,11 @@ def _course(outcomes: Sequence[CaseOutcome]) -> dict[tuple[str, Mode, float], Ca
     found: dict[tuple[str, Mode, float], CaseOutcome] = {}
     for o in outcomes:
         c = o.case
-        if c.scenario == "course" and o.course is not None and is_nominal(c):
+        defaults = (c.predictor, c.steering_predictor) == (
+            PREDICTOR_DEFAULT,
+            STEERING_PREDICTOR_DEFAULT,
+        )
+        if c.scenario == "course" and o.course is not None and is_nominal(c) and defaults:
             found.setdefault((c.track, c.mode, c.delay_s), o)
     return found
 

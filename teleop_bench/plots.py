@@ -41,7 +41,7 @@ def group_key(c: SimCase) -> str:
 
 
 def _label(c: SimCase) -> str:
-    return f"{c.mode} ({c.predictor})" if c.scenario == "maneuver" else str(c.mode)
+    return f"{c.mode} ({c.steering_predictor})" if c.scenario == "maneuver" else str(c.mode)
 
 
 def plot_group(outcomes: Sequence[CaseOutcome], path: Path) -> None:

@@ -83,6 +83,11 @@ def predictor_code(mode: Mode, predictor: Predictor) -> int:
     return PREDICTOR_CODES[predictor] if mode.uses_vehicle_predictor else PRED_NONE
 
 
+def predictor_codes(mode: Mode, speed: Predictor, steering: Predictor) -> tuple[int, int]:
+    """The law's predictor codes of both channels (speed, steering) for a mode."""
+    return predictor_code(mode, speed), predictor_code(mode, steering)
+
+
 def smith_history_steps(round_trip_max_s: float, jitter_max_s: float, dt: float) -> int:
     """Smith history length (model steps) for the longest round trip, with the jitter tail."""
     return int(np.ceil((round_trip_max_s + 2 * JITTER_TAIL_SIGMAS * jitter_max_s + 4 * dt) / dt))
@@ -824,7 +829,7 @@ class VehicleLawParams(NamedTuple):
     tdpa: BoolArray
     """``(B,)`` raw mode's passivity observer and controller (mode raw+tdpa)."""
     predictor: IntArray
-    """``(B,)`` :data:`PRED_NONE` (hold the received sample), :data:`PRED_ZOH`,
+    """``(B, 2)`` per channel :data:`PRED_NONE` (hold the received sample), :data:`PRED_ZOH`,
     :data:`PRED_LINEAR` or :data:`PRED_MJ`."""
     horizon_cap_s: Array
     """``(B,)`` the predictor's longest horizon, s."""
@@ -990,6 +995,8 @@ def _mj_book(st: VehicleLawState, p: VehicleLawParams, i: int) -> None:  # pragm
     prev = (st.n_rec[i] - 2) % WINDOW
     t_new = st.rec_t[i, slot]
     for c in range(2):
+        if p.predictor[i, c] != PRED_MJ:
+            continue
         x_new = st.rec_x[i, slot, c]
         x_prev = st.rec_x[i, prev, c] if st.n_rec[i] >= 2 else x_new
         tol = REST_TOL * p.scale[i, c]
@@ -1123,7 +1130,7 @@ def _observe(
         st.rec_x[i, slot, 0] = v0
         st.rec_x[i, slot, 1] = v1
         st.n_rec[i] += 1
-        if p.predictor[i] == PRED_MJ:
+        if p.predictor[i, 0] == PRED_MJ or p.predictor[i, 1] == PRED_MJ:
             _mj_book(st, p, i)
 
 
@@ -1132,7 +1139,7 @@ def _predict(
     st: VehicleLawState, p: VehicleLawParams, i: int, now_s: float, c: int
 ) -> float:  # pragma: no cover - compiled
     """The predicted wave of channel ``c`` now."""
-    kind = p.predictor[i]
+    kind = p.predictor[i, c]
     x: float = st.latest_x[i, c]
     if kind == PRED_ZOH:
         return x
@@ -1253,8 +1260,8 @@ def vehicle_steps(
     cache-sized groups)."""
     for i in range(lo, hi):
         wave = p.wave[i]
-        kind = p.predictor[i] if wave else PRED_NONE
-        if new[i] and kind != PRED_NONE:
+        predicting = wave and (p.predictor[i, 0] != PRED_NONE or p.predictor[i, 1] != PRED_NONE)
+        if new[i] and predicting:
             _observe(st, p, i, stamp_s[i], v_recv[i, 0], v_recv[i, 1])
         for c in range(2):
             v = v_recv[i, c]
@@ -1262,7 +1269,7 @@ def vehicle_steps(
             if a > 0.0:  # |H| <= 1: the filtered wave never carries more energy than arrived
                 st.filtered[i, c] += a * (v - st.filtered[i, c])
                 v = st.filtered[i, c]
-            if kind != PRED_NONE:
+            if predicting and p.predictor[i, c] != PRED_NONE:
                 v = _predict(st, p, i, now_s, c)
             out.v_pred[i, c] = v
             if wave:
@@ -1441,7 +1448,7 @@ def compile_vehicle_step() -> None:
         tank_cap=np.zeros((1, 2)),
         filter_alpha=np.zeros(1),
         tdpa=np.zeros(1, dtype=bool),
-        predictor=np.full(1, PRED_MJ, dtype=np.int64),
+        predictor=np.full((1, 2), PRED_MJ, dtype=np.int64),
         horizon_cap_s=np.ones(1),
         scale=np.ones((1, 2)),
         servo=np.ones((1, N_VEHICLE_PARAMS)),

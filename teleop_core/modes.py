@@ -57,6 +57,16 @@ class Predictor(StrEnum):
     LINEAR = "linear"
 
 
+PREDICTOR_DEFAULT = Predictor.MJ
+"""The speed channel's vehicle-side predictor by default (the paper's minimum-jerk predictor)."""
+
+STEERING_PREDICTOR_DEFAULT = Predictor.ZOH
+"""The steering channel's by default: hold. The minimum-jerk predictor extrapolates a
+rest-to-rest movement; a driver's steering on a course is continuous, and bridging it over the
+forward delay makes the car steer otherwise than the Smith model assumes (docs/course.md has the
+laps that show it)."""
+
+
 def check_mode_encoder(mode: Mode, encoder: Encoder) -> None:
     """The Smith predictor's eq. 10 is built on the matched port of eq. 8; with the reflecting
     port the model's wave feeds straight back into ``u_o`` (an algebraic loop), so the

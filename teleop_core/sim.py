@@ -42,7 +42,7 @@ from teleop_core.law import (
     operator_steps,
     pedal_scale,
     plant_row,
-    predictor_code,
+    predictor_codes,
     predictor_horizon_s,
     resize_tank,
     smith_history_steps,
@@ -59,7 +59,14 @@ from teleop_core.link import (
     link_send,
 )
 from teleop_core.metrics import ResponseMetrics, response_metrics
-from teleop_core.modes import Encoder, Mode, Predictor, check_mode_encoder
+from teleop_core.modes import (
+    PREDICTOR_DEFAULT,
+    STEERING_PREDICTOR_DEFAULT,
+    Encoder,
+    Mode,
+    Predictor,
+    check_mode_encoder,
+)
 from teleop_core.operators import ManeuverParams, maneuver_command, pi_row
 from teleop_core.passivity import guard_by_default, tank_capacity
 from teleop_core.seen import SeenState, seen_row, seen_state
@@ -129,7 +136,12 @@ class SimCase:
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     model: VehicleParams = field(default_factory=VehicleParams)
     maneuver: ManeuverParams = field(default_factory=ManeuverParams)
-    predictor: Predictor = Predictor.MJ
+    predictor: Predictor = PREDICTOR_DEFAULT
+    """The vehicle-side predictor of the speed channel (modes wave+mj, wave+predictors)."""
+    steering_predictor: Predictor = STEERING_PREDICTOR_DEFAULT
+    """The vehicle-side predictor of the steering channel: by default it holds the received
+    sample (a driver's steering is not a rest-to-rest movement the minimum-jerk fit can
+    extrapolate; docs/course.md)."""
     seed: int = 0
     track: str = "oval"
     """Scenario course: a shipped track's name or a track CSV file
@@ -616,7 +628,10 @@ class ClosedLoop:
             tank_cap=tank.copy(),
             filter_alpha=filters,
             tdpa=tdpa,
-            predictor=col([predictor_code(c.mode, c.predictor) for c in cases], dtype=np.int64),
+            predictor=np.array(
+                [predictor_codes(c.mode, c.predictor, c.steering_predictor) for c in cases],
+                dtype=np.int64,
+            ).reshape(B, 2),
             horizon_cap_s=predictor_horizon_s(d_f, jitter, dt),
             scale=wave_from_command(1.0, self.b, matched[:, None]),
             servo=self.plant_rows,

@@ -35,7 +35,13 @@ from typing import Any, Literal, TypeVar
 
 from teleop_core import params
 from teleop_core.keys import validate_vehicle_id
-from teleop_core.modes import Encoder, Mode, Predictor
+from teleop_core.modes import (
+    PREDICTOR_DEFAULT,
+    STEERING_PREDICTOR_DEFAULT,
+    Encoder,
+    Mode,
+    Predictor,
+)
 
 WIRE_VERSION = 2
 """Version byte of the binary messages; bump on any layout change."""
@@ -771,10 +777,13 @@ class LinkConfig:
 
     ``{"schema": 1, "vehicle_id": "car0", "version": 3, "delay_s": 0.5, "jitter_s": 0.0,
     "loss": 0.0, "mode": "wave+predictors", "encoder": "matched",
-    "b": {"speed": 7.5, "steering": 5.0}, "energy_guard": false, "predictor": "mj"}``
+    "b": {"speed": 7.5, "steering": 5.0}, "energy_guard": false, "predictor": "mj",
+    "steering_predictor": "zoh"}``
 
     The vehicle applies ``delay_s``/``jitter_s``/``loss`` to the commands it receives from then on,
-    and ``predictor``/``energy_guard`` to its receiver. A config whose ``version`` differs from the
+    and ``predictor`` (speed channel), ``steering_predictor`` and ``energy_guard`` to its receiver
+    (``steering_predictor`` is optional when parsing: ``zoh`` from a station that does not send
+    it). A config whose ``version`` differs from the
     one applied is applied (so a restarted station with a smaller counter is heard); publishing the
     same one again is harmless. ``mode``, ``encoder`` and ``b`` are the station's intent, shown in
     status; the vehicle decodes each command with the mode, encoder and ``b`` that the command
@@ -790,7 +799,10 @@ class LinkConfig:
     encoder: Encoder = Encoder.MATCHED
     b: Pair = (params.B_SPEED.default, params.B_STEERING.default)
     energy_guard: bool = False
-    predictor: Predictor = Predictor.MJ
+    predictor: Predictor = PREDICTOR_DEFAULT
+    """The vehicle-side predictor of the speed channel."""
+    steering_predictor: Predictor = STEERING_PREDICTOR_DEFAULT
+    """The vehicle-side predictor of the steering channel."""
     tank: Pair = (0.0, 0.0)
     """With ``energy_guard``: the receiver's energy tank capacity per channel (0: the budget
     guard); the station sizes it for the round trip (teleop_core.passivity)."""
@@ -808,6 +820,7 @@ class LinkConfig:
         _member(Mode, self.mode)
         _member(Encoder, self.encoder)
         _member(Predictor, self.predictor)
+        _member(Predictor, self.steering_predictor)
         if not isinstance(self.energy_guard, bool):
             raise ValueError("require energy_guard true or false")
 
@@ -825,6 +838,7 @@ class LinkConfig:
                 "b": {"speed": self.b[0], "steering": self.b[1]},
                 "energy_guard": self.energy_guard,
                 "predictor": str(self.predictor),
+                "steering_predictor": str(self.steering_predictor),
                 "tank": list(self.tank),
             }
         ).encode()
@@ -838,8 +852,9 @@ class LinkConfig:
             "schema", "vehicle_id", "version", "delay_s", "jitter_s", "loss", "mode", "encoder",
             "b", "energy_guard", "predictor", "tank",
         }  # fmt: skip
-        if set(obj) != known:
-            raise WireError("malformed", f"{w}: keys {sorted(set(obj) ^ known)} wrong")
+        keys = set(obj) - {"steering_predictor"}
+        if keys != known:
+            raise WireError("malformed", f"{w}: keys {sorted(keys ^ known)} wrong")
         try:
             return LinkConfig(
                 vehicle_id=_vehicle(obj, w, vehicle_id),
@@ -852,6 +867,9 @@ class LinkConfig:
                 b=_b_object(obj, w),
                 energy_guard=_boolean(obj, "energy_guard", w),
                 predictor=_enum(Predictor, obj, "predictor", w),
+                steering_predictor=_enum(Predictor, obj, "steering_predictor", w)
+                if "steering_predictor" in obj
+                else STEERING_PREDICTOR_DEFAULT,
                 tank=_num_pair(obj, "tank", w),
             )
         except WireError:
@@ -873,7 +891,8 @@ class Status:
     ``estop``, ``watchdog_tripped``, ``link_ok`` (a command was released within ``watchdog_s``),
     ``delay_forward_s`` (null before the first command), ``mode``, ``b``
     (``{"speed", "steering"}``), ``seq`` (of the latest feedback), ``backend``; and ``schema``,
-    ``vehicle_id``, ``stamp_s`` (vehicle clock), ``encoder``, ``predictor``, ``energy_guard``,
+    ``vehicle_id``, ``stamp_s`` (vehicle clock), ``encoder``, ``predictor`` (the speed
+    channel's; ``steering_predictor`` the steering channel's, optional), ``energy_guard``,
     ``config_version``, ``received`` (valid commands), ``dropped`` (:data:`DROP_REASONS` ->
     count), ``overruns`` (loop ticks skipped because a tick ran late), ``faults`` (injected
     forward-link faults: ``active`` ``[{id, kind, remaining_s}]``, ``injected`` counts per kind,
@@ -919,6 +938,8 @@ class Status:
     """Beyond the track's edges (optional when parsing)."""
     track: str | None = None
     """The track's name (optional when parsing)."""
+    steering_predictor: Predictor = STEERING_PREDICTOR_DEFAULT
+    """The steering channel's vehicle-side predictor (optional when parsing)."""
     control: dict[str, Any] | None = None
     """Who drives the car: ``{"owner": {"session", "station", "identity", "since_s"} | null,
     "free": bool, "release": bool, "requests": [{"session", "station", "identity", "since_s"}]}``;
@@ -943,6 +964,7 @@ class Status:
                 "mode": str(self.mode),
                 "encoder": str(self.encoder),
                 "predictor": str(self.predictor),
+                "steering_predictor": str(self.steering_predictor),
                 "energy_guard": self.energy_guard,
                 "b": {"speed": self.b[0], "steering": self.b[1]},
                 "seq": self.seq,
@@ -1013,6 +1035,9 @@ class Status:
             progress_m=_number(obj, "progress_m", w, allow_none=True),
             off_track=_boolean(obj, "off_track", w) if obj.get("off_track") is not None else None,
             track=_string(obj, "track", w) if obj.get("track") is not None else None,
+            steering_predictor=_enum(Predictor, obj, "steering_predictor", w)
+            if "steering_predictor" in obj
+            else STEERING_PREDICTOR_DEFAULT,
             control=_control(obj, w),
         )
 

@@ -46,7 +46,7 @@ from teleop_core.law import (
     compile_vehicle_step,
     entry_for,
     filter_gain,
-    predictor_code,
+    predictor_codes,
     predictor_horizon_s,
     reset_guard,
     reset_predictor,
@@ -356,7 +356,10 @@ class VehicleController:
         empty; a delay change only moves its horizon cap."""
         mode, encoder, b = self.active
         lc = self.link_config
-        key = (mode, encoder, b, lc.predictor, lc.delay_s, lc.jitter_s, lc.energy_guard, lc.tank)
+        key = (
+            mode, encoder, b, lc.predictor, lc.steering_predictor, lc.delay_s, lc.jitter_s,
+            lc.energy_guard, lc.tank,
+        )  # fmt: skip
         if key == self._law_key and self._law_params is not None:
             return self._law_params
         old = self._law_params
@@ -373,7 +376,9 @@ class VehicleController:
             filter_alpha=filter_gain(
                 [mode.uses_wave_filter], [WAVE_FILTER_HZ.default], self.cfg.period_s
             ),
-            predictor=np.array([predictor_code(mode, lc.predictor)], dtype=np.int64),
+            predictor=np.array(
+                [predictor_codes(mode, lc.predictor, lc.steering_predictor)], dtype=np.int64
+            ),
             horizon_cap_s=predictor_horizon_s(
                 np.array([lc.delay_s]), np.array([lc.jitter_s]), self.cfg.period_s
             ),
@@ -768,6 +773,7 @@ class VehicleController:
             mode=mode,
             encoder=encoder,
             predictor=self.link_config.predictor,
+            steering_predictor=self.link_config.steering_predictor,
             energy_guard=self.link_config.energy_guard,
             b=b,
             seq=seq,

@@ -326,7 +326,7 @@ function render() {
   const fwd = vs ? lossText(vs.dropped.lost, vs.received) : "–";
   const back = st ? lossText(st.link.dropped.lost, st.link.received) : "–";
   setText("#m-loss", `${fwd} / ${back}`);
-  setText("#s-mode", vs ? `${vs.mode}, ${vs.encoder}, ${vs.predictor}${vs.energy_guard ? ", guard" : ""}` : "–");
+  setText("#s-mode", vs ? `${vs.mode}, ${vs.encoder}, ${vs.predictor}/${vs.steering_predictor ?? "zoh"}${vs.energy_guard ? ", guard" : ""}` : "–");
   setText("#s-b", vs ? `${vs.b.speed} / ${vs.b.steering}` : "–");
   setText("#s-speed", `${f.y_r[0].toFixed(2)} m/s (yaw ${f.y_r[1].toFixed(2)} rad/s)`);
   setText("#s-steer", vs ? `${vs.steering.toFixed(3)} rad` : "–");

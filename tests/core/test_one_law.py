@@ -54,10 +54,32 @@ CASES = [
         model=VehicleParams(time_constant_s=0.4),
     ),
     SimCase(
-        "mj", mode=Mode.WAVE_MJ, delay_s=0.3, jitter_s=0.02, loss=0.05, energy_guard=True, b=9.0
+        "mj",
+        mode=Mode.WAVE_MJ,
+        steering_predictor=Predictor.MJ,
+        delay_s=0.3,
+        jitter_s=0.02,
+        loss=0.05,
+        energy_guard=True,
+        b=9.0,
     ),
     SimCase("mj-refl", mode=Mode.WAVE_MJ, encoder=Encoder.REFLECTING, delay_s=0.2),
-    SimCase("linear", mode=Mode.WAVE_MJ, predictor=Predictor.LINEAR, delay_s=0.2, loss=0.1),
+    SimCase(
+        "linear",
+        mode=Mode.WAVE_MJ,
+        predictor=Predictor.LINEAR,
+        steering_predictor=Predictor.LINEAR,
+        delay_s=0.2,
+        loss=0.1,
+    ),
+    SimCase(
+        "mixed",
+        mode=Mode.WAVE_MJ,
+        predictor=Predictor.ZOH,
+        steering_predictor=Predictor.MJ,
+        delay_s=0.25,
+        jitter_s=0.01,
+    ),
     SimCase("zoh", mode=Mode.WAVE_MJ, predictor=Predictor.ZOH, delay_s=0.2, jitter_s=0.01),
     SimCase(
         "predictors",
@@ -207,6 +229,7 @@ def live_config(c: SimCase, delay: float) -> LiveConfig:
         mode=c.mode,
         encoder=c.encoder,
         predictor=c.predictor,
+        steering_predictor=c.steering_predictor,
         b=Impedances(speed=c.b, steering=c.b_steering),
         energy_guard=c.guarded,
     )
@@ -310,6 +333,7 @@ def run_vehicle(i: int, rec: Recorded) -> dict[str, list[np.ndarray]]:
         b=(c.b, c.b_steering),
         energy_guard=c.guarded,
         predictor=c.predictor,
+        steering_predictor=c.steering_predictor,
         tank=tank(c, c.delay_s),
     )
     ctl = VehicleController(cfg, ReplayBackend(rec.y_r, i), np.random.default_rng(0), link)  # type: ignore[arg-type]

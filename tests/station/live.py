@@ -33,6 +33,7 @@ DEFAULTS: dict[str, Any] = {
     "mode": "wave+predictors",
     "encoder": "matched",
     "predictor": "mj",
+    "steering_predictor": "zoh",
     "b": {"speed": 7.5, "steering": 5.0},
     "energy_guard": False,
     "input": "browser",

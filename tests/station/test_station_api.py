@@ -52,6 +52,21 @@ def test_patch_returns_the_whole_config(api: httpx.Client) -> None:
     assert api.get("/api/config").json() == body
 
 
+def test_each_channels_predictor_reaches_the_car(api: httpx.Client) -> None:
+    """The steering channel holds by default; its own predictor is set apart from the speed
+    channel's, and the car's status says which each runs."""
+
+    def car() -> dict[str, Any]:
+        status: dict[str, Any] = api.get("/api/health").json()["vehicle"]["status"]
+        return status
+
+    assert (car()["predictor"], car()["steering_predictor"]) == ("mj", "zoh")
+    r = api.patch("/api/config", json={"steering_predictor": "linear"})
+    assert r.status_code == 200 and r.json()["predictor"] == "mj"
+    wait_until(lambda: car()["steering_predictor"] == "linear", 3.0, "the car's new predictor")
+    assert car()["predictor"] == "mj"
+
+
 INVALID = [
     ({"delay_s": -0.1}, "delay_s"),
     ({"delay_s": 5.5}, "delay_s"),
@@ -61,6 +76,7 @@ INVALID = [
     ({"loss": 0.95}, "loss"),
     ({"mode": "warp"}, "mode"),
     ({"encoder": "fancy"}, "encoder"),
+    ({"steering_predictor": "oracle"}, "steering_predictor"),
     ({"b": {"speed": 0}}, "speed"),
     ({"b": {"steering": 100.5}}, "steering"),
     ({"b": {"speed": 7.5, "yaw": 1}}, "yaw"),

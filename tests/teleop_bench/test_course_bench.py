@@ -94,3 +94,32 @@ def test_bad_course_fields_name_the_field(case: dict[str, Any], message: str) ->
     with pytest.raises(CaseError, match="case 0") as exc:
         parse_cases({"cases": [{"name": "bad", **case}]})
     assert message in str(exc.value)
+
+
+@pytest.fixture(scope="module")
+def default_mode_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """The figure-eight in the default mode at 0 and 1 s, and at 1 s with the minimum-jerk
+    predictor on the steering channel too."""
+    base = {c["name"]: c for c in course_case_file()["cases"]}
+    cases = [base[f"course-figure_eight-wave+predictors-{d}"] for d in ("0s", "1s")]
+    cases.append({**cases[1], "name": "steering-mj-1s", "steering_predictor": "mj"})
+    out = tmp_path_factory.mktemp("course-default")
+    f = out / "cases.json"
+    f.write_text(json.dumps({"cases": cases}))
+    assert run([str(f), "--out", str(out), "--workers", "1", "--no-plots"]) == 0
+    doc: dict[str, Any] = json.loads((out / "results.json").read_text())
+    return doc
+
+
+def test_the_default_mode_meets_the_course_goal(default_mode_run: dict[str, Any]) -> None:
+    """The goal is claim 14 (default predictors only); extrapolating the driver's steering over
+    the forward delay, as the minimum-jerk predictor would, loses it."""
+    claims = {c["id"]: c for c in default_mode_run["claims"]}
+    assert claims["14"]["passed"] is True, claims["14"]["details"]
+    assert "steering-mj" not in claims["14"]["details"]
+    by = {c["name"]: c["course"] for c in default_mode_run["cases"]}
+    zero, mj = by["course-figure_eight-wave+predictors-0s"], by["steering-mj-1s"]
+    met = (
+        mj["completed"] and mj["off_track_s"] == 0 and mj["lap_time_s"] <= 1.15 * zero["lap_time_s"]
+    )
+    assert not met, mj

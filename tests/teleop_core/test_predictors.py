@@ -24,7 +24,7 @@ class Predictor:
             tank_cap=np.zeros((1, 2)),
             filter_alpha=np.zeros(1),
             tdpa=np.zeros(1, dtype=bool),
-            predictor=np.array([kind], dtype=np.int64),
+            predictor=np.array([[kind, kind]], dtype=np.int64),
             horizon_cap_s=np.array([cap_s]),
             scale=np.full((1, 2), scale),
             servo=np.zeros((1, law.N_VEHICLE_PARAMS)),

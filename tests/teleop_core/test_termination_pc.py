@@ -112,7 +112,7 @@ def law_params(car: VehicleParams, b: float, matched: bool) -> law.VehicleLawPar
         tank_cap=np.zeros((1, 2)),
         filter_alpha=np.zeros(1),
         tdpa=~one,
-        predictor=np.full(1, law.PRED_NONE, dtype=np.int64),
+        predictor=np.full((1, 2), law.PRED_NONE, dtype=np.int64),
         horizon_cap_s=np.ones(1),
         scale=np.ones((1, 2)),
         servo=law.vehicle_rows(VehicleBatch.of([car])),

@@ -230,6 +230,7 @@ configs = st.builds(
     b=st.tuples(pos, pos),
     energy_guard=st.booleans(),
     predictor=st.sampled_from(Predictor),
+    steering_predictor=st.sampled_from(Predictor),
 )
 
 
@@ -253,6 +254,8 @@ def test_link_config_round_trip(cfg: LinkConfig) -> None:
         ({"version": -1}, "malformed"),
         ({"extra": 1}, "malformed"),
         ({"delay_s": "0.5"}, "malformed"),
+        ({"steering_predictor": "oracle"}, "malformed"),
+        ({"steering_predictor": None}, "malformed"),
     ],
 )
 def test_bad_link_configs(patch: dict[str, object], reason: str) -> None:
@@ -261,6 +264,14 @@ def test_bad_link_configs(patch: dict[str, object], reason: str) -> None:
     with pytest.raises(WireError) as e:
         LinkConfig.from_json(json.dumps(obj), "car0")
     assert e.value.reason == reason
+
+
+def test_a_config_without_the_steering_predictor_holds_steering() -> None:
+    """A station that does not send ``steering_predictor`` gets the default on that channel."""
+    obj = json.loads(LinkConfig("car0", steering_predictor=Predictor.MJ).to_json())
+    assert obj["steering_predictor"] == "mj"
+    del obj["steering_predictor"]
+    assert LinkConfig.from_json(json.dumps(obj), "car0").steering_predictor is Predictor.ZOH
 
 
 @pytest.mark.parametrize("text", [b"", b"\xff\xfe", b"[1, 2]", b"{", b"null", b'{"schema": 1}'])
@@ -289,3 +300,8 @@ def test_status_round_trip_and_issue_fields() -> None:
     assert Status.from_json(moved.to_json(), "car0").setpoint == (1.5, -0.2)
     del obj["setpoint"]
     assert Status.from_json(json.dumps(obj), "car0").setpoint == (0.0, 0.0)
+    # each channel's predictor; the steering one optional when parsing
+    both = Status(**{**st_.__dict__, "steering_predictor": Predictor.LINEAR})
+    assert Status.from_json(both.to_json(), "car0").steering_predictor is Predictor.LINEAR
+    del obj["steering_predictor"]
+    assert Status.from_json(json.dumps(obj), "car0").steering_predictor is Predictor.ZOH

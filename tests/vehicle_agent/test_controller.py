@@ -266,6 +266,28 @@ def test_predictor_follows_the_mode() -> None:
     assert bench.c.predictor is None
 
 
+def test_each_channel_has_its_own_predictor() -> None:
+    """The same rest-to-rest movement on both channels: the speed channel's minimum-jerk
+    predictor runs ahead of the newest sample received, the steering channel holds it."""
+    bench = Bench()
+    bench.mode = Mode.WAVE_MJ
+    cfg = LinkConfig("car0", version=1, delay_s=0.3, predictor="mj", steering_predictor="zoh")
+    bench.c.submit_config(cfg.to_json())
+    bench.run(0.5, (0.0, 0.0), PULSE)
+    for k in range(round(0.9 / DT)):  # 1 s from 0 to 0.4, watched 0.6 s into it
+        g = min(k * DT / 1.0, 1.0)
+        x = 0.4 * g * g * g * (10 - 15 * g + 6 * g * g)
+        bench.c.submit_command(bench.cmd((x, x)), bench.now)
+        bench.c.tick(bench.now)
+        bench.c.finish_tick()
+        bench.now += DT
+    predicted, newest = bench.c._law_out.v_pred[0], bench.c.law.latest_x[0]
+    assert predicted[0] > newest[0] + 0.05
+    assert predicted[1] == newest[1] and newest[1] > 0.1
+    status = bench.c.status(bench.now, 0)
+    assert (status.predictor, status.steering_predictor) == (Predictor.MJ, Predictor.ZOH)
+
+
 def test_feedback_carries_the_vehicle_end_of_the_energy_balance() -> None:
     bench = Bench()
     bench.run(0.05, (0.5, 0.3), PULSE)
