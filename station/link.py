@@ -29,6 +29,7 @@ from teleop_core.wire import (
     ControlMessage,
     LinkConfig,
     Status,
+    TrackMessage,
     WireError,
     decode_time_reply,
     peek_stamp,
@@ -200,6 +201,18 @@ class StationLink:
         self.status_at = time.monotonic()
         if self.on_status is not None:
             self.on_status(status, self.status_at)
+
+    def fetch_track(self, timeout_s: float = 2.0) -> TrackMessage | None:
+        """Ask the car driven for its track (its ``track`` queryable); None without an answer.
+        Blocks up to ``timeout_s``: call it off zenoh's and the control loop's threads. A
+        malformed answer raises :class:`WireError`."""
+        session, vehicle_id = self.session, self.vehicle_id
+        if session is None:
+            return None
+        for reply in session.get(vehicle_keys(vehicle_id).track, timeout=timeout_s):
+            if reply.ok is not None:
+                return TrackMessage.from_json(reply.ok.payload.to_bytes(), vehicle_id)
+        return None
 
     def _video_rx(self, frames: Any) -> None:
         """The video subscriber's frames, until it is undeclared."""

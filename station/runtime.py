@@ -39,7 +39,7 @@ from station.world import WorldView
 from teleop_core import params
 from teleop_core.keys import validate_vehicle_id
 from teleop_core.modes import Encoder
-from teleop_core.wire import ControlMessage, LinkConfig, Status, VehicleFeedback
+from teleop_core.wire import ControlMessage, LinkConfig, Status, VehicleFeedback, WireError
 from teleop_runtime.loop import FixedRateLoop, control_loop
 from teleop_runtime.perf import PerfProbe
 
@@ -475,6 +475,7 @@ class StationRuntime:
             self.vehicle_id = vehicle_id
             self.link.retarget(vehicle_id)
             c.retarget(vehicle_id)
+            self.world.reset()
             self.faults = FaultBoard(vehicle_id)
             self.faults.on_expired = self._faults_ran_out
             self._faults_applied = -1
@@ -523,10 +524,28 @@ class StationRuntime:
             out.append(run.recorder)
         return out
 
+    def _fetch_track(self, name: str) -> None:
+        """Ask the car for the track it reports (a thread of its own: the query may take up to
+        its timeout); a malformed answer is dropped and counted, the shipped track stays."""
+        try:
+            msg = self.link.fetch_track()
+            if msg is not None and msg.name == name:
+                self.world.set_track(name, msg.track())
+        except WireError as e:
+            self.world.track_errors += 1
+            log.warning("dropped the car's track %r: %s", name, e)
+        except Exception as e:  # zenoh closing under us at shutdown
+            log.warning("could not ask the car for its track %r: %s", name, e)
+
     def _on_status(self, status: Status, t_station: float) -> None:
         """The car's setpoint into the recordings' ``/drive`` (those with ROS 2 channels), its
         pose into the views' world."""
         self.world.on_status(status)
+        wanted = self.world.take_wanted()
+        if wanted is not None:
+            threading.Thread(
+                target=self._fetch_track, args=(wanted,), name="track-fetch", daemon=True
+            ).start()
         run = self.runs.active
         if (
             run is not None
@@ -638,7 +657,7 @@ class StationRuntime:
         if req.scenario == "course" and self.world.track is None:
             raise RuntimeError(
                 "a course run needs the car on a known track: its status reports no pose on a "
-                "shipped track (run the sim backend with --track)"
+                "track the station has (run the sim backend with --track)"
             )
         if req.config:
             self.store.patch(req.config, source="run")

@@ -1,8 +1,9 @@
 """The car in its world, for the live views (viser's scene, the dashboard's map).
 
 The car's pose comes from its status (``pose``, ``track``, ``progress_m``, ``off_track``: the
-sim backend on a track, docs/course.md); the track's geometry from the shipped track of that
-name (a car on a track file the station does not have shows without the track). The ghost is
+sim backend on a track, docs/course.md); the track's geometry from the car itself (its
+``track`` queryable, asked once per track name it reports), and until it answers (or from a car
+that does not) from the shipped track of that name. The ghost is
 the Smith correction on poses (:mod:`teleop_core.seen`, at batch 1, every station tick): the
 car's pose composed with the Smith model's motion over the measured forward delay, i.e. where
 the car will be when the command sent now arrives. The status is not delayed by the station's
@@ -87,6 +88,11 @@ class WorldView:
         self._lock = threading.Lock()
         self.track_name: str | None = None
         self.track: Track | None = None
+        self.track_source: str | None = None
+        """Where the track's geometry came from: ``car``, ``shipped`` or None (unknown)."""
+        self.track_errors = 0
+        """Malformed track replies from the car (dropped)."""
+        self._wanted: str | None = None
         self._geometry: dict[str, Any] | None = None
         self.pose: tuple[float, float, float] | None = None
         self.progress_m: float | None = None
@@ -116,9 +122,12 @@ class WorldView:
             if changed:
                 self.track_name = status.track
                 self.track = None
+                self.track_source = None
                 self._geometry = None
+                self._wanted = status.track
                 if status.track in SHIPPED:
                     self.track = load_track(status.track)
+                    self.track_source = "shipped"
                     self._geometry = track_geometry(self.track)
                 self.trail.clear()
             if changed or not self._received[0]:
@@ -131,6 +140,30 @@ class WorldView:
                 self.trail.append((x, y))
             self._pose[0] = status.pose
             self._received[0] = True
+
+    def take_wanted(self) -> str | None:
+        """The track name to ask the car for, once per name it reports (then None)."""
+        with self._lock:
+            name, self._wanted = self._wanted, None
+            return name
+
+    def set_track(self, name: str, track: Track) -> bool:
+        """The car's own track for ``name``; ignored (False) if the car reports another by now."""
+        geometry = track_geometry(track)
+        with self._lock:
+            if name != self.track_name:
+                return False
+            self.track, self._geometry, self.track_source = track, geometry, "car"
+            return True
+
+    def reset(self) -> None:
+        """Forget the car (the station switched cars): pose, trail, ghost and track."""
+        with self._lock:
+            self.track_name = self.track = self.track_source = self._geometry = None
+            self._wanted = None
+            self.pose = self.progress_m = self.off_track = self.ghost = None
+            self.trail.clear()
+            self._received[0] = False
 
     def on_tick(self, s: Snapshot, smith_on: bool) -> None:
         """Advance the ghost by one station tick (the control loop's thread)."""
@@ -154,6 +187,8 @@ class WorldView:
             return {
                 "track": self.track_name,
                 "track_known": self._geometry is not None,
+                "track_source": self.track_source,
+                "track_errors": self.track_errors,
                 "pose": None if self.pose is None else list(self.pose),
                 "progress_m": self.progress_m,
                 "off_track": self.off_track,

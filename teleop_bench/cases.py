@@ -241,11 +241,6 @@ def builtin_cases(name: str) -> list[CaseSpec]:
 COURSE_MODES = tuple(Mode)
 COURSE_DELAYS = (0.0, 0.25, 0.5, 1.0, 2.0)
 COURSE_TRACKS = ("oval", "figure_eight", "circuit")
-COURSE_STEERING = {"steer_gain": 8.0, "steer_kp": 0.8}
-"""The course cases' steering servo (car and Smith model): four times the reference gains, so
-that the matched wave modes' yaw-rate loop (time constant ``2 b L / (k_s v δ_max)``, 0.8 s at
-5 m/s with the reference ``k_s = 2``) is fast enough to steer with; ``k_p = k_s T_δ`` keeps
-it passive (docs/course.md)."""
 
 
 def course_case_file() -> dict[str, Any]:
@@ -262,8 +257,6 @@ def course_case_file() -> dict[str, Any]:
                         "mode": str(mode),
                         "delay_s": d,
                         "duration_s": 45.0,
-                        "vehicle": dict(COURSE_STEERING),
-                        "model": dict(COURSE_STEERING),
                     }
                 )
     return {"cases": cases}

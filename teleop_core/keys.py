@@ -13,6 +13,7 @@ key                direction                  payload
 ``status``         vehicle -> anyone, 10 Hz    :class:`teleop_core.wire.Status`, JSON
 ``perf``           queryable on the vehicle    timing samples (``teleop_runtime.perf``), JSON
 ``video``          vehicle -> station          :class:`teleop_core.wire.VideoFrame`, binary
+``track``          queryable on the vehicle    :class:`teleop_core.wire.TrackMessage`, JSON
 ``control``        station -> vehicle          :class:`teleop_core.wire.ControlMessage`, JSON
 ``alive``          liveliness token            (none): the car is up
 ``alive/<backend>/<owner>/<state>``  liveliness   what the car is (:func:`describe_alive`)
@@ -59,6 +60,7 @@ class VehicleKeys:
     status: str
     perf: str
     video: str
+    track: str
     alive: str
     control: str
 
@@ -77,6 +79,7 @@ def vehicle_keys(vehicle_id: str) -> VehicleKeys:
         status=f"{root}/status",
         perf=f"{root}/perf",
         video=f"{root}/video",
+        track=f"{root}/track",
         alive=f"{root}/alive",
         control=f"{root}/control",
     )

@@ -83,7 +83,7 @@ SERVO_GAIN = Param(15.0, "m/s per s per unit x_r", "speed servo integral gain k_
 WHEELBASE_M = Param(0.33, "m", "wheelbase of the kinematic bicycle", gt=0.0)
 MAX_STEER_RAD = Param(0.4189, "rad", "steering angle at full steering command", gt=0.0)
 STEER_TIME_CONSTANT_S = Param(0.1, "s", "steering actuator time constant T_delta", gt=0.0)
-STEER_GAIN = Param(2.0, "1/s per unit x_r", "steering servo integral gain k_s", gt=0.0)
+STEER_GAIN = Param(8.0, "1/s per unit x_r", "steering servo integral gain k_s", gt=0.0)
 SERVO_KP = Param(
     7.5,
     "m/s per unit x_r",
@@ -98,7 +98,7 @@ MAX_ACCEL_MPS2 = Param(
     infinite_ok=True,
 )
 STEER_KP = Param(
-    0.2, "per unit x_r", "steering servo proportional gain (passive for >= k_s T_delta)", ge=0.0
+    0.8, "per unit x_r", "steering servo proportional gain (passive for >= k_s T_delta)", ge=0.0
 )
 
 # the operator models (bench scenarios and scripted live runs)

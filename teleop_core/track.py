@@ -288,8 +288,14 @@ def read_track_csv(path: str | pathlib.Path, name: str | None = None) -> Track:
     the first (an explicitly closed loop) is dropped. Malformed files raise ``ValueError`` naming
     the file, the line and the field."""
     p = pathlib.Path(path)
+    return parse_track_csv(p.read_text(encoding="utf-8-sig"), name or p.stem, str(p))
+
+
+def parse_track_csv(text: str, name: str, source: str) -> Track:
+    """:func:`read_track_csv` of the text of such a file; errors name ``source`` and the line."""
+    p = source
     rows: list[list[float]] = []
-    for lineno, raw in enumerate(p.read_text(encoding="utf-8-sig").splitlines(), start=1):
+    for lineno, raw in enumerate(text.splitlines(), start=1):
         line = raw.strip()
         if not line:
             continue
@@ -328,11 +334,11 @@ def read_track_csv(path: str | pathlib.Path, name: str | None = None) -> Track:
     rep = np.flatnonzero(np.hypot(*(np.roll(xy, -1, axis=0) - xy).T) <= 1e-9)
     if rep.size:
         raise ValueError(f"{p}: require distinct consecutive vertices, vertex {rep[0]} repeats")
-    return Track(name or p.stem, xy, data[:, 2], data[:, 3])
+    return Track(name, xy, data[:, 2], data[:, 3])
 
 
-def write_track_csv(track: Track, path: str | pathlib.Path, decimals: int | None = None) -> None:
-    """Write ``track`` in the format :func:`read_track_csv` reads. ``decimals`` rounds the values
+def track_csv_text(track: Track, decimals: int | None = None) -> str:
+    """``track`` in the format :func:`read_track_csv` reads. ``decimals`` rounds the values
     (4 gives 0.1 mm); ``None`` writes each float exactly (``repr``), so reading it back gives the
     same track bit for bit."""
 
@@ -342,7 +348,12 @@ def write_track_csv(track: Track, path: str | pathlib.Path, decimals: int | None
     lines = ["# " + ", ".join(CSV_COLUMNS)]
     for (x, y), wr, wl in zip(track.xy, track.w_right, track.w_left, strict=True):
         lines.append(", ".join(fmt(v) for v in (x, y, wr, wl)))
-    pathlib.Path(path).write_text("\n".join(lines) + "\n")
+    return "\n".join(lines) + "\n"
+
+
+def write_track_csv(track: Track, path: str | pathlib.Path, decimals: int | None = None) -> None:
+    """Write :func:`track_csv_text` of ``track`` into ``path``."""
+    pathlib.Path(path).write_text(track_csv_text(track, decimals))
 
 
 # --- Shipped tracks ----------------------------------------------------------------------------

@@ -42,6 +42,7 @@ from teleop_core.modes import (
     Mode,
     Predictor,
 )
+from teleop_core.track import Track, parse_track_csv
 
 WIRE_VERSION = 2
 """Version byte of the binary messages; bump on any layout change."""
@@ -1152,3 +1153,64 @@ def parse_control_state(obj: object) -> dict[str, Any] | None:
         ):
             raise ValueError("control entries need session, station and a finite since_s")
     return obj
+
+
+TRACK_MAX_BYTES = 4 << 20
+"""Longest :class:`TrackMessage` accepted (about 50 000 vertices written exactly)."""
+TRACK_NAME_MAX_LEN = 64
+
+
+@dataclass(frozen=True)
+class TrackMessage:
+    """Vehicle -> station, the reply of the car's ``track`` queryable (JSON): the track the car
+    drives on, so that a station draws and drives any track, not only those it ships.
+
+    ``{"schema": 1, "vehicle_id": "car0", "name": "oval", "csv": "# x_m, y_m, ...\\n..."}``:
+    ``csv`` is the track CSV format (:func:`teleop_core.track.track_csv_text`, each float
+    exact). :meth:`track` parses it; a malformed one raises :class:`WireError`.
+    """
+
+    vehicle_id: str
+    name: str
+    csv: str
+
+    def __post_init__(self) -> None:
+        validate_vehicle_id(self.vehicle_id)
+        if not 1 <= len(self.name) <= TRACK_NAME_MAX_LEN or not self.name.isprintable():
+            raise ValueError(
+                f"require a track name of 1 to {TRACK_NAME_MAX_LEN} printable characters"
+            )
+
+    def to_json(self) -> bytes:
+        return json.dumps(
+            {"schema": JSON_SCHEMA, "vehicle_id": self.vehicle_id, "name": self.name,
+             "csv": self.csv}
+        ).encode()  # fmt: skip
+
+    @staticmethod
+    def from_json(data: bytes | str, vehicle_id: str | None = None) -> TrackMessage:
+        """Parse and validate the message (not yet the CSV: :meth:`track`)."""
+        w = "track"
+        if len(data) > TRACK_MAX_BYTES:
+            raise WireError("malformed", f"{w}: {len(data)} bytes, at most {TRACK_MAX_BYTES}")
+        obj = _load_object(data, w)
+        known = {"schema", "vehicle_id", "name", "csv"}
+        if set(obj) != known:
+            raise WireError("malformed", f"{w}: keys {sorted(set(obj) ^ known)} wrong")
+        try:
+            return TrackMessage(
+                vehicle_id=_vehicle(obj, w, vehicle_id),
+                name=_string(obj, "name", w),
+                csv=_string(obj, "csv", w),
+            )
+        except WireError:
+            raise
+        except ValueError as e:
+            raise WireError("malformed", f"{w}: {e}") from None
+
+    def track(self) -> Track:
+        """The track; :class:`WireError` naming the line when the CSV is malformed."""
+        try:
+            return parse_track_csv(self.csv, self.name, f"track {self.name!r}")
+        except ValueError as e:
+            raise WireError("malformed", f"track: {e}") from None

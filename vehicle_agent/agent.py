@@ -17,7 +17,8 @@ import numpy as np
 import zenoh
 
 from teleop_core.keys import VehicleKeys, describe_alive, vehicle_keys
-from teleop_core.wire import TimeReply, VehicleFeedback, encode, peek_stamp
+from teleop_core.track import track_csv_text
+from teleop_core.wire import TimeReply, TrackMessage, VehicleFeedback, encode, peek_stamp
 from teleop_runtime.closing import ClosesOnExit
 from teleop_runtime.loop import control_loop
 from teleop_runtime.perf import PerfProbe
@@ -127,6 +128,8 @@ class VehicleAgent(ClosesOnExit):
         self._feedback_pub: zenoh.Publisher | None = None
         self._status_pub: zenoh.Publisher | None = None
         self._video_pub: zenoh.Publisher | None = None
+        self._track_reply = b""
+        """The ``track`` queryable's answer (a backend that reports its world)."""
         self.camera: CameraStreamer | None = None
         """The camera's own loop thread (``--camera``), started after the control loop."""
         if camera is not None:
@@ -170,6 +173,12 @@ class VehicleAgent(ClosesOnExit):
             session.declare_queryable(k.perf, self._on_perf_query),
             session.liveliness().declare_token(k.alive),
         ]
+        if isinstance(self.backend, ReportsWorld):
+            track = self.backend.world_track()
+            self._track_reply = TrackMessage(
+                s.vehicle_id, track.name, track_csv_text(track)
+            ).to_json()
+            self._declared.append(session.declare_queryable(k.track, self._on_track_query))
         if self.camera is not None:
             self._video_pub = declare_video_publisher(session, k.video)
             self._declared.append(self._video_pub)
@@ -276,6 +285,9 @@ class VehicleAgent(ClosesOnExit):
         stamp = time.monotonic() + self.controller.clock_offset_s
         reply = encode(TimeReply(self.settings.vehicle_id, stamp))
         query.reply(self.keys.time, reply)
+
+    def _on_track_query(self, query: zenoh.Query) -> None:
+        query.reply(self.keys.track, self._track_reply)
 
     def _on_perf_query(self, query: zenoh.Query) -> None:
         loop = self.loop

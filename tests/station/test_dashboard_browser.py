@@ -324,10 +324,9 @@ def test_a_course_run_drives_the_simulated_car_along_its_track(dash: Dashboard, 
     assert r.status_code == 409 and "arm" in r.text  # a run never arms the car
     live.api.post("/api/arm").raise_for_status()
     wait_until(lambda: live.state()["vehicle_flags"]["armed"], WAIT, "the vehicle to arm")
-    # raw mode: the steering command is the steering angle, so the driver is the bench's at zero
-    # delay (in the matched wave modes the reference steering servo's slow yaw-rate loop takes
-    # the car off the oval's turns: docs/course.md)
-    req = {"scenario": "course", "duration_s": 6, "config": {"mode": "raw"}}
+    # the default mode: in the matched wave modes the steering command is a yaw-rate demand the
+    # car's steering servo follows; 6 s from rest take the car into the oval's first turn
+    req = {"scenario": "course", "duration_s": 6}
     r = live.api.post("/api/runs", json=req)
     assert r.status_code == 202, r.text
     run_id = r.json()["id"]

@@ -64,7 +64,8 @@ def test_servo_kinds() -> None:
     sp, i_ = np.zeros((2, 2)), np.zeros((2, 2))
     kinds = np.array([True, False])
     law.servo_steps(sp, i_, np.array([[0.5, 0.5], [0.5, 0.5]]), rows, kinds, 0.1)
-    # integrating: k_i x dt = 15 * 0.5 * 0.1; proportional: v_max x
-    np.testing.assert_allclose(sp, [[0.75, 0.1], [3.75, 0.5]])
+    # integrating: k_i x dt (speed), k_s x dt (steering); proportional: v_max x, x
+    k_i, k_s = p.servo_gain[0], p.steer_gain[0]
+    np.testing.assert_allclose(sp, [[k_i * 0.5 * 0.1, k_s * 0.5 * 0.1], [3.75, 0.5]])
     law.servo_steps(sp, i_, np.full((2, 2), 9.0), rows, kinds, 1.0)
     assert np.all(np.abs(sp) <= 7.5)

@@ -2,15 +2,18 @@ import json
 import math
 import struct
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from teleop_core import params
 from teleop_core.modes import Encoder, Mode, Predictor
+from teleop_core.track import generate_circuit, track_csv_text
 from teleop_core.wire import (
     DROP_REASONS,
     MAX_JITTER_S,
+    TRACK_MAX_BYTES,
     WIRE_VERSION,
     CommandFlags,
     FeedbackFlags,
@@ -18,6 +21,7 @@ from teleop_core.wire import (
     OperatorCommand,
     Status,
     TimeReply,
+    TrackMessage,
     VehicleFeedback,
     WireError,
     decode,
@@ -305,3 +309,48 @@ def test_status_round_trip_and_issue_fields() -> None:
     assert Status.from_json(both.to_json(), "car0").steering_predictor is Predictor.LINEAR
     del obj["steering_predictor"]
     assert Status.from_json(json.dumps(obj), "car0").steering_predictor is Predictor.ZOH
+
+
+HEADER = "# x_m, y_m, w_tr_right_m, w_tr_left_m\n"
+
+
+def test_track_message_round_trip_is_exact() -> None:
+    track = generate_circuit(seed=5)
+    msg = TrackMessage("car0", "backyard", track_csv_text(track))
+    back = TrackMessage.from_json(msg.to_json(), "car0")
+    assert back == msg
+    got = back.track()
+    assert got.name == "backyard"
+    assert np.array_equal(got.xy, track.xy) and np.array_equal(got.w_left, track.w_left)
+
+
+@pytest.mark.parametrize(
+    ("patch", "reason", "text"),
+    [
+        ({"schema": 2}, "version", "schema"),
+        ({"vehicle_id": "car1"}, "vehicle", "car1"),
+        ({"name": ""}, "malformed", "track name"),
+        ({"name": "a\nb"}, "malformed", "track name"),
+        ({"csv": 3}, "malformed", "csv"),
+        ({"extra": 1}, "malformed", "keys"),
+    ],
+)
+def test_bad_track_messages(patch: dict[str, object], reason: str, text: str) -> None:
+    obj = json.loads(
+        TrackMessage("car0", "oval", "# x_m, y_m, w_tr_right_m, w_tr_left_m\n").to_json()
+    )
+    obj.update(patch)
+    with pytest.raises(WireError, match=text) as e:
+        TrackMessage.from_json(json.dumps(obj), "car0")
+    assert e.value.reason == reason
+
+
+def test_a_track_message_with_a_bad_csv_names_the_line() -> None:
+    msg = TrackMessage(
+        "car0", "bent", "# x_m, y_m, w_tr_right_m, w_tr_left_m\n0, 0, 1, 1\n1, x, 1, 1\n"
+    )
+    with pytest.raises(WireError, match=r"track 'bent':3: y_m is not a number") as e:
+        msg.track()
+    assert e.value.reason == "malformed"
+    with pytest.raises(WireError, match="bytes"):
+        TrackMessage.from_json(b" " * (TRACK_MAX_BYTES + 1), "car0")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import logging
 import os
 import sys
 import threading
@@ -72,6 +73,8 @@ def test_a_refused_priority_is_logged_and_the_loop_runs_normally(
 
     # the OS boundary: what sched_setscheduler does without CAP_SYS_NICE
     monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    # a process started in this interpreter earlier may have set the root logger's level higher
+    caplog.set_level(logging.WARNING)
     ticks: list[float] = []
     loop = FixedRateLoop(0.01, ticks.append, priority=20)
     _run(loop, 0.1)

@@ -214,8 +214,10 @@ def test_mode_and_b_changes_keep_the_actuator_command_continuous(
     bench.mode, bench.encoder, bench.b = to_mode, to_encoder, to_b
     after = bench.run(1.0, (0.2, -0.3))
     steer = [t.steering_rad for t in before[-5:] + after]
-    # steering has no rate limit: only the bumpless transfer keeps it continuous
-    assert _max_step(steer) < 0.02
+    # steering has no rate limit: only the bumpless transfer keeps it continuous (what is left
+    # is the servo's proportional kick on the new command, k_p,s = 0.8; without the transfer
+    # the switch jumps by more than 0.1 rad: the next test)
+    assert _max_step(steer) < 0.04
     assert _max_step(steer) > steady_steer_step
     assert after[-1].feedback.mode == to_mode
 

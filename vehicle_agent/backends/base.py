@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+
+if TYPE_CHECKING:
+    from teleop_core.track import Track
 
 
 @dataclass(frozen=True)
@@ -61,6 +64,11 @@ class WorldState:
 @runtime_checkable
 class ReportsWorld(Protocol):
     """A backend that knows the car's pose in a world reports it; the agent puts it in its
-    status (``pose``, ``progress_m``, ``off_track``, ``track``)."""
+    status (``pose``, ``progress_m``, ``off_track``, ``track``), and answers the ``track``
+    queryable with the track itself."""
 
     def world(self) -> WorldState: ...
+
+    def world_track(self) -> Track:
+        """The track the car drives on (fixed while the backend runs)."""
+        ...

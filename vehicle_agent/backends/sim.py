@@ -131,6 +131,9 @@ class SimBackend:
             track=self.track.name,
         )
 
+    def world_track(self) -> Track:
+        return self.track
+
     def measurement(self) -> Measurement:
         yaw = yaw_rate(self.speed, self.steer, self._p.wheelbase_m)
         return Measurement(float(self.speed[0]), float(yaw[0]), float(self.steer[0]))
