@@ -382,13 +382,17 @@ def run_steps(
 
     The cases are independent, so they run :data:`GROUP` at a time through all the steps: a
     group's ring buffers stay in cache (all cases at every step would stream every ring through
-    memory at every step).
+    memory at every step). A group stops at its longest case's end, and a case is observed only
+    up to its own: what a case reports does not depend on the cases it runs with.
     """
     B = speed.shape[0]
     M = sc.maneuver.shape[1]
     for lo in range(0, B, GROUP):
         hi = min(lo + GROUP, B)
-        for n in range(n0, n1):
+        end = n0
+        for i in range(lo, hi):
+            end = max(end, obs.n_steps[i])
+        for n in range(n0, min(n1, end)):
             k = k0 + n - n0
             now = n * dt
             # operator side: the newest vehicle sample, the operator's command, the step
@@ -475,6 +479,8 @@ def _observe(
     j = n // obs.every
     plot = n % obs.every == 0 and j < obs.plots.shape[2]
     for i in range(lo, hi):
+        if n >= obs.n_steps[i]:
+            continue
         wave = opp.wave[i]
         for c in range(2):
             out_ch = veh.received[i, c] - veh.sent[i, c] if wave else veh.raw_power[i, c]
@@ -507,10 +513,9 @@ def _observe(
         if n < obs.y_o_speed.shape[1]:
             obs.y_o_speed[i, n] = opo.y_o[i, 0]
             obs.y_r_speed[i, n] = buf.y_r[i, 0]
-        if n < obs.n_steps[i]:
-            err = abs(obs.cmd[i, 1] - opo.x_o[i, 1])
-            obs.err_sq[i] += err * err
-            obs.err_max[i] = max(obs.err_max[i], err)
+        err = abs(obs.cmd[i, 1] - opo.x_o[i, 1])
+        obs.err_sq[i] += err * err
+        obs.err_max[i] = max(obs.err_max[i], err)
 
 
 def _schedules(cases: Sequence[SimCase], dt: float, steps: int) -> Array:
@@ -789,7 +794,10 @@ def simulate(
     """
     out: dict[int, CaseOutcome] = {}
     groups: dict[tuple[float, bool], list[int]] = {}
-    for i, c in enumerate(cases):
+    # longest first: the loop's groups of cases then end close together
+    longest_first = sorted(range(len(cases)), key=lambda i: -cases[i].duration_s / cases[i].dt_s)
+    for i in longest_first:
+        c = cases[i]
         groups.setdefault((c.dt_s, c.scenario == "course"), []).append(i)
     for idxs in groups.values():
         for i, o in zip(idxs, _simulate_batch([cases[i] for i in idxs], progress), strict=True):

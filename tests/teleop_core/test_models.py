@@ -131,6 +131,23 @@ def test_case_alone_equals_case_in_a_batch() -> None:
     assert alone.channel_energy_min == batched.channel_energy_min
 
 
+def test_a_shorter_case_reports_only_its_own_time() -> None:
+    """A case batched with longer ones is observed up to its own end: raw tracking at 0.5 s
+    diverges, so minima taken past its end would differ from the case run alone."""
+    c = SimCase("raw", scenario="tracking", mode=Mode.RAW, delay_s=0.5, duration_s=6.0, dt_s=0.002)
+    longer = SimCase(
+        "long", scenario="tracking", mode=Mode.RAW, delay_s=0.5, duration_s=12.0, dt_s=0.002
+    )
+    alone = simulate([c])[0]
+    batched = simulate([longer, c])[1]
+    fields = ("channel_energy_min", "terminal_energy_min", "port_dissipation_min",
+              "vehicle_energy_min", "operator_energy_min", "prediction_rms")  # fmt: skip
+    for f in fields:
+        assert getattr(alone, f) == getattr(batched, f), f
+    assert alone.vehicle == batched.vehicle
+    assert simulate([longer])[0].channel_energy_min < alone.channel_energy_min  # it goes on
+
+
 def test_smith_refused_with_the_reflecting_encoder() -> None:
     with pytest.raises(ValueError, match="matched"):
         SimCase("r", mode=Mode.WAVE_SMITH, encoder=Encoder.REFLECTING)
