@@ -260,6 +260,9 @@ class OperatorController:
         self.feedback: VehicleFeedback | None = None
         self.feedback_at = -math.inf
         self.on_arrival: Callable[[VehicleFeedback, float], None] | None = None
+        """Called with each feedback taken in and its send time on the station clock (the
+        recordings' ``/vehicle``), after the tick's command was published."""
+        self._arrived: list[tuple[VehicleFeedback, float]] = []
         self._smith_t0 = 0.0
         self._active: LiveConfig | None = None
         self._t0: float | None = None
@@ -401,8 +404,16 @@ class OperatorController:
             self.received += 1
             t_station = fb.stamp_s - offset - self.clock_offset_s
             if self.on_arrival is not None:
-                self.on_arrival(fb, t_station)
+                self._arrived.append((fb, t_station))
             self.back.push(fb.seq, t_station, fb, now_s)
+
+    def _report_arrivals(self) -> None:
+        """:attr:`on_arrival` for the feedback this tick took in, once its command is out."""
+        arrived = self._arrived
+        if arrived and self.on_arrival is not None:
+            for fb, t_station in arrived:
+                self.on_arrival(fb, t_station)
+        arrived.clear()
 
     def tick(self, now_s: float) -> Snapshot:
         if self._t0 is None:
@@ -478,6 +489,7 @@ class OperatorController:
         )
         self.publish(encode(cmd))
         self.seq += 1
+        self._report_arrivals()
         yhat = out.yhat
         torque = 0.0 if observer else min(max(float(y_o[0, STEERING]) / cfg.b.steering, -1.0), 1.0)
         self.inputs.feedback(torque)

@@ -170,6 +170,9 @@ class StationRuntime:
         """The common name of this station's certificate, from its zenoh configuration."""
         self.ownership = Ownership("unknown", settings.vehicle_id)
         """Who drives the car, as of the last tick (``station.ownership``)."""
+        self._ownership_key: tuple[object, ...] | None = None
+        self._ownership_status: dict[str, Any] | None = None
+        """What :attr:`ownership` was worked out from (:meth:`_update_ownership`)."""
         self.requesting = False
         """This station (an observer) asks the owner for the car."""
         self.releasing = False
@@ -245,14 +248,26 @@ class StationRuntime:
             self._tick_locked(now)
 
     def _update_ownership(self, now: float) -> None:
+        """The role for this tick. It depends on the car, the session, whether the car is
+        heard, its latest status and the session its feedback acknowledges: it is worked out
+        again only when one of them changed (a new status, at 10 Hz, or a handover), not on
+        every tick's new feedback."""
         c = self.controller
+        fb = c.feedback
+        connected = c.vehicle_connected(now)
+        status = self.link.status
+        acked = fb.session if fb is not None and fb.has_ack else None
+        key = (self.vehicle_id, c.session, connected, acked, self.link.status_at)
+        if key == self._ownership_key and status is self._ownership_status:
+            return
+        self._ownership_key, self._ownership_status = key, status
         new = ownership(
             self.vehicle_id,
             c.session,
-            c.vehicle_connected(now),
-            self.link.status,
+            connected,
+            status,
             now - self.link.status_at,
-            c.feedback,
+            fb,
             time.time(),
         )
         old, self.ownership = self.ownership, new
@@ -480,6 +495,7 @@ class StationRuntime:
             self._vehicle_seen = None
             self.requesting = self.releasing = False
             self.ownership = Ownership("unknown", vehicle_id)
+            self._ownership_key = None
             self._config_dirty = self._control_dirty = True
         self.audit.record("vehicle", "rest", client, f"from {old} to {vehicle_id}")
 
@@ -561,6 +577,9 @@ class StationRuntime:
             t = t_station - run.t0
             if t < run.request.duration_s:
                 run.vehicle_samples.append((t, fb.y_r[0]))
+        recorders = self._recorders()
+        if not recorders and not self.message_sinks:
+            return  # nobody records: no message to build
         message = {
             "t_station_s": t_station,
             "t_vehicle_s": fb.stamp_s,
@@ -570,7 +589,7 @@ class StationRuntime:
             "v_r": list(fb.v_r),
             "seq": fb.seq,
         }
-        for rec in self._recorders():
+        for rec in recorders:
             rec.log("/vehicle", message)
         for sink in list(self.message_sinks):
             sink("/vehicle", message)

@@ -163,6 +163,8 @@ class FaultModel:
         return list(self.faults.values())
 
     def clock_offset_s(self, now_s: float) -> float:
+        if not self.faults:  # the usual case, asked every loop tick
+            return 0.0
         return sum(f.offset_s for f in self.active(now_s) if f.kind is FaultKind.CLOCK_OFFSET)
 
     def apply(self, now_s: float) -> list[float]:

@@ -25,6 +25,7 @@ machine (the monotonic clock is system-wide); the station should send its best e
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import struct
@@ -99,6 +100,22 @@ _COMMAND_FLAG_BITS = int(CommandFlags.ARM | CommandFlags.ESTOP | CommandFlags.AR
 _FEEDBACK_FLAG_BITS = int(
     FeedbackFlags.ARMED | FeedbackFlags.ESTOP | FeedbackFlags.WATCHDOG | FeedbackFlags.HAS_ACK
 )
+
+
+_ARM, _ESTOP, _ARM_PULSE = (
+    int(f) for f in (CommandFlags.ARM, CommandFlags.ESTOP, CommandFlags.ARM_PULSE)
+)
+_ARMED, _ESTOPPED, _WATCHDOG, _HAS_ACK = (
+    int(f)
+    for f in (
+        FeedbackFlags.ARMED,
+        FeedbackFlags.ESTOP,
+        FeedbackFlags.WATCHDOG,
+        FeedbackFlags.HAS_ACK,
+    )
+)
+"""The flags' bits as ints, for the properties that test them: a member's ``.value`` is an
+enum descriptor lookup, several times the cost of the test itself."""
 
 
 def _member(enum: type[Enum], value: object) -> None:
@@ -208,15 +225,15 @@ class OperatorCommand:
 
     @property
     def armed_request(self) -> bool:
-        return int(self.flags) & CommandFlags.ARM.value != 0
+        return int(self.flags) & _ARM != 0
 
     @property
     def estop(self) -> bool:
-        return int(self.flags) & CommandFlags.ESTOP.value != 0
+        return int(self.flags) & _ESTOP != 0
 
     @property
     def arm_pulse(self) -> bool:
-        return int(self.flags) & CommandFlags.ARM_PULSE.value != 0
+        return int(self.flags) & _ARM_PULSE != 0
 
 
 @dataclass(frozen=True)
@@ -308,19 +325,19 @@ class VehicleFeedback:
 
     @property
     def has_ack(self) -> bool:
-        return int(self.flags) & FeedbackFlags.HAS_ACK.value != 0
+        return int(self.flags) & _HAS_ACK != 0
 
     @property
     def armed(self) -> bool:
-        return int(self.flags) & FeedbackFlags.ARMED.value != 0
+        return int(self.flags) & _ARMED != 0
 
     @property
     def estop(self) -> bool:
-        return int(self.flags) & FeedbackFlags.ESTOP.value != 0
+        return int(self.flags) & _ESTOPPED != 0
 
     @property
     def watchdog_tripped(self) -> bool:
-        return int(self.flags) & FeedbackFlags.WATCHDOG.value != 0
+        return int(self.flags) & _WATCHDOG != 0
 
 
 @dataclass(frozen=True)
@@ -411,7 +428,11 @@ class _Layout:
         self.fields = fields
         self.cls = cls
         self.struct = struct.Struct("<" + "".join(f"{f.n}{f.code}" for f in fields))
+        names = {"vehicle_id"} | {f.name for f in fields}
+        if names != {f.name for f in dataclasses.fields(cls)}:
+            raise TypeError(f"{cls.__name__}: the field table must name every field")
         self.pack = self._packer()
+        self._fields_of = self._unpacker()
 
     def _packer(self) -> Callable[[Any], bytes]:
         """``msg -> body``, generated from the field table as one expression (the way
@@ -430,17 +451,34 @@ class _Layout:
         packer: Callable[[Any], bytes] = eval(code, env)
         return packer
 
-    def unpack(self, vehicle_id: str, body: bytes, what: str) -> Any:
-        raw = _unpack(self.struct, body, what)
-        kwargs: dict[str, Any] = {"vehicle_id": vehicle_id}
+    def _unpacker(self) -> Callable[[str, tuple[Any, ...]], dict[str, Any]]:
+        """``(vehicle_id, values) -> fields``, generated from the field table like the packer:
+        every message received goes through it."""
+        items, env = ["'vehicle_id': vid"], {}
         i = 0
-        for f in self.fields:
+        for k, f in enumerate(self.fields):
             if f.n == 2:
-                kwargs[f.name] = (raw[i], raw[i + 1])
+                items.append(f"{f.name!r}: (r[{i}], r[{i + 1}])")
+            elif f.from_wire is None:
+                items.append(f"{f.name!r}: r[{i}]")
             else:
-                kwargs[f.name] = raw[i] if f.from_wire is None else f.from_wire(raw[i])
+                env[f"_r{k}"] = f.from_wire
+                items.append(f"{f.name!r}: _r{k}(r[{i}])")
             i += f.n
-        return self.cls(**kwargs)
+        unpacker: Callable[[str, tuple[Any, ...]], dict[str, Any]] = eval(
+            f"lambda vid, r: {{{', '.join(items)}}}", env
+        )
+        return unpacker
+
+    def unpack(self, vehicle_id: str, body: bytes, what: str) -> Any:
+        """The message of ``body``, with every check of its constructor (``__post_init__``);
+        the fields are set in one go rather than by the frozen dataclass's ``__init__``, which
+        sets them one ``object.__setattr__`` at a time (the table names every field)."""
+        fields = self._fields_of(vehicle_id, _unpack(self.struct, body, what))
+        msg = object.__new__(self.cls)
+        msg.__dict__.update(fields)
+        msg.__post_init__()
+        return msg
 
 
 _COMMAND = _Layout(_COMMAND_FIELDS, OperatorCommand)
@@ -497,7 +535,21 @@ def encode(msg: Message) -> bytes:
     raise TypeError(f"not a wire message: {type(msg).__name__}")
 
 
+_HEADERS_SEEN: dict[bytes, tuple[Kind, str]] = {}
+"""Headers already accepted, with their kind and vehicle id: a process receives from one or a
+few vehicle ids, and the same bytes pass the same checks."""
+
+
 def _split(data: bytes, expected_vehicle_id: str | None) -> tuple[Kind, str, bytes]:
+    if len(data) >= _HEADER.size:
+        end = _HEADER.size + data[4]
+        header = data[:end]
+        seen = _HEADERS_SEEN.get(header)
+        if seen is not None:
+            k, vid = seen
+            if expected_vehicle_id is not None and vid != expected_vehicle_id:
+                raise WireError("vehicle", f"for vehicle {vid!r}, not {expected_vehicle_id!r}")
+            return k, vid, data[end:]
     if len(data) < _HEADER.size:
         raise WireError("malformed", f"{len(data)} bytes is shorter than the header")
     magic, version, kind, id_len = _HEADER.unpack_from(data)
@@ -516,6 +568,8 @@ def _split(data: bytes, expected_vehicle_id: str | None) -> tuple[Kind, str, byt
         vid = validate_vehicle_id(data[_HEADER.size : end].decode("ascii"))
     except (UnicodeDecodeError, ValueError) as e:
         raise WireError("malformed", f"bad vehicle id: {e}") from None
+    if len(_HEADERS_SEEN) < 1024:
+        _HEADERS_SEEN[data[:end]] = (k, vid)
     if expected_vehicle_id is not None and vid != expected_vehicle_id:
         raise WireError("vehicle", f"for vehicle {vid!r}, not {expected_vehicle_id!r}")
     return k, vid, data[end:]

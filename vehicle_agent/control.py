@@ -260,6 +260,9 @@ class VehicleController:
         servo = replace(config.params, max_accel_mps2=config.limits.max_accel_mps2)
         self._servo_rows = vehicle_rows(VehicleBatch.of([servo]))
         self._law_key: tuple[object, ...] | None = None
+        self._law_active: Active | None = None
+        self._law_lc: LinkConfig | None = None
+        """The active tuple and link configuration :attr:`_law_params` were last checked for."""
         self._law_params: VehicleLawParams | None = None
         self._step: Callable[..., None] = vehicle_step
         self._law_args: tuple[object, ...] = ()
@@ -341,8 +344,11 @@ class VehicleController:
     def active(self) -> Active:
         """Mode, encoder and ``b`` in effect: the acted-on command's, else the config's."""
         src = self.acting if self.acting is not None else self.link_config
-        if src is not self._active_of:  # both are frozen: one conversion per new source
-            self._active_of, self._active = src, _active_from(src)
+        if src is not self._active_of:  # both are frozen: one look per new source
+            old, self._active_of = self._active_of, src
+            # each tick's new command mostly repeats the last one's: keep the converted tuple
+            if src.mode != old.mode or src.encoder != old.encoder or src.b != old.b:
+                self._active = _active_from(src)
         return self._active
 
     @property
@@ -354,8 +360,11 @@ class VehicleController:
         """The law's parameters for the active mode and link configuration; a change of the
         predictor's setup (its kind, the encoder or ``b``, which set its range) starts it
         empty; a delay change only moves its horizon cap."""
-        mode, encoder, b = self.active
-        lc = self.link_config
+        active, lc = self.active, self.link_config
+        if active is self._law_active and lc is self._law_lc and self._law_params is not None:
+            return self._law_params  # the same objects as last tick (both are immutable)
+        self._law_active, self._law_lc = active, lc
+        mode, encoder, b = active
         key = (mode, encoder, b, lc.predictor, lc.delay_s, lc.jitter_s, lc.energy_guard, lc.tank)
         if key == self._law_key and self._law_params is not None:
             return self._law_params

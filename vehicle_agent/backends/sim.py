@@ -1,16 +1,16 @@
 """Simulator backend: the core's plant (speed loop, steering actuator, kinematic bicycle) stepped
 in real time by the vehicle loop, driving on a track (docs/course.md): the car's pose is
-integrated from its measurement (:func:`teleop_core.world.pose_step`, the same Euler as the
-bench) and projected on the track for its progress and off-track state."""
+integrated from its measurement (:func:`teleop_core.world.pose_euler_row`, the same Euler as
+the bench) and projected on the track for its progress and off-track state."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from teleop_core.law import plant_steps, vehicle_rows
+from teleop_core.law import entry_for, plant_steps, vehicle_rows
 from teleop_core.track import Track, load_track, project, start_pose
 from teleop_core.vehicle import VehicleBatch, VehicleParams, yaw_rate
-from teleop_core.world import Pose, pose_step
+from teleop_core.world import pose_euler_row
 from vehicle_agent.backends.base import Measurement, WorldState
 
 OFF_TRACK_MARGIN_M = 0.15
@@ -45,8 +45,19 @@ class SimBackend:
         self._off_track = False
         self._unprojected_s = 0.0
         """Time driven since the pose was last projected on the track, s."""
-        self._pose = Pose.of(0.0, 0.0, 0.0)
-        """``pose`` as the arrays :func:`pose_step` takes (kept, to skip rebuilding them)."""
+        self._pose = np.zeros((1, 3))
+        """``pose`` as the row [x, y, heading] :func:`pose_euler_row` advances in place."""
+        # the plant's and the pose's compiled steps for these arrays, called every tick with
+        # the setpoints refilled in place (:func:`entry_for`: no dispatch, no allocation)
+        self._speed_sp = np.zeros(1)
+        self._steer_sp = np.zeros(1)
+        self._plant = entry_for(
+            plant_steps, self.speed, self.steer, self._speed_sp, self._steer_sp, self._rows, 0.0
+        )
+        self._pose_row = entry_for(pose_euler_row, self._pose, 0, 0.0, 0.0, 0.0)
+        self._measured = self.measurement()
+        """The measurement after the last step: the start of the next one (only :meth:`apply`
+        moves the car)."""
         self.reset_pose()
 
     def reset_pose(self) -> None:
@@ -54,7 +65,7 @@ class SimBackend:
         not touched (call it at rest)."""
         x, y, h = start_pose(self.track)
         self.pose = (float(x), float(y), float(h))
-        self._pose = Pose.of(*self.pose)
+        self._pose[0] = self.pose
         self._progress_m = 0.0
         self._lateral_m = 0.0
         self._off_track = False
@@ -80,17 +91,13 @@ class SimBackend:
         if self.closed:
             raise RuntimeError("sim backend is closed")
         self.command = (speed_setpoint_mps, steering_rad)
-        before = self.measurement()
-        plant_steps(
-            self.speed,
-            self.steer,
-            np.array([speed_setpoint_mps]),
-            np.array([steering_rad]),
-            self._rows,
-            dt,
-        )
+        before = self._measured
+        self._speed_sp[0] = speed_setpoint_mps
+        self._steer_sp[0] = steering_rad
+        self._plant(self.speed, self.steer, self._speed_sp, self._steer_sp, self._rows, dt)
         self._move(before, dt)
-        return self.measurement()
+        self._measured = m = self.measurement()
+        return m
 
     def _move(self, m: Measurement, dt: float) -> None:
         """The pose over ``dt`` from the measurement before the plant stepped. Its projection
@@ -98,8 +105,9 @@ class SimBackend:
         :data:`PROJECT_AT_LEAST_S` of driving: a projection costs more than the rest of a
         vehicle tick, and its search window (4 m around the last progress) is crossed
         in half a second at full speed."""
-        p = self._pose = pose_step(self._pose, m.speed_mps, m.yaw_rate_rps, dt)
-        self.pose = (float(p.x[0]), float(p.y[0]), float(p.heading[0]))
+        p = self._pose
+        self._pose_row(p, 0, m.speed_mps, m.yaw_rate_rps, dt)
+        self.pose = (float(p[0, 0]), float(p[0, 1]), float(p[0, 2]))
         self._unprojected_s += dt
         if self._unprojected_s >= PROJECT_AT_LEAST_S:
             self._project()
