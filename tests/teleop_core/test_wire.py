@@ -289,3 +289,18 @@ def test_status_round_trip_and_issue_fields() -> None:
     assert Status.from_json(moved.to_json(), "car0").setpoint == (1.5, -0.2)
     del obj["setpoint"]
     assert Status.from_json(json.dumps(obj), "car0").setpoint == (0.0, 0.0)
+
+
+def test_a_header_seen_before_is_still_checked_against_the_vehicle_and_the_body() -> None:
+    data = encode(_cmd())
+    assert decode_command(data, "car0") == _cmd()  # the header is now known
+    with pytest.raises(WireError) as e:
+        decode_command(data, "car1")
+    assert e.value.reason == "vehicle"
+    for cut in (len(data) - 1, 9, 8, 5):  # body short, no body, the vehicle id cut
+        with pytest.raises(WireError) as e:
+            decode_command(data[:cut], "car0")
+        assert e.value.reason == "malformed", cut
+    with pytest.raises(WireError) as e:  # the same header, another kind's body
+        decode_feedback(data, "car0")
+    assert e.value.reason == "malformed"
