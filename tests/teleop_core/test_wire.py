@@ -354,3 +354,18 @@ def test_a_track_message_with_a_bad_csv_names_the_line() -> None:
     assert e.value.reason == "malformed"
     with pytest.raises(WireError, match="bytes"):
         TrackMessage.from_json(b" " * (TRACK_MAX_BYTES + 1), "car0")
+
+
+def test_a_header_seen_before_is_still_checked_against_the_vehicle_and_the_body() -> None:
+    data = encode(_cmd())
+    assert decode_command(data, "car0") == _cmd()  # the header is now known
+    with pytest.raises(WireError) as e:
+        decode_command(data, "car1")
+    assert e.value.reason == "vehicle"
+    for cut in (len(data) - 1, 9, 8, 5):  # body short, no body, the vehicle id cut
+        with pytest.raises(WireError) as e:
+            decode_command(data[:cut], "car0")
+        assert e.value.reason == "malformed", cut
+    with pytest.raises(WireError) as e:  # the same header, another kind's body
+        decode_feedback(data, "car0")
+    assert e.value.reason == "malformed"
