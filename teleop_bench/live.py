@@ -36,8 +36,8 @@ figures between them (``control_change``: loop jitter p99 and added latency p99,
 ``video``: the frames' age at display (``X-Frame-Age-S`` of each part as served) minus the
 configured back delay per phase, p50/p99/max in ms, the station's split of the age (encode,
 transport, emulated, serve) at the end of each phase, the frame rate served, and the camera
-thread's CPU time over wall time (``camera_thread_cpu_pct``) beside the vehicle process's CPU
-rise (``vehicle_cpu_rise_pct``, with minus without).
+process's CPU time over wall time (``camera_cpu_pct``) beside the vehicle agent's CPU rise
+(``vehicle_cpu_rise_pct``, with minus without: the camera's own process is not in it).
 """
 
 from __future__ import annotations
@@ -423,11 +423,11 @@ class Stack:
                     self.rss[name].append((t, proc.memory_info().rss))
 
     def camera_cpu_s(self) -> float:
-        """CPU time of the vehicle's camera thread so far, s (0 without video)."""
+        """CPU time of the vehicle's camera process so far, s (0 without video)."""
         if not self.video:
             return 0.0
         video = self.vehicle_perf().get("video") or {}
-        return float(video.get("thread_cpu_s", 0.0))
+        return float(video.get("cpu_s", 0.0))
 
     def cpu_seconds(self) -> dict[str, float]:
         out = {}
@@ -649,7 +649,7 @@ def video_figures(
         "frames_read": len(frames),
         "age_minus_delay_ms": {"p50": pct(excess_all, 50), "p99": pct(excess_all, 99)},
         "by_delay": phases,
-        "camera_thread_cpu_pct": 100.0 * camera_cpu_share,
+        "camera_cpu_pct": 100.0 * camera_cpu_share,
     }
 
 
@@ -782,7 +782,7 @@ def video_report(fig: dict[str, Any]) -> Iterator[str]:
             f"{ph['fps_served']:.1f} fps served"
         )
     yield (
-        f"  camera thread {v['camera_thread_cpu_pct']:.1f}% of a core; vehicle process "
+        f"  camera process {v['camera_cpu_pct']:.1f}% of a core; vehicle agent "
         f"{v['vehicle_cpu_rise_pct']:+.1f}%, station {v['station_cpu_rise_pct']:+.1f}% with video"
     )
     j = c["loop_jitter_p99_ms"]

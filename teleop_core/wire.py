@@ -925,6 +925,9 @@ class Status:
     ``since_s`` on the vehicle clock (compare with ``stamp_s``); ``free``: no owner, or the owner
     silent for the watchdog time, so the next station's commands take the car; ``release``: the
     owner has let it go. Optional when parsing (None from a car that does not say)."""
+    camera: str | None = None
+    """The car's camera (:data:`CAMERA_STATES`): ``running``, ``failed`` (its process or its
+    source stopped; driving goes on), or None (no camera, or a car that does not say)."""
 
     def to_json(self) -> bytes:
         return json.dumps(
@@ -960,6 +963,7 @@ class Status:
                 "off_track": self.off_track,
                 "track": self.track,
                 "control": self.control,
+                "camera": self.camera,
             }
         ).encode()
 
@@ -1014,7 +1018,19 @@ class Status:
             off_track=_boolean(obj, "off_track", w) if obj.get("off_track") is not None else None,
             track=_string(obj, "track", w) if obj.get("track") is not None else None,
             control=_control(obj, w),
+            camera=_camera_state(obj, w),
         )
+
+
+CAMERA_STATES = ("running", "failed")
+"""What a car's status may say of its camera (besides null: none)."""
+
+
+def _camera_state(obj: dict[str, Any], what: str) -> str | None:
+    v = obj.get("camera")
+    if v is None or v in CAMERA_STATES:
+        return v if v is None else str(v)
+    raise WireError("malformed", f"{what}: camera must be one of {CAMERA_STATES} or null")
 
 
 def _control(obj: dict[str, Any], what: str) -> dict[str, Any] | None:

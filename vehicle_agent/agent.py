@@ -32,10 +32,11 @@ from vehicle_agent.backends import (
     DriveBackend,
     ReportsHealth,
     ReportsWorld,
+    SimBackend,
     max_speed_mps,
     steering_range_rad,
 )
-from vehicle_agent.camera import CameraSource, CameraStreamer
+from vehicle_agent.camera_process import CameraProcess
 from vehicle_agent.control import ControllerConfig, Limits, VehicleController
 from vehicle_agent.settings import VehicleSettings
 
@@ -99,13 +100,14 @@ def controller_config(settings: VehicleSettings) -> ControllerConfig:
 class VehicleAgent(ClosesOnExit):
     """Open with :meth:`start` (or ``with``), stop with :meth:`close`.
 
-    ``close`` stops the loop, sends the backend its stop command, then undeclares everything and
-    closes the zenoh session, and finally closes the backend. ``failed`` is set when the loop
-    stopped on an error (the backend has then been stopped already).
+    ``close`` stops the loop, sends the backend its stop command, stops the camera's process,
+    then undeclares everything and closes the zenoh session, and finally closes the backend.
+    ``failed`` is set when the loop stopped on an error (the backend has then been stopped
+    already).
     """
 
     def __init__(
-        self, settings: VehicleSettings, backend: DriveBackend, camera: CameraSource | None = None
+        self, settings: VehicleSettings, backend: DriveBackend, camera: CameraProcess | None = None
     ) -> None:
         self.settings = settings
         self.backend = backend
@@ -127,17 +129,11 @@ class VehicleAgent(ClosesOnExit):
         self._feedback_pub: zenoh.Publisher | None = None
         self._status_pub: zenoh.Publisher | None = None
         self._video_pub: zenoh.Publisher | None = None
-        self.camera: CameraStreamer | None = None
-        """The camera's own loop thread (``--camera``), started after the control loop."""
-        if camera is not None:
-            self.camera = CameraStreamer(
-                settings.vehicle_id,
-                camera,
-                settings.camera_fps,
-                settings.video_max_frame_bytes,
-                self._send_video,
-                lambda: self.controller.clock_offset_s,
-            )
+        self.camera = camera
+        """The camera's own process (``--camera``, opened), publishing from when the control
+        loop runs; the agent closes it."""
+        self._sim = backend if isinstance(backend, SimBackend) else None
+        """The simulator, whose pose the tick shares with the camera."""
         self._closed = False
         self._declared_alive: str | None = None
         self._alive_key: str | None = None
@@ -180,7 +176,7 @@ class VehicleAgent(ClosesOnExit):
         self._alive_thread.start()
         self.loop.start()
         if self.camera is not None:
-            self.camera.start()
+            self.camera.start(self._send_video)
         log.info(
             "vehicle agent %s up: backend %s, %g Hz, keys %s/*, listen %s, connect %s",
             s.vehicle_id,
@@ -195,12 +191,12 @@ class VehicleAgent(ClosesOnExit):
         if self._closed:
             return
         self._closed = True
-        if self.camera is not None:
-            self.camera.stop()
         if not self.loop.stop(timeout_s=1.0):
             log.error("vehicle loop did not stop within 1 s")
         self.controller.stop()
         log.info("stop command sent to the %s backend", self.backend.name)
+        if self.camera is not None:  # after the loop, which writes the pose it shares
+            self.camera.stop()
         with self._alive_changed:
             self._alive_key = None
             self._alive_changed.notify()
@@ -321,12 +317,18 @@ class VehicleAgent(ClosesOnExit):
                 )
             if self.settings.insecure_link:
                 status = dataclasses.replace(status, insecure_link=True)
+            if self.camera is not None:
+                camera = "failed" if self.camera.failed.is_set() else "running"
+                status = dataclasses.replace(status, camera=camera)
             self._put(self._status_pub, status.to_json())
             key = self._describe(now_s)
             if key != self._alive_key:
                 with self._alive_changed:
                     self._alive_key = key
                     self._alive_changed.notify()
+        if self.camera is not None:
+            x, y, h = self._sim.pose if self._sim is not None else (0.0, 0.0, 0.0)
+            self.camera.write_pose(x, y, h, c.clock_offset_s)
         c.finish_tick()
         if result.phase_shift_s:
             self.loop.shift(result.phase_shift_s)
@@ -348,13 +350,11 @@ class VehicleAgent(ClosesOnExit):
             log.warning("publish failed: %s", e)
 
     def _video_perf(self) -> dict[str, object] | None:
-        cam = self.camera
-        if cam is None:
-            return None
-        return {**cam.stats(), "encode_s": cam.encode_s.drain()}
+        return None if self.camera is None else self.camera.stats()
 
     def _send_video(self, data: bytes) -> None:
-        """The camera thread's ``send``: one encoded frame to the video publisher."""
+        """The camera's ``send`` (its ``camera-publish`` thread): one encoded frame to the video
+        publisher."""
         pub = self._video_pub
         if pub is not None:
             pub.put(data)

@@ -24,8 +24,9 @@ from teleop_runtime.logfmt import LOG_FORMATS, configure_logging
 from teleop_runtime.realtime import freeze_heap
 from teleop_runtime.settings import link_refusal_of
 from vehicle_agent.agent import VehicleAgent, limits_from
-from vehicle_agent.backends import SimBackend, make_backend
-from vehicle_agent.camera import CameraError, CameraSource, open_camera
+from vehicle_agent.backends import make_backend
+from vehicle_agent.camera import CameraError
+from vehicle_agent.camera_process import CameraArgs, CameraProcess
 from vehicle_agent.settings import VehicleSettings
 from vehicle_agent.vesc_yaml import apply_vesc_file
 
@@ -72,26 +73,30 @@ def load_settings(argv: Sequence[str] | None = None) -> tuple[VehicleSettings, s
     return settings, str(args.log_level)
 
 
-def _camera(settings: VehicleSettings, backend: object) -> CameraSource | None:
-    """The ``--camera`` source; the sim camera looks at the sim backend's track from its pose."""
-    pose = None
-    track = None
-    if isinstance(backend, SimBackend):
-        sim = backend
-        track = sim.track
-
-        def pose() -> tuple[float, float, float]:
-            return sim.pose
-
-    return open_camera(
-        settings.camera,
-        settings.camera_width,
-        settings.camera_height,
-        settings.camera_fps,
-        settings.camera_quality,
-        pose,
-        track,
+def camera_args(settings: VehicleSettings) -> CameraArgs:
+    """What the camera's process needs from the settings; the sim camera renders the sim
+    backend's track (``--track``) from the pose the agent shares with it."""
+    return CameraArgs(
+        vehicle_id=settings.vehicle_id,
+        camera=settings.camera,
+        width=settings.camera_width,
+        height=settings.camera_height,
+        fps=settings.camera_fps,
+        quality=settings.camera_quality,
+        max_frame_bytes=settings.video_max_frame_bytes,
+        track=settings.track if settings.camera == "sim" else None,
+        priority=settings.camera_priority,
     )
+
+
+def _camera(settings: VehicleSettings) -> CameraProcess | None:
+    """The ``--camera`` source's process, started (:meth:`CameraProcess.wait_open` tells
+    whether it opened), or None for ``--camera none``."""
+    if settings.camera == "none":
+        return None
+    camera = CameraProcess(camera_args(settings))
+    camera.spawn()
+    return camera
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -105,13 +110,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         log.info("received %s, stopping", signal.Signals(signum).name)
         done.set()
 
+    camera = _camera(settings)  # it starts while the backend opens
     try:
         backend = make_backend(settings)
     except Exception as e:
         log.error("cannot open the %s backend: %s", settings.backend, e)
+        if camera is not None:
+            camera.stop()
         return 1
     try:
-        camera = _camera(settings, backend)
+        if camera is not None:
+            camera.wait_open()
     except CameraError as e:
         log.error("%s", e)
         backend.close()

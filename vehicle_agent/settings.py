@@ -128,6 +128,10 @@ class VehicleSettings(ZenohSettings):
     it comes), 10..100."""
     video_max_frame_bytes: Annotated[int, Field(ge=1024, le=4 << 20)] = 256 * 1024
     """Largest JPEG frame sent on ``video``, bytes; a larger one is dropped and counted."""
+    camera_priority: Literal["idle", "normal"] = "idle"
+    """Scheduling of the camera's own process (``vehicle_agent.camera_process``): ``idle``
+    (Linux ``SCHED_IDLE``: it gets only the CPU time nothing else wants, so it never delays
+    the control loop; on a saturated machine it loses frames first) or ``normal``."""
 
     ros_router: str = "tcp/127.0.0.1:7447"
     """Zenoh endpoint of the car's rmw_zenoh router (``--backend ros2``)."""

@@ -37,6 +37,7 @@ function show(v) {
     text = latest
       ? `NO VIDEO: no frame for ${latest.released_age_s.toFixed(1)} s`
       : "NO VIDEO: no frame from the car yet (is it started with --camera?)";
+    if (v.camera === "failed") text += " · the car's camera failed (see the car's log)";
   }
   outage.textContent = text;
   outage.classList.toggle("hidden", !v.outage);

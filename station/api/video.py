@@ -122,5 +122,8 @@ async def video_mjpeg(request: Request, rt: Runtime) -> StreamingResponse:
 @router.get("/video")
 async def video_state(rt: Runtime) -> dict[str, Any]:
     """The video's counters, fps, outage flag and the served frames' age and its split
-    (``encode``, ``transport``, ``emulated``, ``serve``; p50 and p99, s): as in ``/api/state``."""
-    return rt.video.state(time.monotonic())
+    (``encode``, ``transport``, ``emulated``, ``serve``; p50 and p99, s): as in ``/api/state``;
+    and ``camera``, what the car's last status says of its camera (``running``, ``failed``, or
+    null: no camera or no status)."""
+    status = rt.link.status
+    return {**rt.video.state(time.monotonic()), "camera": (status or {}).get("camera")}

@@ -11,7 +11,7 @@ def test_the_benchs_video_figures() -> None:
     v = video_figures(frames, windows, {}, 0.08)
     assert v["by_delay"]["0"]["age_minus_delay_ms"]["p50"] == 4.0
     assert abs(v["by_delay"]["0.5"]["age_minus_delay_ms"]["p99"] - 10.0) < 1e-6
-    assert v["by_delay"]["0"]["fps_served"] == 3.0 and v["camera_thread_cpu_pct"] == 8.0
+    assert v["by_delay"]["0"]["fps_served"] == 3.0 and v["camera_cpu_pct"] == 8.0
     base = {
         "loop_jitter_p99_ms": {"station": 0.2, "vehicle": 0.3},
         "added_latency_ms": {"p99": 1.0},

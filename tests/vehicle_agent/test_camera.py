@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import simplejpeg
 
+from teleop_core.camera import Intrinsics
 from teleop_core.wire import decode_video
 from vehicle_agent.backends import SimBackend, make_backend
 from vehicle_agent.camera import (
@@ -22,7 +23,7 @@ from vehicle_agent.camera import (
     V4l2Camera,
     open_camera,
 )
-from vehicle_agent.cli import _camera, load_settings, main
+from vehicle_agent.cli import _camera, camera_args, load_settings, main
 
 
 @pytest.mark.parametrize(
@@ -33,6 +34,7 @@ from vehicle_agent.cli import _camera, load_settings, main
         (["--camera-fps", "0"], "camera-fps"),
         (["--camera-width", "99999"], "camera-width"),
         (["--video-max-frame-bytes", "10"], "video-max-frame-bytes"),
+        (["--camera-priority", "high"], "camera-priority"),
     ],
 )
 def test_bad_camera_settings_exit_2_naming_the_setting(
@@ -125,16 +127,39 @@ def test_the_sim_camera_looks_at_the_backends_track_from_its_pose() -> None:
     settings, _ = load_settings(["--camera", "sim", "--track", "figure_eight"])
     backend = make_backend(settings)
     assert isinstance(backend, SimBackend)
-    camera = _camera(settings, backend)
-    assert isinstance(camera, SimCamera)
-    assert camera.track is backend.track and camera.track.name == "figure_eight"
-    first = simplejpeg.decode_jpeg(camera.grab().jpeg)
-    for _ in range(400):
-        backend.apply(2.0, 0.2, 0.005)
-    assert camera.pose() == backend.pose and backend.pose[2] != 0.0
-    moved = simplejpeg.decode_jpeg(camera.grab().jpeg)
-    assert first.shape == moved.shape == (480, 640, 3)
-    assert np.abs(first.astype(int) - moved.astype(int)).mean() > 5  # the view moved with the car
+    args = camera_args(settings)
+    assert args.track == "figure_eight" and args.priority == "idle"
+    camera = _camera(settings)
+    assert camera is not None
+    frames: list[bytes] = []
+    try:
+        camera.wait_open()
+        camera.start(frames.append)
+
+        def frame_at(pose: tuple[float, float, float], offset: float) -> np.ndarray:
+            camera.write_pose(*pose, offset)
+            time.sleep(0.2)  # frames rendered before the new pose have passed
+            n = len(frames)
+            deadline = time.monotonic() + 30
+            while len(frames) < n + 2 and time.monotonic() < deadline:
+                time.sleep(0.02)
+            assert len(frames) >= n + 2, "the camera process sends frames"
+            f = decode_video(frames[-1], "car0")
+            assert abs(f.capture_stamp_s - offset - time.monotonic()) < 5  # the shared offset
+            return simplejpeg.decode_jpeg(f.jpeg)
+
+        first = frame_at(backend.pose, 0.0)
+        for _ in range(400):
+            backend.apply(2.0, 0.2, 0.005)
+        assert backend.pose[2] != 0.0
+        moved = frame_at(backend.pose, 100.0)
+        assert first.shape == moved.shape == (480, 640, 3)
+        assert np.abs(first.astype(int) - moved.astype(int)).mean() > 5  # it moved with the car
+        direct = SimCamera(backend.track, Intrinsics(640, 480), lambda: backend.pose, 80)
+        same = simplejpeg.decode_jpeg(direct.grab().jpeg)
+        assert np.abs(same.astype(int) - moved.astype(int)).mean() < 2  # the pose it was given
+    finally:
+        camera.stop()
 
 
 class Source:
