@@ -47,6 +47,9 @@ log = logging.getLogger(__name__)
 READY, ERROR, FRAME = 1, 2, 3
 _MSG = struct.Struct("<BI")
 
+STOP_TIMEOUT_S = 2.0
+"""How long a stop waits for the camera's process to exit after SIGTERM before it kills it, s."""
+
 CameraPriority = Literal["idle", "normal"]
 CameraState = Literal["starting", "running", "failed", "stopped"]
 
@@ -283,11 +286,16 @@ class CameraProcess:
             self.state = "stopped"
         p = self.proc
         if p is not None and p.poll() is None:
+            # back to ordinary scheduling first: at SCHED_IDLE on a busy machine it could take
+            # seconds to run its exit (where that is not allowed it exits at its own priority)
+            with contextlib.suppress(OSError):
+                for tid in os.listdir(f"/proc/{p.pid}/task"):
+                    os.sched_setscheduler(int(tid), os.SCHED_OTHER, os.sched_param(0))
             p.send_signal(signal.SIGTERM)
             try:
-                p.wait(5.0)
+                p.wait(STOP_TIMEOUT_S)
             except subprocess.TimeoutExpired:
-                p.kill()
+                p.kill()  # it holds nothing that needs its own clean-up
                 p.wait()
         if self._thread is not None:
             self._thread.join(2.0)
