@@ -13,6 +13,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
+import psutil
 import pytest
 import simplejpeg
 from mcap.reader import make_reader
@@ -212,3 +213,42 @@ def test_the_session_recording_has_the_camera(video: tuple[LiveStation, Proc]) -
     assert simplejpeg.decode_jpeg(first.data).shape == (480, 640, 3)
     times = [t for t, _ in images]
     assert times == sorted(times)
+
+
+def test_a_failed_camera_is_named_in_the_dashboard() -> None:
+    """The car's camera process dies: the frames stop, the car drives on, and the dashboard's
+    NO VIDEO message says the car's camera failed (the car's status reports it)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    vehicle = vehicle_process(endpoint, "--seed", "0", "--camera", "sim", "--camera-fps", str(FPS))
+    try:
+        wait_until(lambda: "ready" in vehicle.output, 20, "the agent")
+        with (
+            live_station(connect=[endpoint], token=TOKEN, video_timeout_s=0.5) as st,
+            st.client(headers=AUTH) as c,
+            chromium() as browser,
+        ):
+            wait_until(lambda: c.get("/api/video").json()["latest"], 30, "the first frame")
+            context = browser.new_context()
+            context.add_init_script(f"localStorage.setItem('teleop.token', '{TOKEN}')")
+            page = context.new_page()
+            page.goto(st.url + "/")
+            page.wait_for_function(
+                "document.querySelector('#video-img').naturalWidth === 640", timeout=15000
+            )
+            camera = [
+                child
+                for child in psutil.Process(vehicle.p.pid).children()
+                if "vehicle_agent.camera_process" in " ".join(child.cmdline())
+            ]
+            assert len(camera) == 1
+            camera[0].kill()
+            page.wait_for_function(
+                "document.querySelector('#video-outage').textContent.includes('camera failed')",
+                timeout=10000,
+            )
+            assert c.get("/api/video").json()["camera"] == "failed"
+            assert vehicle.p.poll() is None
+            assert c.get("/api/health").json()["vehicle"]["alive"] is True
+            context.close()
+    finally:
+        vehicle.close()
