@@ -740,6 +740,15 @@ def _load_object(data: bytes | str, what: str) -> dict[str, Any]:
     return obj
 
 
+def _exact_keys(
+    obj: dict[str, Any], known: set[str], what: str, optional: set[str] | None = None
+) -> None:
+    """Refuse an object whose keys are not ``known`` (plus any of ``optional``), naming them."""
+    keys = set(obj) - (optional or set())
+    if keys != known:
+        raise WireError("malformed", f"{what}: keys {sorted(keys ^ known)} wrong")
+
+
 def _number(obj: dict[str, Any], key: str, what: str, allow_none: bool = False) -> float | None:
     v = obj.get(key)
     if v is None and allow_none:
@@ -907,9 +916,7 @@ class LinkConfig:
             "schema", "vehicle_id", "version", "delay_s", "jitter_s", "loss", "mode", "encoder",
             "b", "energy_guard", "predictor", "tank",
         }  # fmt: skip
-        keys = set(obj) - {"steering_predictor"}
-        if keys != known:
-            raise WireError("malformed", f"{w}: keys {sorted(keys ^ known)} wrong")
+        _exact_keys(obj, known, w, optional={"steering_predictor"})
         try:
             return LinkConfig(
                 vehicle_id=_vehicle(obj, w, vehicle_id),
@@ -1185,8 +1192,7 @@ class ControlMessage:
         w = "control"
         obj = _load_object(data, w)
         known = {"schema", "vehicle_id", "session", "station", "identity", "request", "release"}
-        if set(obj) != known:
-            raise WireError("malformed", f"{w}: keys {sorted(set(obj) ^ known)} wrong")
+        _exact_keys(obj, known, w)
         session = _integer(obj, "session", w)
         if session == 0:
             raise WireError("malformed", f"{w}: session must not be 0")
@@ -1265,8 +1271,7 @@ class TrackMessage:
             raise WireError("malformed", f"{w}: {len(data)} bytes, at most {TRACK_MAX_BYTES}")
         obj = _load_object(data, w)
         known = {"schema", "vehicle_id", "name", "csv"}
-        if set(obj) != known:
-            raise WireError("malformed", f"{w}: keys {sorted(set(obj) ^ known)} wrong")
+        _exact_keys(obj, known, w)
         try:
             return TrackMessage(
                 vehicle_id=_vehicle(obj, w, vehicle_id),

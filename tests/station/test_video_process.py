@@ -11,6 +11,7 @@ from __future__ import annotations
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import httpx
 import psutil
@@ -154,19 +155,25 @@ def test_frame_age_follows_the_back_delay(video: tuple[LiveStation, Proc]) -> No
             c.patch("/api/config", json={"delay_s": 0.0})
 
 
+def _dashboard(browser: Any, st: LiveStation) -> tuple[Any, Any]:
+    """A browser context with the token and the dashboard open, once its <img> has decoded
+    the camera's frames."""
+    context = browser.new_context()
+    context.add_init_script(f"localStorage.setItem('teleop.token', '{TOKEN}')")
+    page = context.new_page()
+    page.goto(st.url + "/")
+    page.wait_for_function(
+        "document.querySelector('#video-img').naturalWidth === 640", timeout=15000
+    )
+    return context, page
+
+
 def test_an_outage_stops_the_frames_and_the_dashboard_says_so(
     video: tuple[LiveStation, Proc],
 ) -> None:
     st, _ = video
     with chromium() as browser, st.client(headers=AUTH) as c:
-        context = browser.new_context()
-        context.add_init_script(f"localStorage.setItem('teleop.token', '{TOKEN}')")
-        page = context.new_page()
-        page.goto(st.url + "/")
-        # the stream shows in the dashboard: the <img> has decoded the camera's frames
-        page.wait_for_function(
-            "document.querySelector('#video-img').naturalWidth === 640", timeout=15000
-        )
+        context, page = _dashboard(browser, st)  # it shows the stream: frames decoded
         page.wait_for_function(
             "document.querySelector('#video-info').textContent.includes('fps')", timeout=5000
         )
@@ -228,13 +235,7 @@ def test_a_failed_camera_is_named_in_the_dashboard() -> None:
             chromium() as browser,
         ):
             wait_until(lambda: c.get("/api/video").json()["latest"], 30, "the first frame")
-            context = browser.new_context()
-            context.add_init_script(f"localStorage.setItem('teleop.token', '{TOKEN}')")
-            page = context.new_page()
-            page.goto(st.url + "/")
-            page.wait_for_function(
-                "document.querySelector('#video-img').naturalWidth === 640", timeout=15000
-            )
+            context, page = _dashboard(browser, st)
             camera = [
                 child
                 for child in psutil.Process(vehicle.p.pid).children()
