@@ -475,7 +475,9 @@ def _termination_pc(
     ``α = -(energy + least) / (x0² dt)``. Returns the command and the response shown (``(x0, y)``:
     unchanged; also for no command, which puts no power in, whatever rounding left in
     ``energy``)."""
-    if energy + least >= 0.0 or x0 == 0.0:
+    if energy + least >= 0.0 or x0 == 0.0 or x0 * x0 * dt == 0.0:
+        # (a command whose square underflows, as a car left at rest decays towards zero over
+        # minutes, puts no power in that a double could hold)
         return x0, y
     if g <= 0.0:
         return x0, y - (energy + least) / (x0 * dt)

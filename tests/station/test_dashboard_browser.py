@@ -23,9 +23,9 @@ from typing import Any
 
 import httpx
 import pytest
-from playwright.sync_api import Browser, ConsoleMessage, Page, sync_playwright
+from playwright.sync_api import Browser, ConsoleMessage, Page
 
-from tests.station.browser import ARGS, ARTIFACTS, CHROMIUM
+from tests.station.browser import ARTIFACTS, chromium
 from tests.station.live import DEFAULTS, free_port, wait_until
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -130,10 +130,8 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Live]:
 @pytest.fixture(scope="module")
 def browser() -> Iterator[Browser]:
     ARTIFACTS.mkdir(exist_ok=True)
-    with sync_playwright() as pw:
-        b = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+    with chromium() as b:
         yield b
-        b.close()
 
 
 @dataclass

@@ -56,8 +56,9 @@ def page(viser_system: LiveStation) -> Iterator[Page]:
         pg = browser.new_page(viewport={"width": 1100, "height": 760})
         errors: list[str] = []
         pg.on("pageerror", lambda e: errors.append(str(e)))
+        pg.set_default_timeout(60000)  # a software-rendered 3D scene on a busy 2-core machine
         pg.goto(f"http://127.0.0.1:{view.port}/")
-        pg.wait_for_selector(".uplot", timeout=20000)
+        pg.wait_for_selector(".uplot", timeout=60000)
         yield pg
         assert errors == [], errors
 

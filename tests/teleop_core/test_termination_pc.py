@@ -298,3 +298,13 @@ def test_no_command_is_left_alone_whatever_rounding_left_in_the_balance() -> Non
         np.ones(1, dtype=bool), DT, shown,
     )  # fmt: skip
     assert shown[0] == 2.0
+
+
+def test_a_vanishing_command_does_not_divide_by_zero() -> None:
+    """A car left at rest decays towards zero for minutes: a command whose square underflows
+    is left alone (it was a ZeroDivisionError in the live loop)."""
+    for x0 in (1e-160, -1e-170, 5e-324):
+        for g in (0.1, 0.0):
+            x, y = law._termination_pc(-1e-300, -1e-300, x0, 0.0, g, 0.005)
+            assert math.isfinite(x) and math.isfinite(y) and abs(x) <= abs(x0)
+    assert law._termination_pc(-1e-300, -1e-300, 1e-170, 0.0, 0.1, 0.005) == (1e-170, 0.0)
