@@ -548,7 +548,7 @@ class StationRuntime:
             if msg is not None and msg.name == name:
                 self.world.set_track(name, msg.track())
         except WireError as e:
-            self.world.track_errors += 1
+            self.world.track_refused()
             log.warning("dropped the car's track %r: %s", name, e)
         except Exception as e:  # zenoh closing under us at shutdown
             log.warning("could not ask the car for its track %r: %s", name, e)

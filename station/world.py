@@ -156,6 +156,11 @@ class WorldView:
             self.track, self._geometry, self.track_source = track, geometry, "car"
             return True
 
+    def track_refused(self) -> None:
+        """Count a malformed track answer from the car (dropped)."""
+        with self._lock:
+            self.track_errors += 1
+
     def reset(self) -> None:
         """Forget the car (the station switched cars): pose, trail, ghost and track."""
         with self._lock:

@@ -302,7 +302,7 @@ def test_no_command_is_left_alone_whatever_rounding_left_in_the_balance() -> Non
 
 def test_a_vanishing_command_does_not_divide_by_zero() -> None:
     """A car left at rest decays towards zero for minutes: a command whose square underflows
-    is left alone (it was a ZeroDivisionError in the live loop)."""
+    is left alone instead of dividing by zero."""
     for x0 in (1e-160, -1e-170, 5e-324):
         for g in (0.1, 0.0):
             x, y = law._termination_pc(-1e-300, -1e-300, x0, 0.0, g, 0.005)
