@@ -83,10 +83,11 @@ def run(argv: Sequence[str]) -> int:
     return 0
 
 
-USAGE = """usage: teleop-bench {run,live,flood,fleet} ...
+USAGE = """usage: teleop-bench {run,live,tick,flood,fleet} ...
 
   teleop-bench run [CASES.json] [--out DIR] ...   the paper matrix or a case file (simulated)
   teleop-bench live [--duration S] ...            the live benchmark: station and vehicle over zenoh
+  teleop-bench tick [--ticks N] ...               one live tick's cost, in process (no zenoh)
   teleop-bench flood URL RATE SECONDS [CONNS]     a REST flood of the station (used by live)
   teleop-bench fleet --cars N [N ...] ...         N cars and stations through a zenoh router
 
@@ -103,6 +104,10 @@ def main(argv: Sequence[str] | None = None) -> None:
         from teleop_bench.live import main as live_main
 
         raise SystemExit(live_main(args[1:]))
+    if sub == "tick":
+        from teleop_bench.tick import main as tick_main
+
+        raise SystemExit(tick_main(args[1:]))
     if sub == "flood":
         from teleop_bench.flood import main as flood_main
 
