@@ -39,7 +39,7 @@ from teleop_core.law import (
     filter_gain,
     operator_out,
     operator_state,
-    operator_step,
+    operator_steps,
     pedal_scale,
     resize_tank,
     smith_history_steps,
@@ -245,7 +245,8 @@ class OperatorController:
         self._arm_until = -math.inf
         compile_operator_step()
         self.law = operator_state(1, smith_history_steps(2 * MAX_DELAY_S, MAX_JITTER_S, period_s))
-        """The control law's state (:func:`teleop_core.law.operator_step` at batch 1)."""
+        """The control law's state (:func:`teleop_core.law.operator_step` at batch 1: the loop
+        calls :func:`~teleop_core.law.operator_steps` over its one element)."""
         self._law_out = operator_out(1)
         self._law_params = self._params_for(config.current)
         self._x_o = np.zeros((1, 2))
@@ -369,9 +370,9 @@ class OperatorController:
         arrays every tick, refilled in place."""
         self._law_args = (
             self.law, self._law_params, self._x_o, self._u_recv, self._budget, self._rtt,
-            self._advance, self.period_s, self._law_out,
+            self._advance, self.period_s, self._law_out, 0, 1,
         )  # fmt: skip
-        return entry_for(operator_step, *self._law_args)
+        return entry_for(operator_steps, *self._law_args)
 
     def _apply_config(self, cfg: LiveConfig, now_s: float) -> None:
         """A new configuration at the tick boundary. Switching the Smith predictor on (or

@@ -202,7 +202,7 @@ def measure(ticks: int, rate_hz: float) -> dict[str, Any]:
         pair.step()
     for u in undo:
         u()
-    vehicle_args = (*pair.car._law_args, 0.0, period, pair.car._law_out)
+    vehicle_args = (*pair.car._law_args, 0.0, period, pair.car._law_out, 0, 1)
     fig["law"] = {
         "station": {
             "step_us": _us(law["station"]),

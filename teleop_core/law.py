@@ -1419,8 +1419,10 @@ def entry_for(dispatcher: Any, *args: Any) -> Callable[..., None]:
 
 
 def compile_operator_step() -> None:
-    """Compile (or load from the cache) :func:`operator_step` for the live loop's signature, so
-    that the first tick does not wait for the compiler."""
+    """Compile (or load from the cache) the live loop's step, :func:`operator_steps` over one
+    element, so that the first tick does not wait for the compiler. The loop calls it rather
+    than the wrapper :func:`operator_step`: each level of compiled calls optimizes again all
+    the code it inlines, so one level less is a second less of the first start."""
     p = OperatorParams(
         b=np.ones((1, 2)),
         matched=np.ones(1, dtype=bool),
@@ -1436,12 +1438,14 @@ def compile_operator_step() -> None:
     )
     st = operator_state(1, 4)
     z = np.zeros((1, 2))
-    operator_step(st, p, z, z, z, np.zeros(1), np.ones(1, dtype=np.int64), 0.01, operator_out(1))
+    rtt, advance = np.zeros(1), np.ones(1, dtype=np.int64)
+    operator_steps(st, p, z, z, z, rtt, advance, 0.01, operator_out(1), 0, 1)
     smith_settle(st, p, z)
 
 
 def compile_vehicle_step() -> None:
-    """Compile (or load from the cache) :func:`vehicle_step` for the live loop's signature."""
+    """Compile (or load from the cache) the live loop's step, :func:`vehicle_steps` over one
+    element (as :func:`compile_operator_step`)."""
     p = VehicleLawParams(
         b=np.ones((1, 2)),
         matched=np.ones(1, dtype=bool),
@@ -1458,7 +1462,8 @@ def compile_vehicle_step() -> None:
     )
     z = np.zeros((1, 2))
     st = vehicle_state(1)
-    vehicle_step(st, p, np.ones(1, dtype=bool), np.zeros(1), z, z, z, 0.0, 0.01, vehicle_out(1))
+    new, stamp = np.ones(1, dtype=bool), np.zeros(1)
+    vehicle_steps(st, p, new, stamp, z, z, z, 0.0, 0.01, vehicle_out(1), 0, 1)
 
 
 @_jit

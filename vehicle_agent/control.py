@@ -54,7 +54,7 @@ from teleop_core.law import (
     vehicle_out,
     vehicle_rows,
     vehicle_state,
-    vehicle_step,
+    vehicle_steps,
 )
 from teleop_core.livelink import LiveLink, Released
 from teleop_core.modes import Encoder, Mode, Predictor
@@ -254,7 +254,8 @@ class VehicleController:
         self.servo = Bumpless(config.bumpless_s)
         compile_vehicle_step()
         self.law = vehicle_state(1)
-        """The control law's state (:func:`teleop_core.law.vehicle_step` at batch 1)."""
+        """The control law's state (:func:`teleop_core.law.vehicle_step` at batch 1: the loop
+        calls :func:`~teleop_core.law.vehicle_steps` over its one element)."""
         self._law_out = vehicle_out(1)
         # the law's servo applies the car's setpoint rate limit itself (as the bench can)
         servo = replace(config.params, max_accel_mps2=config.limits.max_accel_mps2)
@@ -264,7 +265,7 @@ class VehicleController:
         self._law_lc: LinkConfig | None = None
         """The active tuple and link configuration :attr:`_law_params` were last checked for."""
         self._law_params: VehicleLawParams | None = None
-        self._step: Callable[..., None] = vehicle_step
+        self._step: Callable[..., None] = vehicle_steps
         self._law_args: tuple[object, ...] = ()
         """The law's compiled step for the current parameters (:func:`entry_for`)."""
         self._new = np.zeros(1, dtype=bool)
@@ -415,7 +416,9 @@ class VehicleController:
             self._budget,
             self._y_r,
         )
-        self._step = entry_for(vehicle_step, *self._law_args, 0.0, self.cfg.period_s, self._law_out)
+        self._step = entry_for(
+            vehicle_steps, *self._law_args, 0.0, self.cfg.period_s, self._law_out, 0, 1
+        )
         return params
 
     def link_ok(self, now_s: float) -> bool:
@@ -469,7 +472,7 @@ class VehicleController:
         out = self._law_out
         # the law runs at the nominal period: a late tick is an overrun (counted), not a
         # longer step of the controller
-        self._step(*self._law_args, now_s, period, out)
+        self._step(*self._law_args, now_s, period, out, 0, 1)
         u_r = out.u_r
         energy = out.energy
         # the feedback carries the last measurement and this tick's port output, nothing the
