@@ -197,10 +197,14 @@ class DelayLink:
 
     def draw_block(self) -> tuple[Array, NDArray[np.bool_]]:
         """The next ``block`` steps' extra delay (s) and kept mask per case, ``(block, B)``:
-        each case's generator draws its normals, then its uniforms, a block at a time."""
-        z = np.empty((self.block, self.batch))
-        p = np.empty((self.block, self.batch))
+        each case's generator draws its normals, then its uniforms, a block at a time. A case
+        with neither jitter nor loss draws nothing: its draws would be multiplied by zero and
+        compared with zero (no extra delay, every sample kept)."""
+        z = np.zeros((self.block, self.batch))
+        p = np.ones((self.block, self.batch))
         for i, rng in enumerate(self._rngs):
+            if self.jitter_s[i] == 0.0 and self.loss[i] == 0.0:
+                continue
             z[:, i] = rng.standard_normal(self.block)
             p[:, i] = rng.random(self.block)
         z = np.clip(z, -JITTER_TAIL_SIGMAS, JITTER_TAIL_SIGMAS) * self.jitter_s

@@ -383,7 +383,9 @@ def run_steps(
     The cases are independent, so they run :data:`GROUP` at a time through all the steps: a
     group's ring buffers stay in cache (all cases at every step would stream every ring through
     memory at every step). A group stops at its longest case's end, and a case is observed only
-    up to its own: what a case reports does not depend on the cases it runs with.
+    up to its own: what a case reports does not depend on the cases it runs with. Cases at the
+    group's end that have ended are no longer stepped (:func:`simulate` sorts a batch longest
+    first, so there they all are), so a group costs each case its own steps.
     """
     B = speed.shape[0]
     M = sc.maneuver.shape[1]
@@ -393,6 +395,8 @@ def run_steps(
         for i in range(lo, hi):
             end = max(end, obs.n_steps[i])
         for n in range(n0, min(n1, end)):
+            while obs.n_steps[hi - 1] <= n:  # the group's last cases have ended: not stepped
+                hi -= 1
             k = k0 + n - n0
             now = n * dt
             # operator side: the newest vehicle sample, the operator's command, the step
