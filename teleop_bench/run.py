@@ -1,4 +1,4 @@
-"""Running cases: chunks of the batch in worker processes (the core is single-threaded numpy),
+"""Running cases: chunks of the batch in worker processes (the compiled loop is single-threaded),
 a shared step counter for the progress bar, and the wall time of each chunk."""
 
 from __future__ import annotations
@@ -7,9 +7,11 @@ import multiprocessing as mp
 import os
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, wait
 from multiprocessing.sharedctypes import Synchronized
 
+from teleop_core.modes import Mode, Predictor
+from teleop_core.passivity import guard_by_default
 from teleop_core.sim import CaseOutcome, SimCase, simulate
 
 _counter: Synchronized[int] | None = None
@@ -40,43 +42,66 @@ def total_steps(cases: Sequence[SimCase]) -> int:
     return sum(longest.values())
 
 
-BATCH_OVERHEAD_CASES = 40
-"""A numpy step costs about as much fixed overhead as this many cases of per-element work, so a
-batch's cost is ``steps × (overhead + cases)``."""
+MODE_STEP_COST = {
+    Mode.RAW: 0.9,
+    Mode.RAW_TDPA: 0.95,
+    Mode.WAVE: 1.0,
+    Mode.WAVE_FILTER: 1.0,
+    Mode.WAVE_SMITH: 2.6,
+    Mode.WAVE_MJ: 4.1,
+    Mode.WAVE_PREDICTORS: 4.5,
+}
+"""CPU time of one step of a case in each mode, relative to a plain wave case, with the mode's
+own passivity layer and the default predictors (measured on single-mode batches,
+docs/performance.md): the Smith model's step, the vehicle predictor's bookkeeping and the
+minimum-jerk fit cost several times the rest of the loop."""
+GUARD_STEP_COST = 0.5
+"""What the passivity layer adds to a step (or saves, where a case turns its mode's off)."""
+PREDICTOR_STEP_SAVING = {Predictor.MJ: 0.0, Predictor.LINEAR: 0.6, Predictor.ZOH: 1.0}
+"""What a speed predictor other than the minimum-jerk fit saves of a predictor mode's step."""
+LINK_NOISE_STEP_COST = 0.2
+"""What jitter or loss adds (the links' random draws)."""
+MANEUVER_STEP_COST = 0.3
+"""What a moving steering channel adds (scenario maneuver)."""
+
+
+def step_cost(case: SimCase) -> float:
+    """The relative CPU time of one step of ``case`` in the compiled loop (a plain wave case
+    is 1): its mode, passivity layer, speed predictor, link noise and scenario."""
+    cost = MODE_STEP_COST[case.mode]
+    if case.mode.uses_waves and case.guarded != guard_by_default(case.mode):
+        cost += GUARD_STEP_COST if case.guarded else -GUARD_STEP_COST
+    if case.mode.uses_vehicle_predictor:
+        cost -= PREDICTOR_STEP_SAVING[case.predictor]
+    if case.jitter_s > 0 or case.loss > 0:
+        cost += LINK_NOISE_STEP_COST
+    if case.scenario == "maneuver":
+        cost += MANEUVER_STEP_COST
+    return cost
+
+
+def case_cost(case: SimCase) -> float:
+    """The relative CPU time of a whole case: its steps times :func:`step_cost` (a batch steps
+    each case only up to its own end, so a case's cost does not depend on the others')."""
+    return round(case.duration_s / case.dt_s) * step_cost(case)
 
 
 def chunks(cases: Sequence[SimCase], n: int) -> list[list[int]]:
-    """Split case indices into at most ``n`` chunks with the smallest slowest chunk.
+    """Split case indices into at most ``n`` chunks of about equal :func:`case_cost`.
 
-    A batch runs to its longest case, so cases are sorted longest first and cut into contiguous
-    runs; the cuts minimize the largest ``steps × (overhead + cases)`` (dynamic programming).
+    Longest processing time first: the costliest case goes to the chunk with the least cost
+    so far (within 4/3 of the best split; with many small cases at the end, close to it). A
+    chunk's indices are in the order of ``cases``.
     """
-    steps = [round(c.duration_s / c.dt_s) for c in cases]
-    order = sorted(range(len(cases)), key=lambda i: -steps[i])
-    total = len(order)
-    parts = max(1, min(n, total))
-
-    def cost(a: int, b: int) -> int:  # cases order[a:b], the longest first
-        return steps[order[a]] * (BATCH_OVERHEAD_CASES + b - a)
-
-    inf = float("inf")
-    best = [[inf] * (total + 1) for _ in range(parts + 1)]
-    cut = [[0] * (total + 1) for _ in range(parts + 1)]
-    best[0][0] = 0.0
-    for k in range(1, parts + 1):
-        for b in range(1, total + 1):
-            for a in range(k - 1, b):
-                value = max(best[k - 1][a], cost(a, b))
-                if value < best[k][b]:
-                    best[k][b], cut[k][b] = value, a
-    k = min(range(1, parts + 1), key=lambda j: (best[j][total], j))
-    out: list[list[int]] = []
-    b = total
-    while k > 0:
-        a = cut[k][b]
-        out.append(order[a:b])
-        b, k = a, k - 1
-    return out[::-1]
+    parts = max(1, min(n, len(cases)))
+    costs = [case_cost(c) for c in cases]
+    load = [0.0] * parts
+    out: list[list[int]] = [[] for _ in range(parts)]
+    for i in sorted(range(len(cases)), key=lambda i: (-costs[i], i)):
+        k = min(range(parts), key=lambda j: (load[j], j))
+        out[k].append(i)
+        load[k] += costs[i]
+    return [sorted(part) for part in out if part]
 
 
 def default_workers() -> int:
@@ -88,6 +113,8 @@ def run_cases(
 ) -> tuple[list[CaseOutcome], list[float], float]:
     """Outcomes in order, each case's share of its chunk's wall time, and the total wall time."""
     start = time.perf_counter()
+    if not cases:
+        return [], [], 0.0
     parts = chunks(cases, workers)
     outcomes: list[CaseOutcome | None] = [None] * len(cases)
     walls = [0.0] * len(cases)
@@ -105,7 +132,7 @@ def run_cases(
         ]
         seen = 0
         while not all(f.done() for f in futures):
-            time.sleep(0.1)
+            wait(futures, timeout=0.1)  # returns as soon as the last chunk is done
             now = counter.value
             if progress is not None and now > seen:
                 progress(now - seen)

@@ -375,12 +375,14 @@ def run_steps(
     pose: Array,
     seen: SeenState,
     course: bool,
+    group: int,
 ) -> None:  # pragma: no cover - compiled
     """Steps ``n0 .. n1-1`` of the closed loop (the class docstring's order); ``k0`` is step
     ``n0``'s row in the links' draw blocks ``z_*, kept_*`` ``(block, B)``. ``x_in``
     ``(B, n1 - n0, 2)``, if not empty, replaces the operator models' commands.
 
-    The cases are independent, so they run :data:`GROUP` at a time through all the steps: a
+    The cases are independent, so they run ``group`` (:data:`GROUP`) at a time through all the
+    steps: a
     group's ring buffers stay in cache (all cases at every step would stream every ring through
     memory at every step). A group stops at its longest case's end, and a case is observed only
     up to its own: what a case reports does not depend on the cases it runs with. Cases at the
@@ -389,8 +391,8 @@ def run_steps(
     """
     B = speed.shape[0]
     M = sc.maneuver.shape[1]
-    for lo in range(0, B, GROUP):
-        hi = min(lo + GROUP, B)
+    for lo in range(0, B, group):
+        hi = min(lo + group, B)
         end = n0
         for i in range(lo, hi):
             end = max(end, obs.n_steps[i])
@@ -767,6 +769,7 @@ class ClosedLoop:
                 self.pose,
                 self.seen,
                 self.course,
+                GROUP,
             )
             self.n = end
 

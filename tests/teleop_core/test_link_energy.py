@@ -154,3 +154,14 @@ def test_guard_passes_a_clean_delay_untouched() -> None:
         out = guard.deliver(history[k], budgets[k], dt)
         assert out[0, 0] == history[k][0, 0]
     assert guard.scaled[0, 0] == 0
+
+
+def test_a_case_without_jitter_or_loss_draws_nothing() -> None:
+    rngs = _rngs(2)
+    before = [r.bit_generator.state for r in rngs]
+    link = DelayLink(2, 1, 0.001, 0.1, rngs, jitter_s=[0.0, 0.004], loss=[0.0, 0.0])
+    z, kept = link.draw_block()
+    assert rngs[0].bit_generator.state == before[0]  # nothing drawn: its draws change nothing
+    assert rngs[1].bit_generator.state != before[1]
+    assert np.all(z[:, 0] == 0.0) and np.all(kept[:, 0])
+    assert np.any(z[:, 1] != 0.0)

@@ -208,3 +208,21 @@ def test_rest_validation_imports_no_simulator() -> None:
         tree = ast.parse((ROOT / "station" / name).read_text(encoding="utf-8"))
         modules = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
         assert "teleop_core.sim" not in modules, name
+
+
+def test_an_ended_case_is_no_longer_stepped() -> None:
+    """The batch sorted longest first: once the short case has ended, its car stands where its
+    own run left it, though the longer case goes on."""
+    short = SimCase(
+        "s", scenario="tracking", mode=Mode.WAVE, delay_s=0.2, duration_s=3.0, dt_s=0.002
+    )
+    longer = SimCase(
+        "l", scenario="tracking", mode=Mode.WAVE, delay_s=0.2, duration_s=6.0, dt_s=0.002
+    )
+    alone = ClosedLoop([short])
+    alone.run()
+    both = ClosedLoop([longer, short])
+    both.run()
+    assert both.n == 3000 and alone.n == 1500
+    assert both.speed[1] == alone.speed[0] and both.steer[1] == alone.steer[0]
+    assert both.veh.setpoint[1, 0] == alone.veh.setpoint[0, 0]
