@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import signal
 import socket
@@ -54,13 +55,29 @@ def stop(procs: Sequence[subprocess.Popen[bytes]], timeout_s: float = 5.0) -> No
                 p.wait()
 
 
+def _seconds(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number of seconds, got {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be > 0 and finite, got {text!r}")
+    return v
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     ap = argparse.ArgumentParser(prog="teleop-demo", description=__doc__.split("\n\n")[0])
     ap.add_argument("--port", type=int, default=8000)
     ap.add_argument("--viser-port", type=int, default=8080)
     ap.add_argument("--zenoh-port", type=int, default=0, help="vehicle's zenoh port (0: any free)")
     ap.add_argument("--vehicle-id", default="car0")
-    ap.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for the vehicle")
+    ap.add_argument(
+        "--timeout",
+        type=_seconds,
+        default=120.0,
+        help="seconds to wait for the vehicle (default 120: a first start compiles the control "
+        "law, about 20 s on two cores, longer on a busy machine)",
+    )
     ap.add_argument(
         "--camera",
         choices=("sim", "none"),
