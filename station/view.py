@@ -290,6 +290,14 @@ class LiveView:
 
     def _build_scene(self) -> None:
         scene = self.server.scene
+        # no image-based lighting (viser's default HDRI): a grid and two boxes need only the
+        # default lights, and without a GPU (software WebGL, as in headless Chromium or a VM)
+        # the HDRI alone brings the view from ~30 to under 1 frame per second; a hemisphere light
+        # keeps the boxes' sides visible
+        scene.configure_environment_map(None)
+        scene.add_light_hemisphere(
+            "/sky", sky_color=(255, 255, 255), ground_color=(120, 120, 130), intensity=1.5
+        )
         scene.add_grid("/grid", width=60.0, height=60.0, cell_size=1.0, section_size=5.0)
         self.car = scene.add_box(
             "/car", color=(30, 90, 200), dimensions=(0.5, 0.3, 0.15), position=(0.0, 0.0, 0.075)

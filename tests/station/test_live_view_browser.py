@@ -1,9 +1,13 @@
 """The viser live view in a real Chromium against a real station and simulated vehicle: it
 renders without page errors, its plots change during a run, and its controls share the one
-configuration path with REST in both directions."""
+configuration path with REST in both directions.
+
+The run's screenshot goes to ``test-artifacts/live_view.png``; with ``TELEOP_REFRESH_DOCS=1`` it
+also replaces ``docs/live_view.png`` (the README's picture)."""
 
 from __future__ import annotations
 
+import os
 import shutil
 import time
 from collections.abc import Iterator
@@ -23,6 +27,8 @@ from tests.station.live import (
 )
 
 ROOT = ARTIFACTS.parent
+REFRESH_DOCS = os.environ.get("TELEOP_REFRESH_DOCS") == "1"
+"""Copy the run's screenshot over the README's picture (docs/live_view.png)."""
 
 
 @pytest.fixture(scope="module")
@@ -63,11 +69,12 @@ def page(viser_system: LiveStation) -> Iterator[Page]:
         assert errors == [], errors
 
 
-def _plot_png(page: Page) -> bytes:
-    """The first plot's pixels (a clip: the element redraws 25 times a second, never 'stable')."""
-    box = page.locator(".uplot").first.bounding_box()
-    assert box is not None
-    return page.screenshot(clip=box, animations="allow", timeout=90_000)
+def _plot_png(page: Page) -> str:
+    """The first plot's pixels, as its canvas holds them (a PNG data URL): read in the page, not
+    through a screenshot, which waits for the compositor's next frame of the whole page (the
+    software-rendered 3D scene included)."""
+    png: str = page.locator(".uplot canvas").first.evaluate("c => c.toDataURL('image/png')")
+    return png
 
 
 def test_live_view_plots_change_during_a_run(viser_system: LiveStation, page: Page) -> None:
@@ -85,7 +92,8 @@ def test_live_view_plots_change_during_a_run(viser_system: LiveStation, page: Pa
         page.add_style_tag(content='[class*="Notification"] { display: none !important; }')
         ARTIFACTS.mkdir(exist_ok=True)
         page.screenshot(path=str(ARTIFACTS / "live_view.png"), timeout=90_000)
-        shutil.copy(ARTIFACTS / "live_view.png", ROOT / "docs" / "live_view.png")
+        if REFRESH_DOCS:
+            shutil.copy(ARTIFACTS / "live_view.png", ROOT / "docs" / "live_view.png")
         wait_until(lambda: c.get("/api/runs/run-1").json()["status"] != "running", 30, "the run")
 
 
