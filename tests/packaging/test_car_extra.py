@@ -1,5 +1,5 @@
 """The car's install: ``pip install '.[vehicle]'`` into a fresh venv (packages from the index,
-through pip's cache when it has them; about 30 s) has none of the station's or the bench's
+through pip's cache when it has them; about 20 s) has none of the station's or the bench's
 libraries, and its ``vehicle-agent --backend sim`` runs: its liveliness token is seen over zenoh
 on 127.0.0.1 and SIGTERM stops it cleanly."""
 
@@ -23,13 +23,25 @@ ROOT = Path(__file__).resolve().parents[2]
 STATION_ONLY = ("fastapi", "uvicorn", "viser", "matplotlib", "foxglove-sdk", "mcap", "tqdm")
 
 
+def _pip(venv: Path) -> list[str]:
+    """This interpreter's pip acting on ``venv`` (``--python``): the venv is made without pip of
+    its own, which saves installing one into it; what gets resolved and installed is the same."""
+    return [
+        sys.executable, "-m", "pip", "--disable-pip-version-check",
+        "--python", str(venv / "bin" / "python"),
+    ]  # fmt: skip
+
+
 @pytest.fixture(scope="module")
 def car_venv(tmp_path_factory: pytest.TempPathFactory) -> Path:
     venv = tmp_path_factory.mktemp("car") / "venv"
-    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
-    pip = [str(venv / "bin" / "python"), "-m", "pip", "--disable-pip-version-check"]
+    subprocess.run(
+        [sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120
+    )
+    # no byte-compiling of every installed module (a third of the install's time): the agent
+    # compiles what it imports when it starts
     out = subprocess.run(
-        [*pip, "install", "--quiet", f"{ROOT}[vehicle]"],
+        [*_pip(venv), "install", "--quiet", "--no-compile", f"{ROOT}[vehicle]"],
         capture_output=True,
         text=True,
         timeout=300,
@@ -40,7 +52,7 @@ def car_venv(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_the_car_extra_has_none_of_the_station_libraries(car_venv: Path) -> None:
     out = subprocess.run(
-        [str(car_venv / "bin" / "python"), "-m", "pip", "list", "--format", "json"],
+        [*_pip(car_venv), "list", "--format", "json"],
         capture_output=True,
         text=True,
         timeout=60,
