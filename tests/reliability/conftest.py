@@ -1,5 +1,6 @@
 """One real vehicle-agent process (sim backend, fast plant) and one real station (uvicorn in a
-thread, token configured) shared by the module, plus a raw zenoh tap on their traffic."""
+thread, token configured) shared by the module, plus a raw zenoh tap on their traffic; and for
+the tests that kill or flood station processes, one vehicle process per module (``car``)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import httpx
 import pytest
 
 from tests.reliability.helpers import AUTH, TOKEN, VEHICLE_ENV, WATCHDOG_S, Tap
+from tests.reliability.procs import vehicle
 from tests.station.live import (
     LiveStation,
     Proc,
@@ -88,3 +90,18 @@ def openapi(system: System) -> Any:
         {"seed": 7, "generation": {"mode": "all", "max-examples": 25}}
     )
     return schemathesis.openapi.from_url(system.station.url + "/openapi.json", config=config)
+
+
+@pytest.fixture(scope="module")
+def car() -> Iterator[tuple[str, Proc, Tap]]:
+    """A vehicle process (``python -m vehicle_agent.cli``) and a tap on its traffic, for the
+    tests that start, kill and flood station processes against it."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    v = vehicle(endpoint)
+    try:
+        wait_until(lambda: "ready" in v.output or v.p.poll() is not None, 30, "the agent")
+        tap = Tap(endpoint)
+        yield endpoint, v, tap
+        tap.close()
+    finally:
+        v.close()
