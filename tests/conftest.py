@@ -1,4 +1,4 @@
-"""How the suite is shared out over the test workers (``-n 2 --dist loadgroup
+"""How the suite is shared out over the test workers (``-n 3 --dist loadgroup
 --no-loadscope-reorder``, pyproject.toml; measurements in docs/performance.md).
 
 - Each test file is one unit of work, run by one worker (its module-scoped processes start
@@ -27,22 +27,23 @@ BROWSER_FILES = frozenset(
 BROWSER_GROUP = "chromium"
 
 SECONDS = {
-    BROWSER_GROUP: 240,
-    "tests/reliability/test_processes.py": 120,
-    "tests/reliability/test_sigterm.py": 100,
+    BROWSER_GROUP: 400,
+    "tests/reliability/test_processes.py": 125,
+    "tests/reliability/test_sigterm.py": 110,
     "tests/reliability/test_link_faults.py": 90,
-    "tests/packaging/test_car_extra.py": 50,
-    "tests/docker/test_topology.py": 55,
+    "tests/packaging/test_car_extra.py": 60,
+    "tests/reliability/test_openapi_fuzz.py": 60,
     "tests/teleop_bench/test_live_bench.py": 50,
-    "tests/station/test_station_process.py": 45,
-    "tests/reliability/test_openapi_fuzz.py": 45,
-    "tests/teleop_bench/test_course_bench.py": 35,
+    "tests/docker/test_topology.py": 45,
     "tests/station/test_station_api.py": 35,
-    "tests/teleop_bench/test_bench.py": 30,
-    "tests/teleop_core/test_course.py": 25,
-    "tests/teleop_core/test_track.py": 25,
-    "tests/reliability/test_flood.py": 25,
-    "tests/vehicle_agent/test_camera.py": 22,
+    "tests/station/test_station_process.py": 30,
+    "tests/vehicle_agent/test_ros2_backend.py": 27,
+    "tests/teleop_bench/test_bench.py": 26,
+    "tests/reliability/test_flood.py": 24,
+    "tests/teleop_runtime/test_link_security.py": 22,
+    "tests/vehicle_agent/test_agent_zenoh.py": 16,
+    "tests/teleop_core/test_course.py": 16,
+    "tests/teleop_bench/test_course_bench.py": 15,
 }
 """Seconds a unit takes in the full suite on the 2-core test machine (rounded; from
 ``--durations``), for the order in which units start. Only the order matters: a stale figure

@@ -77,7 +77,9 @@ def test_the_car_install_runs_the_sim_agent(car_venv: Path) -> None:
     try:
         session = zenoh.open(zenoh_config("peer", connect=[endpoint]))
         try:
-            deadline = time.monotonic() + 20
+            # the first start of a fresh install compiles the core's numba code (no cache yet):
+            # up to about a minute on a loaded 2-core machine
+            deadline = time.monotonic() + 120
             seen = False
             while not seen and time.monotonic() < deadline and agent.poll() is None:
                 replies = session.liveliness().get(vehicle_keys("car0").alive, timeout=0.5)
