@@ -1,4 +1,4 @@
-"""How the suite is shared out over the test workers (``-n 3 --dist loadgroup
+"""How the suite is shared out over the test workers (``-n 2 --dist loadgroup
 --no-loadscope-reorder``, pyproject.toml; measurements in docs/performance.md).
 
 - Each test file is one unit of work, run by one worker (its module-scoped processes start
