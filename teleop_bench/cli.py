@@ -51,7 +51,7 @@ def run(argv: Sequence[str]) -> int:
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     with tqdm(
-        total=total_steps(cases),
+        total=total_steps(cases, args.workers),
         unit="step",
         unit_scale=True,
         file=sys.stderr,

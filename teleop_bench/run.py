@@ -34,12 +34,18 @@ def _run_chunk(cases: list[SimCase]) -> tuple[list[CaseOutcome], float]:
     return out, time.perf_counter() - start
 
 
-def total_steps(cases: Sequence[SimCase]) -> int:
-    """Steps the batches take: each group of equal ``dt_s`` runs to its longest case."""
-    longest: dict[float, int] = {}
-    for c in cases:
-        longest[c.dt_s] = max(longest.get(c.dt_s, 0), round(c.duration_s / c.dt_s))
-    return sum(longest.values())
+def total_steps(cases: Sequence[SimCase], workers: int = 1) -> int:
+    """Steps the batches of :func:`run_cases` take (what its progress counts): each chunk
+    (:func:`chunks`) simulates its cases in batches of equal ``dt_s`` (course cases apart,
+    :func:`teleop_core.sim.simulate`), each batch to its longest case."""
+    total = 0
+    for part in chunks(cases, workers):
+        longest: dict[tuple[float, bool], int] = {}
+        for c in (cases[i] for i in part):
+            key = (c.dt_s, c.scenario == "course")
+            longest[key] = max(longest.get(key, 0), round(c.duration_s / c.dt_s))
+        total += sum(longest.values())
+    return total
 
 
 MODE_STEP_COST = {

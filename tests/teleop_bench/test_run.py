@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from teleop_bench.cases import default_cases
-from teleop_bench.run import case_cost, chunks, step_cost
+from teleop_bench.run import case_cost, chunks, run_cases, step_cost, total_steps
 from teleop_core.modes import Mode, Predictor
 from teleop_core.sim import SimCase
 
@@ -36,3 +36,19 @@ def test_chunks_of_few_cases() -> None:
     assert chunks(cases, 4) == [[1], [0]]
     assert chunks(cases, 1) == [[0, 1]]
     assert chunks([], 2) == []
+
+
+def test_the_progress_bar_total_is_the_steps_the_chunks_report() -> None:
+    cases = [
+        SimCase("a", duration_s=2.0),
+        SimCase("b", duration_s=3.0, mode=Mode.WAVE_SMITH),
+        SimCase("c", duration_s=1.0, dt_s=0.002),
+        SimCase("d", duration_s=2.5, dt_s=0.002, mode=Mode.RAW),
+    ]
+    for workers in (1, 2):
+        done: list[int] = []
+        outcomes, _, _ = run_cases(cases, workers, done.append)
+        assert len(outcomes) == len(cases)
+        assert sum(done) == total_steps(cases, workers)
+    assert total_steps(cases, 2) > total_steps(cases, 1)  # two chunks: two batches per dt
+    assert total_steps([], 2) == 0
