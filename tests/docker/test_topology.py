@@ -253,9 +253,13 @@ def test_two_cars_and_two_stations_through_the_router(topology: Topology) -> Non
             time.sleep(0.2)
         assert owners == {"car0": "station-1", "car1": "station-2"}, topology.logs()
         topology.request("POST", "/api/vehicle", {"vehicle_id": "car1"})
+        # the role follows from the car's feedback at once, the owner's name from its next
+        # status (10 Hz): wait for both
         deadline = time.monotonic() + 10.0
-        while topology.request("GET", "/api/control")["role"] != "observer":
-            assert time.monotonic() < deadline, topology.logs()
+        while (ctl := topology.request("GET", "/api/control"))["role"] != "observer" or ctl[
+            "owner_name"
+        ] != "station-2":
+            assert time.monotonic() < deadline, (ctl, topology.logs())
             time.sleep(0.1)
         with pytest.raises(urllib.error.HTTPError) as refused:
             topology.request("POST", "/api/arm")
