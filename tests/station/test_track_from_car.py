@@ -60,7 +60,9 @@ def test_the_station_draws_and_drives_the_cars_own_track(own_track: Path) -> Non
             run = c.get(f"/api/runs/{run_id}").json()
             assert run["status"] == "done", run
             course = run["metrics"]["course"]
-            assert course["progress_m"] > 2.0 and course["off_track_s"] == 0.0, course
+            # the state says why a car did not move (a tripped watchdog, a refusal)
+            why = (course, c.get("/api/state").json(), car.output[-2000:])
+            assert course["progress_m"] > 2.0 and course["off_track_s"] == 0.0, why
             assert course["lap_length_m"] == pytest.approx(want.length, rel=1e-12)
     finally:
         car.close()
