@@ -65,8 +65,14 @@ class SharedRecord:
         self._body = struct.Struct("<Q" + fmt)
         self._rec = struct.Struct(f"<{self._body.size}sI")
         self.size = self._rec.size
+        """Bytes the record takes in the buffer (:meth:`size_of`)."""
         self.seq = 0
         """The last sequence number written by this side."""
+
+    @staticmethod
+    def size_of(fmt: str) -> int:
+        """Bytes a record of values ``fmt`` takes: sequence number, values, CRC."""
+        return struct.calcsize(f"<{struct.calcsize('<Q' + fmt)}sI")
 
     def write(self, *values: float) -> None:
         self.seq += 1
@@ -86,8 +92,9 @@ class SharedRecord:
 
 POSE_FMT = "4d"
 """x, y, heading (m, m, rad) and the injected clock offset (s)."""
-STATS_FMT = "6Qd"
-"""frames, sent, oversize, errors, last_bytes, overruns; CPU time of the process (s)."""
+STATS_FMT = "6Q"
+"""frames, sent, oversize, errors, last_bytes, overruns (the process's CPU time the agent reads
+from ``/proc``: :meth:`CameraProcess.cpu_s`)."""
 STATS_FIELDS = ("frames", "sent", "oversize", "errors", "last_bytes", "overruns")
 
 
@@ -97,8 +104,7 @@ class SharedBlock:
 
     def __init__(self, fd: int) -> None:
         self.fd = fd
-        self._probe = SharedRecord(bytearray(64), 0, POSE_FMT)
-        size = self._probe.size + SharedRecord(bytearray(128), 0, STATS_FMT).size
+        size = SharedRecord.size_of(POSE_FMT) + SharedRecord.size_of(STATS_FMT)
         if os.fstat(fd).st_size < size:
             os.ftruncate(fd, size)
         self._map = mmap.mmap(fd, size)
@@ -320,8 +326,7 @@ class CameraProcess:
         got = None if self.shared.closed else self.shared.stats.read()
         counters: dict[str, Any] = dict.fromkeys(STATS_FIELDS, 0)
         if got is not None:
-            values = got[1]
-            counters = dict(zip(STATS_FIELDS, (int(v) for v in values[:-1]), strict=True))
+            counters = dict(zip(STATS_FIELDS, (int(v) for v in got[1]), strict=True))
         return {
             "source": self.args.camera,
             "state": self.state,
@@ -409,8 +414,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         while not done.wait(0.25) and not streamer.failed.is_set():
             st = streamer.stats()
-            t = os.times()
-            shared.stats.write(*(st[k] for k in STATS_FIELDS), t.user + t.system)
+            shared.stats.write(*(st[k] for k in STATS_FIELDS))
     finally:
         streamer.stop()
     if streamer.failed.is_set():
