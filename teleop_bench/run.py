@@ -12,7 +12,7 @@ from multiprocessing.sharedctypes import Synchronized
 
 from teleop_core.modes import Mode, Predictor
 from teleop_core.passivity import guard_by_default
-from teleop_core.sim import CaseOutcome, SimCase, simulate
+from teleop_core.sim import CaseOutcome, SimCase, batch_key, simulate
 
 _counter: Synchronized[int] | None = None
 
@@ -36,13 +36,13 @@ def _run_chunk(cases: list[SimCase]) -> tuple[list[CaseOutcome], float]:
 
 def total_steps(cases: Sequence[SimCase], workers: int = 1) -> int:
     """Steps the batches of :func:`run_cases` take (what its progress counts): each chunk
-    (:func:`chunks`) simulates its cases in batches of equal ``dt_s`` (course cases apart,
-    :func:`teleop_core.sim.simulate`), each batch to its longest case."""
+    (:func:`chunks`) simulates its cases in batches (:func:`teleop_core.sim.batch_key`), each
+    batch to its longest case."""
     total = 0
     for part in chunks(cases, workers):
         longest: dict[tuple[float, bool], int] = {}
         for c in (cases[i] for i in part):
-            key = (c.dt_s, c.scenario == "course")
+            key = batch_key(c)
             longest[key] = max(longest.get(key, 0), round(c.duration_s / c.dt_s))
         total += sum(longest.values())
     return total

@@ -382,12 +382,11 @@ def run_steps(
     ``(B, n1 - n0, 2)``, if not empty, replaces the operator models' commands.
 
     The cases are independent, so they run ``group`` (:data:`GROUP`) at a time through all the
-    steps: a
-    group's ring buffers stay in cache (all cases at every step would stream every ring through
-    memory at every step). A group stops at its longest case's end, and a case is observed only
-    up to its own: what a case reports does not depend on the cases it runs with. Cases at the
-    group's end that have ended are no longer stepped (:func:`simulate` sorts a batch longest
-    first, so there they all are), so a group costs each case its own steps.
+    steps: a group's ring buffers stay in cache (all cases at every step would stream every ring
+    through memory at every step). A group stops at its longest case's end, and a case is
+    observed only up to its own: what a case reports does not depend on the cases it runs with.
+    Cases at the group's end that have ended are no longer stepped (:func:`simulate` sorts a
+    batch longest first, so there they all are), so a group costs each case its own steps.
     """
     B = speed.shape[0]
     M = sc.maneuver.shape[1]
@@ -792,6 +791,12 @@ class ClosedLoop:
                 progress(self.n - before)
 
 
+def batch_key(case: SimCase) -> tuple[float, bool]:
+    """Which batch :func:`simulate` runs ``case`` in: cases of one ``dt_s`` together, course
+    cases apart (they run through :mod:`teleop_core.course`'s runner)."""
+    return case.dt_s, case.scenario == "course"
+
+
 def simulate(
     cases: Sequence[SimCase], progress: Callable[[int], None] | None = None
 ) -> list[CaseOutcome]:
@@ -804,8 +809,7 @@ def simulate(
     # longest first: the loop's groups of cases then end close together
     longest_first = sorted(range(len(cases)), key=lambda i: -cases[i].duration_s / cases[i].dt_s)
     for i in longest_first:
-        c = cases[i]
-        groups.setdefault((c.dt_s, c.scenario == "course"), []).append(i)
+        groups.setdefault(batch_key(cases[i]), []).append(i)
     for idxs in groups.values():
         for i, o in zip(idxs, _simulate_batch([cases[i] for i in idxs], progress), strict=True):
             out[i] = o
