@@ -107,8 +107,8 @@ class Pair:
         self.car = VehicleController(cfg, SimBackend(cfg.params), np.random.default_rng(1))
         self.n = 0
         self._start = 0.0
-        self.handoff = {"station": [0.0], "vehicle": [0.0]}
-        self.tick = {"station": [0.0], "vehicle": [0.0]}
+        self.handoff: dict[str, list[float]] = {"station": [], "vehicle": []}
+        self.tick: dict[str, list[float]] = {"station": [], "vehicle": []}
         self.op.arm(0.0)
 
     def _publish(self, data: bytes) -> None:

@@ -293,7 +293,6 @@ def read_track_csv(path: str | pathlib.Path, name: str | None = None) -> Track:
 
 def parse_track_csv(text: str, name: str, source: str) -> Track:
     """:func:`read_track_csv` of the text of such a file; errors name ``source`` and the line."""
-    p = source
     rows: list[list[float]] = []
     for lineno, raw in enumerate(text.splitlines(), start=1):
         line = raw.strip()
@@ -303,14 +302,14 @@ def parse_track_csv(text: str, name: str, source: str) -> Track:
             cols = [c.strip() for c in line.lstrip("#").split(",")]
             if len(cols) > 1 and any(c.endswith("_m") for c in cols) and tuple(cols) != CSV_COLUMNS:
                 raise ValueError(
-                    f"{p}:{lineno}: require header columns {', '.join(CSV_COLUMNS)}, got "
+                    f"{source}:{lineno}: require header columns {', '.join(CSV_COLUMNS)}, got "
                     f"{', '.join(cols)}"
                 )
             continue
         cells = [c.strip() for c in line.split(",")]
         if len(cells) != len(CSV_COLUMNS):
             raise ValueError(
-                f"{p}:{lineno}: require {len(CSV_COLUMNS)} fields ({', '.join(CSV_COLUMNS)}), "
+                f"{source}:{lineno}: require {len(CSV_COLUMNS)} fields ({', '.join(CSV_COLUMNS)}), "
                 f"got {len(cells)}"
             )
         row = []
@@ -318,22 +317,24 @@ def parse_track_csv(text: str, name: str, source: str) -> Track:
             try:
                 v = float(cell)
             except ValueError:
-                raise ValueError(f"{p}:{lineno}: {col} is not a number: {cell!r}") from None
+                raise ValueError(f"{source}:{lineno}: {col} is not a number: {cell!r}") from None
             if not math.isfinite(v):
-                raise ValueError(f"{p}:{lineno}: require finite {col}, got {cell!r}")
+                raise ValueError(f"{source}:{lineno}: require finite {col}, got {cell!r}")
             if col.startswith("w_") and v <= 0:
-                raise ValueError(f"{p}:{lineno}: require {col} > 0, got {cell!r}")
+                raise ValueError(f"{source}:{lineno}: require {col} > 0, got {cell!r}")
             row.append(v)
         rows.append(row)
     if len(rows) >= 2 and rows[-1][:2] == rows[0][:2]:
         rows.pop()
     if len(rows) < 3:
-        raise ValueError(f"{p}: require at least 3 vertices, got {len(rows)}")
+        raise ValueError(f"{source}: require at least 3 vertices, got {len(rows)}")
     data = np.array(rows)
     xy = data[:, :2]
     rep = np.flatnonzero(np.hypot(*(np.roll(xy, -1, axis=0) - xy).T) <= 1e-9)
     if rep.size:
-        raise ValueError(f"{p}: require distinct consecutive vertices, vertex {rep[0]} repeats")
+        raise ValueError(
+            f"{source}: require distinct consecutive vertices, vertex {rep[0]} repeats"
+        )
     return Track(name, xy, data[:, 2], data[:, 3])
 
 

@@ -1116,7 +1116,7 @@ CAMERA_STATES = ("running", "failed")
 def _camera_state(obj: dict[str, Any], what: str) -> str | None:
     v = obj.get("camera")
     if v is None or v in CAMERA_STATES:
-        return v if v is None else str(v)
+        return v
     raise WireError("malformed", f"{what}: camera must be one of {CAMERA_STATES} or null")
 
 
