@@ -66,6 +66,11 @@ def test_11_sigterm_with_clients_attached(tmp_path: Path) -> None:
                     ws.close()
             thr.close()
             tap.close()
+        except BaseException:
+            # a failed try also closes the pair already started for the next one
+            nxt[1].close()
+            nxt[2].proc.close()
+            raise
         finally:
             v.close()
             st.proc.close()
