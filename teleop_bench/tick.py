@@ -39,6 +39,7 @@ from station.inputs.manager import InputManager
 from station.inputs.script import ScriptedInput, ScriptSpec
 from station.operator import OperatorController
 from teleop_bench.live import machine
+from teleop_core.jit import NO_RUNTIME
 from teleop_core.law import entry_for
 from teleop_core.vehicle import VehicleParams
 from teleop_core.wire import VehicleFeedback, encode
@@ -164,11 +165,12 @@ def _timed(obj: Any, attr: str, into: list[float]) -> Callable[[], None]:
 
 def call_floor(args: tuple[Any, ...], calls: int = 5000) -> list[float]:
     """Per-call times of a compiled function taking ``args`` and doing nothing, through its
-    entry point: what calling the law from the interpreter costs before any of its work."""
+    entry point, compiled as the law is (no numba runtime): what calling the law from the
+    interpreter costs before any of its work."""
     names = ", ".join(f"a{i}" for i in range(len(args)))
     scope: dict[str, Any] = {}
     exec(f"def empty({names}):\n    return None\n", scope)
-    empty = entry_for(numba.njit(scope["empty"]), *args)
+    empty = entry_for(numba.njit(nogil=True, **NO_RUNTIME)(scope["empty"]), *args)
     out = []
     for _ in range(calls):
         t = time.perf_counter()

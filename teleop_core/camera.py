@@ -158,7 +158,7 @@ def _background(cam: Intrinsics) -> Image:
     return out
 
 
-@_jit
+@_jit(allocates=True)
 def _fill_quad(
     tex: Image, x0: float, y0: float, res: float, q: NDArray[np.float64], color: NDArray[np.uint8]
 ) -> None:
@@ -188,7 +188,7 @@ def _fill_quad(
                 tex[j, i, 2] = color[2]
 
 
-@_jit
+@_jit(allocates=True)
 def _fill_strip(
     tex: Image,
     x0: float,
@@ -283,7 +283,7 @@ def prepare_scene(
     return CameraScene(cam, st, fwd, left, haze, _background(cam), tex, origin, _cones(track, st))
 
 
-@_jit
+@_jit(allocates=True)
 def _ground(
     out: Image,
     fwd: NDArray[np.float32],
@@ -326,7 +326,7 @@ def _ground(
                     out[r, q, k] = np.uint8(grass[g, k] * b + hazec[k] * a)
 
 
-@_jit
+@_jit(allocates=True)
 def _cone_pass(
     out: Image,
     cones: NDArray[np.float64],

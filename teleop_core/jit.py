@@ -1,7 +1,8 @@
 """The compiler settings of the core's compiled code, and a disk cache that knows its sources.
 
-Every compiled function of the core is ``numba.njit(nogil=True)`` with numba's disk cache. Numba
-keys a cached function on its own file and bytecode only: a function that calls (and inlines)
+Every compiled function of the core is ``numba.njit(nogil=True)`` with numba's disk cache, and
+without numba's runtime unless it allocates (:func:`jit`). Numba keys a cached function on its
+own file and bytecode only: a function that calls (and inlines)
 functions of another module keeps loading its old machine code after that module changes. The
 simulator's loop inlines the control law's steps, so an edit of ``law.py`` alone would leave the
 bench running the old law while the live loops run the new one. Here the cache key of every
@@ -33,6 +34,9 @@ COMPILED_MODULES = (
 
 F = TypeVar("F", bound=Callable[..., Any])
 
+NO_RUNTIME: dict[str, Any] = {"_nrt": False}
+"""numba's options for a function compiled without its runtime (see :func:`jit`)."""
+
 
 def _sources_hash() -> str:
     here = Path(__file__).parent
@@ -57,13 +61,20 @@ class _SourcesCache(FunctionCache):
 @overload
 def jit(fn: F) -> F: ...
 @overload
-def jit(fn: None = None, **options: Any) -> Callable[[F], F]: ...
-def jit(fn: F | None = None, **options: Any) -> F | Callable[[F], F]:
+def jit(fn: None = None, *, allocates: bool = False, **options: Any) -> Callable[[F], F]: ...
+def jit(fn: F | None = None, *, allocates: bool = False, **options: Any) -> F | Callable[[F], F]:
     """``numba.njit(nogil=True, **options)`` with the sources-aware disk cache; use as
-    ``@jit`` or ``@jit(inline="always")``."""
+    ``@jit`` or ``@jit(allocates=True)``.
+
+    Without ``allocates`` the function runs without numba's runtime: it cannot create arrays
+    (numba refuses to compile one that does), and in exchange no reference is counted when it
+    reads an array out of a tuple or passes one on. In the law's steps, which reach dozens of
+    arrays through their state tuples, those counts (atomic operations) were a third of the
+    compiled time. Array arguments from Python, views and slices work as usual."""
 
     def wrap(f: F) -> F:
-        dispatcher = numba.njit(nogil=True, **options)(f)
+        runtime = {} if allocates else NO_RUNTIME
+        dispatcher = numba.njit(nogil=True, **runtime, **options)(f)
         dispatcher._cache = _SourcesCache(dispatcher.py_func)  # type: ignore[no-untyped-call]
         out: F = dispatcher
         return out

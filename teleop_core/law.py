@@ -70,6 +70,11 @@ _LEADS = np.linspace(0.0, MAX_LEAD_S, N_LEADS)
 _LOCAL = np.linspace(-1.0, 1.0, LOCAL)
 _LEAD_STEP = MAX_LEAD_S / max(N_LEADS - 1, 1)
 _LOG_RATIO = float(np.log(_DURATIONS[1] / _DURATIONS[0]))
+_CANDIDATES = N_DURATIONS * N_LEADS
+_CANDIDATE_ROW = max(_CANDIDATES, LOCAL * LOCAL)
+FIT_SCRATCH = 2 * WINDOW + 5 * _CANDIDATE_ROW
+"""Length of a fit's scratch row: its samples' times and values, then five rows of candidates
+(start, duration, 1/duration and the two sums)."""
 
 
 # how the adapters and the simulator configure the law
@@ -897,6 +902,10 @@ class VehicleLawState(NamedTuple):
     """``(B, 2)`` steps in which the termination's passivity controller damped the port."""
     filtered: Array
     """``(B, 2)`` the low-pass filtered received wave (mode wave+filter)."""
+    fit_scratch: Array
+    """``(B, FIT_SCRATCH)`` the minimum-jerk fit's working rows (its samples and candidates),
+    allocated once so that the compiled law allocates nothing (numba's runtime is off: no
+    reference counts on every array access); meaningless between fits."""
 
 
 class VehicleOut(NamedTuple):
@@ -944,6 +953,7 @@ def vehicle_state(batch: int, tank_full: float = 0.0) -> VehicleLawState:
         command=z2.copy(),
         damped=np.zeros((batch, 2), dtype=np.int64),
         filtered=z2.copy(),
+        fit_scratch=np.zeros((batch, FIT_SCRATCH)),
     )
 
 
@@ -1035,18 +1045,19 @@ def _mj_grid(
     bound: float,
     ss: Array,
     sd: Array,
+    rate: Array,
 ) -> tuple[int, float, float]:  # pragma: no cover - compiled
     """Least squares of ``d ≈ A s((t - t0)/D)`` for every candidate ``(t0[j], dur[j])``:
     the amplitude in closed form; an end point ``x1 + A`` outside the range disqualifies a
     candidate. Returns the best candidate's index (the first of equals), amplitude and residual
-    (infinite when none qualifies). The samples are the outer loop, so the candidates' sums are
-    independent (and vectorize); each sum still adds its terms in sample order."""
+    (infinite when none qualifies); ``ss, sd, rate`` are scratch rows at least as long as
+    ``t0``. The samples are the outer loop, so the candidates' sums are independent (and
+    vectorize); each sum still adds its terms in sample order."""
     J = t0.shape[0]
-    ss[:J] = 0.0
-    sd[:J] = 0.0
-    rate = np.empty(J)  # 1/D: a multiplication in the inner loop is several times a division
     for j in range(J):
-        rate[j] = 1.0 / dur[j]
+        ss[j] = 0.0
+        sd[j] = 0.0
+        rate[j] = 1.0 / dur[j]  # a multiplication in the inner loop is several times a division
     for k in range(m):
         t = tt[k]
         dk = d[k]
@@ -1071,8 +1082,9 @@ def _mj_fit(st: VehicleLawState, p: VehicleLawParams, i: int, c: int) -> None:  
     t1 = st.origin_t[i, c]
     x1 = st.origin_x[i, c]
     lo_t0 = t1 - MAX_LEAD_S
-    tt = np.empty(WINDOW)
-    d = np.empty(WINDOW)
+    row = st.fit_scratch[i]
+    tt = row[:WINDOW]
+    d = row[WINDOW : 2 * WINDOW]
     m = 0
     dd = 0.0
     for j in range(WINDOW):  # newest first
@@ -1084,16 +1096,19 @@ def _mj_fit(st: VehicleLawState, p: VehicleLawParams, i: int, c: int) -> None:  
             dd += d[m] * d[m]
             m += 1
     bound = p.scale[i, c] * (1 + 1e-9)
-    J = N_DURATIONS * N_LEADS
-    t0 = np.empty(J)
-    dur = np.empty(J)
-    ss = np.empty(J)
-    sd = np.empty(J)
+    J = _CANDIDATES
+    R = _CANDIDATE_ROW
+    c0 = 2 * WINDOW
+    t0 = row[c0 : c0 + R]
+    dur = row[c0 + R : c0 + 2 * R]
+    ss = row[c0 + 2 * R : c0 + 3 * R]
+    sd = row[c0 + 3 * R : c0 + 4 * R]
+    rate = row[c0 + 4 * R : c0 + 5 * R]
     for jd in range(N_DURATIONS):
         for jl in range(N_LEADS):
             t0[jd * N_LEADS + jl] = t1 - _LEADS[jl]
             dur[jd * N_LEADS + jl] = _DURATIONS[jd]
-    best, best_a, best_r = _mj_grid(tt, d, m, dd, x1, t0, dur, bound, ss, sd)
+    best, best_a, best_r = _mj_grid(tt, d, m, dd, x1, t0[:J], dur[:J], bound, ss, sd, rate)
     best_t0, best_d = t0[best], dur[best]
     lead_step = _LEAD_STEP
     log_ratio = _LOG_RATIO
@@ -1105,7 +1120,7 @@ def _mj_fit(st: VehicleLawState, p: VehicleLawParams, i: int, c: int) -> None:  
                 max(best_d * math.exp(_LOCAL[j // LOCAL] * log_ratio), MIN_DURATION_S),
                 MAX_DURATION_S,
             )
-        best, best_a, best_r = _mj_grid(tt, d, m, dd, x1, t0[:L], dur[:L], bound, ss, sd)
+        best, best_a, best_r = _mj_grid(tt, d, m, dd, x1, t0[:L], dur[:L], bound, ss, sd, rate)
         best_t0, best_d = t0[best], dur[best]
         lead_step /= 2.5
         log_ratio /= 2.5
