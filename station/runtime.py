@@ -740,6 +740,11 @@ class StationRuntime:
             return
         if run.t0 is None and script.t0 is not None:
             run.t0 = script.t0
+        why = self._run_interrupted()
+        if why is not None:
+            into = "" if run.t0 is None else f" {now - run.t0:.2f} s into the run"
+            self._finish_run(run, "failed", f"{why}{into}")
+            return
         if isinstance(script, CourseInput):
             cfg = self.store.current
             yaw = cfg.mode.uses_waves and cfg.encoder is Encoder.MATCHED
@@ -750,6 +755,20 @@ class StationRuntime:
                 log_snapshot(run.recorder, snap, self.controller.smith_on)
         if script.done:
             self._finish_run(run, "done")
+
+    def _run_interrupted(self) -> str | None:
+        """Why a started run no longer drives the car, or None: the car latched its watchdog or
+        e-stop, or the station disarmed (its e-stop, the operator, a lost input). The run ends
+        failed rather than playing its script to a car that stands."""
+        c = self.controller
+        fb = c.feedback
+        if fb is not None and (fb.estop or fb.watchdog_tripped):
+            return f"the car's {'e-stop' if fb.estop else 'watchdog'} latched"
+        if c.estopped:
+            return "the station's e-stop latched"
+        if not c.armed:
+            return "the car was disarmed"
+        return None
 
     def _finish_run(self, run: Run, status: str, error: str | None = None) -> None:
         self.controller.disarm()

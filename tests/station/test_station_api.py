@@ -304,6 +304,33 @@ def test_live_run_agrees_with_the_bench_and_is_recorded(
     )
 
 
+def test_a_run_whose_car_stops_obeying_ends_failed(
+    api: httpx.Client, system: tuple[LiveStation, Proc]
+) -> None:
+    """A forward outage in the middle of a run trips the car's watchdog: the run ends failed,
+    saying so, instead of playing its script to a car that stands."""
+    st, _ = system
+    arm_and_wait(api)
+    r = api.post("/api/runs", json={"scenario": "tracking", "duration_s": 20})
+    assert r.status_code == 202, r.text
+    run_id = r.json()["id"]
+    run = st.runtime.runs.get(run_id)
+    assert run is not None
+    wait_until(lambda: run.t0 is not None, 10.0, "the run's script to start")
+    r = api.post("/api/faults", json={"kind": "outage", "direction": "forward", "duration_s": 2})
+    assert r.status_code == 201, r.text
+    done = wait_until(
+        lambda: (d := api.get(f"/api/runs/{run_id}").json())["status"] != "running" and d,
+        5.0,
+        "the run to end",
+        period_s=0.1,
+    )
+    assert done["status"] == "failed", done
+    assert "the car's watchdog latched" in done["error"], done["error"]
+    assert state(api)["vehicle_flags"]["watchdog_tripped"] is True
+    api.delete("/api/faults")
+
+
 def test_runs_validation_and_404(api: httpx.Client) -> None:
     assert api.get("/api/runs/run-999").status_code == 404
     r = api.post("/api/runs", json={"scenario": "drift"})

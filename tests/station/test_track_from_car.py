@@ -31,7 +31,10 @@ def own_track(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_the_station_draws_and_drives_the_cars_own_track(own_track: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    car = vehicle_process(endpoint, "--seed", "0", "--track", str(own_track))
+    # a watchdog longer than the default 0.3 s: on a loaded machine the station's loop can
+    # stall that long, and the run would then (rightly) fail on the car's latch; the watchdog
+    # has tests of its own
+    car = vehicle_process(endpoint, "--seed", "0", "--track", str(own_track), "--watchdog-s", "2.0")
     try:
         wait_until(lambda: "ready" in car.output or car.p.poll() is not None, 20, "the agent")
         assert car.p.poll() is None, car.output
