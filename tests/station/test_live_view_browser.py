@@ -55,8 +55,10 @@ def viser_system(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveStati
         vehicle.close()
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def page(viser_system: LiveStation) -> Iterator[Page]:
+    """One page for the module's tests: loading the software-rendered 3D scene takes 20-70 s
+    on the 2-core test machine. Page errors of any test fail at the end of the module."""
     view = viser_system.server.config.app.state.view  # type: ignore[attr-defined]
     with chromium() as browser:
         pg = browser.new_page(viewport={"width": 1100, "height": 760})
