@@ -213,6 +213,17 @@ def test_telemetry_frames_at_50_hz(system: tuple[LiveStation, Proc]) -> None:
             assert key in frame
 
 
+def run_ended(api: httpx.Client, run_id: str, timeout_s: float) -> dict[str, Any]:
+    """The run's record once it is no longer running."""
+    run: dict[str, Any] = wait_until(
+        lambda: (d := api.get(f"/api/runs/{run_id}").json())["status"] != "running" and d,
+        timeout_s,
+        f"run {run_id} to end",
+        period_s=0.1,
+    )
+    return run
+
+
 def bench_case(mode: Mode, delay: float, duration: float, dt: float) -> tuple[float, float]:
     out = simulate(
         [
@@ -250,12 +261,7 @@ def test_live_run_agrees_with_the_bench_and_is_recorded(
     run_id = r.json()["id"]
     assert api.post("/api/runs", json={"scenario": "step"}).status_code == 409
     assert api.get(f"/api/runs/{run_id}/recording.mcap").status_code == 409
-    run = wait_until(
-        lambda: (d := api.get(f"/api/runs/{run_id}").json())["status"] != "running" and d,
-        20.0,
-        "the run to finish",
-        period_s=0.2,
-    )
+    run = run_ended(api, run_id, 20.0)
     assert run["status"] == "done", run
     live_op = run["metrics"]["operator"]["settling_time_s"]
     live_veh = run["metrics"]["vehicle"]["settling_time_s"]
@@ -319,12 +325,7 @@ def test_a_run_whose_car_stops_obeying_ends_failed(
     wait_until(lambda: run.t0 is not None, 10.0, "the run's script to start")
     r = api.post("/api/faults", json={"kind": "outage", "direction": "forward", "duration_s": 2})
     assert r.status_code == 201, r.text
-    done = wait_until(
-        lambda: (d := api.get(f"/api/runs/{run_id}").json())["status"] != "running" and d,
-        5.0,
-        "the run to end",
-        period_s=0.1,
-    )
+    done = run_ended(api, run_id, 5.0)
     assert done["status"] == "failed", done
     assert "the car's watchdog latched" in done["error"], done["error"]
     assert state(api)["vehicle_flags"]["watchdog_tripped"] is True
