@@ -88,6 +88,29 @@ def _status(c: httpx.Client) -> dict[str, Any]:
     return status
 
 
+def _observing(c: httpx.Client) -> None:
+    """Wait until the station sees itself as the car's observer. A station that has heard
+    nothing from the car for ``vehicle_timeout_s`` (a stall on the loaded test machine) does not
+    know who owns it and refuses nothing itself (the car still drops its commands)."""
+    wait_until(lambda: _state(c)["control"]["role"] == "observer", 10, "B to observe")
+
+
+def _refused_input(lab: Lab, cb: httpx.Client) -> dict[str, Any]:
+    """B's operator's pedal through B's ``/ws/input``: the refusal B answers with (sent again
+    each second until one comes, so that a moment in which B lost sight of the car does not
+    swallow the only message)."""
+    _observing(cb)
+    with connect(f"{lab.b.url.replace('http', 'ws')}/ws/input?token={TOKEN}") as ws:
+        deadline = time.monotonic() + 10
+        while True:
+            ws.send(json.dumps({"throttle": 1.0, "steering": 0.5}))
+            try:
+                answer: dict[str, Any] = json.loads(ws.recv(timeout=1))
+                return answer
+            except TimeoutError:
+                assert time.monotonic() < deadline, "B never refused its operator's input"
+
+
 def test_a_second_station_is_an_observer_with_409s_and_no_ghost(lab: Lab) -> None:
     ca, cb = lab.ca, lab.cb
     throttle = Throttle(lab.a, 0.5)
@@ -95,10 +118,7 @@ def test_a_second_station_is_an_observer_with_409s_and_no_ghost(lab: Lab) -> Non
         _arm(throttle, ca)
         wait_until(lambda: _status(cb)["speed"] > 1.0, 15, "A's car to drive")
         # B's operator pushes the pedal too: nothing of it reaches the car
-        b_ws = connect(f"{lab.b.url.replace('http', 'ws')}/ws/input?token={TOKEN}")
-        b_ws.send(json.dumps({"throttle": 1.0, "steering": 0.5}))
-        refused = json.loads(b_ws.recv(timeout=5))
-        b_ws.close()
+        refused = _refused_input(lab, cb)
         assert refused["status"] == 409 and "car0 is driven by station-a since" in refused["error"]
         version = lab.b.runtime.store.version
         r = cb.post("/api/arm")
@@ -159,6 +179,7 @@ def test_handover_refused_while_driving_then_done_at_standstill(lab: Lab) -> Non
         if not _status(ca)["armed"]:
             _arm(throttle, ca)
         wait_until(lambda: _status(ca)["speed"] > 0.5, 15, "A driving")
+        _observing(cb)
         assert cb.post("/api/control/request").status_code == 200
         assert ca.post("/api/control/request").status_code == 409  # A drives it already
         wait_until(
