@@ -68,9 +68,9 @@ def jit(fn: F | None = None, *, allocates: bool = False, **options: Any) -> F | 
 
     Without ``allocates`` the function runs without numba's runtime: it cannot create arrays
     (numba refuses to compile one that does), and in exchange no reference is counted when it
-    reads an array out of a tuple or passes one on. In the law's steps, which reach dozens of
-    arrays through their state tuples, those counts (atomic operations) were a third of the
-    compiled time. Array arguments from Python, views and slices work as usual."""
+    reads an array out of a tuple or passes one on. Each count is an atomic operation, and the
+    law's steps reach dozens of arrays through their state tuples at every step
+    (docs/performance.md). Array arguments from Python, views and slices work as usual."""
 
     def wrap(f: F) -> F:
         runtime = {} if allocates else NO_RUNTIME
