@@ -83,10 +83,16 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Live]:
     tmp = tmp_path_factory.mktemp("dashboard")
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     port, viser_port = free_port(), free_port()
+    # a watchdog longer than the default 0.3 s: beside the software-rendered pages and the other
+    # test worker the station's loop can stall that long, and the car would latch mid-test (the
+    # watchdog has tests of its own)
     vehicle = _start(
-        [sys.executable, "-m", "vehicle_agent.cli", "--backend", "sim", "--listen", endpoint],
+        [
+            sys.executable, "-m", "vehicle_agent.cli", "--backend", "sim", "--listen", endpoint,
+            "--watchdog-s", "2.0",
+        ],
         tmp / "vehicle.log",
-    )
+    )  # fmt: skip
     station = _start(
         [
             sys.executable, "-m", "station", "--port", str(port), "--viser-port", str(viser_port),
