@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import signal
 import socket
@@ -18,6 +17,7 @@ import urllib.request
 from collections.abc import Sequence
 from types import FrameType
 
+from teleop_runtime.argtypes import bounded_float
 from teleop_runtime.closing import die_with_parent
 
 
@@ -55,16 +55,6 @@ def stop(procs: Sequence[subprocess.Popen[bytes]], timeout_s: float = 5.0) -> No
                 p.wait()
 
 
-def _seconds(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number of seconds, got {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"must be > 0 and finite, got {text!r}")
-    return v
-
-
 def main(argv: Sequence[str] | None = None) -> None:
     ap = argparse.ArgumentParser(prog="teleop-demo", description=__doc__.split("\n\n")[0])
     ap.add_argument("--port", type=int, default=8000)
@@ -73,7 +63,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     ap.add_argument("--vehicle-id", default="car0")
     ap.add_argument(
         "--timeout",
-        type=_seconds,
+        type=bounded_float("--timeout", 0),
         default=120.0,
         help="seconds to wait for the vehicle (default 120: a first start compiles the control "
         "law, about 20 s on two cores, longer on a busy machine)",

@@ -72,6 +72,7 @@ from teleop_core.keys import vehicle_keys
 from teleop_core.livelink import LiveLink
 from teleop_core.modes import Encoder, Mode
 from teleop_core.wire import OperatorCommand, encode
+from teleop_runtime.argtypes import bounded_float
 from teleop_runtime.closing import die_with_parent
 from teleop_runtime.loop import FixedRateLoop
 from teleop_runtime.zenoh_io import declare_control_publisher, zenoh_config
@@ -85,38 +86,25 @@ INPUT_RATE_HZ = 50.0
 STARTUP_TIMEOUT_S = 30.0
 
 
-def _positive(name: str, high: float) -> Any:
-    def parse(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not (math.isfinite(v) and 0 < v <= high):
-            raise argparse.ArgumentTypeError(f"{name} must be in (0, {high:g}], got {text!r}")
-        return v
-
-    return parse
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="teleop-bench live", description=__doc__.split("\n\n")[0].split(": ", 1)[1]
     )
     p.add_argument(
         "--duration",
-        type=_positive("--duration", 3600),
+        type=bounded_float("--duration", 0, 3600),
         default=60.0,
         help="driven time, s (default 60)",
     )
     p.add_argument(
         "--rate",
-        type=_positive("--rate", 2000),
+        type=bounded_float("--rate", 0, 2000),
         default=200.0,
         help="loop rate of both processes, Hz (default 200)",
     )
     p.add_argument(
         "--flood",
-        type=_positive("--flood", 5000),
+        type=bounded_float("--flood", 0, 5000),
         default=None,
         help="then flood the REST API with this many requests/s and measure the loop under it",
     )

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -43,6 +42,7 @@ from teleop_core.jit import NO_RUNTIME
 from teleop_core.law import entry_for
 from teleop_core.vehicle import VehicleParams
 from teleop_core.wire import VehicleFeedback, encode
+from teleop_runtime.argtypes import bounded_float
 from vehicle_agent.agent import controller_config
 from vehicle_agent.backends.sim import SimBackend
 from vehicle_agent.control import VehicleController
@@ -63,23 +63,16 @@ def _count(text: str) -> int:
     return v
 
 
-def _rate(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--rate must be a number, got {text!r}") from None
-    if not (math.isfinite(v) and 1 <= v <= 2000):
-        raise argparse.ArgumentTypeError(f"--rate must be in [1, 2000] Hz, got {text!r}")
-    return v
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="teleop-bench tick", description=__doc__.split("\n\n")[0].split(": ", 1)[1]
     )
     p.add_argument("--ticks", type=_count, default=4000, help="ticks per phase (default 4000)")
     p.add_argument(
-        "--rate", type=_rate, default=200.0, help="loop rate, Hz: the paced phase's sleep and dt"
+        "--rate",
+        type=bounded_float("--rate", 1, 2000, low_open=False),
+        default=200.0,
+        help="loop rate, Hz: the paced phase's sleep and dt",
     )
     p.add_argument("--json", type=Path, help="write the figures to this file")
     return p
