@@ -6,9 +6,18 @@
   one browser lock, tests/station/browser.py, so spread over two workers one would only wait).
 - Units start longest first (:data:`SECONDS`), so the last ones to start are short and the
   workers finish at about the same time. Units not listed follow in collection order.
+
+A test that fails and passes on a rerun (``--reruns 2``) is named in the summary with why its
+failed try failed (the section "why tests were rerun"); the whole report of that try is in
+``test-artifacts/reruns/``, so a flaky test in a CI log can be diagnosed.
 """
 
 from __future__ import annotations
+
+import re
+import shutil
+from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -62,3 +71,44 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
         item.add_marker(pytest.mark.xdist_group(unit(item.nodeid)))
     items.sort(key=lambda it: (-SECONDS.get(unit(it.nodeid), 0), order[id(it)]))
+
+
+RERUN_LOGS = Path(__file__).resolve().parents[1] / "test-artifacts" / "reruns"
+"""Where the full report of each failed try of a test that was rerun goes."""
+
+_reruns: list[tuple[str, str]] = []
+
+
+def _reason(text: str, lines: int = 12) -> str:
+    """The report's error lines (pytest's ``E`` lines), at most ``lines`` of them."""
+    errors = [ln[1:].strip() for ln in text.splitlines() if ln.startswith("E ")]
+    kept = errors[:lines] or text.strip().splitlines()[-lines:]
+    more = len(errors) - len(kept)
+    return "\n".join(kept) + (f"\n... {more} more lines" if more > 0 else "")
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    if not hasattr(session.config, "workerinput"):  # the controller, before any worker runs
+        shutil.rmtree(RERUN_LOGS, ignore_errors=True)
+
+
+def pytest_runtest_logreport(report: pytest.TestReport) -> None:
+    """A try that failed and is run again: keep its reason for the summary (``-raR`` names the
+    test only) and its whole report in ``test-artifacts/reruns/``."""
+    if str(report.outcome) != "rerun":  # pytest-rerunfailures' outcome, not in pytest's type
+        return
+    text = report.longreprtext
+    RERUN_LOGS.mkdir(parents=True, exist_ok=True)
+    name = re.sub(r"[^A-Za-z0-9_.-]+", "_", report.nodeid)[-150:]
+    n = sum(1 for nodeid, _ in _reruns if nodeid == report.nodeid) + 1
+    (RERUN_LOGS / f"{name}-{n}.txt").write_text(f"{report.nodeid} ({report.when})\n\n{text}\n")
+    _reruns.append((report.nodeid, f"{report.when}: {_reason(text)}"))
+
+
+def pytest_terminal_summary(terminalreporter: Any) -> None:
+    if not _reruns:
+        return
+    terminalreporter.section("why tests were rerun")
+    for nodeid, why in _reruns:
+        terminalreporter.write_line(f"{nodeid}, {why}")
+    terminalreporter.write_line(f"(whole reports in {RERUN_LOGS})")
