@@ -16,10 +16,15 @@ from __future__ import annotations
 
 import re
 import shutil
+import subprocess
+import sys
+import time
 from pathlib import Path
 from typing import Any
 
 import pytest
+
+from tests.precompile import JOBS, is_warm
 
 BROWSER_FILES = frozenset(
     {
@@ -87,9 +92,39 @@ def _reason(text: str, lines: int = 12) -> str:
     return "\n".join(kept) + (f"\n... {more} more lines" if more > 0 else "")
 
 
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _precompile(config: pytest.Config) -> None:
+    """Fill numba's cache (tests/precompile.py) with one process per core, before the workers
+    start, when it is cold (a clean clone, or a compiled source changed)."""
+    jobs = [job for job in JOBS if not is_warm(job)]
+    if not jobs:
+        return
+    start = time.monotonic()
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-m", "tests.precompile", job],
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        for job in jobs
+    ]
+    outputs = [p.communicate(timeout=900)[0] for p in procs]
+    tr = config.pluginmanager.get_plugin("terminalreporter")
+    write = tr.write_line if tr is not None else print
+    for job, p, out in zip(jobs, procs, outputs, strict=True):
+        if p.returncode != 0:  # the tests that need it compile it (and show what is wrong)
+            write(f"precompile {job} failed ({p.returncode}):\n" + out[-3000:])
+    write(f"numba's cache filled before the tests in {time.monotonic() - start:.0f} s")
+
+
 def pytest_sessionstart(session: pytest.Session) -> None:
     if not hasattr(session.config, "workerinput"):  # the controller, before any worker runs
         shutil.rmtree(RERUN_LOGS, ignore_errors=True)
+        _precompile(session.config)
 
 
 def pytest_runtest_logreport(report: pytest.TestReport) -> None:
