@@ -740,7 +740,7 @@ class StationRuntime:
             return
         if run.t0 is None and script.t0 is not None:
             run.t0 = script.t0
-        why = self._run_interrupted()
+        why = self._run_interrupted(now)
         if why is not None:
             into = "" if run.t0 is None else f" {now - run.t0:.2f} s into the run"
             self._finish_run(run, "failed", f"{why}{into}")
@@ -756,11 +756,14 @@ class StationRuntime:
         if script.done:
             self._finish_run(run, "done")
 
-    def _run_interrupted(self) -> str | None:
+    def _run_interrupted(self, now: float) -> str | None:
         """Why a started run no longer drives the car, or None: the car latched its watchdog or
-        e-stop, or the station disarmed (its e-stop, the operator, a lost input). The run ends
-        failed rather than playing its script to a car that stands."""
+        e-stop, the station disarmed (its e-stop, the operator, a lost input), or it heard no
+        feedback for ``vehicle_timeout_s``. The run ends failed rather than playing its script
+        to a car that stands, or that it no longer sees."""
         c = self.controller
+        if not c.vehicle_connected(now):
+            return f"no feedback from {c.vehicle_id} for {c.vehicle_timeout_s:g} s"
         fb = c.feedback
         if fb is not None and (fb.estop or fb.watchdog_tripped):
             return f"the car's {'e-stop' if fb.estop else 'watchdog'} latched"

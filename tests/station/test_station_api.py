@@ -332,6 +332,35 @@ def test_a_run_whose_car_stops_obeying_ends_failed(
     api.delete("/api/faults")
 
 
+def test_a_run_that_stops_hearing_its_car_ends_failed(
+    api: httpx.Client, system: tuple[LiveStation, Proc]
+) -> None:
+    """A back outage longer than ``vehicle_timeout_s`` in the middle of a run: the station
+    hears nothing from the car, so the run ends failed, saying so, and disarms the car (whose
+    commands still arrive), rather than recording a run it no longer sees."""
+    st, _ = system
+    arm_and_wait(api)
+    r = api.post("/api/runs", json={"scenario": "tracking", "duration_s": 20})
+    assert r.status_code == 202, r.text
+    run_id = r.json()["id"]
+    run = st.runtime.runs.get(run_id)
+    assert run is not None
+    wait_until(lambda: run.t0 is not None, 10.0, "the run's script to start")
+    timeout = st.settings.vehicle_timeout_s
+    body = {"kind": "outage", "direction": "back", "duration_s": timeout + 2.0}
+    r = api.post("/api/faults", json=body)
+    assert r.status_code == 201, r.text
+    done = run_ended(api, run_id, timeout + 5.0)
+    assert done["status"] == "failed", done
+    assert done["error"].startswith(f"no feedback from car0 for {timeout:g} s"), done["error"]
+    assert not state(api)["armed"]
+    api.delete("/api/faults")
+    # the car's feedback is back, and it was disarmed (not latched)
+    wait_until(lambda: state(api)["vehicle_flags"]["connected"], 10.0, "the car's feedback")
+    flags = state(api)["vehicle_flags"]
+    assert not flags["armed"] and not flags["watchdog_tripped"], flags
+
+
 def test_runs_validation_and_404(api: httpx.Client) -> None:
     assert api.get("/api/runs/run-999").status_code == 404
     r = api.post("/api/runs", json={"scenario": "drift"})
