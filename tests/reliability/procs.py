@@ -86,7 +86,15 @@ class Throttle:
         held, self.value = self.value, 0.0
         time.sleep(0.1)
         assert c.post("/api/arm").status_code == 200
-        time.sleep(0.2)
+        # pressed again only once a tick after the arm read the input neutral: on a loaded
+        # machine the input socket's messages can reach the station after the arm's request
+        armed_at = c.get("/api/state").json()["tick"]
+
+        def neutral_seen() -> bool:
+            s = c.get("/api/state").json()
+            return bool(s["tick"] >= armed_at + 2 and not s["input"]["warning"])
+
+        wait_until(neutral_seen, 5.0, "a neutral input after the arm", 0.02)
         self.value = held
 
     def close(self) -> None:

@@ -111,9 +111,19 @@ def test_10_malformed_and_oversized_payloads_are_dropped_and_counted(sys_: Syste
             session.put(key, data)
     for data in bad[:4]:
         list(session.get(k.time, payload=data, timeout=1.0))
-    time.sleep(1.0)
-    v1, st1, status1 = _counters(s)
     n = len(bad)
+    expected = (v0 + 3 * n, st0 + n, status0 + n)
+    # each key's receiver counts as it takes the payloads in, and the car's count reaches the
+    # station in its next status: on a loaded machine that can take more than a second
+    deadline = time.monotonic() + 10.0
+    while True:
+        got = _counters(s)
+        if all(c >= e for c, e in zip(got, expected, strict=True)):
+            break
+        assert time.monotonic() < deadline, f"counted {got} of {expected} after 10 s"
+        time.sleep(0.1)
+    time.sleep(0.5)  # then nothing is counted twice, or late
+    v1, st1, status1 = _counters(s)
     assert v1 - v0 == 3 * n, (v1 - v0, 3 * n)
     assert st1 - st0 == n
     assert status1 - status0 == n
