@@ -310,12 +310,11 @@ def test_live_run_agrees_with_the_bench_and_is_recorded(
     )
 
 
-def test_a_run_whose_car_stops_obeying_ends_failed(
-    api: httpx.Client, system: tuple[LiveStation, Proc]
-) -> None:
-    """A forward outage in the middle of a run trips the car's watchdog: the run ends failed,
-    saying so, instead of playing its script to a car that stands."""
-    st, _ = system
+def _run_with_outage(
+    api: httpx.Client, st: LiveStation, direction: str, duration_s: float, within_s: float
+) -> dict[str, Any]:
+    """Arm, start a 20 s tracking run, and once its script plays inject an outage of
+    ``duration_s`` in ``direction``: the run as it ended (within ``within_s``)."""
     arm_and_wait(api)
     r = api.post("/api/runs", json={"scenario": "tracking", "duration_s": 20})
     assert r.status_code == 202, r.text
@@ -323,9 +322,18 @@ def test_a_run_whose_car_stops_obeying_ends_failed(
     run = st.runtime.runs.get(run_id)
     assert run is not None
     wait_until(lambda: run.t0 is not None, 10.0, "the run's script to start")
-    r = api.post("/api/faults", json={"kind": "outage", "direction": "forward", "duration_s": 2})
+    body = {"kind": "outage", "direction": direction, "duration_s": duration_s}
+    r = api.post("/api/faults", json=body)
     assert r.status_code == 201, r.text
-    done = run_ended(api, run_id, 5.0)
+    return run_ended(api, run_id, within_s)
+
+
+def test_a_run_whose_car_stops_obeying_ends_failed(
+    api: httpx.Client, system: tuple[LiveStation, Proc]
+) -> None:
+    """A forward outage in the middle of a run trips the car's watchdog: the run ends failed,
+    saying so, instead of playing its script to a car that stands."""
+    done = _run_with_outage(api, system[0], "forward", 2.0, 5.0)
     assert done["status"] == "failed", done
     assert "the car's watchdog latched" in done["error"], done["error"]
     assert state(api)["vehicle_flags"]["watchdog_tripped"] is True
@@ -338,19 +346,8 @@ def test_a_run_that_stops_hearing_its_car_ends_failed(
     """A back outage longer than ``vehicle_timeout_s`` in the middle of a run: the station
     hears nothing from the car, so the run ends failed, saying so, and disarms the car (whose
     commands still arrive), rather than recording a run it no longer sees."""
-    st, _ = system
-    arm_and_wait(api)
-    r = api.post("/api/runs", json={"scenario": "tracking", "duration_s": 20})
-    assert r.status_code == 202, r.text
-    run_id = r.json()["id"]
-    run = st.runtime.runs.get(run_id)
-    assert run is not None
-    wait_until(lambda: run.t0 is not None, 10.0, "the run's script to start")
-    timeout = st.settings.vehicle_timeout_s
-    body = {"kind": "outage", "direction": "back", "duration_s": timeout + 2.0}
-    r = api.post("/api/faults", json=body)
-    assert r.status_code == 201, r.text
-    done = run_ended(api, run_id, timeout + 5.0)
+    timeout = system[0].settings.vehicle_timeout_s
+    done = _run_with_outage(api, system[0], "back", timeout + 2.0, timeout + 5.0)
     assert done["status"] == "failed", done
     assert done["error"].startswith(f"no feedback from car0 for {timeout:g} s"), done["error"]
     assert not state(api)["armed"]
