@@ -43,7 +43,15 @@ def test_11_sigterm_with_clients_attached(tmp_path: Path) -> None:
             viewer = connect(f"ws://127.0.0.1:{st.viser_port}", close_timeout=0.1)
             with st.client() as c:
                 thr.arm_through_neutral(c)
-            wait_until(lambda tap=tap: tap.speed() > 0.2, 10, "the car to move")
+                try:
+                    wait_until(lambda tap=tap: tap.speed() > 0.2, 10, "the car to move")
+                except AssertionError as e:
+                    fb = tap.latest()
+                    raise AssertionError(
+                        f"try {i}: {e}\nfeedback: {fb}\nstation state: "
+                        f"{c.get('/api/state').text[:3000]}\n--- station ---\n"
+                        f"{st.proc.output[-3000:]}\n--- vehicle ---\n{v.output[-3000:]}"
+                    ) from None
             tele.recv(timeout=2)
             t_term = time.monotonic()
             st.proc.p.send_signal(signal.SIGTERM)
