@@ -37,6 +37,8 @@ import numpy as np
 WARMUP_S = 3.0
 """From every car and station having heard its peer to the start of the measurement, s
 (``--warmup``)."""
+STATIONS_LINGER_S = 1.0
+"""The stations drive on this long after their window, so that the cars' ends before theirs."""
 CONNECT_TIMEOUT_S = 60.0
 MAX_CARS = 64
 
@@ -167,6 +169,13 @@ def worker(argv: Sequence[str]) -> int:
                 time.sleep(0.02)
             samples = [th.perf.drain() for th in things]
             cpu, wall = _cpu_s() - cpu0, time.monotonic() - wall0
+            if role == "stations":
+                # each side starts once it heard the other, so the cars' window can end a moment
+                # after this one; a station that closes e-stops its car, which would then count
+                # as latched: drive on (unmeasured) while the cars finish
+                while time.monotonic() - wall0 < seconds + STATIONS_LINGER_S:
+                    _drive(things, time.monotonic() - t0)
+                    time.sleep(0.02)
 
             def pooled(key: str) -> list[float]:
                 return [v for s in samples for v in s[key]]

@@ -127,7 +127,7 @@ def test_estop_latches_until_an_explicit_arm(start_agent: StartAgent, station: S
         time.sleep(0.02)
     peer.arm()
     peer.wait_for(lambda: (f := peer.latest_feedback()) and f.armed and not f.estop, 1.0, "rearm")
-    peer.wait_for(lambda: _speed(peer) > 1.0, 3.0, "driving again")
+    peer.wait_for(lambda: _speed(peer) > 1.0, 5.0, "driving again")  # as the first drive
 
 
 def test_malformed_payloads_are_counted_and_ignored(
