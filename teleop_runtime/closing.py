@@ -3,6 +3,7 @@ processes that do not outlive their parent."""
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 from types import TracebackType
@@ -35,6 +36,11 @@ def die_with_parent() -> None:
     if sys.platform.startswith("linux"):
         import ctypes
 
+        parent = os.getppid()
         libc = ctypes.CDLL("libc.so.6", use_errno=True)
         pr_set_pdeathsig = 1
         libc.prctl(pr_set_pdeathsig, signal.SIGTERM)
+        # a parent that died before the request took effect sends nothing: the child was
+        # already handed to init (or a subreaper), and would run on with no one to stop it
+        if os.getppid() != parent or parent == 1:
+            os._exit(1)
