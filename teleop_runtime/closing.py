@@ -29,6 +29,23 @@ class ClosesOnExit:
         self.close()
 
 
+class SignalFlag:
+    """A signal handler that only records the signal, for a main thread that polls it.
+
+    A handler runs in the main thread between two of its bytecodes, possibly while that thread
+    is inside a lock (an ``Event``'s own, in the middle of its ``wait``): a handler that sets
+    that ``Event`` then waits for itself forever. Setting an attribute takes no lock."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+
+    def __call__(self, signum: int, frame: object) -> None:
+        self.signum = signum
+
+    def __bool__(self) -> bool:
+        return self.signum is not None
+
+
 def die_with_parent() -> None:
     """``preexec_fn`` for a child process: ask Linux to SIGTERM it when its parent dies, even by
     SIGKILL, so a station or a car never outlives the demo or the benchmark that started it (the

@@ -37,10 +37,13 @@ import struct
 import subprocess
 import sys
 import threading
+import time
 import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, BinaryIO, Literal
+
+from teleop_runtime.closing import SignalFlag
 
 log = logging.getLogger(__name__)
 
@@ -364,8 +367,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, format="camera: %(levelname)s %(message)s")
     out = os.fdopen(args.out_fd, "wb")
     shared = SharedBlock.attach(args.shared_fd)
-    done = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    done = SignalFlag()
+    signal.signal(signal.SIGTERM, done)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the agent stops it (Ctrl-C reaches both)
     set_priority(args.priority)
 
@@ -412,7 +415,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     send_message(out, READY, b"")
     streamer.start()
     try:
-        while not done.wait(0.25) and not streamer.failed.is_set():
+        while not done and not streamer.failed.is_set():
+            time.sleep(0.25)
             st = streamer.stats()
             shared.stats.write(*(st[k] for k in STATS_FIELDS))
     finally:

@@ -11,14 +11,14 @@ import logging
 import os
 import signal
 import sys
-import threading
+import time
 from collections.abc import Sequence
-from types import FrameType
 
 import zenoh
 from pydantic import ValidationError
 
 from teleop_runtime.cli import add_settings_arguments, describe, load
+from teleop_runtime.closing import SignalFlag
 from teleop_runtime.linksec import INSECURE_WARNING
 from teleop_runtime.logfmt import LOG_FORMATS, configure_logging
 from teleop_runtime.realtime import freeze_heap
@@ -104,11 +104,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     configure_logging(level, _parser().parse_args(argv).log_format)
     if settings.insecure_link:
         log.warning(INSECURE_WARNING)
-    done = threading.Event()
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        log.info("received %s, stopping", signal.Signals(signum).name)
-        done.set()
+    on_signal = SignalFlag()
 
     camera = _camera(settings)  # it starts while the backend opens
     try:
@@ -135,8 +131,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             log.error("cannot open zenoh: %s", e)
             return 1
         log.info("ready")
-        while not done.is_set() and not agent.failed.is_set():
-            done.wait(0.05)
+        while not on_signal and not agent.failed.is_set():
+            time.sleep(0.05)
+        if on_signal.signum is not None:
+            log.info("received %s, stopping", signal.Signals(on_signal.signum).name)
     finally:
         agent.close()
         for sig, handler in previous.items():
