@@ -15,10 +15,9 @@ import time
 import urllib.error
 import urllib.request
 from collections.abc import Sequence
-from types import FrameType
 
 from teleop_runtime.argtypes import bounded_float
-from teleop_runtime.closing import die_with_parent
+from teleop_runtime.closing import SignalFlag, die_with_parent
 
 
 def free_port() -> int:
@@ -113,14 +112,9 @@ def main(argv: Sequence[str] | None = None) -> None:
         preexec_fn=die_with_parent,
     )
     procs = [station, vehicle]
-    stopping = False
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        nonlocal stopping
-        stopping = True
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stopping = SignalFlag()
+    signal.signal(signal.SIGINT, stopping)
+    signal.signal(signal.SIGTERM, stopping)
     code = 0
     try:
         if not wait_for_vehicle(args.port, args.timeout, procs):

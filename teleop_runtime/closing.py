@@ -58,6 +58,7 @@ def die_with_parent() -> None:
         pr_set_pdeathsig = 1
         libc.prctl(pr_set_pdeathsig, signal.SIGTERM)
         # a parent that died before the request took effect sends nothing: the child was
-        # already handed to init (or a subreaper), and would run on with no one to stop it
-        if os.getppid() != parent or parent == 1:
+        # already handed to init (or a subreaper), and would run on with no one to stop it.
+        # (A parent that is itself pid 1, as in a container without an init, is a parent.)
+        if os.getppid() != parent:
             os._exit(1)

@@ -78,7 +78,9 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     items.sort(key=lambda it: (-SECONDS.get(unit(it.nodeid), 0), order[id(it)]))
 
 
-RERUN_LOGS = Path(__file__).resolve().parents[1] / "test-artifacts" / "reruns"
+ROOT = Path(__file__).resolve().parents[1]
+
+RERUN_LOGS = ROOT / "test-artifacts" / "reruns"
 """Where the full report of each failed try of a test that was rerun goes."""
 
 _reruns: list[tuple[str, str]] = []
@@ -90,9 +92,6 @@ def _reason(text: str, lines: int = 12) -> str:
     kept = errors[:lines] or text.strip().splitlines()[-lines:]
     more = len(errors) - len(kept)
     return "\n".join(kept) + (f"\n... {more} more lines" if more > 0 else "")
-
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def _precompile(config: pytest.Config) -> None:

@@ -3,8 +3,8 @@ live|bench`` (tests/conftest.py runs both at once, one per core).
 
 On a clean clone the cache is empty, and every process that first needs a compiled function
 compiles it: the first few tests' stations, cars and bench runs, on both workers at once, each
-compiling the same law (about 20 s of CPU for the live pair and 13 s for the bench), while
-their tests' timeouts run. Compiling once, before any test, runs the product's own code paths
+compiling the same law while their tests' timeouts run (docs/performance.md, "The test
+suite's wall time"). Compiling once, before any test, runs the product's own code paths
 here with the argument types they use live:
 
 - ``live``: the station's operator controller and the car's controller with the simulator

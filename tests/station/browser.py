@@ -73,7 +73,6 @@ class EvenPriority(threading.Thread):
         super().__init__(name="browser-priority", daemon=True)
         self.period_s = period_s
         self.stop = threading.Event()
-        self.reniced = 0
 
     def run(self) -> None:
         while not self.stop.wait(self.period_s):
@@ -81,7 +80,6 @@ class EvenPriority(threading.Thread):
                 try:
                     if os.getpriority(os.PRIO_PROCESS, tid) != 0:
                         os.setpriority(os.PRIO_PROCESS, tid, 0)
-                        self.reniced += 1
                 except OSError:  # the thread ended
                     continue
 
