@@ -340,7 +340,7 @@ def test_a_course_run_drives_the_simulated_car_along_its_track(dash: Dashboard, 
         "the course run to end",
     )
     run = live.api.get(f"/api/runs/{run_id}").json()
-    assert run["status"] == "done", run
+    assert run["status"] == "done", (run.get("error"), run)
     course = run["metrics"]["course"]
     # 6 s from rest towards the driver's 5 m/s: well past 10 m along the centreline
     assert course["progress_m"] > 10.0, course

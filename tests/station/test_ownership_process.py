@@ -19,9 +19,15 @@ import httpx
 import pytest
 from websockets.sync.client import connect
 
-from tests.reliability.helpers import AUTH, STOPPED_MPS, TOKEN, VEHICLE_ENV, WATCHDOG_S
+from tests.reliability.helpers import AUTH, STOPPED_MPS, TOKEN, VEHICLE_ENV
 from tests.reliability.procs import Station, Throttle
 from tests.station.live import LiveStation, Proc, free_port, live_station, wait_until
+
+WATCHDOG_S = 1.0
+"""The lab car's watchdog. An owner silent for this long loses the car to the next station that
+speaks, by design; the reliability tests' 0.3 s is a stall a loaded test machine gives the owner
+station now and then, and B, whose commands the car drops while A speaks, would then take the
+car for the rest of the module."""
 
 
 @dataclass
@@ -92,7 +98,19 @@ def _observing(c: httpx.Client) -> None:
     """Wait until the station sees itself as the car's observer. A station that has heard
     nothing from the car for ``vehicle_timeout_s`` (a stall on the loaded test machine) does not
     know who owns it and refuses nothing itself (the car still drops its commands)."""
-    wait_until(lambda: _state(c)["control"]["role"] == "observer", 10, "B to observe")
+    seen: list[dict[str, Any]] = []
+
+    def observing() -> bool:
+        seen[:] = [_state(c)]
+        return bool(seen[0]["control"]["role"] == "observer")
+
+    try:
+        wait_until(observing, 10, "B to observe")
+    except AssertionError as e:
+        last = seen[0] if seen else {}
+        raise AssertionError(
+            f"{e}; B's last control {last.get('control')}, vehicle {last.get('vehicle')}"
+        ) from None
 
 
 def _refused_input(lab: Lab, cb: httpx.Client) -> dict[str, Any]:

@@ -262,7 +262,7 @@ def test_live_run_agrees_with_the_bench_and_is_recorded(
     assert api.post("/api/runs", json={"scenario": "step"}).status_code == 409
     assert api.get(f"/api/runs/{run_id}/recording.mcap").status_code == 409
     run = run_ended(api, run_id, 20.0)
-    assert run["status"] == "done", run
+    assert run["status"] == "done", (run.get("error"), run)
     live_op = run["metrics"]["operator"]["settling_time_s"]
     live_veh = run["metrics"]["vehicle"]["settling_time_s"]
     sim_op, sim_veh = bench_case(Mode.WAVE_SMITH, 0.5, 12.0, st.settings.period_s)

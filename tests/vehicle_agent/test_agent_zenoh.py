@@ -60,8 +60,13 @@ def test_measured_forward_delay_matches_the_configured_one(
     start_agent: StartAgent, station: Station, delay_s: float
 ) -> None:
     """The forward delay the loop computes for each command, at the tick it first acts on it,
-    is the configured one within 2 ms (median), with the station's clock 50 s off the
-    vehicle's and announced in the commands."""
+    is that command's true age, with the station's clock 50 s off the vehicle's and announced in
+    the commands; and the emulator holds each command for the configured delay, never less.
+
+    Agent and peer share this process's monotonic clock, so the true age is the feedback's tick
+    stamp minus the command's stamp shifted back by 50 s. At zero delay that age is zenoh's
+    transit plus the wait for the next tick, which a loaded machine stretches by milliseconds;
+    above zero the emulator releases each command on schedule, so the age is the delay."""
     start_agent(rate=1000.0)
     peer = station(stamp_shift_s=-50.0)
     peer.set(mode=Mode.WAVE)
@@ -73,17 +78,23 @@ def test_measured_forward_delay_matches_the_configured_one(
     time.sleep(delay_s / LiveLink.DEFAULT_SLEW)
     t0 = time.monotonic()
     time.sleep(delay_s + 0.6)
-    first: dict[int, float] = {}
+    measured: dict[int, float] = {}
+    true_age: dict[int, float] = {}
     for _, fb in peer.feedback_since(t0):
-        if fb.has_ack and fb.ack_stamp_s + 50.0 > t0 + 0.05:
-            first.setdefault(fb.ack_seq, fb.forward_delay_s)
-    assert len(first) > 50
-    delays = list(first.values())
-    err = statistics.median(delays) - delay_s
-    assert abs(err) <= 0.002, f"median forward delay {statistics.median(delays):.4f} s"
-    assert min(delays) >= delay_s - 0.0015
+        if fb.has_ack and fb.ack_stamp_s + 50.0 > t0 + 0.05 and fb.ack_seq not in measured:
+            measured[fb.ack_seq] = fb.forward_delay_s
+            true_age[fb.ack_seq] = fb.stamp_s - (fb.ack_stamp_s + 50.0)
+    assert len(measured) > 50
+    # the loop's figure is the command's age: the clock offset is learnt, not assumed
+    errors = [measured[s] - true_age[s] for s in measured]
+    assert abs(statistics.median(errors)) <= 0.001, f"median error {statistics.median(errors)} s"
+    ages = sorted(true_age.values())
+    assert ages[0] >= delay_s - 0.0015, f"a command released {delay_s - ages[0]:.4f} s early"
+    if delay_s > 0:
+        median_age = statistics.median(ages)
+        assert abs(median_age - delay_s) <= 0.002, f"median age {median_age:.4f} s"
     # the tail is scheduling latency of a loaded test machine, not the emulator
-    assert sorted(delays)[len(delays) * 9 // 10] <= delay_s + 0.010
+    assert ages[len(ages) * 9 // 10] <= delay_s + 0.010
 
 
 def test_at_zero_delay_the_loop_locks_onto_the_commands_arrival(
@@ -93,7 +104,9 @@ def test_at_zero_delay_the_loop_locks_onto_the_commands_arrival(
     delay its estimate of ``tick - (arrival + margin)`` settles at zero (the loop ticks just
     after commands arrive). Fed the tick's own time instead, it would stay near ``-margin``;
     before the zero-delay lock there was no estimate at all."""
-    agent = start_agent()
+    # a margin wider than the default 0.3 ms: the two hypotheses (0 and -margin) stay apart by
+    # more than the arrival jitter of a loaded machine
+    agent = start_agent(phase_lock_margin_s=0.002)
     station()
     margin = agent.settings.phase_lock_margin_s
     time.sleep(1.5)  # a shift of at most 20 us per tick covers any phase within 0.7 s
