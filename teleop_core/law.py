@@ -164,7 +164,11 @@ def operator_port(
 @_jit
 def _within(v: float, room: float, dt: float) -> tuple[float, bool, float]:
     """Deliver ``v`` if its energy ``v²/2 dt`` fits in ``room``, else the wave of ``v``'s sign
-    that uses exactly ``room``. Returns the wave, whether it was scaled, and its energy."""
+    that uses exactly ``room``. Returns the wave, whether it was scaled, and its energy.
+    A ``room`` below zero holds nothing: a delivery within the tolerance can leave a tank a
+    rounding below empty, and the square root of that room is NaN, which would then stay in
+    every integrator of the law downstream."""
+    room = max(room, 0.0)
     want = 0.5 * v * v * dt
     if want > room * (1.0 + 1e-12) + 1e-15:
         out = math.copysign(math.sqrt(2.0 * room / dt), v) if v != 0.0 else 0.0
@@ -205,7 +209,7 @@ def _tank(
         level[i, c] = min(level[i, c] + inflow, cap)
     room = level[i, c]
     out, scaled, spent = _within(v, room, dt)
-    level[i, c] = 0.0 if scaled else room - spent
+    level[i, c] = 0.0 if scaled else max(room - spent, 0.0)
     return out, scaled
 
 
@@ -1396,6 +1400,27 @@ def energy_guard(
     for i in range(v.shape[0]):
         for c in range(v.shape[1]):
             out[i, c], s = _guard(v[i, c], budget[i, c], delivered, i, c, dt)
+            if s:
+                scaled[i, c] += 1
+
+
+@_jit
+def energy_tank(
+    level: Array,
+    seen: Array,
+    scaled: IntArray,
+    v: Array,
+    budget: Array,
+    cap: Array,
+    dt: float,
+    out: Array,
+) -> None:  # pragma: no cover - compiled
+    """The energy tank on its own: deliver each ``v`` ``(B, C)`` against the sender's stamped
+    ``budget`` and a tank of capacity ``cap``, into ``out``; ``level``, ``seen`` and
+    ``scaled`` are its state."""
+    for i in range(v.shape[0]):
+        for c in range(v.shape[1]):
+            out[i, c], s = _tank(v[i, c], budget[i, c], level, seen, i, c, cap[i, c], dt)
             if s:
                 scaled[i, c] += 1
 

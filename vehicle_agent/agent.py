@@ -146,6 +146,7 @@ class VehicleAgent(ClosesOnExit):
         self._alive_changed = threading.Condition()
         self._alive_thread: threading.Thread | None = None
         self._handovers_seen = 0
+        self._law_faults_seen = 0
 
     def __enter__(self) -> VehicleAgent:
         self.start()
@@ -312,6 +313,13 @@ class VehicleAgent(ClosesOnExit):
         if c.handovers != self._handovers_seen:
             self._handovers_seen = c.handovers
             self.audit.handover(c.last_handover, now_s)
+        if c.law_faults != self._law_faults_seen:
+            self._law_faults_seen = c.law_faults
+            log.error(
+                "the control law's output was not finite (%s): e-stop latched, the law "
+                "starts again from rest",
+                c.law_fault,
+            )
         if c.acting is not acting and c.acting is not None:
             perf.release_s.add(now_s - c.acting.stamp_s)
         if result.status is not None:

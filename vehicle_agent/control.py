@@ -307,6 +307,10 @@ class VehicleController:
         self.seq = 0
         self.overruns = 0
         """Loop ticks skipped (set by the loop)."""
+        self.law_faults = 0
+        """Ticks whose law output was not finite (each latched the e-stop, see :meth:`tick`)."""
+        self.law_fault: str | None = None
+        """What the latest such tick computed, for the log."""
         self._last_now: float | None = None
         self._brake_dt = config.period_s
         self._next_status_s = -math.inf
@@ -473,6 +477,10 @@ class VehicleController:
         # the law runs at the nominal period: a late tick is an overrun (counted), not a
         # longer step of the controller
         self._step(*self._law_args, now_s, period, out, 0, 1)
+        law = self.law
+        check = out.x_r[0, 0] + out.x_r[0, 1] + out.u_r[0, 0] + out.u_r[0, 1]
+        if not math.isfinite(check + law.setpoint[0, 0] + law.setpoint[0, 1]):
+            self._on_law_fault(now_s)
         u_r = out.u_r
         energy = out.energy
         # the feedback carries the last measurement and this tick's port output, nothing the
@@ -680,6 +688,26 @@ class VehicleController:
             return 0.0
         ready = max(rel.due_s, rel.arrived_s + self.cfg.arrival_margin_s)
         return self.phase.update(now_s - ready)
+
+    def _on_law_fault(self, now_s: float) -> None:
+        """The law computed a command, wave or setpoint that is not a finite number. Nothing of
+        it may reach the backend or the wire: the car latches its e-stop and brakes, and the
+        law starts again from rest (the operator's arm after the latch drives a clean state).
+        A NaN would otherwise stay in every integrator of the law and go to the actuators."""
+        out, law = self._law_out, self.law
+        self.law_faults += 1
+        self.law_fault = (
+            f"x_r {out.x_r[0].tolist()}, u_r {out.u_r[0].tolist()}, "
+            f"setpoint {law.setpoint[0].tolist()}, measured {self._y_r[0].tolist()}"
+        )
+        self.safety.emergency_stop(now_s)
+        self._start_braking()
+        cap = self._law_params.tank_cap[0] if self._law_params is not None else 0.0
+        for current, fresh in zip(law, vehicle_state(1), strict=True):
+            current[...] = fresh
+        reset_guard(law, 0, cap)
+        for a in out:
+            a[...] = 0.0
 
     def _start_braking(self) -> None:
         """Begin a stop from the lesser of the applied setpoint and the measured speed, so the

@@ -109,7 +109,8 @@ def _observing(c: httpx.Client) -> None:
     except AssertionError as e:
         last = seen[0] if seen else {}
         raise AssertionError(
-            f"{e}; B's last control {last.get('control')}, vehicle {last.get('vehicle')}"
+            f"{e}; B's last control {last.get('control')}, loop {last.get('loop')}, "
+            f"link {last.get('link')}, vehicle_flags {last.get('vehicle_flags')}"
         ) from None
 
 

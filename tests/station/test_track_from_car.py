@@ -61,7 +61,8 @@ def test_the_station_draws_and_drives_the_cars_own_track(own_track: Path) -> Non
                 "the course run to end",
             )
             run = c.get(f"/api/runs/{run_id}").json()
-            assert run["status"] == "done", (run.get("error"), run)
+            state = c.get("/api/state").json()
+            assert run["status"] == "done", (run.get("error"), state["loop"], car.output[-2000:])
             course = run["metrics"]["course"]
             # the state says why a car did not move (a tripped watchdog, a refusal)
             why = (course, c.get("/api/state").json(), car.output[-2000:])

@@ -165,3 +165,22 @@ def test_a_case_without_jitter_or_loss_draws_nothing() -> None:
     assert rngs[1].bit_generator.state != before[1]
     assert np.all(z[:, 0] == 0.0) and np.all(kept[:, 0])
     assert np.any(z[:, 1] != 0.0)
+
+
+def test_a_tank_left_a_rounding_below_empty_delivers_zero_not_nan() -> None:
+    """A delivery whose energy is within the tank's rounding tolerance above its level is
+    passed unscaled, which can leave the level a rounding below zero. The next wave must find
+    the tank empty (zero delivered, counted as scaled), not take the square root of a negative
+    room: that NaN reached the live car's command and stayed in its integrators."""
+    dt = 0.005
+    room = 0.01
+    level, seen = np.full((1, 1), room), np.zeros((1, 1))
+    scaled = np.zeros((1, 1), dtype=np.int64)
+    cap, out = np.full((1, 1), 1.0), np.zeros((1, 1))
+    v = np.sqrt(2.0 * room * (1.0 + 5e-13) / dt)  # within the tolerance above the room
+    law.energy_tank(level, seen, scaled, np.full((1, 1), v), np.zeros((1, 1)), cap, dt, out)
+    assert out[0, 0] == v and scaled[0, 0] == 0  # passed whole
+    assert level[0, 0] == 0.0  # not a rounding below it
+    level[0, 0] = -1e-15  # as the unfloored level would have been
+    law.energy_tank(level, seen, scaled, np.full((1, 1), 0.3), np.zeros((1, 1)), cap, dt, out)
+    assert out[0, 0] == 0.0 and scaled[0, 0] == 1 and level[0, 0] == 0.0

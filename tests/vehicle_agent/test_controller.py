@@ -118,6 +118,33 @@ def test_only_a_pulse_sent_after_the_latch_clears_it() -> None:
     assert bench.c.safety.armed
 
 
+def test_a_law_output_that_is_not_finite_latches_the_estop_and_never_leaves_the_car() -> None:
+    """Whatever makes the law compute a NaN (here planted in its servo integral while driving):
+    the car latches its e-stop and brakes at decel, its feedback stays finite (a station would
+    drop a NaN as malformed and lose sight of the car), the law starts again from rest, and the
+    operator's next arm drives a clean law."""
+    bench = Bench()
+    bench.run(0.05, (0.5, 0.2), PULSE)
+    bench.run(2.0, (0.5, 0.2))
+    v0 = min(bench.c.applied[0], bench.c.measurement.speed_mps)  # where the brake ramp starts
+    assert v0 > 2.0 and bench.c.law_faults == 0
+    bench.c.law.integral[0, 0] = math.nan
+    ticks = bench.run(1.0, (0.5, 0.2))
+    assert bench.c.law_faults == 1 and "nan" in (bench.c.law_fault or "")
+    assert bench.c.safety.estop and not bench.c.safety.armed
+    for t in ticks:
+        fb = t.feedback
+        assert all(map(math.isfinite, (*fb.x_r, *fb.u_r, *fb.y_r, *fb.energy))), fb
+        assert math.isfinite(t.speed_setpoint_mps) and math.isfinite(t.steering_rad)
+    sp = np.array([t.speed_setpoint_mps for t in ticks])
+    assert sp[0] == pytest.approx(v0 - 5.0 * DT, abs=1e-9)  # the brake ramp from the first tick
+    assert sp[-1] == 0.0 and ticks[-1].steering_rad == 0.0
+    assert not any(np.isnan(a).any() for a in bench.c.law)  # (times start at -inf)
+    bench.run(0.05, (0.5, 0.2), PULSE)
+    bench.run(2.0, (0.5, 0.2))
+    assert bench.c.safety.armed and bench.c.applied[0] > 2.0 and bench.c.law_faults == 1
+
+
 def test_estop_acts_on_arrival_not_after_the_emulated_delay() -> None:
     bench = Bench()
     bench.c.submit_config(LinkConfig("car0", version=1, delay_s=1.0).to_json())
