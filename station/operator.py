@@ -240,11 +240,16 @@ class OperatorController:
         self.received = 0
         self.seq = 0
         self.tick_count = 0
+        self.law_faults = 0
+        """Ticks whose law output was not finite (each latched the e-stop, see :meth:`tick`)."""
+        self.law_fault: str | None = None
+        """What the latest such tick computed, for the log."""
         self._armed = False
         self._estop = False
         self._arm_until = -math.inf
         compile_operator_step()
-        self.law = operator_state(1, smith_history_steps(2 * MAX_DELAY_S, MAX_JITTER_S, period_s))
+        self._history_steps = smith_history_steps(2 * MAX_DELAY_S, MAX_JITTER_S, period_s)
+        self.law = operator_state(1, self._history_steps)
         """The control law's state (:func:`teleop_core.law.operator_step` at batch 1: the loop
         calls :func:`~teleop_core.law.operator_steps` over its one element)."""
         self._law_out = operator_out(1)
@@ -308,6 +313,24 @@ class OperatorController:
             self._estop = False
             self._armed = True
             self._arm_until = now_s + self.arm_pulse_s
+
+    def _on_law_fault(self) -> None:
+        """The law computed a wave, a response or an energy that is not a finite number. None
+        of it may reach the car or the wheel's motor: the station latches its e-stop, the law
+        starts again from rest (its arrays refilled in place, the configuration applied afresh
+        next tick, so the Smith model settles on the car's response) and this tick sends and
+        shows zeros."""
+        out, law = self._law_out, self.law
+        self.law_faults += 1
+        self.law_fault = (
+            f"u_o {out.u_o[0].tolist()}, y_o {out.y_o[0].tolist()}, energy {out.energy[0].tolist()}"
+        )
+        self.estop()
+        for current, fresh in zip(law, operator_state(1, self._history_steps), strict=True):
+            current[...] = fresh
+        for a in out:
+            a[...] = 0.0
+        self._active = None
 
     def disarm(self) -> None:
         with self._lock:
@@ -462,6 +485,9 @@ class OperatorController:
             self._advance[0] = min(max(1, target - done), MAX_CATCH_UP)
         out = self._law_out
         self._step(*self._law_args)
+        check = out.u_o[0, 0] + out.u_o[0, 1] + out.y_o[0, 0] + out.y_o[0, 1]
+        if not math.isfinite(check + out.energy[0, 0] + out.energy[0, 1]):
+            self._on_law_fault()
         x_o, u_o, y_o, v_o = out.x_o, out.u_o, out.y_o, out.v_o
         energy = out.energy
 

@@ -164,6 +164,7 @@ class StationRuntime:
         self.faults.on_expired = self._faults_ran_out
         self._vehicle_seen: tuple[bool, bool, bool, int | None] | None = None
         self._input_disarms_seen = 0
+        self._law_faults_seen = 0
         self.vehicle_id = settings.vehicle_id
         """The car this station drives (or observes); :meth:`switch_vehicle` changes it."""
         self.identity = ""
@@ -318,6 +319,11 @@ class StationRuntime:
         if self.controller.input_disarms != self._input_disarms_seen:
             self._input_disarms_seen = self.controller.input_disarms
             self.audit.record("disarm", "wheel", detail="the input device disconnected while armed")
+        if self.controller.law_faults != self._law_faults_seen:
+            self._law_faults_seen = self.controller.law_faults
+            detail = f"the control law's output was not finite ({self.controller.law_fault})"
+            log.error("%s: e-stop latched, the law starts again from rest", detail)
+            self.audit.record("estop", "station", detail=detail)
         faults = self.faults
         faults.active(now)  # an expiry changes the version
         faults_changed = faults.version != self._faults_applied

@@ -17,6 +17,7 @@ from station.operator import Measured, OperatorController, Snapshot
 from station.runtime import StationRuntime
 from station.settings import StationSettings
 from teleop_core.vehicle import VehicleParams
+from teleop_core.wire import decode_command
 
 
 class Held:
@@ -142,3 +143,32 @@ def test_the_wheel_is_asked_for_the_steering_channels_y_o_over_b() -> None:
     wheel.value = OperatorInput(0.0, -1.0, connected=True)
     c.tick(1.03)
     assert wheel.torques[-1] < 0
+
+
+def test_a_law_output_that_is_not_finite_latches_the_estop_and_reaches_neither_car_nor_wheel() -> (
+    None
+):
+    """Whatever makes the operator law compute a NaN (here planted in its Smith model's speed):
+    the station latches its e-stop, the command it sends and the torque it asks of the wheel are
+    finite, and the law starts again from rest."""
+    store = ConfigStore()
+    wheel = Steered(0.5)
+    sent: list[bytes] = []
+    c = OperatorController(
+        "car0", 0.005, store, InputManager(wheel), sent.append, VehicleParams(),
+        np.random.default_rng(0),
+    )  # fmt: skip
+    c.arm(1.0)
+    for k in range(20):
+        c.tick(1.0 + 0.005 * k)
+    assert c.armed and c.law_faults == 0
+    c.law.m_speed[0] = np.nan
+    snaps = [c.tick(1.1 + 0.005 * k) for k in range(20)]
+    assert c.law_faults == 1 and "nan" in (c.law_fault or "")
+    assert c.estopped and not c.armed
+    commands = [decode_command(m) for m in sent[-20:]]  # a NaN would not decode
+    first = next(k for k, cmd in enumerate(commands) if cmd.estop)  # from the fault on
+    assert all(cmd.estop for cmd in commands[first:])
+    assert all(np.isfinite(s.torque) and np.isfinite(s.y_o).all() for s in snaps)
+    assert all(np.isfinite(t) for t in wheel.torques[-20:])
+    assert not any(np.isnan(a).any() for a in c.law)
