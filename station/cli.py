@@ -115,8 +115,13 @@ class StationServer(uvicorn.Server):
                 signal.signal(sig, handler)
 
     def _on_signal(self, sig: int, frame: FrameType | None) -> None:
-        # stop the car now, not after uvicorn's graceful wait for open connections (seconds)
-        self.runtime.controller.estop()
+        # stop the car now, not after uvicorn's graceful wait for open connections (seconds).
+        # From a thread of its own: the handler runs in the main thread between two bytecodes,
+        # perhaps of a REST handler inside the controller's lock, which it would then wait
+        # for forever; the thread takes the lock as soon as the handler has returned.
+        threading.Thread(
+            target=self.runtime.controller.estop, name="signal-estop", daemon=True
+        ).start()
         if self.should_exit and sig == signal.SIGINT:
             self.force_exit = True  # a second Ctrl-C
         if not self.should_exit:

@@ -4,12 +4,18 @@ slow client without slowing anything, the operator controller's handling of bad 
 from __future__ import annotations
 
 import asyncio
+import signal
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+import uvicorn
 
 from station.api.ws import TelemetryHub, parse_input
+from station.app import create_app
+from station.cli import StationServer
 from station.config import ConfigStore
 from station.inputs.base import OperatorInput
 from station.inputs.manager import InputManager
@@ -172,3 +178,28 @@ def test_a_law_output_that_is_not_finite_latches_the_estop_and_reaches_neither_c
     assert all(np.isfinite(s.torque) and np.isfinite(s.y_o).all() for s in snaps)
     assert all(np.isfinite(t) for t in wheel.torques[-20:])
     assert not any(np.isnan(a).any() for a in c.law)
+
+
+def test_the_signal_handler_stops_the_car_even_from_inside_the_controllers_lock(
+    tmp_path: Path,
+) -> None:
+    """SIGTERM's handler runs in the main thread between two bytecodes, which may be inside a
+    REST handler holding the controller's lock (an arm, an e-stop): it returns at once, and
+    the e-stop follows as soon as the lock is free. Taking the lock in the handler itself
+    waited forever."""
+    settings = StationSettings(port=0, viser=False, seed=0, record_dir=tmp_path)
+    runtime = StationRuntime(settings)
+    app = create_app(settings, runtime)
+    server = StationServer(uvicorn.Config(app), runtime, app)
+    server.should_exit = True  # as after a first signal: no exit timer in the test process
+    lock = runtime.controller._lock
+    done = threading.Event()
+    with lock:  # the main thread inside the controller's lock, as an arm request is
+        t = threading.Thread(target=lambda: (server._on_signal(signal.SIGTERM, None), done.set()))
+        t.start()  # (run from a thread only so that a hang fails the test, not the suite)
+        assert done.wait(2.0), "the signal handler waited for the controller's lock"
+        assert not runtime.controller.estopped
+    deadline = time.monotonic() + 2.0
+    while not runtime.controller.estopped and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert runtime.controller.estopped
