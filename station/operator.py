@@ -41,6 +41,7 @@ from teleop_core.law import (
     operator_state,
     operator_steps,
     pedal_scale,
+    refill,
     resize_tank,
     smith_history_steps,
     smith_settle,
@@ -326,10 +327,8 @@ class OperatorController:
             f"u_o {out.u_o[0].tolist()}, y_o {out.y_o[0].tolist()}, energy {out.energy[0].tolist()}"
         )
         self.estop()
-        for current, fresh in zip(law, operator_state(1, self._history_steps), strict=True):
-            current[...] = fresh
-        for a in out:
-            a[...] = 0.0
+        refill(law, operator_state(1, self._history_steps))
+        refill(out, operator_out(1))
         self._active = None
 
     def disarm(self) -> None:

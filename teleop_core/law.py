@@ -965,6 +965,13 @@ def vehicle_out(batch: int) -> VehicleOut:
     return VehicleOut(*(np.zeros((batch, 2)) for _ in range(5)))
 
 
+def refill(target: tuple[Any, ...], source: tuple[Any, ...]) -> None:
+    """Copy each array of ``source`` into the same field of ``target``, in place: a law state
+    or output started afresh while the loop's compiled step stays bound to its arrays."""
+    for current, fresh in zip(target, source, strict=True):
+        current[...] = fresh
+
+
 def reset_predictor(st: VehicleLawState, i: int) -> None:
     """Forget element ``i``'s received history (a new session, a new predictor setup)."""
     st.latest_t[i] = -np.inf

@@ -48,6 +48,7 @@ from teleop_core.law import (
     filter_gain,
     predictor_codes,
     predictor_horizon_s,
+    refill,
     reset_guard,
     reset_predictor,
     resize_tank,
@@ -703,11 +704,9 @@ class VehicleController:
         self.safety.emergency_stop(now_s)
         self._start_braking()
         cap = self._law_params.tank_cap[0] if self._law_params is not None else 0.0
-        for current, fresh in zip(law, vehicle_state(1), strict=True):
-            current[...] = fresh
+        refill(law, vehicle_state(1))
         reset_guard(law, 0, cap)
-        for a in out:
-            a[...] = 0.0
+        refill(out, vehicle_out(1))
 
     def _start_braking(self) -> None:
         """Begin a stop from the lesser of the applied setpoint and the measured speed, so the
