@@ -14,8 +14,11 @@ here with the argument types they use live:
 
 Each job that ran to its end leaves a stamp in the cache's directory with what the cache depends
 on (the compiled sources' hash, numba's and Python's versions): the suite runs a job again only
-when that changed. A test that needs a signature not covered here compiles it as before: this
-changes how long the suite takes, never what it tests.
+when that changed, or when numba wrote one of its indexes after the stamp. Numba keeps one
+version of each source file's functions: an edit compiled and then undone leaves the stamp
+matching the sources while the cache holds the edit's code, and without this every test
+process would compile the law again. A test that needs a signature not covered here compiles
+it as before: this changes how long the suite takes, never what it tests.
 """
 
 from __future__ import annotations
@@ -43,10 +46,18 @@ def _stamp(job: str) -> Path:
 
 
 def is_warm(job: str) -> bool:
-    """``job`` ran to its end for the current sources, numba and Python."""
+    """``job`` ran to its end for the current sources, numba and Python, and numba has not
+    rewritten an index of the cache since."""
+    stamp = _stamp(job)
     try:
-        return _stamp(job).read_text() == _key()
+        if stamp.read_text() != _key():
+            return False
+        written = stamp.stat().st_mtime_ns
     except OSError:
+        return False
+    try:
+        return all(index.stat().st_mtime_ns <= written for index in CACHE.glob("*.nbi"))
+    except OSError:  # an index replaced while we looked: numba is writing
         return False
 
 
