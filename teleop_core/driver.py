@@ -39,6 +39,7 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from teleop_core import params
 from teleop_core.operators import pi_steps
 from teleop_core.track import Track, project
 from teleop_core.world import Pose
@@ -81,11 +82,11 @@ class DriverParams:
     """PI proportional gain, normalized throttle per m/s of speed error."""
     speed_ki: float = _bounded(0.02, 0.0, 10.0)
     """PI integral gain, normalized throttle per m of integrated speed error."""
-    throttle_per_mps: float = _bounded(1 / 7.5, 0.0, 10.0)
+    throttle_per_mps: float = _bounded(1 / params.V_MAX.default, 0.0, 10.0)
     """Feed-forward: normalized throttle per m/s of target speed (``1 / v_max``)."""
-    wheelbase_m: float = _bounded(0.33, 0.0, 10.0, lo_open=True)
+    wheelbase_m: float = _bounded(params.WHEELBASE_M.default, 0.0, 10.0, lo_open=True)
     """The driver's idea of the car's wheelbase, m."""
-    max_steer_rad: float = _bounded(0.4189, 0.0, 1.5, lo_open=True)
+    max_steer_rad: float = _bounded(params.MAX_STEER_RAD.default, 0.0, 1.5, lo_open=True)
     """The road-wheel angle at full steering command, rad."""
 
     def __post_init__(self) -> None:

@@ -85,7 +85,7 @@ MAX_STEER_RAD = Param(0.4189, "rad", "steering angle at full steering command", 
 STEER_TIME_CONSTANT_S = Param(0.1, "s", "steering actuator time constant T_delta", gt=0.0)
 STEER_GAIN = Param(8.0, "1/s per unit x_r", "steering servo integral gain k_s", gt=0.0)
 SERVO_KP = Param(
-    7.5,
+    SERVO_GAIN.default * TIME_CONSTANT_S.default,  # the least gain that keeps the servo passive
     "m/s per unit x_r",
     "speed servo proportional gain k_p (passive for k_p >= k_i T_v)",
     ge=0.0,
@@ -104,5 +104,7 @@ STEER_KP = Param(
 # the operator models (bench scenarios and scripted live runs)
 TRACKING_KP = Param(0.15, "per m/s", "PI speed tracker's proportional gain", ge=0.0)
 TRACKING_KI = Param(0.25, "per m", "PI speed tracker's integral gain", ge=0.0)
-TARGET_SPEED = Param(3.75, "m/s", "the tracker's target speed", ge=-7.5, le=7.5)
+TARGET_SPEED = Param(
+    V_MAX.default / 2, "m/s", "the tracker's target speed", ge=-V_MAX.default, le=V_MAX.default
+)
 STEP = Param(0.5, "", "the step scenario's command (normalized)", ge=-1.0, le=1.0)

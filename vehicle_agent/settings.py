@@ -47,10 +47,10 @@ class VehicleSettings(ZenohSettings):
     """No valid command for this long (vehicle clock, after link emulation) trips the watchdog."""
     decel: Positive = 5.0
     """Braking deceleration on watchdog, e-stop and disarm, m/s²."""
-    max_speed: Positive = 7.5
-    """Speed setpoint limit, m/s (either direction)."""
-    max_steer_rad: Positive = 0.4189
-    """Steering angle limit, rad (either side)."""
+    max_speed: Positive = params.V_MAX.default
+    """Speed setpoint limit, m/s (either direction); by default the speed at full command."""
+    max_steer_rad: Positive = params.MAX_STEER_RAD.default
+    """Steering angle limit, rad (either side); by default the angle at full steering."""
     max_accel: Positive = 10.0
     """Speed setpoint rate limit while driving, m/s²."""
     bumpless_s: Positive = 0.2

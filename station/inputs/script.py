@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from station.inputs.base import OperatorInput
+from teleop_core import params
 from teleop_core.operators import ManeuverParams, PITracker, maneuver_command
 
 
@@ -19,10 +20,10 @@ class ScriptSpec:
 
     scenario: str = "step"
     duration_s: float = 15.0
-    step: float = 0.5
-    target_speed: float = 3.75
-    kp: float = 0.15
-    ki: float = 0.25
+    step: float = params.STEP.default
+    target_speed: float = params.TARGET_SPEED.default
+    kp: float = params.TRACKING_KP.default
+    ki: float = params.TRACKING_KI.default
     maneuver: ManeuverParams = field(default_factory=ManeuverParams)
     seed: int = 0
 

@@ -62,6 +62,7 @@ from typing import Final
 import serial  # type: ignore[import-untyped]
 from crccheck.crc import CrcXmodem  # type: ignore[import-untyped]
 
+from teleop_core.params import WHEELBASE_M
 from teleop_runtime.closing import ClosesOnExit
 from vehicle_agent.backends.base import Measurement
 
@@ -256,7 +257,7 @@ class VescConfig:
     """Smallest servo position the linkage allows, in [0, 1]."""
     servo_max: float = 0.85
     """Largest servo position the linkage allows, in [0, 1]."""
-    wheelbase_m: float = 0.33
+    wheelbase_m: float = WHEELBASE_M.default
     """Axle distance for the kinematic-bicycle yaw rate, m."""
     erpm_limit: float | None = None
     """Largest ERPM magnitude commanded (f1tenth's ``speed_min``/``speed_max``); a speed beyond
