@@ -174,6 +174,18 @@ class SimCase:
                 raise ValueError(f"require {name} > 0 and finite")
         if not -1.0 <= self.step <= 1.0:
             raise ValueError("require -1 <= step <= 1")
+        # the response metrics (settling, overshoot, error) are relative to the target speed:
+        # a zero target has none to report
+        if self.scenario in ("step", "maneuver") and self.step == 0.0:
+            raise ValueError(
+                f"field 'step': require a non-zero step in scenario {self.scenario} (the "
+                "response metrics are relative to the target speed it sets)"
+            )
+        if self.scenario == "tracking" and self.target_speed == 0.0:
+            raise ValueError(
+                "field 'target_speed': require a non-zero target speed in scenario tracking "
+                "(the response metrics are relative to it)"
+            )
         check_mode_encoder(self.mode, self.encoder)
         if self.passivity not in ("tank", "budget"):
             raise ValueError("require passivity 'tank' or 'budget'")

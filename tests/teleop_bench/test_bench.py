@@ -151,6 +151,9 @@ BAD = [
     ({"name": "x", "delay_ramp": {"from_s": 9.0, "to_s": 0.1}}, "field 'delay_ramp.from_s'"),
     ({"name": "x", "mode": "warp"}, "field 'mode'"),
     ({"delay_s": 1.0}, "field 'name'"),
+    ({"name": "x", "step": 0.0}, "field 'step'"),
+    ({"name": "x", "scenario": "maneuver", "step": 0.0}, "field 'step'"),
+    ({"name": "x", "scenario": "tracking", "target_speed": 0.0}, "field 'target_speed'"),
 ]
 
 
