@@ -58,6 +58,11 @@ class ManeuverSpec(Strict):
     max_rest_s: Positive = 1.0
     sample_s: Positive = 0.01
 
+    @model_validator(mode="after")
+    def _consistent(self) -> ManeuverSpec:
+        ManeuverParams(**self.model_dump())  # its ValueError names the fields (min <= max)
+        return self
+
     def to_core(self) -> ManeuverParams:
         return ManeuverParams(**self.model_dump())
 

@@ -365,3 +365,15 @@ def test_runs_validation_and_404(api: httpx.Client) -> None:
     r = api.post("/api/runs", json={"scenario": "step", "config": {"delay_s": 99}})
     assert r.status_code == 422 and r.json()["detail"][0]["loc"][-1] == "delay_s"
     assert api.get("/api/config").json()["delay_s"] == 0.0
+    # fields that are each valid but not together: refused before anything changes (the run
+    # would otherwise fail to build its script after its config change was applied)
+    runs = api.get("/api/runs").json()
+    bad = {"min_duration_s": 2.0, "max_duration_s": 1.0}
+    r = api.post(
+        "/api/runs", json={"scenario": "maneuver", "maneuver": bad, "config": {"delay_s": 1}}
+    )
+    detail = r.json()["detail"][0]
+    assert r.status_code == 422 and detail["loc"][-1] == "maneuver", r.text
+    assert "min_duration_s <= max_duration_s" in detail["msg"]
+    assert api.get("/api/config").json()["delay_s"] == 0.0
+    assert api.get("/api/runs").json() == runs

@@ -152,6 +152,7 @@ BAD = [
     ({"name": "x", "mode": "warp"}, "field 'mode'"),
     ({"delay_s": 1.0}, "field 'name'"),
     ({"name": "x", "step": 0.0}, "field 'step'"),
+    ({"name": "x", "maneuver": {"min_rest_s": 2.0, "max_rest_s": 1.0}}, "field 'maneuver'"),
     ({"name": "x", "scenario": "maneuver", "step": 0.0}, "field 'step'"),
     ({"name": "x", "scenario": "tracking", "target_speed": 0.0}, "field 'target_speed'"),
 ]
