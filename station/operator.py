@@ -56,6 +56,7 @@ from teleop_core.wire import (
     MAX_DELAY_S,
     MAX_JITTER_S,
     CommandFlags,
+    LinkConfig,
     OperatorCommand,
     VehicleFeedback,
     WireError,
@@ -77,6 +78,26 @@ vehicle that rebooted, or an injected clock step); far above the drift over the 
 def live_tank(cfg: LiveConfig) -> Array:
     """The energy tank's capacity per channel for a configuration (both ends use it)."""
     return tank_capacity(np.array(cfg.b_pair), cfg.delay_s + cfg.back_delay_s)
+
+
+def link_config(cfg: LiveConfig, vehicle_id: str, version: int) -> LinkConfig:
+    """What the car is told of a configuration (its forward link, mode, encoder, ``b``, the
+    passivity layer with its tank, the predictors), at configuration ``version``."""
+    tank = live_tank(cfg)
+    return LinkConfig(
+        vehicle_id=vehicle_id,
+        version=version,
+        delay_s=cfg.delay_s,
+        jitter_s=cfg.jitter_s,
+        loss=cfg.loss,
+        mode=cfg.mode,
+        encoder=cfg.encoder,
+        b=cfg.b_pair,
+        energy_guard=cfg.energy_guard,
+        predictor=cfg.predictor,
+        steering_predictor=cfg.steering_predictor,
+        tank=(float(tank[0]), float(tank[1])),
+    )
 
 
 def _pair(a: Array) -> Pair:

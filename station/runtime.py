@@ -29,7 +29,7 @@ from station.inputs.course import CourseInput
 from station.inputs.manager import InputManager, NoInput
 from station.inputs.script import ScriptedInput
 from station.link import StationLink
-from station.operator import OperatorController, Snapshot, live_tank
+from station.operator import OperatorController, Snapshot, link_config
 from station.ownership import Ownership, ownership
 from station.recording import Recorder, export_csv
 from station.runs import Run, RunRegistry, RunRequest, run_metrics
@@ -355,22 +355,7 @@ class StationRuntime:
         self.perf.loop.tick(now, end)
 
     def link_config(self) -> LinkConfig:
-        cfg = self.store.current
-        tank = live_tank(cfg)
-        return LinkConfig(
-            vehicle_id=self.vehicle_id,
-            version=self.store.version,
-            delay_s=cfg.delay_s,
-            jitter_s=cfg.jitter_s,
-            loss=cfg.loss,
-            mode=cfg.mode,
-            encoder=cfg.encoder,
-            b=cfg.b_pair,
-            energy_guard=cfg.energy_guard,
-            predictor=cfg.predictor,
-            steering_predictor=cfg.steering_predictor,
-            tank=(float(tank[0]), float(tank[1])),
-        )
+        return link_config(self.store.current, self.vehicle_id, self.store.version)
 
     def _on_config(self, old: LiveConfig, new: LiveConfig, source: str) -> None:
         self._config_dirty = True

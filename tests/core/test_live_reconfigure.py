@@ -17,11 +17,11 @@ from typing import Any
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
-from station.config import ConfigError, LiveConfig
-from station.operator import live_tank
+from station.config import ConfigError
+from station.operator import link_config
 from teleop_bench.tick import Pair
 from teleop_core.modes import Encoder, Mode, Predictor
-from teleop_core.wire import LinkConfig, decode_command, decode_feedback
+from teleop_core.wire import decode_command, decode_feedback
 
 PERIOD_S = 0.005
 
@@ -42,25 +42,6 @@ PATCH = st.fixed_dictionaries(
         "steering_predictor": st.sampled_from([p.value for p in Predictor]),
     },
 )
-
-
-def _link_config(cfg: LiveConfig, version: int) -> LinkConfig:
-    """What the station's runtime sends the car for ``cfg`` (StationRuntime.link_config)."""
-    tank = live_tank(cfg)
-    return LinkConfig(
-        vehicle_id="car0",
-        version=version,
-        delay_s=cfg.delay_s,
-        jitter_s=cfg.jitter_s,
-        loss=cfg.loss,
-        mode=cfg.mode,
-        encoder=cfg.encoder,
-        b=cfg.b_pair,
-        energy_guard=cfg.energy_guard,
-        predictor=cfg.predictor,
-        steering_predictor=cfg.steering_predictor,
-        tank=(float(tank[0]), float(tank[1])),
-    )
 
 
 def _finite(*values: Any) -> bool:
@@ -102,7 +83,7 @@ def test_random_reconfiguration_while_driving_stays_finite_and_within_limits(
             continue
         ran += ticks
         version += 1
-        pair.car.submit_config(_link_config(cfg, version).to_json())
+        pair.car.submit_config(link_config(cfg, "car0", version).to_json())
         for _ in range(ticks):
             pair.step()
             for data in pair.commands:  # this tick's command, delivered on the next
