@@ -11,7 +11,6 @@ setpoints stay within its limits."""
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 from hypothesis import HealthCheck, Phase, given, settings
@@ -44,10 +43,6 @@ PATCH = st.fixed_dictionaries(
 )
 
 
-def _finite(*values: Any) -> bool:
-    return all(math.isfinite(v) for pair in values for v in pair)
-
-
 @settings(
     max_examples=12,
     deadline=None,
@@ -66,9 +61,7 @@ def test_random_reconfiguration_while_driving_stays_finite_and_within_limits(
     feedback = []
 
     def checked(data: bytes) -> None:
-        fb = decode_feedback(data, "car0")
-        assert _finite(fb.u_r, fb.y_r, fb.x_r, fb.energy), fb
-        feedback.append(fb.seq)
+        feedback.append(decode_feedback(data, "car0").seq)  # refuses a non-finite field
         take(data)
 
     pair.op.submit_feedback = checked  # type: ignore[method-assign]
@@ -87,8 +80,7 @@ def test_random_reconfiguration_while_driving_stays_finite_and_within_limits(
         for _ in range(ticks):
             pair.step()
             for data in pair.commands:  # this tick's command, delivered on the next
-                cmd = decode_command(data, "car0")
-                assert _finite(cmd.u_o, cmd.energy), cmd
+                decode_command(data, "car0")  # refuses a non-finite field
             speed, steer = pair.car.applied
             assert abs(speed) <= limits.max_speed_mps + 1e-9, (speed, patch)
             assert limits.steer_min_rad - 1e-9 <= steer <= limits.steer_max_rad + 1e-9

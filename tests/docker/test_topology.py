@@ -194,8 +194,7 @@ def test_router_vehicle_and_station_in_client_mode_complete_a_live_run(
             assert time.monotonic() < deadline, "the car did not confirm the arm"
             time.sleep(0.1)
         # long enough to settle when a loaded machine makes the loops overrun: the law steps at
-        # the nominal period, so overrun ticks slow the response in real time (13 % of the
-        # car's ticks overran in a CI-like run, and at 4 s it was 25 % short of the target)
+        # the nominal period, so overrun ticks slow the response in real time
         run_id = topology.request("POST", "/api/runs", {"scenario": "step", "duration_s": 8})["id"]
         deadline = time.monotonic() + 30.0
         run: dict[str, Any] = {}

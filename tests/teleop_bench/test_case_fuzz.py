@@ -5,7 +5,6 @@ never a NaN in a report."""
 from __future__ import annotations
 
 import json
-import math
 from typing import Any
 
 from hypothesis import HealthCheck, event, given, settings
@@ -76,16 +75,6 @@ CASE = st.fixed_dictionaries(
 )
 
 
-def _finite(value: Any) -> bool:
-    if isinstance(value, float):
-        return math.isfinite(value)
-    if isinstance(value, dict):
-        return all(_finite(v) for v in value.values())
-    if isinstance(value, list | tuple):
-        return all(_finite(v) for v in value)
-    return True
-
-
 @settings(
     max_examples=150,
     deadline=None,
@@ -109,6 +98,5 @@ def test_a_case_is_refused_by_name_or_runs_to_finite_figures(case: dict[str, Any
     results = [CaseResult(specs[0], outcomes[0], 0.0)]
     claims = evaluate(outcomes)
     doc = results_document(results, claims, 0.0)
-    json.dumps(doc, allow_nan=False)  # what write_results does: no NaN or infinity
-    assert _finite(doc["cases"]), doc["cases"]
+    json.dumps(doc, allow_nan=False)  # as write_results: raises on any NaN or infinity
     report_markdown(results, claims, 0.0, [], "teleop-bench fuzz.json")
