@@ -16,6 +16,7 @@ from teleop_core.vehicle import VehicleParams
 from teleop_runtime.params import limits
 from teleop_runtime.settings import ZenohSettings
 from vehicle_agent.backends.topics import validate_topic
+from vehicle_agent.backends.vesc_calibration import DEFAULT as VESC
 
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 
@@ -93,19 +94,25 @@ class VehicleSettings(ZenohSettings):
     )
     """Steering angle at full normalized steering command, rad."""
 
-    vesc_baudrate: Annotated[int, Field(gt=0)] = 115200
+    vesc_baudrate: Annotated[int, Field(gt=0)] = VESC.baudrate
     """Baud rate of the VESC's serial link (its USB port ignores it), bit/s."""
-    vesc_speed_to_erpm_gain: Annotated[float, Field(allow_inf_nan=False)] = 4614.0
+    vesc_speed_to_erpm_gain: Annotated[float, Field(allow_inf_nan=False)] = VESC.speed_to_erpm_gain
     """ERPM per m/s of wheel speed (f1tenth_system vesc.yaml speed_to_erpm_gain), ERPM/(m/s)."""
-    vesc_speed_to_erpm_offset: Annotated[float, Field(allow_inf_nan=False)] = 0.0
+    vesc_speed_to_erpm_offset: Annotated[float, Field(allow_inf_nan=False)] = (
+        VESC.speed_to_erpm_offset
+    )
     """ERPM commanded at zero speed (vesc.yaml speed_to_erpm_offset), ERPM."""
-    vesc_steering_to_servo_gain: Annotated[float, Field(allow_inf_nan=False)] = -1.2135
+    vesc_steering_to_servo_gain: Annotated[float, Field(allow_inf_nan=False)] = (
+        VESC.steering_to_servo_gain
+    )
     """Servo position per rad of steering (vesc.yaml steering_angle_to_servo_gain), 1/rad."""
-    vesc_steering_to_servo_offset: Annotated[float, Field(allow_inf_nan=False)] = 0.5304
+    vesc_steering_to_servo_offset: Annotated[float, Field(allow_inf_nan=False)] = (
+        VESC.steering_to_servo_offset
+    )
     """Servo position for straight ahead (vesc.yaml steering_angle_to_servo_offset), 0..1."""
-    vesc_servo_min: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = 0.15
+    vesc_servo_min: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = VESC.servo_min
     """Smallest servo position the linkage allows (vesc.yaml servo_min), 0..1."""
-    vesc_servo_max: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = 0.85
+    vesc_servo_max: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = VESC.servo_max
     """Largest servo position the linkage allows (vesc.yaml servo_max), 0..1."""
     vesc_erpm_limit: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None
     """Largest ERPM magnitude the VESC is commanded (vesc.yaml speed_max / -speed_min), ERPM;

@@ -3,10 +3,13 @@ calibration can only tighten the steering limit."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 
 from vehicle_agent.agent import limits_from
 from vehicle_agent.backends import SimBackend, make_backend, vesc, vesc_config
+from vehicle_agent.backends.vesc_calibration import VescCalibration
 from vehicle_agent.cli import load_settings, main
 from vehicle_agent.settings import VehicleSettings
 
@@ -22,6 +25,21 @@ def test_cli_and_environment_reach_the_vesc_config(monkeypatch: pytest.MonkeyPat
     assert cfg.servo_max == 0.8
     assert cfg.steering_to_servo_offset == 0.5304
     assert cfg.wheelbase_m == settings.wheelbase_m
+
+
+def test_the_settings_defaults_are_the_backends_calibration() -> None:
+    """Every calibration field reaches the backend, and unset the agent's settings give the
+    calibration's own defaults (one definition, :mod:`vehicle_agent.backends.vesc_calibration`)."""
+    cfg = vesc_config(VehicleSettings(backend="vesc", serial="/dev/ttyFAKE"))
+    assert cfg == vesc.VescConfig(port="/dev/ttyFAKE")
+    changed = {f.name: f.default for f in dataclasses.fields(VescCalibration)}
+    changed = {k: (v * 2 if isinstance(v, int | float) else 2000.0) for k, v in changed.items()}
+    changed["servo_min"], changed["servo_max"], changed["steering_to_servo_offset"] = 0.2, 0.9, 0.6
+    settings = VehicleSettings(
+        backend="vesc", serial="/dev/ttyFAKE", **{f"vesc_{k}": v for k, v in changed.items()}
+    )
+    got = vesc_config(settings)
+    assert {k: getattr(got, k) for k in changed} == changed
 
 
 def test_vesc_calibration_tightens_the_steering_limit_never_loosens_it() -> None:

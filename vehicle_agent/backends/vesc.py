@@ -65,6 +65,7 @@ from crccheck.crc import CrcXmodem  # type: ignore[import-untyped]
 from teleop_core.params import WHEELBASE_M
 from teleop_runtime.closing import ClosesOnExit
 from vehicle_agent.backends.base import Measurement
+from vehicle_agent.backends.vesc_calibration import VescCalibration
 
 COMM_GET_VALUES: Final = 4
 COMM_SET_CURRENT_BRAKE: Final = 7
@@ -237,31 +238,15 @@ def decode_values(payload: bytes) -> VescValues:
     )
 
 
-@dataclass(frozen=True)
-class VescConfig:
-    """Serial port and calibration of a VESC-driven car; defaults are F1TENTH's ``vesc.yaml``."""
+@dataclass(frozen=True, kw_only=True)
+class VescConfig(VescCalibration):
+    """Serial port, calibration (:class:`VescCalibration`, F1TENTH's ``vesc.yaml`` by default) and
+    timing of a VESC-driven car; keyword arguments only."""
 
     port: str
     """Serial device of the VESC: ``/dev/ttyACM0``, or a udev alias such as ``/dev/vesc``."""
-    baudrate: int = 115200
-    """Baud rate; the VESC's USB CDC port ignores it, a UART link must match the VESC app config."""
-    speed_to_erpm_gain: float = 4614.0
-    """ERPM per m/s of wheel speed (pole pairs, gearing and wheel radius in one number)."""
-    speed_to_erpm_offset: float = 0.0
-    """ERPM commanded at zero speed."""
-    steering_to_servo_gain: float = -1.2135
-    """Servo position units per rad of steering (negative: servo increases to the right)."""
-    steering_to_servo_offset: float = 0.5304
-    """Servo position for straight ahead; also the centred position sent by ``stop``."""
-    servo_min: float = 0.15
-    """Smallest servo position the linkage allows, in [0, 1]."""
-    servo_max: float = 0.85
-    """Largest servo position the linkage allows, in [0, 1]."""
     wheelbase_m: float = WHEELBASE_M.default
     """Axle distance for the kinematic-bicycle yaw rate, m."""
-    erpm_limit: float | None = None
-    """Largest ERPM magnitude commanded (f1tenth's ``speed_min``/``speed_max``); a speed beyond
-    it is refused. None: only the int32 range."""
     reply_timeout_s: float = 0.003
     """Longest wait for a GetValues reply inside one ``apply``, s (the loop tick is 5 ms)."""
     write_timeout_s: float = 0.01
