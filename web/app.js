@@ -8,6 +8,7 @@ import {
 } from "./input.js";
 import { drawPlot } from "./plot.js";
 import { RunsPanel } from "./runs.js";
+import { applySchema } from "./schema.js";
 
 const $ = (sel) => document.querySelector(sel);
 const INPUT_HZ = 50;
@@ -434,5 +435,6 @@ async function loadUi() {
   }
 }
 
+applySchema(forms, $("#run-form"));
 loadUi();
 refreshConfig();

@@ -25,6 +25,8 @@ import httpx
 import pytest
 from playwright.sync_api import Browser, ConsoleMessage, Page
 
+from station.runs import RunRequest
+from teleop_core import params
 from tests.station.browser import ARTIFACTS, chromium
 from tests.station.live import DEFAULTS, free_port, wait_until
 
@@ -221,6 +223,21 @@ def test_loads_without_errors_and_shows_connected(dash: Dashboard, live: Live) -
     delay = wait_until(lambda: displayed_seconds(dash, "#m-delay-fwd"), WAIT, "a measured delay")
     assert 0 <= delay < 0.05
     assert page.locator('input[name="b.speed"]').input_value() == "7.5"
+    # the forms' bounds and the run's defaults come from the schema: the page writes none
+    wait_until(lambda: page.evaluate("document.body.dataset.schema") == "applied", WAIT, "schema")
+    for name, p in [("delay_s", params.DELAY_S), ("jitter_s", params.JITTER_S),
+                    ("loss", params.LOSS), ("b.steering", params.B_STEERING),
+                    ("step", params.STEP), ("target_speed", params.TARGET_SPEED)]:  # fmt: skip
+        box = page.locator(f'input[name="{name}"]')
+        low = p.ge if p.ge is not None else p.gt
+        assert (box.get_attribute("min"), box.get_attribute("max")) == (f"{low:g}", f"{p.le:g}")
+    assert dash.field("b.speed").locator(".range").inner_text() == f"(0, {params.B_SPEED.le:g}]"
+    run_form = page.locator("#run-form")
+    assert run_form.locator('input[name="step"]').input_value() == f"{params.STEP.default:g}"
+    target = run_form.locator('input[name="target_speed"]').input_value()
+    assert float(target) == params.TARGET_SPEED.default
+    duration = run_form.locator('input[name="duration_s"]').input_value()
+    assert float(duration) == RunRequest.model_fields["duration_s"].default
     link = page.locator("#viser-link")
     assert link.get_attribute("href") == f"http://127.0.0.1:{live.viser_port}/"
     dash.shot("loaded")
