@@ -27,6 +27,7 @@ COMPILED_MODULES = (
     "seen.py",
     "world.py",
     "operators.py",
+    "predictors.py",
     "camera.py",
     "jit.py",
 )

@@ -30,6 +30,7 @@ from numpy.typing import ArrayLike, NDArray
 from teleop_core.jit import jit
 from teleop_core.link import JITTER_TAIL_SIGMAS
 from teleop_core.modes import Mode, Predictor
+from teleop_core.predictors import profile
 from teleop_core.vehicle import VehicleBatch
 
 Array = NDArray[np.float64]
@@ -1004,10 +1005,8 @@ def reset_guard(st: VehicleLawState, i: int, tank_full: Array | float = 0.0) -> 
     st.tank_seen[i] = 0.0
 
 
-@_jit
-def _profile(g: float) -> float:
-    """``s(γ) = 10γ³ - 15γ⁴ + 6γ⁵`` (Flash & Hogan 1985; the paper's eq. mj)."""
-    return g * g * g * (10.0 + g * (-15.0 + 6.0 * g))
+_profile = _jit(profile)
+"""The minimum-jerk profile ``s(γ)`` (:func:`teleop_core.predictors.profile`), compiled."""
 
 
 @_jit
@@ -1074,7 +1073,7 @@ def _mj_grid(
         dk = d[k]
         for j in range(J):
             g = min(max((t - t0[j]) * rate[j], 0.0), 1.0)
-            sv = g * g * g * ((g * 6.0 + -15.0) * g + 10.0)
+            sv = _profile(g)
             ss[j] += sv * sv
             sd[j] += sv * dk
     best, best_a, best_r = 0, 0.0, np.inf

@@ -1,8 +1,11 @@
 """The minimum-jerk profile (MATH.md, "Minimum-jerk predictor"): the model behind the vehicle's
-bounded minimum-jerk predictor (:mod:`teleop_core.law`) and the bench's random maneuvers.
+bounded minimum-jerk predictor (:mod:`teleop_core.law` compiles :func:`profile`) and the bench's
+random maneuvers.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -10,10 +13,17 @@ from numpy.typing import ArrayLike, NDArray
 Array = NDArray[np.float64]
 
 
-def min_jerk_profile(gamma: ArrayLike) -> Array:
-    """``s(γ) = 10γ³ - 15γ⁴ + 6γ⁵`` (Flash & Hogan 1985; the paper's eq. mj), unclamped."""
-    g = np.asarray(gamma, dtype=np.float64)
+def profile(g: Any) -> Any:
+    """``s(γ) = 10γ³ - 15γ⁴ + 6γ⁵`` (Flash & Hogan 1985; the paper's eq. mj), unclamped, of a
+    float or an array: the one definition, which the law compiles for its predictor
+    (``law._profile``) and :func:`min_jerk_profile` evaluates with numpy."""
     return g * g * g * (10.0 + g * (-15.0 + 6.0 * g))
+
+
+def min_jerk_profile(gamma: ArrayLike) -> Array:
+    """:func:`profile` of ``gamma`` as a float array."""
+    out: Array = profile(np.asarray(gamma, dtype=np.float64))
+    return out
 
 
 def min_jerk(x1: ArrayLike, x2: ArrayLike, t1: ArrayLike, t2: ArrayLike, t: ArrayLike) -> Array:
