@@ -30,24 +30,36 @@ THROTTLE = 2.0 / 7.5
 def test_2_station_killed_mid_drive(car: tuple[str, Proc, Tap], tmp_path: Path) -> None:
     """2. The station SIGKILLed while driving, 20 times: the car stands still within
     ``watchdog_s`` + braking time of the last command, latched; the next station (already
-    running) takes over and does not move the car, though its operator pushes the throttle,
-    until it is armed."""
+    running: it starts once the one before has the car, and observes until then) takes over
+    and does not move the car, though its operator pushes the throttle, until it is armed."""
     endpoint, _, tap = car
     times, boots = [], []
     nxt = Station(endpoint, tmp_path)
+    killed = 0  # the session of the station killed last (0: none yet)
     try:
         for i in range(TRIES):
-            # one station at a time: a second one would compete for the vehicle's session
             t_boot = time.monotonic()
             st = nxt.wait_ready()
             boots.append(time.monotonic() - t_boot)
             with st.client() as c:
+                session = c.get("/api/state").json()["control"]["session"]
+                assert session != killed
                 c.patch("/api/config", json={"mode": "raw"})
                 thr = Throttle(st, THROTTLE)
-                # until this station's session is the vehicle's, then 0.3 s more: no motion
+                # until the car acts on this station's commands and the station knows it owns
+                # the car, then 0.3 s more: no motion
                 t_on = time.monotonic()
                 wait_until(
-                    lambda t=t_on: any(x.fb.ack_seq > 0 for x in tap.since(t)), 5, "takeover"
+                    lambda t=t_on, s=session: any(
+                        x.fb.session == s and x.fb.ack_seq > 0 for x in tap.since(t)
+                    ),
+                    5,
+                    "takeover",
+                )
+                if i + 1 < TRIES:
+                    nxt = Station(endpoint, tmp_path)  # boots while this one drives
+                wait_until(
+                    lambda: c.get("/api/state").json()["control"]["role"] == "owner", 5, "owner"
                 )
                 time.sleep(0.3)
                 assert all(abs(x.fb.y_r[0]) < STOPPED_MPS for x in tap.since(t_on)), "moved"
@@ -57,9 +69,8 @@ def test_2_station_killed_mid_drive(car: tuple[str, Proc, Tap], tmp_path: Path) 
             t_kill = time.monotonic()
             st.proc.p.send_signal(signal.SIGKILL)
             st.proc.p.wait(5)
+            killed = session
             thr.close()
-            if i + 1 < TRIES:
-                nxt = Station(endpoint, tmp_path)
             wait_until(lambda: abs(tap.speed()) < STOPPED_MPS, 5, "the car to stop")
             time.sleep(0.1)
             dt, v0, _ = stop_time(tap.since(t_kill - 0.3), t_kill)
