@@ -63,7 +63,7 @@ class StationSettings(ZenohSettings):
     None: ``<host name>:<port>``."""
     input: InputName = "browser"
     """Initial input source."""
-    rate: Annotated[float, Field(gt=0, le=2000, allow_inf_nan=False)] = 200.0
+    rate: Annotated[float, limits(params.LOOP_RATE_HZ)] = params.LOOP_RATE_HZ.default
     """Operator loop rate, Hz."""
     telemetry_rate: Annotated[float, Field(gt=0, le=200, allow_inf_nan=False)] = 50.0
     """WebSocket telemetry frames per second."""

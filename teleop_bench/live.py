@@ -71,6 +71,7 @@ from teleop_bench.flood import command as flood_command
 from teleop_core.keys import vehicle_keys
 from teleop_core.livelink import LiveLink
 from teleop_core.modes import Encoder, Mode
+from teleop_core.params import LOOP_RATE_HZ
 from teleop_core.wire import OperatorCommand, encode
 from teleop_runtime.argtypes import bounded_float
 from teleop_runtime.closing import die_with_parent
@@ -98,9 +99,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--rate",
-        type=bounded_float("--rate", 0, 2000),
-        default=200.0,
-        help="loop rate of both processes, Hz (default 200)",
+        type=bounded_float("--rate", 0.0, LOOP_RATE_HZ.upper),
+        default=LOOP_RATE_HZ.default,
+        help=f"loop rate of both processes, Hz (default {LOOP_RATE_HZ.default:g})",
     )
     p.add_argument(
         "--flood",

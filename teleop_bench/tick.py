@@ -40,6 +40,7 @@ from station.operator import OperatorController
 from teleop_bench.live import machine
 from teleop_core.jit import NO_RUNTIME
 from teleop_core.law import entry_for
+from teleop_core.params import LOOP_RATE_HZ
 from teleop_core.vehicle import VehicleParams
 from teleop_core.wire import VehicleFeedback, encode
 from teleop_runtime.argtypes import bounded_float
@@ -70,8 +71,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ticks", type=_count, default=4000, help="ticks per phase (default 4000)")
     p.add_argument(
         "--rate",
-        type=bounded_float("--rate", 1, 2000, low_open=False),
-        default=200.0,
+        type=bounded_float("--rate", 1, LOOP_RATE_HZ.upper, low_open=False),
+        default=LOOP_RATE_HZ.default,
         help="loop rate, Hz: the paced phase's sleep and dt",
     )
     p.add_argument("--json", type=Path, help="write the figures to this file")

@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 from teleop_core.driver import Driver, DriverBatch, DriverParams
 from teleop_core.law import servo_plant_steps, vehicle_rows
 from teleop_core.modes import Encoder
+from teleop_core.params import LOOP_RATE_HZ
 from teleop_core.sim import CaseOutcome, ClosedLoop, SimCase, outcomes_of
 from teleop_core.track import Track, load_track, project
 from teleop_core.vehicle import VehicleBatch, VehicleParams, yaw_rate
@@ -231,7 +232,7 @@ def drive_lap(
 # ------------------------------------------------------------------------------------------
 # the bench's course scenario: the same models through each mode's law and channel
 
-DRIVER_PERIOD_S = 0.005
+DRIVER_PERIOD_S = 1.0 / LOOP_RATE_HZ.default
 """The driver model and the projection run at the live loops' period (a human does not act at
 1 kHz); the law, the link and the plant run at the case's ``dt_s`` with the command held."""
 RECORD_PERIOD_S = 0.05

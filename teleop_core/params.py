@@ -108,3 +108,6 @@ TARGET_SPEED = Param(
     V_MAX.default / 2, "m/s", "the tracker's target speed", ge=-V_MAX.default, le=V_MAX.default
 )
 STEP = Param(0.5, "", "the step scenario's command (normalized)", ge=-1.0, le=1.0)
+
+# the live loops
+LOOP_RATE_HZ = Param(200.0, "Hz", "control loop rate", gt=0.0, le=2000.0)

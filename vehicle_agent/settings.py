@@ -31,7 +31,7 @@ class VehicleSettings(ZenohSettings):
 
     backend: Literal["sim", "vesc", "ros2"] = "sim"
     """Drive backend: the simulator, a VESC on a serial port, or a ROS 2 car over rmw_zenoh."""
-    rate: Annotated[float, Field(gt=0, le=2000, allow_inf_nan=False)] = 200.0
+    rate: Annotated[float, limits(params.LOOP_RATE_HZ)] = params.LOOP_RATE_HZ.default
     """Loop rate, Hz."""
     status_rate: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] = 10.0
     """Status publication rate, Hz."""
