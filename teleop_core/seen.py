@@ -15,8 +15,7 @@ The car's pose ``(x, y, heading)`` travels back with the feedback (the simulator
   enters the seen pose only over one round trip; integrating eq. 10's corrected ``y_o`` instead
   would keep every past error (its correction is a rate). (Where the vehicle's predictor
   bridges the forward delay, the car at ``t - τ_b`` already acts on a prediction of later
-  commands; taking the
-  ghost's motion over ``τ_b`` only was tried and did worse in the course bench, since the
+  commands; the ghost's motion over ``τ_b`` only does worse in the course bench, since the
   minimum-jerk fit does not predict a driver's continuous steering: docs/course.md.)
 
 Before the first pose arrives the received pose is the start pose (the car waits there). One
