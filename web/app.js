@@ -233,8 +233,12 @@ const inputSocket = new Socket("/ws/input", {
   },
 });
 
-// A bar growing from the centre: right for positive values, left for negative.
+// A bar growing from the centre: right for positive values, left for negative. Written only
+// when the value changed: each write restyles and repaints the page, 50 times a second.
 function setBar(el, v) {
+  const key = String(v);
+  if (el.dataset.value === key) return;
+  el.dataset.value = key;
   el.style.left = `${50 + Math.min(0, v) * 50}%`;
   el.style.width = `${Math.abs(v) * 50}%`;
 }
@@ -242,8 +246,8 @@ function setBar(el, v) {
 function setBars(v) {
   setBar($("#bar-throttle"), v.throttle);
   setBar($("#bar-steering"), -v.steering); // positive steering is left
-  $("#v-throttle").textContent = v.throttle.toFixed(2);
-  $("#v-steering").textContent = v.steering.toFixed(2);
+  setText("#v-throttle", v.throttle.toFixed(2));
+  setText("#v-steering", v.steering.toFixed(2));
 }
 
 setInterval(() => {
@@ -284,7 +288,7 @@ const yes = (v, on = "yes", off = "no") => (v ? on : off);
 function setText(sel, text, cls) {
   const el = $(sel);
   if (el.textContent !== text) el.textContent = text;
-  if (cls !== undefined) el.className = cls;
+  if (cls !== undefined && el.className !== cls) el.className = cls;
 }
 
 function lossText(lost, received) {
@@ -345,11 +349,20 @@ function render() {
   ], { xlabel: "t, s", ylabel: "speed, m/s", xmin: -LIVE_WINDOW_S, xmax: 0 });
 }
 
+// Frames arrive at the telemetry rate (50 Hz); the page redraws at most RENDER_HZ times a second,
+// with the newest frame: fast enough to watch, and each redraw (the status texts' layout, the
+// plot) is what the page costs the machine it runs on.
+const RENDER_HZ = 20;
+let renderedAt = -Infinity;
+
 function schedule() {
-  if (!state.dirty) {
-    state.dirty = true;
-    requestAnimationFrame(render);
-  }
+  if (state.dirty) return;
+  state.dirty = true;
+  const wait = Math.max(0, renderedAt + 1000 / RENDER_HZ - performance.now());
+  setTimeout(() => requestAnimationFrame((t) => {
+    renderedAt = t;
+    render();
+  }), wait);
 }
 
 function onFrame(text) {

@@ -28,13 +28,13 @@ function fit(points) {
 
 const px = ([x, y]) => [view.ox + view.scale * x, view.oy - view.scale * y];
 
-function path(points, close) {
-  ctx.beginPath();
+function path(points, close, target = ctx) {
+  target.beginPath();
   points.forEach((p, i) => {
     const [u, v] = px(p);
-    if (i === 0) ctx.moveTo(u, v); else ctx.lineTo(u, v);
+    if (i === 0) target.moveTo(u, v); else target.lineTo(u, v);
   });
-  if (close) ctx.closePath();
+  if (close) target.closePath();
 }
 
 function car(pose, fill, stroke) {
@@ -53,30 +53,55 @@ function car(pose, fill, stroke) {
   ctx.restore();
 }
 
+// The track's surface and borders, drawn once per track into a canvas of their own, which
+// each redraw copies: stroking a thousand points ten times a second is most of what the map
+// costs the machine that shows it.
+let background = null;
+
+function drawTrack(target) {
+  // the surface: both borders as one even-odd path (a ring on a loop)
+  target.beginPath();
+  for (const edge of [geometry.left, geometry.right]) {
+    edge.forEach((p, i) => {
+      const [u, v] = px(p);
+      if (i === 0) target.moveTo(u, v); else target.lineTo(u, v);
+    });
+    target.closePath();
+  }
+  target.fillStyle = "#39424f";
+  target.fill("evenodd");
+  target.strokeStyle = "#d8dee9";
+  target.lineWidth = 1.5;
+  for (const edge of [geometry.left, geometry.right]) { path(edge, true, target); target.stroke(); }
+  target.setLineDash([4, 6]);
+  target.strokeStyle = "#7b8595";
+  path(geometry.centre, true, target);
+  target.stroke();
+  target.setLineDash([]);
+}
+
+function setData(key, value) {
+  if (canvas.dataset[key] !== value) canvas.dataset[key] = value;
+}
+
+let drawnKey = null;
+
 function draw(state) {
+  // nothing moved: the canvas already shows this state
+  const key = JSON.stringify([trackName, view, state.pose, state.ghost, state.off_track, state.trail.length]);
+  if (key === drawnKey) return;
+  drawnKey = key;
   ctx.clearRect(0, 0, canvas.width, canvas.height);
   if (!view) return;
   let drawn = 0;
   if (geometry) {
-    // the surface: both borders as one even-odd path (a ring on a loop)
-    ctx.beginPath();
-    for (const edge of [geometry.left, geometry.right]) {
-      edge.forEach((p, i) => {
-        const [u, v] = px(p);
-        if (i === 0) ctx.moveTo(u, v); else ctx.lineTo(u, v);
-      });
-      ctx.closePath();
+    if (!background) {
+      background = document.createElement("canvas");
+      background.width = canvas.width;
+      background.height = canvas.height;
+      drawTrack(background.getContext("2d"));
     }
-    ctx.fillStyle = "#39424f";
-    ctx.fill("evenodd");
-    ctx.strokeStyle = "#d8dee9";
-    ctx.lineWidth = 1.5;
-    for (const edge of [geometry.left, geometry.right]) { path(edge, true); ctx.stroke(); }
-    ctx.setLineDash([4, 6]);
-    ctx.strokeStyle = "#7b8595";
-    path(geometry.centre, true);
-    ctx.stroke();
-    ctx.setLineDash([]);
+    ctx.drawImage(background, 0, 0);
     drawn += geometry.left.length + geometry.right.length;
   }
   if (state.trail.length > 1) {
@@ -87,11 +112,11 @@ function draw(state) {
   }
   if (state.ghost) car(state.ghost, null, "#f0a028");
   if (state.pose) car(state.pose, state.off_track ? "#e5484d" : "#4fa3ff", "#ffffff");
-  canvas.dataset.track = trackName || "";
-  canvas.dataset.trackPoints = String(drawn);
-  canvas.dataset.trail = String(state.trail.length);
-  canvas.dataset.car = state.pose ? state.pose.map((v) => v.toFixed(3)).join(",") : "";
-  canvas.dataset.ghost = state.ghost ? "1" : "";
+  setData("track", trackName || "");
+  setData("trackPoints", String(drawn));
+  setData("trail", String(state.trail.length));
+  setData("car", state.pose ? state.pose.map((v) => v.toFixed(3)).join(",") : "");
+  setData("ghost", state.ghost ? "1" : "");
 }
 
 async function poll() {
@@ -101,12 +126,14 @@ async function poll() {
       trackName = state.track;
       geometry = state.track_known ? await get("/api/world/track") : null;
       view = geometry ? fit(geometry.left.concat(geometry.right)) : null;
+      background = null;
     }
     if (!view && state.pose) view = fit([[state.pose[0] - 10, state.pose[1] - 10], [state.pose[0] + 10, state.pose[1] + 10]]);
     if (state.pose) {
       const lap = geometry ? ` of ${geometry.length_m.toFixed(1)} m` : "";
-      info.textContent = `${trackName || "unknown track"} · progress ${state.progress_m.toFixed(1)} m${lap}` +
+      const text = `${trackName || "unknown track"} · progress ${state.progress_m.toFixed(1)} m${lap}` +
         (state.off_track ? " · OFF TRACK" : "") + (state.ghost ? " · ghost: Smith prediction" : "");
+      if (info.textContent !== text) info.textContent = text;
     }
     draw(state);
   } catch (e) {

@@ -15,22 +15,37 @@ function streamUrl() {
   return `/api/video.mjpeg${t ? `?token=${encodeURIComponent(t)}` : ""}`;
 }
 
+// The stream is opened once the station has a frame to show, not before: a stream that sends
+// nothing keeps the page loading (in Chromium, half a core of compositing with no GPU), and
+// without a camera it never would send.
+let hasFrame = false;
+let loaded = document.readyState === "complete";
+
 // (Re)open the stream, e.g. after the token changed or the station came back.
 export function restartVideo() {
-  img.src = streamUrl();
+  if (hasFrame && loaded) img.src = streamUrl();
 }
 
 img.addEventListener("error", () => setTimeout(restartVideo, RETRY_MS));
 
+function setInfo(text) {
+  if (info.textContent !== text) info.textContent = text;
+}
+
 function show(v) {
   const latest = v.latest;
+  if (latest && !hasFrame) {
+    hasFrame = true;
+    restartVideo();
+  }
   if (latest) {
     const age = latest.age_s;
-    info.textContent =
+    setInfo(
       `age ${age.toFixed(3)} s · ${v.fps.toFixed(1)} fps · ${latest.width}×${latest.height}` +
-      (v.age_s.p99 !== null ? ` · served age p99 ${v.age_s.p99.toFixed(3)} s` : "");
+      (v.age_s.p99 !== null ? ` · served age p99 ${v.age_s.p99.toFixed(3)} s` : ""),
+    );
   } else {
-    info.textContent = "no frame yet";
+    setInfo("no frame yet");
   }
   let text = "";
   if (v.outage) {
@@ -39,7 +54,7 @@ function show(v) {
       : "NO VIDEO: no frame from the car yet (is it started with --camera?)";
     if (v.camera === "failed") text += " · the car's camera failed (see the car's log)";
   }
-  outage.textContent = text;
+  if (outage.textContent !== text) outage.textContent = text;
   outage.classList.toggle("hidden", !v.outage);
   img.classList.toggle("stale", v.outage);
 }
@@ -56,7 +71,10 @@ async function poll() {
 
 setInterval(poll, POLL_MS);
 poll();
-// after the page's load event: a stream that has not sent its first frame (no camera yet)
-// would otherwise hold the load event forever
-if (document.readyState === "complete") restartVideo();
-else window.addEventListener("load", restartVideo, { once: true });
+// after the page's load event, so that a stream waiting for its next frame cannot hold it
+if (!loaded) {
+  window.addEventListener("load", () => {
+    loaded = true;
+    restartVideo();
+  }, { once: true });
+}

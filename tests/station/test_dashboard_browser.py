@@ -240,6 +240,9 @@ def test_loads_without_errors_and_shows_connected(dash: Dashboard, live: Live) -
     assert float(duration) == RunRequest.model_fields["duration_s"].default
     link = page.locator("#viser-link")
     assert link.get_attribute("href") == f"http://127.0.0.1:{live.viser_port}/"
+    # this car has no camera: the page says so and opens no stream that would never send
+    assert "no frame from the car yet" in dash.text("#video-outage")
+    assert page.locator("#video-img").get_attribute("src") is None
     dash.shot("loaded")
     assert dash.console_errors == []
     assert dash.page_errors == []
