@@ -95,6 +95,8 @@ def test_after_an_arm_the_car_holds_still_until_the_input_was_neutral(
     api: httpx.Client, system: tuple[LiveStation, Proc]
 ) -> None:
     st, _ = system
+    # from rest: what the car still does after the test before is not this arm's doing
+    wait_until(lambda: abs(state(api)["y_r"][0]) < 0.005, 10.0, "the car at rest")
     stop = threading.Event()
     command = {"throttle": 0.5, "steering": 0.0}
 
@@ -239,7 +241,8 @@ def test_the_audit_trail_names_action_source_and_client(api: httpx.Client) -> No
     api.patch("/api/config", json={"delay_s": 0.1})
     api.post("/api/estop")
     api.post("/api/disarm")
-    got = events(api, 4)
+    # this test's own requests (the car's reports, e.g. its e-stop latch, may come in between)
+    got = [e for e in events(api, 20) if e["source"] == "rest"][-4:]
     assert [e["action"] for e in got] == ["arm", "config", "estop", "disarm"]
     for e in got:
         assert e["source"] == "rest" and e["client"].startswith("127.0.0.1:")
