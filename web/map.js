@@ -54,8 +54,7 @@ function car(pose, fill, stroke) {
 }
 
 // The track's surface and borders, drawn once per track into a canvas of their own, which
-// each redraw copies: stroking a thousand points ten times a second is most of what the map
-// costs the machine that shows it.
+// each redraw copies instead of stroking every border point again.
 let background = null;
 
 function drawTrack(target) {

@@ -16,8 +16,7 @@ function streamUrl() {
 }
 
 // The stream is opened once the station has a frame to show, not before: a stream that sends
-// nothing keeps the page loading (in Chromium, half a core of compositing with no GPU), and
-// without a camera it never would send.
+// nothing keeps the page loading and compositing, and without a camera it never would send.
 let hasFrame = false;
 let loaded = document.readyState === "complete";
 

@@ -33,14 +33,12 @@ def test_2_station_killed_mid_drive(car: tuple[str, Proc, Tap], tmp_path: Path) 
     running: it starts once the one before has the car, and observes until then) takes over
     and does not move the car, though its operator pushes the throttle, until it is armed."""
     endpoint, _, tap = car
-    times, boots = [], []
+    times: list[float] = []
     nxt = Station(endpoint, tmp_path)
     killed = 0  # the session of the station killed last (0: none yet)
     try:
         for i in range(TRIES):
-            t_boot = time.monotonic()
             st = nxt.wait_ready()
-            boots.append(time.monotonic() - t_boot)
             with st.client() as c:
                 session = c.get("/api/state").json()["control"]["session"]
                 assert session != killed
