@@ -951,8 +951,9 @@ class Status:
 
     The issue's fields ``speed`` (m/s), ``yaw_rate`` (rad/s), ``steering`` (rad), ``armed``,
     ``estop``, ``watchdog_tripped``, ``link_ok`` (a command was released within ``watchdog_s``),
-    ``delay_forward_s`` (null before the first command), ``mode``, ``b``
-    (``{"speed", "steering"}``), ``seq`` (of the latest feedback), ``backend``; and ``schema``,
+    ``delay_forward_s`` (null while ``link_ok`` is false: before the first command and once
+    commands stop), ``mode``, ``b`` (``{"speed", "steering"}``), ``seq`` (of the latest
+    feedback), ``backend``; and ``schema``,
     ``vehicle_id``, ``stamp_s`` (vehicle clock), ``encoder``, ``predictor`` (the speed
     channel's; ``steering_predictor`` the steering channel's, optional), ``energy_guard``,
     ``config_version``, ``received`` (valid commands), ``dropped`` (:data:`DROP_REASONS` ->

@@ -797,6 +797,7 @@ class VehicleController:
     def status(self, now_s: float, seq: int) -> Status:
         mode, encoder, b = self.active
         m = self.measurement
+        link_ok = self.link_ok(now_s)
         return Status(
             vehicle_id=self.vehicle_id,
             stamp_s=now_s + self.clock_offset_s,
@@ -807,8 +808,10 @@ class VehicleController:
             armed=self.safety.armed,
             estop=self.safety.estop,
             watchdog_tripped=self.safety.watchdog_tripped,
-            link_ok=self.link_ok(now_s),
-            delay_forward_s=self.forward_delay_s,
+            link_ok=link_ok,
+            # the acting command's age is the link's delay only while commands arrive; once
+            # they stop it is how long ago the owner went quiet, which is not a delay
+            delay_forward_s=self.forward_delay_s if link_ok else None,
             mode=mode,
             encoder=encoder,
             predictor=self.link_config.predictor,

@@ -120,45 +120,50 @@ def test_discovery_lists_cars_coming_and_going_within_2_s(fleet: Fleet) -> None:
 
 def test_fleet_view_switches_car_and_shows_the_observer_banner(fleet: Fleet) -> None:
     c1, c2 = fleet.c1, fleet.c2
-    with chromium() as browser:
-        page = browser.new_page(viewport={"width": 1400, "height": 1000})
-        errors: list[str] = []
-        page.on("pageerror", lambda e: errors.append(str(e)))
-        page.goto(fleet.s1.url + "/")
-        table = page.locator("#fleet-table tbody")
-        expect(table.locator("tr")).to_have_count(2, timeout=10_000)
-        car0 = table.locator('tr[data-vehicle="car0"]')
-        car1 = table.locator('tr[data-vehicle="car1"]')
-        expect(car0).to_contain_text("station-1")
-        expect(car0).to_contain_text("(this station)")
-        expect(car1).to_contain_text("station-2")
-        expect(page.locator("#control-banner")).to_be_hidden()
-        # station 1 is not driving: it may switch to car1, which station 2 drives
-        car1.get_by_role("button", name="Observe").click()
-        wait_until(lambda: c1.get("/api/health").json()["vehicle"]["id"] == "car1", 5, "switch")
-        banner = page.locator("#control-banner")
-        expect(banner).to_be_visible(timeout=10_000)
-        expect(banner).to_contain_text("Observer: car1 is driven by station-2 since")
-        expect(table.locator('tr[data-vehicle="car1"]')).to_contain_text("(this station)")
-        r = c1.post("/api/arm")
-        assert r.status_code == 409 and "car1 is driven by station-2" in r.json()["detail"]
-        page.get_by_role("button", name="Ask for the car").click()
-        wait_until(
-            lambda: (
-                [q["station"] for q in c2.get("/api/control").json()["requests"]] == ["station-1"]
-            ),
-            5,
-            "station 2 to see the request",
-        )
-        expect(page.locator("#control-request")).to_have_text("Asked for the car…")
-        Path(ARTIFACTS).mkdir(exist_ok=True)
-        page.screenshot(path=str(ARTIFACTS / "fleet-observer.png"), full_page=True)
-        # station 2's dashboard shows the request with its release button
-        page2 = browser.new_page(viewport={"width": 1400, "height": 1000})
-        page2.goto(fleet.s2.url + "/")
-        expect(page2.locator("#control-banner")).to_contain_text("station-1 asks for car1")
-        expect(page2.get_by_role("button", name="Release the car")).to_be_visible()
-        assert errors == []
-        # back to car0, so the module's stations are as they were
+    try:
+        with chromium() as browser:
+            page = browser.new_page(viewport={"width": 1400, "height": 1000})
+            errors: list[str] = []
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            page.goto(fleet.s1.url + "/")
+            table = page.locator("#fleet-table tbody")
+            expect(table.locator("tr")).to_have_count(2, timeout=10_000)
+            car0 = table.locator('tr[data-vehicle="car0"]')
+            car1 = table.locator('tr[data-vehicle="car1"]')
+            expect(car0).to_contain_text("station-1")
+            expect(car0).to_contain_text("(this station)")
+            expect(car1).to_contain_text("station-2")
+            expect(page.locator("#control-banner")).to_be_hidden()
+            # station 1 is not driving: it may switch to car1, which station 2 drives
+            car1.get_by_role("button", name="Observe").click()
+            wait_until(lambda: c1.get("/api/health").json()["vehicle"]["id"] == "car1", 5, "switch")
+            banner = page.locator("#control-banner")
+            expect(banner).to_be_visible(timeout=10_000)
+            expect(banner).to_contain_text("Observer: car1 is driven by station-2 since")
+            expect(table.locator('tr[data-vehicle="car1"]')).to_contain_text("(this station)")
+            r = c1.post("/api/arm")
+            assert r.status_code == 409 and "car1 is driven by station-2" in r.json()["detail"]
+            page.get_by_role("button", name="Ask for the car").click()
+            wait_until(
+                lambda: (
+                    [q["station"] for q in c2.get("/api/control").json()["requests"]]
+                    == ["station-1"]
+                ),
+                5,
+                "station 2 to see the request",
+            )
+            expect(page.locator("#control-request")).to_have_text("Asked for the car…")
+            Path(ARTIFACTS).mkdir(exist_ok=True)
+            page.screenshot(path=str(ARTIFACTS / "fleet-observer.png"), full_page=True)
+            # station 2's dashboard shows the request with its release button
+            page2 = browser.new_page(viewport={"width": 1400, "height": 1000})
+            page2.goto(fleet.s2.url + "/")
+            expect(page2.locator("#control-banner")).to_contain_text(
+                "station-1 asks for car1", timeout=10_000
+            )
+            expect(page2.get_by_role("button", name="Release the car")).to_be_visible()
+            assert errors == []
+    finally:
+        # back to car0, so the module's stations are as they were (a rerun starts from there)
         assert c1.post("/api/vehicle", json={"vehicle_id": "car0"}).status_code == 200
         wait_until(lambda: c1.get("/api/control").json()["role"] == "owner", 5, "car0 again")

@@ -66,7 +66,8 @@ def page(viser_system: LiveStation) -> Iterator[Page]:
         pg.on("pageerror", lambda e: errors.append(str(e)))
         pg.set_default_timeout(60000)  # a software-rendered 3D scene on a busy 2-core machine
         pg.goto(f"http://127.0.0.1:{view.port}/")
-        pg.wait_for_selector(".uplot", timeout=60000)
+        # waiting longer costs less than a rerun, which loads the scene again
+        pg.wait_for_selector(".uplot", timeout=120_000)
         yield pg
         assert errors == [], errors
 

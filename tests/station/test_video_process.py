@@ -177,7 +177,11 @@ def test_an_outage_stops_the_frames_and_the_dashboard_says_so(
         page.wait_for_function(
             "document.querySelector('#video-info').textContent.includes('fps')", timeout=5000
         )
-        assert page.locator("#video-outage").is_hidden()
+        # a loaded machine can stall the frames past the 0.5 s timeout for a moment: start from
+        # a dashboard that shows no outage
+        page.wait_for_function(
+            "document.querySelector('#video-outage').classList.contains('hidden')", timeout=5000
+        )
         r = c.post("/api/faults", json={"kind": "outage", "direction": "back", "duration_s": 3})
         assert r.status_code in (200, 201), r.text
         try:

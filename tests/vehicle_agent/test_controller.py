@@ -103,6 +103,20 @@ def test_watchdog_brakes_at_decel_centres_steering_and_latches() -> None:
     assert bench.c.applied[0] == 0.0
 
 
+def test_the_status_reports_a_forward_delay_only_while_commands_arrive() -> None:
+    """The fleet table shows the status' forward delay as the link's: once the owner goes quiet
+    the acting command only ages, and a growing age is no delay."""
+    bench = Bench()
+    assert all(r.status is None or r.status.delay_forward_s is None for r in bench.run(0.5))
+    with_cmds = [r.status for r in bench.run(1.0, (0.2, 0.0)) if r.status is not None]
+    assert with_cmds and all(s.link_ok for s in with_cmds)
+    assert all(s.delay_forward_s is not None and s.delay_forward_s < 2 * DT for s in with_cmds)
+    quiet = [r.status for r in bench.run(2.0) if r.status is not None]
+    assert quiet[-1].delay_forward_s is None and not quiet[-1].link_ok
+    # while within watchdog_s it is still the newest command's age, and bounded by it
+    assert all(s.delay_forward_s is None or s.delay_forward_s <= 0.3 + DT for s in quiet)
+
+
 def test_only_a_pulse_sent_after_the_latch_clears_it() -> None:
     bench = Bench()
     bench.run(0.05, (0.0, 0.0), PULSE)
