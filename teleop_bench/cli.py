@@ -83,11 +83,12 @@ def run(argv: Sequence[str]) -> int:
     return 0
 
 
-USAGE = """usage: teleop-bench {run,live,tick,flood,fleet} ...
+USAGE = """usage: teleop-bench {run,live,tick,floor,flood,fleet} ...
 
   teleop-bench run [CASES.json] [--out DIR] ...   the paper matrix or a case file (simulated)
   teleop-bench live [--duration S] ...            the live benchmark: station and vehicle over zenoh
   teleop-bench tick [--ticks N] ...               one live tick's cost, in process (no zenoh)
+  teleop-bench floor [--duration S] ...           the live traffic over zenoh alone: its CPU
   teleop-bench flood URL RATE SECONDS [CONNS]     a REST flood of the station (used by live)
   teleop-bench fleet --cars N [N ...] ...         N cars and stations through a zenoh router
 
@@ -108,6 +109,10 @@ def main(argv: Sequence[str] | None = None) -> None:
         from teleop_bench.tick import main as tick_main
 
         raise SystemExit(tick_main(args[1:]))
+    if sub == "floor":
+        from teleop_bench.floor import main as floor_main
+
+        raise SystemExit(floor_main(args[1:]))
     if sub == "flood":
         from teleop_bench.flood import main as flood_main
 

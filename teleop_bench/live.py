@@ -70,9 +70,8 @@ from tqdm import tqdm
 from teleop_bench.flood import command as flood_command
 from teleop_core.keys import vehicle_keys
 from teleop_core.livelink import LiveLink
-from teleop_core.modes import Encoder, Mode
 from teleop_core.params import LOOP_RATE_HZ
-from teleop_core.wire import OperatorCommand, encode
+from teleop_core.wire import Kind, encoded_size
 from teleop_runtime.argtypes import bounded_float
 from teleop_runtime.closing import die_with_parent
 from teleop_runtime.loop import FixedRateLoop
@@ -188,13 +187,6 @@ def free_port() -> int:
         s.bind(("127.0.0.1", 0))
         port: int = s.getsockname()[1]
         return port
-
-
-def command_size() -> int:
-    cmd = OperatorCommand(
-        VEHICLE_ID, 1, 0, 0.0, 0.0, (0, 0), (0, 0), Mode.WAVE, Encoder.MATCHED, (1, 1)
-    )
-    return len(encode(cmd))
 
 
 def zenoh_baseline(rate_hz: float, duration_s: float, size: int) -> list[float]:
@@ -518,7 +510,7 @@ def flood_phase(stack: Stack, rate_hz: float, seconds: float) -> dict[str, Any]:
 def run_live(
     duration_s: float, rate_hz: float, flood_hz: float | None = None, video: bool = False
 ) -> dict[str, Any]:
-    size = command_size()
+    size = encoded_size(Kind.COMMAND, VEHICLE_ID)
     baseline_s = min(max(2.0, 0.1 * duration_s), 20.0)
     baseline = zenoh_baseline(rate_hz, baseline_s, size)
     zero_s = max(MIN_PHASE_S, 0.5 * duration_s)

@@ -542,6 +542,15 @@ def encode(msg: Message) -> bytes:
     raise TypeError(f"not a wire message: {type(msg).__name__}")
 
 
+def encoded_size(kind: Kind, vehicle_id: str) -> int:
+    """Bytes of an encoded command, feedback or time reply for ``vehicle_id`` (each has a fixed
+    size): what a benchmark of the transport sends to stand for it."""
+    body = {Kind.COMMAND: _COMMAND.struct, Kind.FEEDBACK: _FEEDBACK.struct, Kind.TIME: _TIME}
+    if kind not in body:
+        raise ValueError(f"{kind!r} has no fixed size")
+    return _HEADER.size + len(vehicle_id.encode("ascii")) + body[kind].size
+
+
 _HEADERS_SEEN: dict[bytes, tuple[Kind, str]] = {}
 """Headers already accepted, with their kind and vehicle id: a process receives from one or a
 few vehicle ids, and the same bytes pass the same checks."""

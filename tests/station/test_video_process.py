@@ -182,7 +182,9 @@ def test_an_outage_stops_the_frames_and_the_dashboard_says_so(
         page.wait_for_function(
             "document.querySelector('#video-outage').classList.contains('hidden')", timeout=5000
         )
-        r = c.post("/api/faults", json={"kind": "outage", "direction": "back", "duration_s": 3})
+        # longer than the checks below take on a loaded machine (it is cleared after them): the
+        # page must not see the outage end before it is asked whether it shows it
+        r = c.post("/api/faults", json={"kind": "outage", "direction": "back", "duration_s": 30})
         assert r.status_code in (200, 201), r.text
         try:
             wait_until(lambda: c.get("/api/video").json()["outage"], 3, "the video outage")
@@ -190,10 +192,10 @@ def test_an_outage_stops_the_frames_and_the_dashboard_says_so(
             time.sleep(0.5)
             assert c.get("/api/video").json()["latest"]["seq"] == seq  # no frame got through
             page.wait_for_function(
-                "document.querySelector('#video-outage').textContent.includes('NO VIDEO')",
+                "(() => { const el = document.querySelector('#video-outage');"
+                " return el.textContent.includes('NO VIDEO') && el.checkVisibility(); })()",
                 timeout=5000,
             )
-            assert page.locator("#video-outage").is_visible()
         finally:
             c.delete("/api/faults")
         wait_until(lambda: not c.get("/api/video").json()["outage"], 5, "the video to return")

@@ -17,6 +17,7 @@ from teleop_core.wire import (
     WIRE_VERSION,
     CommandFlags,
     FeedbackFlags,
+    Kind,
     LinkConfig,
     OperatorCommand,
     Status,
@@ -29,6 +30,7 @@ from teleop_core.wire import (
     decode_feedback,
     decode_time_reply,
     encode,
+    encoded_size,
     unchecked,
 )
 
@@ -91,14 +93,14 @@ def _same(a: object, b: object) -> bool:
 def test_command_round_trip(cmd: OperatorCommand) -> None:
     data = encode(cmd)
     assert decode_command(data, cmd.vehicle_id) == cmd
-    assert len(data) == 5 + len(cmd.vehicle_id) + 79
+    assert len(data) == 5 + len(cmd.vehicle_id) + 79 == encoded_size(Kind.COMMAND, cmd.vehicle_id)
 
 
 @given(feedbacks())
 def test_feedback_round_trip(fb: VehicleFeedback) -> None:
     data = encode(fb)
     assert _same(decode_feedback(data, fb.vehicle_id), fb)
-    assert len(data) == 5 + len(fb.vehicle_id) + 195
+    assert len(data) == 5 + len(fb.vehicle_id) + 195 == encoded_size(Kind.FEEDBACK, fb.vehicle_id)
 
 
 @given(commands, feedbacks())
@@ -135,7 +137,11 @@ def test_unchecked_refuses_missing_and_unknown_fields() -> None:
 
 @given(ids, fin)
 def test_time_reply_round_trip(vid: str, t: float) -> None:
-    assert decode_time_reply(encode(TimeReply(vid, t))) == TimeReply(vid, t)
+    data = encode(TimeReply(vid, t))
+    assert decode_time_reply(data) == TimeReply(vid, t)
+    assert len(data) == encoded_size(Kind.TIME, vid)
+    with pytest.raises(ValueError, match="no fixed size"):
+        encoded_size(Kind.VIDEO, vid)
 
 
 @settings(max_examples=200)
