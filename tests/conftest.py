@@ -24,6 +24,7 @@ from typing import Any
 
 import pytest
 
+from teleop_runtime.realtime import freeze_heap
 from tests.precompile import JOBS, is_warm
 
 BROWSER_FILES = frozenset(
@@ -124,6 +125,17 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     if not hasattr(session.config, "workerinput"):  # the controller, before any worker runs
         shutil.rmtree(RERUN_LOGS, ignore_errors=True)
         _precompile(session.config)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def frozen_heap() -> None:
+    """Each module starts with the worker's heap frozen (``gc.freeze``), as the station's and
+    the car's command lines freeze theirs before their loops start. A test worker holds a few
+    hundred thousand objects (the collected tests, hypothesis, schemathesis, Playwright); a
+    full collection walks all of them with the GIL held, 0.1-0.3 s on the test machine, which
+    stalls a station the module runs in this process past the car's 0.3 s watchdog. Frozen,
+    a collection walks only what was made since (about 0.2 ms)."""
+    freeze_heap()
 
 
 def pytest_runtest_logreport(report: pytest.TestReport) -> None:

@@ -46,15 +46,49 @@ function renderBanner() {
   $("#control-msg").textContent = fleet.error;
 }
 
+// The table's rows by car id. A row and its button stay the same elements while the car is
+// up, and a cell is written only when its text changes: a table rebuilt on every poll would
+// replace the button under the operator's pointer (a press on one and a release on the next
+// is no click).
+const rows = new Map();
+
+function row(id) {
+  let r = rows.get(id);
+  if (r === undefined) {
+    const tr = document.createElement("tr");
+    tr.dataset.vehicle = id;
+    const cells = Array.from({ length: 6 }, () => tr.appendChild(document.createElement("td")));
+    const td = tr.appendChild(document.createElement("td"));
+    const button = document.createElement("button");
+    button.className = "fleet-switch";
+    button.addEventListener("click", () => switchTo(id));
+    td.append(button);
+    r = { tr, cells, button };
+    rows.set(id, r);
+  }
+  return r;
+}
+
+function setText(el, text) {
+  if (el.textContent !== text) el.textContent = text;
+}
+
 function renderTable() {
   const body = $("#fleet-table tbody");
   const c = fleet.control;
   const driving = c && c.role === "owner";
-  const rows = fleet.vehicles.map((v) => {
-    const tr = document.createElement("tr");
-    tr.dataset.vehicle = v.id;
-    if (v.selected) tr.classList.add("selected");
-    const cells = [
+  const armed = Boolean(driving && $("#arm-badge")?.textContent === "armed");
+  const up = new Set(fleet.vehicles.map((v) => v.id));
+  for (const [id, r] of rows) {
+    if (!up.has(id)) {
+      r.tr.remove();
+      rows.delete(id);
+    }
+  }
+  fleet.vehicles.forEach((v, i) => {
+    const r = row(v.id);
+    r.tr.classList.toggle("selected", Boolean(v.selected));
+    const texts = [
       v.id + (v.selected ? " (this station)" : ""),
       v.owner || (v.free === false ? "another station" : "free"),
       fmt(v.speed, 2, " m/s"),
@@ -63,24 +97,12 @@ function renderTable() {
       v.latch || "none",
       v.state || "–",
     ];
-    for (const text of cells) {
-      const td = document.createElement("td");
-      td.textContent = text;
-      tr.append(td);
-    }
-    const td = document.createElement("td");
-    if (!v.selected) {
-      const b = document.createElement("button");
-      b.textContent = v.owner && v.free === false ? "Observe" : "Drive";
-      b.className = "fleet-switch";
-      b.disabled = Boolean(driving && $("#arm-badge")?.textContent === "armed");
-      b.addEventListener("click", () => switchTo(v.id));
-      td.append(b);
-    }
-    tr.append(td);
-    return tr;
+    texts.forEach((text, k) => setText(r.cells[k], text));
+    r.button.classList.toggle("hidden", Boolean(v.selected));
+    setText(r.button, v.selected ? "" : v.owner && v.free === false ? "Observe" : "Drive");
+    if (r.button.disabled !== armed) r.button.disabled = armed;
+    if (body.children[i] !== r.tr) body.insertBefore(r.tr, body.children[i] || null);
   });
-  body.replaceChildren(...rows);
   $("#fleet-empty").classList.toggle("hidden", fleet.vehicles.length > 0);
 }
 

@@ -134,8 +134,14 @@ def test_fleet_view_switches_car_and_shows_the_observer_banner(fleet: Fleet) -> 
             expect(car0).to_contain_text("(this station)")
             expect(car1).to_contain_text("station-2")
             expect(page.locator("#control-banner")).to_be_hidden()
+            # the table polls once a second and keeps its rows: the button under the pointer
+            # is the same element from one poll to the next
+            observe = car1.get_by_role("button", name="Observe")
+            handle = observe.element_handle()
+            page.wait_for_timeout(2500)
+            assert handle.evaluate("b => b.isConnected")
             # station 1 is not driving: it may switch to car1, which station 2 drives
-            car1.get_by_role("button", name="Observe").click()
+            observe.click()
             wait_until(lambda: c1.get("/api/health").json()["vehicle"]["id"] == "car1", 5, "switch")
             banner = page.locator("#control-banner")
             expect(banner).to_be_visible(timeout=10_000)

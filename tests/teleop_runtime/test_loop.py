@@ -141,8 +141,9 @@ def test_the_loop_switches_the_gil_interval_around_each_tick() -> None:
 def test_freeze_heap_exempts_the_start_up_objects() -> None:
     import gc
 
-    try:
-        assert realtime.freeze_heap() > 1000
-        assert gc.get_freeze_count() > 1000
-    finally:
-        gc.unfreeze()
+    gc.unfreeze()  # the suite runs frozen (tests/conftest.py): count this call's objects only
+    assert gc.get_freeze_count() == 0
+    frozen = realtime.freeze_heap()  # and leaves the heap frozen again
+    assert frozen > 1000 and gc.get_freeze_count() == frozen
+    gc.collect()
+    assert gc.get_freeze_count() == frozen  # a collection leaves frozen objects alone
