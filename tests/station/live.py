@@ -22,7 +22,6 @@ import uvicorn
 from station.app import create_app
 from station.runtime import StationRuntime
 from station.settings import StationSettings
-from teleop_runtime.realtime import freeze_heap
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -151,7 +150,6 @@ def live_station(**overrides: Any) -> Iterator[LiveStation]:
     wait_until(lambda: server.started, 20.0, "uvicorn to start")
     port = server.servers[0].sockets[0].getsockname()[1]
     runtime.bound_port = port
-    freeze_heap()  # as the station's command line does once it is up (tests/conftest.py)
     try:
         yield LiveStation(settings, runtime, server, thread, f"http://127.0.0.1:{port}")
     finally:
