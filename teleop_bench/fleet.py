@@ -34,6 +34,8 @@ from typing import Any
 
 import numpy as np
 
+from teleop_bench.output import json_path_ok, write_json
+
 WARMUP_S = 3.0
 """From every car and station having heard its peer to the start of the measurement, s
 (``--warmup``)."""
@@ -330,8 +332,7 @@ def main(argv: Sequence[str]) -> int:
     if not (math.isfinite(args.warmup) and 0 < args.warmup <= 600):
         print("teleop-bench fleet: --warmup must be in (0, 600]", file=sys.stderr)
         return 2
-    if args.json is not None and not args.json.parent.exists():
-        print(f"teleop-bench fleet: --json: no directory {args.json.parent}", file=sys.stderr)
+    if not json_path_ok("teleop-bench fleet", args.json):
         return 2
     figures = []
     for n in args.cars:
@@ -347,7 +348,7 @@ def main(argv: Sequence[str]) -> int:
             "machine": machine(),
             "runs": figures,
         }
-        args.json.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+        write_json(args.json, doc)
     return 0
 
 

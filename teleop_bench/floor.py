@@ -29,6 +29,7 @@ from typing import Any
 
 import zenoh
 
+from teleop_bench.output import json_path_ok, write_json
 from teleop_core.params import LOOP_RATE_HZ
 from teleop_core.wire import Kind, encoded_size
 from teleop_runtime.argtypes import bounded_float
@@ -195,14 +196,12 @@ def main(argv: Sequence[str]) -> int:
         print(json.dumps(peer(end, listen, connect, float(rate), float(duration))), flush=True)
         return 0
     args = build_parser().parse_args(argv)
-    if args.json is not None and not args.json.parent.exists():
-        print(f"teleop-bench floor: --json: no directory {args.json.parent}", file=sys.stderr)
+    if not json_path_ok("teleop-bench floor", args.json):
         return 2
     fig = measure(args.rate, args.duration)
     for line in report(fig):
         print(line)
-    if args.json is not None:
-        args.json.write_text(json.dumps(fig, indent=2) + "\n", encoding="utf-8")
+    write_json(args.json, fig)
     return 0
 
 

@@ -68,6 +68,7 @@ import zenoh
 from tqdm import tqdm
 
 from teleop_bench.flood import command as flood_command
+from teleop_bench.output import json_path_ok, write_json
 from teleop_core.keys import vehicle_keys
 from teleop_core.livelink import LiveLink
 from teleop_core.params import LOOP_RATE_HZ
@@ -782,8 +783,7 @@ def _exit_on_sigterm(signum: int, _frame: object) -> None:
 def main(argv: Sequence[str]) -> int:
     args = build_parser().parse_args(argv)
     signal.signal(signal.SIGTERM, _exit_on_sigterm)
-    if args.json is not None and not args.json.parent.exists():
-        print(f"teleop-bench live: --json: no directory {args.json.parent}", file=sys.stderr)
+    if not json_path_ok("teleop-bench live", args.json):
         return 2
     if args.video:
         without = run_live(args.duration, args.rate, args.flood)
@@ -800,6 +800,5 @@ def main(argv: Sequence[str]) -> int:
         lines = list(report(fig))
     for line in lines:
         print(line)
-    if args.json is not None:
-        args.json.write_text(json.dumps(fig, indent=2) + "\n", encoding="utf-8")
+    write_json(args.json, fig)
     return 0

@@ -23,8 +23,6 @@ machine adds (docs/performance.md).
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -38,6 +36,7 @@ from station.inputs.manager import InputManager
 from station.inputs.script import ScriptedInput, ScriptSpec
 from station.operator import OperatorController
 from teleop_bench.live import machine
+from teleop_bench.output import json_path_ok, write_json
 from teleop_core.jit import NO_RUNTIME
 from teleop_core.law import entry_for
 from teleop_core.params import LOOP_RATE_HZ
@@ -227,12 +226,10 @@ def report(fig: dict[str, Any]) -> list[str]:
 
 def main(argv: Sequence[str]) -> int:
     args = build_parser().parse_args(argv)
-    if args.json is not None and not args.json.parent.exists():
-        print(f"teleop-bench tick: --json: no directory {args.json.parent}", file=sys.stderr)
+    if not json_path_ok("teleop-bench tick", args.json):
         return 2
     fig = measure(args.ticks, args.rate)
     for line in report(fig):
         print(line)
-    if args.json is not None:
-        args.json.write_text(json.dumps(fig, indent=2) + "\n", encoding="utf-8")
+    write_json(args.json, fig)
     return 0
