@@ -29,8 +29,7 @@ from typing import Any
 
 import zenoh
 
-from teleop_bench.output import json_path_ok, write_json
-from teleop_core.params import LOOP_RATE_HZ
+from teleop_bench.output import add_rate_and_json, json_path_ok, write_json
 from teleop_core.wire import Kind, encoded_size
 from teleop_runtime.argtypes import bounded_float
 from teleop_runtime.loop import control_loop
@@ -58,13 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=10.0,
         help="measured window, s (default 10)",
     )
-    p.add_argument(
-        "--rate",
-        type=bounded_float("--rate", 1, LOOP_RATE_HZ.upper, low_open=False),
-        default=LOOP_RATE_HZ.default,
-        help="each end's publishing rate, Hz (the loop rate)",
-    )
-    p.add_argument("--json", type=Path, help="write the figures to this file")
+    add_rate_and_json(p, "each end's publishing rate, Hz (the loop rate)")
     return p
 
 

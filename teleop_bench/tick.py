@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import time
 from collections.abc import Callable, Sequence
-from pathlib import Path
 from typing import Any
 
 import numba
@@ -36,13 +35,11 @@ from station.inputs.manager import InputManager
 from station.inputs.script import ScriptedInput, ScriptSpec
 from station.operator import OperatorController
 from teleop_bench.live import machine
-from teleop_bench.output import json_path_ok, write_json
+from teleop_bench.output import add_rate_and_json, json_path_ok, write_json
 from teleop_core.jit import NO_RUNTIME
 from teleop_core.law import entry_for
-from teleop_core.params import LOOP_RATE_HZ
 from teleop_core.vehicle import VehicleParams
 from teleop_core.wire import VehicleFeedback, encode
-from teleop_runtime.argtypes import bounded_float
 from vehicle_agent.agent import controller_config
 from vehicle_agent.backends.sim import SimBackend
 from vehicle_agent.control import VehicleController
@@ -68,13 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="teleop-bench tick", description=__doc__.split("\n\n")[0].split(": ", 1)[1]
     )
     p.add_argument("--ticks", type=_count, default=4000, help="ticks per phase (default 4000)")
-    p.add_argument(
-        "--rate",
-        type=bounded_float("--rate", 1, LOOP_RATE_HZ.upper, low_open=False),
-        default=LOOP_RATE_HZ.default,
-        help="loop rate, Hz: the paced phase's sleep and dt",
-    )
-    p.add_argument("--json", type=Path, help="write the figures to this file")
+    add_rate_and_json(p, "loop rate, Hz: the paced phase's sleep and dt")
     return p
 
 
