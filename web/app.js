@@ -2,6 +2,7 @@
 // browser driving over /ws/input, scripted runs and the viser view.
 
 import { ApiError, Socket, get, patch, post, setToken, token } from "./api.js";
+import { writeText } from "./dom.js";
 import { restartVideo } from "./video.js";
 import {
   Calibration, Keyboard, currentPad, describeCal, gamepads, isTyping, loadCalibration, readPad,
@@ -273,7 +274,7 @@ setInterval(() => {
     inputSocket.send(JSON.stringify({ throttle: value.throttle, steering: value.steering }));
   }
   const noteEl = $("#input-note");
-  if (noteEl.textContent !== note) noteEl.textContent = note;
+  writeText(noteEl, note);
 }, 1000 / INPUT_HZ);
 
 // ---- runs -------------------------------------------------------------------------------------
@@ -287,7 +288,7 @@ const yes = (v, on = "yes", off = "no") => (v ? on : off);
 
 function setText(sel, text, cls) {
   const el = $(sel);
-  if (el.textContent !== text) el.textContent = text;
+  writeText(el, text);
   if (cls !== undefined && el.className !== cls) el.className = cls;
 }
 

@@ -5,6 +5,7 @@
 // telemetry socket so that it keeps working while that reconnects.
 
 import { ApiError, get, post } from "./api.js";
+import { writeText } from "./dom.js";
 
 const $ = (sel) => document.querySelector(sel);
 const POLL_MS = 1000;
@@ -69,10 +70,6 @@ function row(id) {
   return r;
 }
 
-function setText(el, text) {
-  if (el.textContent !== text) el.textContent = text;
-}
-
 function renderTable() {
   const body = $("#fleet-table tbody");
   const c = fleet.control;
@@ -97,9 +94,9 @@ function renderTable() {
       v.latch || "none",
       v.state || "–",
     ];
-    texts.forEach((text, k) => setText(r.cells[k], text));
+    texts.forEach((text, k) => writeText(r.cells[k], text));
     r.button.classList.toggle("hidden", Boolean(v.selected));
-    setText(r.button, v.selected ? "" : v.owner && v.free === false ? "Observe" : "Drive");
+    writeText(r.button, v.selected ? "" : v.owner && v.free === false ? "Observe" : "Drive");
     if (r.button.disabled !== armed) r.button.disabled = armed;
     if (body.children[i] !== r.tr) body.insertBefore(r.tr, body.children[i] || null);
   });

@@ -3,6 +3,7 @@
 // second. Self-contained: it only reads the API and draws into #map-canvas.
 
 import { get } from "./api.js";
+import { writeText } from "./dom.js";
 
 const POLL_MS = 100;
 const canvas = document.getElementById("map-canvas");
@@ -28,13 +29,18 @@ function fit(points) {
 
 const px = ([x, y]) => [view.ox + view.scale * x, view.oy - view.scale * y];
 
-function path(points, close, target = ctx) {
-  target.beginPath();
+// The points as lines added to target's current path (a new subpath).
+function trace(points, close, target) {
   points.forEach((p, i) => {
     const [u, v] = px(p);
     if (i === 0) target.moveTo(u, v); else target.lineTo(u, v);
   });
   if (close) target.closePath();
+}
+
+function path(points, close, target = ctx) {
+  target.beginPath();
+  trace(points, close, target);
 }
 
 function car(pose, fill, stroke) {
@@ -60,13 +66,7 @@ let background = null;
 function drawTrack(target) {
   // the surface: both borders as one even-odd path (a ring on a loop)
   target.beginPath();
-  for (const edge of [geometry.left, geometry.right]) {
-    edge.forEach((p, i) => {
-      const [u, v] = px(p);
-      if (i === 0) target.moveTo(u, v); else target.lineTo(u, v);
-    });
-    target.closePath();
-  }
+  for (const edge of [geometry.left, geometry.right]) trace(edge, true, target);
   target.fillStyle = "#39424f";
   target.fill("evenodd");
   target.strokeStyle = "#d8dee9";
@@ -132,7 +132,7 @@ async function poll() {
       const lap = geometry ? ` of ${geometry.length_m.toFixed(1)} m` : "";
       const text = `${trackName || "unknown track"} · progress ${state.progress_m.toFixed(1)} m${lap}` +
         (state.off_track ? " · OFF TRACK" : "") + (state.ghost ? " · ghost: Smith prediction" : "");
-      if (info.textContent !== text) info.textContent = text;
+      writeText(info, text);
     }
     draw(state);
   } catch (e) {

@@ -2,6 +2,7 @@
 // message over it when frames stop (GET /api/video every 0.25 s).
 
 import { get, token } from "./api.js";
+import { writeText } from "./dom.js";
 
 const POLL_MS = 250;
 const RETRY_MS = 1000;
@@ -27,10 +28,6 @@ export function restartVideo() {
 
 img.addEventListener("error", () => setTimeout(restartVideo, RETRY_MS));
 
-function setInfo(text) {
-  if (info.textContent !== text) info.textContent = text;
-}
-
 function show(v) {
   const latest = v.latest;
   if (latest && !hasFrame) {
@@ -39,12 +36,13 @@ function show(v) {
   }
   if (latest) {
     const age = latest.age_s;
-    setInfo(
+    writeText(
+      info,
       `age ${age.toFixed(3)} s · ${v.fps.toFixed(1)} fps · ${latest.width}×${latest.height}` +
       (v.age_s.p99 !== null ? ` · served age p99 ${v.age_s.p99.toFixed(3)} s` : ""),
     );
   } else {
-    setInfo("no frame yet");
+    writeText(info, "no frame yet");
   }
   let text = "";
   if (v.outage) {
@@ -53,7 +51,7 @@ function show(v) {
       : "NO VIDEO: no frame from the car yet (is it started with --camera?)";
     if (v.camera === "failed") text += " · the car's camera failed (see the car's log)";
   }
-  if (outage.textContent !== text) outage.textContent = text;
+  writeText(outage, text);
   outage.classList.toggle("hidden", !v.outage);
   img.classList.toggle("stale", v.outage);
 }
