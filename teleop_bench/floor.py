@@ -27,6 +27,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import psutil
 import zenoh
 
 from teleop_bench.output import add_rate_and_json, json_path_ok, write_json
@@ -65,16 +66,13 @@ def thread_cpu_s(names: dict[int, str]) -> dict[str, float]:
     """CPU seconds of each of this process's threads so far, summed by name: ``names`` for the
     native thread ids given, else the kernel's name (zenoh names its threads ``tx-0``,
     ``rx-1``, ...; the Python threads zenoh calls back on are ``python``)."""
-    tick = os.sysconf("SC_CLK_TCK")
     out: dict[str, float] = {}
-    for tid in os.listdir("/proc/self/task"):
+    for t in psutil.Process().threads():
         try:
-            raw = Path(f"/proc/self/task/{tid}/stat").read_text()
+            name = names.get(t.id) or Path(f"/proc/self/task/{t.id}/comm").read_text().strip()
         except FileNotFoundError:  # the thread ended
             continue
-        name = names.get(int(tid)) or raw[raw.index("(") + 1 : raw.rindex(")")]
-        utime, stime = raw[raw.rindex(")") + 2 :].split()[11:13]
-        out[name] = out.get(name, 0.0) + (int(utime) + int(stime)) / tick
+        out[name] = out.get(name, 0.0) + t.user_time + t.system_time
     return out
 
 
