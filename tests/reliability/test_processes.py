@@ -35,6 +35,7 @@ def test_2_station_killed_mid_drive(car: tuple[str, Proc, Tap], tmp_path: Path) 
     endpoint, _, tap = car
     times: list[float] = []
     nxt = Station(endpoint, tmp_path)
+    st: Station | None = None
     killed = 0  # the session of the station killed last (0: none yet)
     try:
         for i in range(TRIES):
@@ -77,7 +78,11 @@ def test_2_station_killed_mid_drive(car: tuple[str, Proc, Tap], tmp_path: Path) 
             assert tap.latest().watchdog_tripped  # type: ignore[union-attr]
             times.append(dt)
     finally:
-        nxt.proc.close()
+        # a failed try leaves the station it drove with alive: it would go on commanding the
+        # module's car through the reruns
+        for station in (st, nxt):
+            if station is not None:
+                station.proc.close()
     print(
         f"\n[2] SIGKILL: stop after the last command {1000 * np.median(times):.0f} ms median, "
         f"{1000 * max(times):.0f} ms max; next station never moved the car before arming; "
