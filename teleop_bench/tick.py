@@ -11,11 +11,17 @@ maneuver operator, and the car is armed. Three phases of ``--ticks`` ticks each:
    tick costs when the caches were shared with the rest of the machine while it slept;
 3. **law**: warm again, with the law's compiled step timed on its own, and the cost of a compiled
    function with the same arguments and an empty body (``law.entry_for`` of it): the floor of a
-   call from the interpreter at batch 1, spent unboxing the state's arrays.
+   call from the interpreter at batch 1, spent unboxing the state's arrays;
+4. **law alone, paced**: only the two ends' compiled steps, each after a period's sleep, then
+   each after a period's busy wait instead: what a tick would cost if its whole path from the
+   received bytes to the published ones were one compiled call (a lower bound: the decode, the
+   link emulation and the pack are not in it), and whether what the pause costs is the sleep
+   itself or the time the machine has to evict the step's code and data.
 
 Figures (``--json``, microseconds, p50/p90): per end, ``handoff`` (tick start -> the encoded
 bytes handed to the publisher: the live probes' ``*_handoff``), ``tick`` (the whole tick), for
-``warm`` and ``paced``; ``law`` and ``call_floor`` per end. ``teleop-bench live`` measures the
+``warm`` and ``paced``; ``law`` and ``call_floor`` per end; ``law_paced``: per end, the step
+``after_sleep_us`` and ``after_spin_us``. ``teleop-bench live`` measures the
 same hand-off between two processes; this one separates what the code costs from what the
 machine adds (docs/performance.md).
 """
@@ -197,7 +203,39 @@ def measure(ticks: int, rate_hz: float) -> dict[str, Any]:
         "vehicle": {"step_us": _us(law["vehicle"]), "call_floor_us": _us(call_floor(vehicle_args))},
     }
     fig["driven"] = {"speed_mps": pair.car.measurement.speed_mps, "armed": pair.car.safety.armed}
+    steps = {
+        "station": (pair.op._step, pair.op._law_args),
+        "vehicle": (pair.car._step, (*pair.car._law_args, pair.n * period, *vehicle_args[-4:])),
+    }
+    fig["law_paced"] = {
+        end: {"after_sleep_us": _us(v[0]), "after_spin_us": _us(v[1])}
+        for end, v in law_alone_paced(steps, ticks, period).items()
+    }
     return fig
+
+
+def _spin(seconds: float) -> None:
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        pass
+
+
+def law_alone_paced(
+    steps: dict[str, tuple[Callable[..., None], tuple[Any, ...]]], ticks: int, period_s: float
+) -> dict[str, tuple[list[float], list[float]]]:
+    """Each end's compiled step called on its own (``steps``: the entry and its arguments),
+    ``ticks`` times after a sleep of ``period_s`` and as often after a busy wait as long;
+    per end, the two lists of call times, s. The steps run on the ends' own state with the
+    last tick's inputs: the figures are the law's, not a tick's."""
+    out: dict[str, tuple[list[float], list[float]]] = {end: ([], []) for end in steps}
+    for pause, k in ((time.sleep, 0), (_spin, 1)):
+        for _ in range(ticks):
+            pause(period_s)
+            for end, (step, args) in steps.items():
+                t = time.perf_counter()
+                step(*args)
+                out[end][k].append(time.perf_counter() - t)
+    return out
 
 
 def report(fig: dict[str, Any]) -> list[str]:
@@ -211,6 +249,12 @@ def report(fig: dict[str, Any]) -> list[str]:
             f"{p['handoff_us']['p50']:6.1f} us paced; tick p50 {w['tick_us']['p50']:6.1f} / "
             f"{p['tick_us']['p50']:6.1f} us; law step p50 {law['step_us']['p50']:5.1f} us, "
             f"of which the call {law['call_floor_us']['p50']:4.1f} us"
+        )
+    for end in ("station", "vehicle"):
+        lp = fig["law_paced"][end]
+        lines.append(
+            f"  {end:8s} law step alone p50 {lp['after_sleep_us']['p50']:5.1f} us after a "
+            f"period's sleep, {lp['after_spin_us']['p50']:5.1f} us after a period's busy wait"
         )
     return lines
 

@@ -32,6 +32,10 @@ def test_a_short_run_drives_the_car_and_writes_every_figure(tmp_path: Path) -> N
     for end in ("station", "vehicle"):
         law = fig["law"][end]
         assert 0 < law["call_floor_us"]["p50"] < law["step_us"]["p50"]
+        # the step alone after a pause still makes the call, whose warm cost is the floor
+        for after in ("after_sleep_us", "after_spin_us"):
+            alone = fig["law_paced"][end][after]
+            assert law["call_floor_us"]["p50"] < alone["p50"] <= alone["p90"]
 
 
 @pytest.mark.parametrize(
