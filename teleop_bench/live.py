@@ -25,7 +25,10 @@ T|``; ``delay_error_ms`` = ``|age when acted on - configured delay|``, forward (
 (station) pooled; ``cpu_pct`` = process CPU time / wall time over the driven part (100 = one
 core); ``rss_growth_mb`` = least-squares slope of RSS (sampled every second after a warm-up of
 a fifth of the run, at most 60 s) times the time after the warm-up, and
-``rss_growth_by_phase_mb`` the same within each phase (zero delay, 0.5 s, 1 s); ``flood``
+``rss_growth_by_phase_mb`` the same within each phase (zero delay, 0.5 s, 1 s);
+``loop_busy_ms`` per loop = each tick's busy time, ``fit_busy_ms`` the same of the vehicle's
+ticks in which the law made a minimum-jerk fit, and ``ticks_over_period`` how many ticks of
+each kind were busier than the period (``ticks``, ``over``); ``flood``
 (with ``--flood``) = the rate asked and reached, the answers' status counts, and the station
 loop's jitter p99 just before and during the flood.
 
@@ -134,6 +137,11 @@ def summary(values: Sequence[float]) -> dict[str, float]:
 
 RSS_SERIES_S = 30.0
 """Spacing of the RSS series in the JSON (its shape tells a leak from a warm-up), s."""
+
+
+def over_period(busy_s: Sequence[float], period_s: float) -> dict[str, int]:
+    """How many of the ticks whose busy times are ``busy_s`` took longer than the period."""
+    return {"ticks": len(busy_s), "over": sum(1 for x in busy_s if x > period_s)}
 
 
 def rss_series(samples: Sequence[tuple[float, int]], every_s: float) -> list[list[float]]:
@@ -681,6 +689,12 @@ def figures(
 
     jitter = {w: summary(pooled(w, "loop_jitter_s")) for w in ("station", "vehicle")}
     busy = {w: summary(pooled(w, "loop_busy_s")) for w in ("station", "vehicle")}
+    period_s = 1.0 / settings["rate_hz"]
+    fit_busy = pooled("vehicle", "fit_busy_s")
+    overruns = {
+        **{w: over_period(pooled(w, "loop_busy_s"), period_s) for w in ("station", "vehicle")},
+        "vehicle_fit_ticks": over_period(fit_busy, period_s),
+    }
     fwd_arrival = zero.vehicle.get("arrival_s", [])
     back_arrival = zero.station.get("arrival_s", [])
     arrival = fwd_arrival + back_arrival
@@ -700,6 +714,8 @@ def figures(
         "loop_jitter_p99_ms": {w: jitter[w]["p99"] for w in jitter},
         "loop_jitter_ms": jitter,
         "loop_busy_ms": busy,
+        "fit_busy_ms": summary(fit_busy),
+        "ticks_over_period": overruns,
         "added_latency_ms": {q: pct(arrival, n) - base[q] for q, n in (("p50", 50), ("p99", 99))},
         "zenoh_baseline_ms": base,
         "stack_latency_ms": {
@@ -738,6 +754,13 @@ def report(fig: dict[str, Any]) -> Iterator[str]:
             + " / ".join(f"{v[w]:+.2f}" for v in fig["rss_growth_by_phase_mb"].values())
             + ")"
         )
+    o, fb = fig["ticks_over_period"], fig["fit_busy_ms"]
+    yield (
+        f"  ticks over the period: station {o['station']['over']} of {o['station']['ticks']}, "
+        f"vehicle {o['vehicle']['over']} of {o['vehicle']['ticks']}, of which ticks with a "
+        f"minimum-jerk fit {o['vehicle_fit_ticks']['over']} of {o['vehicle_fit_ticks']['ticks']} "
+        f"(their busy time p50 {fb['p50']:.3f} p99 {fb['p99']:.3f} ms)"
+    )
     b, a, e = fig["zenoh_baseline_ms"], fig["added_latency_ms"], fig["delay_error_ms"]
     yield f"  zenoh baseline p50 {b['p50']:.3f} p99 {b['p99']:.3f} ms"
     yield f"  added latency  p50 {a['p50']:.3f} p99 {a['p99']:.3f} ms"

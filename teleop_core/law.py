@@ -911,6 +911,9 @@ class VehicleLawState(NamedTuple):
     """``(B, FIT_SCRATCH)`` the minimum-jerk fit's working rows (its samples and candidates),
     allocated once so that the compiled law allocates nothing (numba's runtime is off: no
     reference counts on every array access); meaningless between fits."""
+    fits: IntArray
+    """``(B,)`` minimum-jerk fits made so far (a channel's fit counts one): the live loop reads
+    it to tell the ticks that fitted from the others (their time, docs/performance.md)."""
 
 
 class VehicleOut(NamedTuple):
@@ -959,6 +962,7 @@ def vehicle_state(batch: int, tank_full: float = 0.0) -> VehicleLawState:
         damped=np.zeros((batch, 2), dtype=np.int64),
         filtered=z2.copy(),
         fit_scratch=np.zeros((batch, FIT_SCRATCH)),
+        fits=np.zeros(batch, dtype=np.int64),
     )
 
 
@@ -1089,6 +1093,7 @@ def _mj_grid(
 def _mj_fit(st: VehicleLawState, p: VehicleLawParams, i: int, c: int) -> None:  # pragma: no cover
     """Least-squares fit of the movement since the last rest of channel ``c``: start and
     duration on a coarse grid, then local refinements around the best pair."""
+    st.fits[i] += 1
     t1 = st.origin_t[i, c]
     x1 = st.origin_x[i, c]
     lo_t0 = t1 - MAX_LEAD_S

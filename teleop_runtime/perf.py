@@ -71,7 +71,9 @@ class PerfProbe:
     ``handoff_s``: tick start (the sample's stamp) -> its bytes handed to zenoh;
     ``arrival_s``: the peer's stamp -> the bytes reached this process (zenoh callback);
     ``release_s``: the peer's stamp -> the control law acts on the sample (after the link
-    emulator: the one-way delay as the operator feels it).
+    emulator: the one-way delay as the operator feels it);
+    ``fit_busy_s``: the busy time of the ticks in which the law made a minimum-jerk fit (the
+    vehicle's; each of them is also in ``loop_busy_s``).
 
     The peer's stamps are its own monotonic clock: the ages are meaningful when both processes
     share a clock (one machine, as in the benchmark).
@@ -82,6 +84,7 @@ class PerfProbe:
         self.handoff_s = SampleRing(capacity)
         self.arrival_s = SampleRing(capacity)
         self.release_s = SampleRing(capacity)
+        self.fit_busy_s = SampleRing(capacity)
         self.tick_start_s = math.nan
         """Start of the tick in progress (set by the loop's owner)."""
 
@@ -96,6 +99,7 @@ class PerfProbe:
             "handoff_s": self.handoff_s,
             "arrival_s": self.arrival_s,
             "release_s": self.release_s,
+            "fit_busy_s": self.fit_busy_s,
         }
         out: dict[str, Any] = {"schema": PERF_SCHEMA, "t_s": time.monotonic()}
         out.update({k: r.drain() for k, r in rings.items()})

@@ -308,6 +308,7 @@ class VehicleAgent(ClosesOnExit):
         perf.tick_start_s = now_s
         c.overruns = self.loop.overruns
         acting = c.acting
+        fits = c.law.fits[0]
         result = c.tick(now_s, self._send_feedback)
         self.audit.observe(c.safety, c.session, now_s)
         if c.handovers != self._handovers_seen:
@@ -352,7 +353,10 @@ class VehicleAgent(ClosesOnExit):
         c.finish_tick()
         if result.phase_shift_s:
             self.loop.shift(result.phase_shift_s)
-        perf.loop.tick(now_s, time.monotonic())
+        end_s = time.monotonic()
+        perf.loop.tick(now_s, end_s)
+        if c.law.fits[0] > fits:  # (a reset of the law starts its count again)
+            perf.fit_busy_s.add(end_s - now_s)
 
     def _send_feedback(self, feedback: VehicleFeedback) -> None:
         """The controller's ``send``: called mid-tick, as soon as the feedback is built."""

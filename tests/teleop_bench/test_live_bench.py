@@ -62,6 +62,12 @@ def test_short_live_run_writes_every_figure(tmp_path: Path) -> None:
     for phase in fig["rss_growth_by_phase_mb"].values():
         assert set(phase) == {"station", "vehicle"}
         assert all(math.isfinite(v) for v in phase.values())
+    over = fig["ticks_over_period"]
+    for kind in ("station", "vehicle", "vehicle_fit_ticks"):
+        assert 0 <= over[kind]["over"] <= over[kind]["ticks"], kind
+    # the sine sweeps keep the minimum-jerk predictor fitting: some of the vehicle's ticks fit
+    assert 0 < over["vehicle_fit_ticks"]["ticks"] < over["vehicle"]["ticks"]
+    assert 0 < fig["fit_busy_ms"]["p50"] <= fig["fit_busy_ms"]["max"]
     flood = fig["flood"]
     assert flood["rate_hz_asked"] == 300.0 and flood["rate_hz"] > 75  # a quarter: see test 9
     assert set(flood["status"]) == {"200"}

@@ -93,6 +93,25 @@ def test_mj_predicts_a_minimum_jerk_movement() -> None:
     assert np.sqrt(np.mean((mj - x) ** 2)) < 0.5 * np.sqrt(np.mean((hold - x) ** 2))
 
 
+def test_the_fit_count_counts_the_minimum_jerk_fits_of_a_movement_only() -> None:
+    """``fits`` is what the live benchmark tells the fitting ticks by: none at rest or for
+    another predictor, some while the command moves."""
+    dt = 0.001
+    t = np.arange(3000) * dt
+    moving = min_jerk(0.0, 0.6, 1.0, 2.0, t)
+    counts = {}
+    for name, pred, x in (
+        ("rest", minimum_jerk(1, 1, 1.0), np.zeros(t.size)),
+        ("moving", minimum_jerk(1, 1, 1.0), moving),
+        ("linear", linear(1, 1, 1.0), moving),
+    ):
+        _drive(pred, x, dt, 100)
+        counts[name] = int(pred.st.fits[0])
+    assert counts["rest"] == 0 and counts["linear"] == 0
+    # a sample is recorded every RECORD_PERIOD_S, and a moving channel refits on each
+    assert 10 < counts["moving"] <= t.size * dt / law.RECORD_PERIOD_S
+
+
 def test_mj_holds_at_rest_and_after_a_jump() -> None:
     dt = 0.001
     x = np.r_[np.zeros(500), np.full(1500, 0.4)]
