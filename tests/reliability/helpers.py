@@ -3,6 +3,7 @@ operator input, and the numbers every test bounds against."""
 
 from __future__ import annotations
 
+import itertools
 import os
 import threading
 import time
@@ -113,6 +114,30 @@ class Constant:
 
     def close(self) -> None:
         """Nothing to release."""
+
+
+def trip_context(tap: Tap, t0: float) -> str:
+    """Where a watchdog trip seen since ``t0`` came from, for the assertion's message: when the
+    feedback first said tripped, and the longest silence since ``t0`` of the station's commands
+    (the station stalled, or the link) and of the car's feedback (the car stalled), as the tap
+    received them."""
+    with tap.lock:
+        fb = [x for x in tap.feedback if x.t >= t0]
+        cmd = [t for t, _ in tap.commands if t >= t0]
+    first = next((x.t - t0 for x in fb if x.fb.watchdog_tripped), None)
+
+    def longest(times: list[float]) -> str:
+        if len(times) < 2:
+            return "none received"
+        gap, at = max((b - a, a) for a, b in itertools.pairwise(times))
+        return f"{gap:.3f} s from +{at - t0:.2f} s"
+
+    return (
+        f"first tripped feedback at +{first:.2f} s" if first is not None else "no trip seen"
+    ) + (
+        f"; longest silence of the commands {longest(cmd)}, of the feedback "
+        f"{longest([x.t for x in fb])}"
+    )
 
 
 def stop_time(ticks: list[Tick], t_fault: float) -> tuple[float, float, float]:

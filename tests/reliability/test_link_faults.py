@@ -21,6 +21,7 @@ from tests.reliability.helpers import (
     arm_through_neutral,
     state,
     stop_time,
+    trip_context,
     wait_speed,
 )
 from tests.station.live import wait_until
@@ -122,7 +123,7 @@ def test_3_duplication_and_reordering_never_apply_a_stale_or_duplicate_command(
     acks = [f.ack_seq for f in fb]
     changes = [b - a for a, b in itertools.pairwise(acks) if b != a]
     assert changes and min(changes) > 0, "a command older than the one acted on was applied"
-    assert not any(f.watchdog_tripped for f in fb)
+    assert not any(f.watchdog_tripped for f in fb), trip_context(tap, t0)
     inj = after["faults"]["injected"]["duplicate"] - before["faults"]["injected"]["duplicate"]
     dup = after["dropped"]["duplicate"] - before["dropped"]["duplicate"]
     stale = after["dropped"]["stale"] - before["dropped"]["stale"]
@@ -158,7 +159,9 @@ def test_4_loss_no_trip_at_5_percent_passive_with_the_guard_and_no_growing_oscil
         finally:
             rt.listeners.remove(snaps.append)
         fb = [x for x in tap.since(t0)]
-        assert not any(x.fb.watchdog_tripped for x in fb), f"watchdog tripped at {loss}"
+        assert not any(x.fb.watchdog_tripped for x in fb), (
+            f"watchdog tripped at {loss}: {trip_context(tap, t0)}"
+        )
         terminal = min(min(x.terminal_energy) for x in snaps)
         channel = min(min(x.channel_energy) for x in snaps)
         assert terminal >= -1e-9, terminal
@@ -216,7 +219,7 @@ def test_5_clock_offset_leaves_delays_and_staleness_unchanged(sys_: System, offs
     assert abs(fwd - 0.1) < 0.003
     for k in ("stale", "duplicate", "lost"):
         assert after["dropped"][k] == before["dropped"][k], k
-    assert not any(f.watchdog_tripped for f in fb)
+    assert not any(f.watchdog_tripped for f in fb), trip_context(tap, t0)
     print(
         f"\n[5] offset {offset:+.0f} s: estimate {rt.controller.clock_offset():+.4f} s; "
         f"forward delay error max {1000 * max(fwd_err):.2f} ms, back {1000 * max(back_err):.2f}"
@@ -253,7 +256,7 @@ def test_6_delay_and_b_changes_while_driving_keep_the_actuator_within_its_limit(
     ]
     max_accel = 10.0  # the agent's max_accel default, m/s²
     assert max(accel) <= max_accel * 1.02, max(accel)
-    assert not any(f.watchdog_tripped for f in fb)
+    assert not any(f.watchdog_tripped for f in fb), trip_context(tap, t0)
     print(
         f"\n[6] largest speed rate while changing delay and b: {max(accel):.2f} m/s² "
         f"(limit {max_accel:g})"
