@@ -4,14 +4,17 @@ Two processes, zenoh peers on loopback as the station and the car are, exchange 
 traffic and nothing else: each ticks a fixed-rate loop scheduled as the live loops are
 (:func:`teleop_runtime.loop.control_loop` with the default settings) that publishes, with the
 control QoS, one payload of the size that end sends (the station a command, the car a
-feedback, :func:`teleop_core.wire.encoded_size`), and each subscribes to the other's with a
-callback that only counts. No control law, no REST server, no status.
+feedback, :func:`teleop_core.wire.encoded_size`), stamped with the monotonic clock just before
+its ``put``, and each subscribes to the other's with a callback that only takes the sample's
+age. No control law, no REST server, no status.
 
 Figures (``--json``): per end, ``cpu_pct`` (process CPU time / wall time over the measured
 window, 100 = one core), ``threads_pct`` (the same per thread, by name: the loop, zenoh's
 callback thread and zenoh's own ``tx``/``rx``/``acc``/``net`` threads), ``received_per_s``,
-and the loop's ``overruns``. ``teleop-bench live`` measures the product's CPU per process at
-the same rate; the difference is what the product adds over its transport (docs/performance.md).
+``latency_ms`` (p50/p99/max of the received samples' age in the callback: the other end's
+``put`` to this end's callback, one machine's clock) and the loop's ``overruns``.
+``teleop-bench live`` measures the product's CPU per process at the same rate; the difference
+is what the product adds over its transport (docs/performance.md).
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import struct
 import subprocess
 import sys
 import threading
@@ -27,6 +31,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import psutil
 import zenoh
 
@@ -46,6 +51,8 @@ LINGER_S = 2.0
 apart, and the other end's window must not see this one stop."""
 ENDS = {"station": Kind.COMMAND, "vehicle": Kind.FEEDBACK}
 """Each end and the message it sends."""
+STAMP = struct.Struct("<d")
+"""The monotonic time just before the ``put``, at the start of each payload."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -80,21 +87,22 @@ def peer(end: str, listen: str, connect: str, rate_hz: float, duration_s: float)
     """One end: publish this end's message at ``rate_hz`` and count the other's, for
     :data:`SETTLE_S`, ``duration_s`` and :data:`LINGER_S`; returns this end's figures."""
     other = next(e for e in ENDS if e != end)
-    payload = bytes(encoded_size(ENDS[end], VEHICLE_ID))
-    received = [0]
+    pad = bytes(encoded_size(ENDS[end], VEHICLE_ID) - STAMP.size)
+    ages: list[float] = []
     lock = threading.Lock()
     names = {threading.get_native_id(): "main"}
 
-    def on_sample(_sample: zenoh.Sample) -> None:
+    def on_sample(sample: zenoh.Sample) -> None:
+        age = time.monotonic() - STAMP.unpack_from(sample.payload.to_bytes())[0]
         with lock:
-            received[0] += 1
+            ages.append(age)
 
     loop_tid = [0]
 
     def step(_now: float) -> None:
         if not loop_tid[0]:
             loop_tid[0] = threading.get_native_id()
-        pub.put(payload)
+        pub.put(STAMP.pack(time.monotonic()) + pad)
 
     conf = zenoh_config("peer", [listen] if listen else [], [connect] if connect else [])
     with zenoh.open(conf) as session:
@@ -105,12 +113,12 @@ def peer(end: str, listen: str, connect: str, rate_hz: float, duration_s: float)
         time.sleep(SETTLE_S)
         names[loop_tid[0]] = "loop"
         with lock:
-            got0 = received[0]
+            got0 = len(ages)
         cpu0, threads0, wall0 = time.process_time(), thread_cpu_s(names), time.monotonic()
         time.sleep(duration_s)
         cpu1, threads1, wall1 = time.process_time(), thread_cpu_s(names), time.monotonic()
         with lock:
-            got1 = received[0]
+            got1 = len(ages)
         time.sleep(LINGER_S)
         loop.stop()
         pub.undeclare()  # type: ignore[no-untyped-call]
@@ -121,12 +129,17 @@ def peer(end: str, listen: str, connect: str, rate_hz: float, duration_s: float)
         for name, t in sorted(threads1.items())
         if t > threads0.get(name, 0.0)
     }
+    window = np.asarray(ages[got0:got1]) * 1e3
     return {
         "end": end,
-        "payload_bytes": len(payload),
+        "payload_bytes": STAMP.size + len(pad),
         "cpu_pct": 100.0 * (cpu1 - cpu0) / wall,
         "threads_pct": threads,
         "received_per_s": (got1 - got0) / wall,
+        "latency_ms": {
+            q: float(np.percentile(window, n)) if window.size else float("nan")
+            for q, n in (("p50", 50), ("p99", 99), ("max", 100))
+        },
         "overruns": loop.overruns,
         "window_s": wall,
         "policy": loop.policy,
@@ -176,7 +189,8 @@ def report(fig: dict[str, Any]) -> list[str]:
         split = ", ".join(f"{name} {pct:.1f}" for name, pct in top if pct >= 0.1)
         lines.append(
             f"  {end}: CPU {f['cpu_pct']:.1f} % ({split}), {f['payload_bytes']} B out, "
-            f"{f['received_per_s']:.0f}/s in, {f['overruns']} overruns"
+            f"{f['received_per_s']:.0f}/s in (age p50 {f['latency_ms']['p50']:.3f} p99 "
+            f"{f['latency_ms']['p99']:.3f} ms), {f['overruns']} overruns"
         )
     return lines
 

@@ -36,6 +36,10 @@ def test_both_ends_exchange_the_traffic_and_report_their_cpu(tmp_path: Path) -> 
         # the other end publishes through the whole window (it lingers after its own)
         assert f["received_per_s"] == pytest.approx(RATE_HZ, rel=0.1), f
         assert 0 < f["cpu_pct"] < 100
+        # each sample carries its sender's clock: its age on this machine is positive and far
+        # below a second on loopback (a missing or wrong stamp gives nonsense either way)
+        lat = f["latency_ms"]
+        assert 0 < lat["p50"] <= lat["p99"] <= lat["max"] < 1000, lat
         threads = f["threads_pct"]
         assert threads["loop"] > 0, threads  # the loop thread was found and ticked
         # the threads' shares add up to the process's (clock ticks of 10 ms each, per thread)
