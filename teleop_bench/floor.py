@@ -136,6 +136,7 @@ def peer(end: str, listen: str, connect: str, rate_hz: float, duration_s: float)
         "cpu_pct": 100.0 * (cpu1 - cpu0) / wall,
         "threads_pct": threads,
         "received_per_s": (got1 - got0) / wall,
+        "ages_s": ages[got0:got1],
         "latency_ms": {
             q: float(np.percentile(window, n)) if window.size else float("nan")
             for q, n in (("p50", 50), ("p99", 99), ("max", 100))
@@ -151,8 +152,9 @@ def _fail(exc: BaseException) -> None:
     os._exit(1)
 
 
-def measure(rate_hz: float, duration_s: float) -> dict[str, Any]:
-    """Both ends as processes of this interpreter; their figures and the machine's."""
+def measure(rate_hz: float, duration_s: float, keep_ages: bool = False) -> dict[str, Any]:
+    """Both ends as processes of this interpreter; their figures and the machine's, and with
+    ``keep_ages`` each end's received samples' ages (``ages_s``, s; the live bench's baseline)."""
     from teleop_bench.live import free_port, machine
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -173,6 +175,8 @@ def measure(rate_hz: float, duration_s: float) -> dict[str, Any]:
             if p.returncode != 0:
                 raise RuntimeError(f"the {end} end exited with {p.returncode}")
             fig[end] = json.loads(out.strip().splitlines()[-1])
+            if not keep_ages:
+                del fig[end]["ages_s"]
     finally:
         for p in procs.values():
             if p.poll() is None:

@@ -2,9 +2,10 @@
 
 One run on this machine (docs/performance.md):
 
-1. **zenoh baseline**: a plain publisher and subscriber (two peer sessions on loopback, in this
-   process) with the control QoS (express, ``REAL_TIME``, ``DROP``) and the command's payload
-   size, at the loop rate; latency = subscriber callback - just before ``put``.
+1. **zenoh baseline**: the live traffic over zenoh alone (:mod:`teleop_bench.floor`: two peer
+   processes on loopback, each publishing its end's payload size with the control QoS from a
+   loop scheduled as the live loops, at the loop rate, both ways); latency = the receiver's
+   callback - the sender's time just before ``put``, both directions pooled.
 2. **the stack**: ``vehicle-agent --backend sim`` and ``teleop-station --no-viser`` as processes,
    peers on loopback; the bench arms the car, drives it through ``/ws/input`` (smooth throttle
    and steering sweeps, so the predictors refit all the time) with a telemetry client attached,
@@ -53,7 +54,6 @@ import os
 import platform
 import signal
 import socket
-import struct
 import subprocess
 import sys
 import tempfile
@@ -70,6 +70,7 @@ import psutil
 import zenoh
 from tqdm import tqdm
 
+from teleop_bench import floor
 from teleop_bench.flood import command as flood_command
 from teleop_bench.output import json_path_ok, write_json
 from teleop_core.keys import vehicle_keys
@@ -78,8 +79,7 @@ from teleop_core.params import LOOP_RATE_HZ
 from teleop_core.wire import Kind, encoded_size
 from teleop_runtime.argtypes import bounded_float
 from teleop_runtime.closing import die_with_parent
-from teleop_runtime.loop import FixedRateLoop
-from teleop_runtime.zenoh_io import declare_control_publisher, zenoh_config
+from teleop_runtime.zenoh_io import zenoh_config
 
 VEHICLE_ID = "car0"
 DELAYS_S = (0.5, 1.0)
@@ -198,36 +198,12 @@ def free_port() -> int:
         return port
 
 
-def zenoh_baseline(rate_hz: float, duration_s: float, size: int) -> list[float]:
-    """One-way latencies, s, of a plain publisher -> subscriber pair with the control QoS."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    latencies: list[float] = []
-    stamp = struct.Struct("<d")
-    pad = bytes(max(0, size - stamp.size))
-
-    def on_sample(sample: zenoh.Sample) -> None:
-        t = time.monotonic()
-        latencies.append(t - stamp.unpack_from(sample.payload.to_bytes())[0])
-
-    with (
-        zenoh.open(zenoh_config("peer", [endpoint], [])) as pub_session,
-        zenoh.open(zenoh_config("peer", [], [endpoint])) as sub_session,
-    ):
-        sub = sub_session.declare_subscriber("bench/baseline", on_sample)
-        pub = declare_control_publisher(pub_session, "bench/baseline")
-        time.sleep(0.5)  # the subscription reaches the publisher's session
-
-        def step(now: float) -> None:
-            pub.put(stamp.pack(time.monotonic()) + pad)
-
-        loop = FixedRateLoop(1.0 / rate_hz, step, name="baseline-pub")
-        loop.start()
-        time.sleep(duration_s)
-        loop.stop()
-        time.sleep(0.1)
-        pub.undeclare()  # type: ignore[no-untyped-call]
-        sub.undeclare()  # type: ignore[no-untyped-call]
-    return latencies
+def zenoh_baseline(rate_hz: float, duration_s: float) -> list[float]:
+    """One-way latencies, s, of the live traffic over zenoh alone, both directions pooled
+    (:func:`teleop_bench.floor.measure`: two processes, as the station and the car are; two
+    sessions in this process would share its interpreter and its zenoh runtime)."""
+    fig = floor.measure(rate_hz, duration_s, keep_ages=True)
+    return [age for end in floor.ENDS for age in fig[end]["ages_s"]]
 
 
 # the processes ----------------------------------------------------------------------------------
@@ -521,7 +497,7 @@ def run_live(
 ) -> dict[str, Any]:
     size = encoded_size(Kind.COMMAND, VEHICLE_ID)
     baseline_s = min(max(2.0, 0.1 * duration_s), 20.0)
-    baseline = zenoh_baseline(rate_hz, baseline_s, size)
+    baseline = zenoh_baseline(rate_hz, baseline_s)
     zero_s = max(MIN_PHASE_S, 0.5 * duration_s)
     delay_s = max(MIN_PHASE_S, 0.25 * duration_s)
     settles = [abs(d - p) / LiveLink.DEFAULT_SLEW + d + SETTLE_S
