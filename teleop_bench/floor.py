@@ -69,18 +69,30 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def thread_cpu_s(names: dict[int, str]) -> dict[str, float]:
-    """CPU seconds of each of this process's threads so far, summed by name: ``names`` for the
-    native thread ids given, else the kernel's name (zenoh names its threads ``tx-0``,
+def thread_cpu_s(pid: int, names: dict[int, str]) -> dict[str, float]:
+    """CPU seconds of each of process ``pid``'s threads so far, summed by name: ``names`` for
+    the native thread ids given, else the kernel's name (zenoh names its threads ``tx-0``,
     ``rx-1``, ...; the Python threads zenoh calls back on are ``python``)."""
     out: dict[str, float] = {}
-    for t in psutil.Process().threads():
+    for t in psutil.Process(pid).threads():
         try:
-            name = names.get(t.id) or Path(f"/proc/self/task/{t.id}/comm").read_text().strip()
+            name = names.get(t.id) or Path(f"/proc/{pid}/task/{t.id}/comm").read_text().strip()
         except FileNotFoundError:  # the thread ended
             continue
         out[name] = out.get(name, 0.0) + t.user_time + t.system_time
     return out
+
+
+def threads_pct(
+    before: dict[str, float], after: dict[str, float], wall_s: float
+) -> dict[str, float]:
+    """Each thread name's share of a core between two :func:`thread_cpu_s` readings ``wall_s``
+    apart, %; names that took no CPU are left out."""
+    return {
+        name: round(100.0 * (t - before.get(name, 0.0)) / wall_s, 2)
+        for name, t in sorted(after.items())
+        if t > before.get(name, 0.0)
+    }
 
 
 def peer(end: str, listen: str, connect: str, rate_hz: float, duration_s: float) -> dict[str, Any]:
@@ -90,6 +102,7 @@ def peer(end: str, listen: str, connect: str, rate_hz: float, duration_s: float)
     pad = bytes(encoded_size(ENDS[end], VEHICLE_ID) - STAMP.size)
     ages: list[float] = []
     lock = threading.Lock()
+    pid = os.getpid()
     names = {threading.get_native_id(): "main"}
 
     def on_sample(sample: zenoh.Sample) -> None:
@@ -114,9 +127,9 @@ def peer(end: str, listen: str, connect: str, rate_hz: float, duration_s: float)
         names[loop_tid[0]] = "loop"
         with lock:
             got0 = len(ages)
-        cpu0, threads0, wall0 = time.process_time(), thread_cpu_s(names), time.monotonic()
+        cpu0, threads0, wall0 = time.process_time(), thread_cpu_s(pid, names), time.monotonic()
         time.sleep(duration_s)
-        cpu1, threads1, wall1 = time.process_time(), thread_cpu_s(names), time.monotonic()
+        cpu1, threads1, wall1 = time.process_time(), thread_cpu_s(pid, names), time.monotonic()
         with lock:
             got1 = len(ages)
         time.sleep(LINGER_S)
@@ -124,11 +137,7 @@ def peer(end: str, listen: str, connect: str, rate_hz: float, duration_s: float)
         pub.undeclare()  # type: ignore[no-untyped-call]
         sub.undeclare()  # type: ignore[no-untyped-call]
     wall = wall1 - wall0
-    threads = {
-        name: round(100.0 * (t - threads0.get(name, 0.0)) / wall, 2)
-        for name, t in sorted(threads1.items())
-        if t > threads0.get(name, 0.0)
-    }
+    threads = threads_pct(threads0, threads1, wall)
     window = np.asarray(ages[got0:got1]) * 1e3
     return {
         "end": end,

@@ -27,7 +27,9 @@ T|``; ``delay_error_ms`` = ``|age when acted on - configured delay|``, forward (
 core); ``rss_growth_mb`` = least-squares slope of RSS (sampled every second after a warm-up of
 a fifth of the run, at most 60 s) times the time after the warm-up, and
 ``rss_growth_by_phase_mb`` the same within each phase (zero delay, 0.5 s, 1 s);
-``loop_busy_ms`` per loop = each tick's busy time, ``fit_busy_ms`` the same of the vehicle's
+``threads_pct`` per process = ``cpu_pct`` split by thread (``loop``, ``main``: the station's
+REST and WebSocket server, zenoh's threads by their names); ``loop_busy_ms`` per loop = each
+tick's busy time, ``fit_busy_ms`` the same of the vehicle's
 ticks in which the law made a minimum-jerk fit, and ``ticks_over_period`` how many ticks of
 each kind were busier than the period (``ticks``, ``over``); ``flood``
 (with ``--flood``) = the rate asked and reached, the answers' status counts, and the station
@@ -241,6 +243,8 @@ class Stack:
         self._threads: list[threading.Thread] = []
         self.scheduling: dict[str, str | None] = {}
         """Each loop thread's scheduling policy, as its probe last reported it."""
+        self.loop_threads: dict[str, int | None] = {}
+        """Each loop thread's native id, as its probe last reported it."""
         self.input_sent = 0
         self.failed_drains = 0
         self.telemetry_frames = 0
@@ -323,6 +327,10 @@ class Stack:
             "station": station.get("scheduling"),
             "vehicle": vehicle.get("scheduling"),
         }
+        self.loop_threads = {
+            "station": station.get("loop_thread_id"),
+            "vehicle": vehicle.get("loop_thread_id"),
+        }
         if into is not None:
             into.add("station", station)
             into.add("vehicle", vehicle)
@@ -400,6 +408,19 @@ class Stack:
         for name, p in self.procs.items():
             c = psutil.Process(p.pid).cpu_times()
             out[name] = c.user + c.system
+        return out
+
+    def thread_cpu_seconds(self) -> dict[str, dict[str, float]]:
+        """Per process, the CPU seconds of its threads so far by name: ``loop`` (the control
+        loop, as its probe names it), ``main`` (the station's REST and WebSocket server; the
+        car's main thread, which waits), zenoh's threads by their own names."""
+        out = {}
+        for name, p in self.procs.items():
+            names = {p.pid: "main"}
+            loop = self.loop_threads.get(name)
+            if loop is not None:
+                names[loop] = "loop"
+            out[name] = floor.thread_cpu_s(p.pid, names)
         return out
 
     def close(self) -> None:
@@ -514,7 +535,8 @@ def run_live(
             time.sleep(1.0)  # armed, moving
             stack.drain(None)
             cam0 = stack.camera_cpu_s()
-            cpu0, t_cpu0 = stack.cpu_seconds(), time.monotonic()
+            cpu0, threads0 = stack.cpu_seconds(), stack.thread_cpu_seconds()
+            t_cpu0 = time.monotonic()
             zero = Collected()
             measure(stack, zero_s, zero, bar)
             windows = {"0": (t_cpu0, time.monotonic())}
@@ -538,7 +560,8 @@ def run_live(
                 if video:
                     splits[f"{d:g}"] = stack.http("GET", "/api/video")
                 previous = d
-            cpu1, t_cpu1 = stack.cpu_seconds(), time.monotonic()
+            cpu1, threads1 = stack.cpu_seconds(), stack.thread_cpu_seconds()
+            t_cpu1 = time.monotonic()
             cam1 = stack.camera_cpu_s()
             final_state = stack.http("GET", "/api/state")
             flood = flood_phase(stack, flood_hz, flood_seconds(duration_s)) if flood_hz else None
@@ -581,6 +604,7 @@ def run_live(
             "machine": machine(),
         },
     )
+    fig["threads_pct"] = {k: floor.threads_pct(threads0[k], threads1[k], wall) for k in threads0}
     if flood is not None:
         fig["flood"] = flood
     if video:
@@ -730,6 +754,9 @@ def report(fig: dict[str, Any]) -> Iterator[str]:
             + " / ".join(f"{v[w]:+.2f}" for v in fig["rss_growth_by_phase_mb"].values())
             + ")"
         )
+    for w, threads in fig.get("threads_pct", {}).items():
+        top = sorted(threads.items(), key=lambda kv: -kv[1])
+        yield f"  {w} threads: " + ", ".join(f"{n} {v:.1f}" for n, v in top if v >= 0.1) + " %"
     o, fb = fig["ticks_over_period"], fig["fit_busy_ms"]
     yield (
         f"  ticks over the period: station {o['station']['over']} of {o['station']['ticks']}, "

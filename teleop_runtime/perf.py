@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import threading
 import time
 from array import array
 from typing import Any
@@ -56,10 +57,14 @@ class LoopTimer:
         self.jitter_s = SampleRing(capacity)
         self.busy_s = SampleRing(capacity)
         self._last = math.nan
+        self.thread_id: int | None = None
+        """The loop thread's native id, from its first tick (the bench reads its CPU time)."""
 
     def tick(self, start_s: float, end_s: float) -> None:
         if self._last == self._last:  # not NaN: a previous tick exists
             self.jitter_s.add(abs(start_s - self._last - self.period_s))
+        else:
+            self.thread_id = threading.get_native_id()
         self._last = start_s
         self.busy_s.add(end_s - start_s)
 
@@ -104,6 +109,7 @@ class PerfProbe:
         out: dict[str, Any] = {"schema": PERF_SCHEMA, "t_s": time.monotonic()}
         out.update({k: r.drain() for k, r in rings.items()})
         out["lost"] = sum(r.lost for r in rings.values())
+        out["loop_thread_id"] = self.loop.thread_id
         out.update(extra)
         return out
 
