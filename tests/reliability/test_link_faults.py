@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -46,6 +47,14 @@ def _drive(s: System, throttle: float, mode: str = "raw") -> Constant:
     # been neutral, which a constant source never is
     s.station.runtime.switch_input(src, wait_for_neutral=False)
     return src
+
+
+def _armed_at_the_car(tap: Tap) -> Callable[[], bool]:
+    def armed() -> bool:
+        fb = tap.latest()
+        return fb is not None and fb.armed and not fb.watchdog_tripped
+
+    return armed
 
 
 def test_1_outage_stops_the_car_latched_until_armed(sys_: System) -> None:
@@ -154,6 +163,9 @@ def test_4_loss_no_trip_at_5_percent_passive_with_the_guard_and_no_growing_oscil
         rt.listeners.append(snaps.append)
         try:
             _drive(s, 2.0 / V_MAX, mode="wave+predictors")
+            # the window opens once the arm has reached the car (0.1 s away): a latch left by
+            # an earlier try or test is cleared only then
+            wait_until(_armed_at_the_car(tap), 5, "the arm to reach the car")
             t0 = time.monotonic()
             time.sleep(4.0)
         finally:
