@@ -14,13 +14,11 @@ failed try failed (the section "why tests were rerun"); the whole report of that
 
 from __future__ import annotations
 
-import gc
 import re
 import shutil
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -130,24 +128,14 @@ def pytest_sessionstart(session: pytest.Session) -> None:
 
 
 @pytest.fixture(scope="module", autouse=True)
-def frozen_heap() -> Iterator[None]:
-    """Each module runs with the worker's heap frozen (``gc.freeze``, as the station's and the
-    car's command lines freeze theirs before their loops start) and the automatic collector
-    off; the next module's start collects what this one left.
-
-    A full collection walks every object made since the freeze with the GIL held, and a
-    module's tests make many: their taps keep every command and feedback of the live pairs
-    they watch (about 400 records a second). On the test machine such collections took up to
-    0.43 s in the link-fault module, quiet, which stalls a station the module runs in this
-    process past the car's 0.3 s watchdog (the car tripped: the tests saw it as a stalled
-    link). The product's processes keep no such histories, and the live benchmark measures
-    their loops with the collector on."""
+def frozen_heap() -> None:
+    """Each module starts with the worker's heap frozen (``gc.freeze``), as the station's and
+    the car's command lines freeze theirs before their loops start. A test worker holds a few
+    hundred thousand objects (the collected tests, hypothesis, schemathesis, Playwright); a
+    full collection walks all of them with the GIL held, 0.1-0.3 s on the test machine, which
+    stalls a station the module runs in this process past the car's 0.3 s watchdog. Frozen,
+    a collection walks only what was made since (about 0.2 ms)."""
     freeze_heap()
-    gc.disable()
-    try:
-        yield
-    finally:
-        gc.enable()
 
 
 def pytest_runtest_logreport(report: pytest.TestReport) -> None:

@@ -3,6 +3,7 @@ operator input, and the numbers every test bounds against."""
 
 from __future__ import annotations
 
+import bisect
 import itertools
 import os
 import threading
@@ -46,44 +47,65 @@ class Tick:
     fb: VehicleFeedback
 
 
+def _time(record: tuple[float, bytes]) -> float:
+    return record[0]
+
+
 class Tap:
     """A zenoh session of the test's own on the vehicle's raw feedback and the station's raw
-    commands (not through any emulator), with the receive time of each."""
+    commands (not through any emulator), with the receive time of each.
+
+    It keeps what it received as ``(receive time, bytes)`` pairs and decodes them when asked:
+    such pairs hold no object the garbage collector tracks, so a module's hours of history (400
+    records a second) add nothing to a collection's walk. Decoded, the same history made full
+    collections of up to 0.43 s in the test process, past the car's watchdog for a station
+    running there. What it keeps was decoded once on arrival: malformed payloads are left out."""
 
     def __init__(self, endpoint: str, vehicle_id: str = "car0") -> None:
         self.session = zenoh.open(zenoh_config("peer", connect=[endpoint]))
         k = vehicle_keys(vehicle_id)
         self.lock = threading.Lock()
-        self.feedback: list[Tick] = []
-        self.commands: list[tuple[float, OperatorCommand]] = []
+        self._feedback: list[tuple[float, bytes]] = []
+        self._commands: list[tuple[float, bytes]] = []
         self._subs = [
             self.session.declare_subscriber(k.feedback, self._on_feedback),
             self.session.declare_subscriber(k.command, self._on_command),
         ]
 
     def _on_feedback(self, s: zenoh.Sample) -> None:
+        t, data = time.monotonic(), s.payload.to_bytes()
         try:
-            fb = decode_feedback(s.payload.to_bytes())
+            decode_feedback(data)
         except WireError:
             return
         with self.lock:
-            self.feedback.append(Tick(time.monotonic(), fb))
+            self._feedback.append((t, data))
 
     def _on_command(self, s: zenoh.Sample) -> None:
+        t, data = time.monotonic(), s.payload.to_bytes()
         try:
-            cmd = decode_command(s.payload.to_bytes())
+            decode_command(data)
         except WireError:
             return
         with self.lock:
-            self.commands.append((time.monotonic(), cmd))
+            self._commands.append((t, data))
 
     def since(self, t0: float) -> list[Tick]:
+        """The feedback received at ``t0`` or later, oldest first."""
         with self.lock:
-            return [x for x in self.feedback if x.t >= t0]
+            raw = self._feedback[bisect.bisect_left(self._feedback, t0, key=_time) :]
+        return [Tick(t, decode_feedback(data)) for t, data in raw]
+
+    def commands_since(self, t0: float) -> list[tuple[float, OperatorCommand]]:
+        """The station's commands received at ``t0`` or later, oldest first."""
+        with self.lock:
+            raw = self._commands[bisect.bisect_left(self._commands, t0, key=_time) :]
+        return [(t, decode_command(data)) for t, data in raw]
 
     def latest(self) -> VehicleFeedback | None:
         with self.lock:
-            return self.feedback[-1].fb if self.feedback else None
+            last = self._feedback[-1][1] if self._feedback else None
+        return None if last is None else decode_feedback(last)
 
     def speed(self) -> float:
         fb = self.latest()
@@ -121,9 +143,8 @@ def trip_context(tap: Tap, t0: float) -> str:
     feedback first said tripped, and the longest silence since ``t0`` of the station's commands
     (the station stalled, or the link) and of the car's feedback (the car stalled), as the tap
     received them."""
-    with tap.lock:
-        fb = [x for x in tap.feedback if x.t >= t0]
-        cmd = [t for t, _ in tap.commands if t >= t0]
+    fb = tap.since(t0)
+    cmd = [t for t, _ in tap.commands_since(t0)]
     first = next((x.t - t0 for x in fb if x.fb.watchdog_tripped), None)
 
     def longest(times: list[float]) -> str:

@@ -9,6 +9,7 @@ from typing import Any
 
 import httpx
 import pytest
+import zenoh
 from evdev import ecodes
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
@@ -108,7 +109,9 @@ def test_10_malformed_and_oversized_payloads_are_dropped_and_counted(sys_: Syste
     session = s.tap.session
     for key in (k.command, k.config, k.faults, k.feedback, k.status):
         for data in bad:
-            session.put(key, data)
+            # blocking rather than dropped when zenoh's queue is full: the test counts what the
+            # receivers do with every payload, not what a burst on a loaded machine loses
+            session.put(key, data, congestion_control=zenoh.CongestionControl.BLOCK)
     for data in bad[:4]:
         list(session.get(k.time, payload=data, timeout=1.0))
     n = len(bad)

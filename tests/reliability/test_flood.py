@@ -20,8 +20,7 @@ from tests.station.live import Proc
 
 
 def _jitter_ms(tap: Tap, t0: float, t1: float) -> np.ndarray:
-    with tap.lock:
-        stamps = np.array([c.stamp_s for t, c in tap.commands if t0 <= t <= t1])
+    stamps = np.array([c.stamp_s for t, c in tap.commands_since(t0) if t <= t1])
     d = np.diff(stamps)
     return np.abs(d - 0.005) * 1000
 

@@ -58,8 +58,7 @@ def test_11_sigterm_with_clients_attached(tmp_path: Path) -> None:
             v.p.send_signal(signal.SIGTERM)
             ts, tv = wait_exit(st.proc, 5), wait_exit(v, 5)
             exits.append(max(ts, tv))
-            with tap.lock:
-                estops = [t for t, cmd in tap.commands if t >= t_term and cmd.estop]
+            estops = [t for t, cmd in tap.commands_since(t_term) if cmd.estop]
             assert estops, f"try {i}: no e-stop command on the wire"
             out = v.output
             assert out.index("stop command sent") < out.index("zenoh undeclared and closed")
