@@ -14,11 +14,13 @@ failed try failed (the section "why tests were rerun"); the whole report of that
 
 from __future__ import annotations
 
+import gc
 import re
 import shutil
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -128,14 +130,23 @@ def pytest_sessionstart(session: pytest.Session) -> None:
 
 
 @pytest.fixture(scope="module", autouse=True)
-def frozen_heap() -> None:
-    """Each module starts with the worker's heap frozen (``gc.freeze``), as the station's and
-    the car's command lines freeze theirs before their loops start. A test worker holds a few
-    hundred thousand objects (the collected tests, hypothesis, schemathesis, Playwright); a
-    full collection walks all of them with the GIL held, 0.1-0.3 s on the test machine, which
-    stalls a station the module runs in this process past the car's 0.3 s watchdog. Frozen,
-    a collection walks only what was made since (about 0.2 ms)."""
+def frozen_heap() -> Iterator[None]:
+    """Each module runs with the worker's heap frozen (``gc.freeze``, as the station's and the
+    car's command lines freeze theirs before their loops start) and the automatic collector
+    off; the next module's start collects what this one left.
+
+    Two reasons (docs/performance.md, "The test suite's wall time"). A full collection walks
+    every object made since the freeze with the GIL held, and with what a module's tests make
+    it can stall a station running in this process past the car's 0.3 s watchdog. And with
+    the collector on, the live view's tests can find the viser page no longer following the
+    station once a collection has run; the cause is not found. The price is some time and
+    memory per module."""
     freeze_heap()
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.enable()
 
 
 def pytest_runtest_logreport(report: pytest.TestReport) -> None:
