@@ -138,9 +138,9 @@ def frozen_heap() -> Iterator[None]:
     Two reasons (docs/performance.md, "The test suite's wall time"). A full collection walks
     every object made since the freeze with the GIL held, and with what a module's tests make
     it can stall a station running in this process past the car's 0.3 s watchdog. And with
-    the collector on, the live view's tests can find the viser page no longer following the
-    station once a collection has run; the cause is not found. The price is some time and
-    memory per module."""
+    the collector on, the live view's tests have found the viser page no longer following the
+    station on loaded machines; collections alone, on a quiet one, do not do it, and the
+    cause is not found. The price is some time and memory per module."""
     freeze_heap()
     gc.disable()
     try:
