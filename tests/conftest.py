@@ -135,12 +135,10 @@ def frozen_heap() -> Iterator[None]:
     car's command lines freeze theirs before their loops start) and the automatic collector
     off; the next module's start collects what this one left.
 
-    Two reasons (docs/performance.md, "The test suite's wall time"). A full collection walks
-    every object made since the freeze with the GIL held, and with what a module's tests make
-    it can stall a station running in this process past the car's 0.3 s watchdog. And with
-    the collector on, the live view's tests have found the viser page no longer following the
-    station on loaded machines; collections alone, on a quiet one, do not do it, and the
-    cause is not found. The price is some time and memory per module."""
+    A full collection walks every object made since the freeze with the GIL held, and with what
+    a module's tests make it can stall a station running in this process past the car's 0.3 s
+    watchdog (docs/performance.md, "The test suite's wall time"). The price is some time and
+    memory per module."""
     freeze_heap()
     gc.disable()
     try:
