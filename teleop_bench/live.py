@@ -688,11 +688,12 @@ def figures(
         return [x for c in every for x in getattr(c, which).get(key, [])]
 
     jitter = {w: summary(pooled(w, "loop_jitter_s")) for w in ("station", "vehicle")}
-    busy = {w: summary(pooled(w, "loop_busy_s")) for w in ("station", "vehicle")}
+    busy_s = {w: pooled(w, "loop_busy_s") for w in ("station", "vehicle")}
+    busy = {w: summary(v) for w, v in busy_s.items()}
     period_s = 1.0 / settings["rate_hz"]
     fit_busy = pooled("vehicle", "fit_busy_s")
     overruns = {
-        **{w: over_period(pooled(w, "loop_busy_s"), period_s) for w in ("station", "vehicle")},
+        **{w: over_period(v, period_s) for w, v in busy_s.items()},
         "vehicle_fit_ticks": over_period(fit_busy, period_s),
     }
     fwd_arrival = zero.vehicle.get("arrival_s", [])

@@ -205,7 +205,10 @@ def measure(ticks: int, rate_hz: float) -> dict[str, Any]:
     fig["driven"] = {"speed_mps": pair.car.measurement.speed_mps, "armed": pair.car.safety.armed}
     steps = {
         "station": (pair.op._step, pair.op._law_args),
-        "vehicle": (pair.car._step, (*pair.car._law_args, pair.n * period, *vehicle_args[-4:])),
+        "vehicle": (
+            pair.car._step,
+            (*pair.car._law_args, pair.n * period, period, pair.car._law_out, 0, 1),
+        ),
     }
     fig["law_paced"] = {
         end: {"after_sleep_us": _us(v[0]), "after_spin_us": _us(v[1])}

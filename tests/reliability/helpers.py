@@ -56,10 +56,10 @@ class Tap:
     commands (not through any emulator), with the receive time of each.
 
     It keeps what it received as ``(receive time, bytes)`` pairs and decodes them when asked:
-    such pairs hold no object the garbage collector tracks, so a module's hours of history (400
-    records a second) add nothing to a collection's walk. Decoded, the same history made full
-    collections of up to 0.43 s in the test process, past the car's watchdog for a station
-    running there. What it keeps was decoded once on arrival: malformed payloads are left out."""
+    such pairs hold no object the garbage collector tracks, so a module's history (about 400
+    records a second) adds nothing to a collection's walk, which would otherwise grow with it
+    and stall a station running in the test process past the car's watchdog. What it keeps was
+    decoded once on arrival: malformed payloads are left out."""
 
     def __init__(self, endpoint: str, vehicle_id: str = "car0") -> None:
         self.session = zenoh.open(zenoh_config("peer", connect=[endpoint]))
