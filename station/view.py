@@ -135,6 +135,11 @@ class LiveView:
         self._next_video_s = -math.inf
         self.track_drawn: str | None = None
         """The track whose geometry the scene shows (None: none yet)."""
+        self.connects = 0
+        self.disconnects = 0
+        """Browser connections opened and closed so far (each is logged)."""
+        self.server.on_client_connect(self._on_connect)
+        self.server.on_client_disconnect(self._on_disconnect)
         self._build_gui()
         self._build_scene()
         runtime.listeners.append(self._on_tick)
@@ -226,6 +231,14 @@ class LiveView:
         )
         self.mode.on_update(lambda _: self._patch({"mode": self.mode.value}))
         self.encoder.on_update(lambda _: self._patch({"encoder": self.encoder.value}))
+
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        self.connects += 1
+        log.info("live view: browser %d connected", client.client_id)
+
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        self.disconnects += 1
+        log.info("live view: browser %d disconnected", client.client_id)
 
     def _arm(self) -> None:
         try:

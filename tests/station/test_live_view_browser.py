@@ -11,8 +11,11 @@ import os
 import shutil
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
 
 import pytest
+from playwright.sync_api import Error as PlaywrightError
 from playwright.sync_api import Locator, Page
 
 from tests.station.browser import ARTIFACTS, chromium
@@ -59,7 +62,7 @@ def viser_system(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveStati
 def page(viser_system: LiveStation) -> Iterator[Page]:
     """One page for the module's tests: loading the software-rendered 3D scene takes 20-70 s
     on the 2-core test machine. Page errors of any test fail at the end of the module."""
-    view = viser_system.server.config.app.state.view  # type: ignore[attr-defined]
+    view = _view_of(viser_system)
     with chromium() as browser:
         pg = browser.new_page(viewport={"width": 1100, "height": 760})
         errors: list[str] = []
@@ -72,6 +75,47 @@ def page(viser_system: LiveStation) -> Iterator[Page]:
         assert errors == [], errors
 
 
+def _view_of(system: LiveStation) -> Any:
+    return system.server.config.app.state.view  # type: ignore[union-attr]
+
+
+ANIMATION_FRAME = """() => new Promise(done => {
+    const late = setTimeout(() => done(false), 3000);
+    requestAnimationFrame(() => { clearTimeout(late); done(true); });
+})"""
+"""True when the page draws a frame within 3 s: viser applies its messages in the render loop."""
+
+
+def _diagnosis(page: Page, view: Any) -> str:
+    """Which side stopped: the station's drawing, the browser's connection, or the page's
+    render loop (where viser applies what it receives)."""
+    draws = view.frames
+    try:
+        frame = page.evaluate(ANIMATION_FRAME)
+        focus = page.evaluate("document.hasFocus()")
+        icons = {
+            state: page.locator(f".tabler-icon-{icon}").count()
+            for state, icon in (("connected", "cloud-check"), ("inactive", "player-pause"))
+        }
+        browser = f"an animation frame within 3 s {frame}, focus {focus}, status icons {icons}"
+    except PlaywrightError as exc:
+        browser = f"unreadable ({exc})"
+    return (
+        f"station: {len(view.server.get_clients())} viser clients, {view.connects} connects, "
+        f"{view.disconnects} disconnects, draws {draws} then {view.frames} after the page's "
+        f"checks; page: {browser}"
+    )
+
+
+@contextmanager
+def explained(page: Page, system: LiveStation) -> Iterator[None]:
+    """A failure's message says which side stopped (see :func:`_diagnosis`)."""
+    try:
+        yield
+    except (AssertionError, PlaywrightError) as exc:
+        raise AssertionError(f"{exc}\n{_diagnosis(page, _view_of(system))}") from exc
+
+
 def _plot_png(page: Page) -> str:
     """The first plot's pixels, as its canvas holds them (a PNG data URL): read in the page, not
     through a screenshot, which waits for the compositor's next frame of the whole page (the
@@ -82,7 +126,10 @@ def _plot_png(page: Page) -> str:
 
 def test_live_view_plots_change_during_a_run(viser_system: LiveStation, page: Page) -> None:
     assert page.locator(".uplot").count() == 4
-    with viser_system.client() as c:
+    view = _view_of(viser_system)
+    assert view.connects >= 1  # the page's connection, counted and logged
+    assert len(view.server.get_clients()) == view.connects - view.disconnects
+    with viser_system.client() as c, explained(page, viser_system):
         arm_and_wait(c, 15)
         assert c.post("/api/runs", json={"scenario": "step", "duration_s": 6}).status_code == 202
         wait_until(lambda: abs(c.get("/api/state").json()["y_r"][0]) > 0.5, 15, "the car to move")
@@ -110,7 +157,7 @@ def _number_box(page: Page, label: str) -> Locator:
 
 
 def test_rest_changes_show_in_the_live_view_and_back(viser_system: LiveStation, page: Page) -> None:
-    with viser_system.client() as c:
+    with viser_system.client() as c, explained(page, viser_system):
         assert c.patch("/api/config", json={"delay_s": 1.25}).status_code == 200
         wait_until(
             lambda: _number_box(page, "delay (s)").input_value() == "1.25",
@@ -133,7 +180,7 @@ def test_the_scene_draws_the_track_and_puts_the_car_at_its_reported_pose(
 ) -> None:
     """Server side (the scene's handles): the track is drawn once the car reports its pose on
     the oval, and the car box sits at that pose (the picture in docs/course.md is this scene)."""
-    view = viser_system.server.config.app.state.view  # type: ignore[attr-defined]
+    view = _view_of(viser_system)
     world = viser_system.runtime.world
     wait_until(lambda: view.track_drawn == "oval", 10, "the oval in the scene")
     pose = world.state()["pose"]
