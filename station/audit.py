@@ -46,12 +46,17 @@ class AuditEvent:
 
 
 class AuditLog:
-    """Thread-safe: REST, viser and the operator loop all record."""
+    """Thread-safe: REST, viser and the operator loop all record. The log, the sinks and
+    ``GET /api/events`` see the records in one order, that of their ``seq``."""
 
     def __init__(self, keep: int = AUDIT_KEEP) -> None:
         if keep < 1:
             raise ValueError("require keep >= 1")
         self._lock = threading.Lock()
+        """Guards the kept records (readers take it)."""
+        self._order = threading.Lock()
+        """Held from numbering a record until the log and every sink have it, so two threads'
+        records cannot reach the log in one order and the sinks or the buffer in the other."""
         self._events: deque[AuditEvent] = deque(maxlen=keep)
         self._seq = 0
         self.sinks: list[Callable[[AuditEvent], None]] = []
@@ -59,22 +64,23 @@ class AuditLog:
     def record(
         self, action: str, source: Source, client: str | None = None, detail: str = ""
     ) -> AuditEvent:
-        with self._lock:
-            self._seq += 1
-            event = AuditEvent(
-                self._seq, time.time(), time.monotonic(), action, source, client, detail
+        with self._order:
+            with self._lock:
+                self._seq += 1
+                event = AuditEvent(
+                    self._seq, time.time(), time.monotonic(), action, source, client, detail
+                )
+                self._events.append(event)
+            log.info(
+                "audit %s from %s%s%s",
+                action,
+                source,
+                f" ({client})" if client else "",
+                f": {detail}" if detail else "",
+                extra={"fields": {"audit": True, **event.as_dict()}},
             )
-            self._events.append(event)
-        log.info(
-            "audit %s from %s%s%s",
-            action,
-            source,
-            f" ({client})" if client else "",
-            f": {detail}" if detail else "",
-            extra={"fields": {"audit": True, **event.as_dict()}},
-        )
-        for sink in list(self.sinks):
-            sink(event)
+            for sink in list(self.sinks):
+                sink(event)
         return event
 
     def last(self, n: int) -> list[AuditEvent]:
