@@ -69,6 +69,16 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _thread_cpu(pid: int, tid: int, ticks: float) -> float:
+    """One thread's CPU seconds: the kernel's scheduler clock (``schedstat``, nanoseconds) where
+    the kernel keeps it, else ``ticks`` (``stat``'s user and system time, 10 ms clock ticks: a
+    thread's share over a short window would be off by a tick's worth)."""
+    try:
+        return int(Path(f"/proc/{pid}/task/{tid}/schedstat").read_text().split()[0]) * 1e-9
+    except FileNotFoundError:
+        return ticks
+
+
 def thread_cpu_s(pid: int, names: dict[int, str]) -> dict[str, float]:
     """CPU seconds of each of process ``pid``'s threads so far, summed by name: ``names`` for
     the native thread ids given, else the kernel's name (zenoh names its threads ``tx-0``,
@@ -77,9 +87,10 @@ def thread_cpu_s(pid: int, names: dict[int, str]) -> dict[str, float]:
     for t in psutil.Process(pid).threads():
         try:
             name = names.get(t.id) or Path(f"/proc/{pid}/task/{t.id}/comm").read_text().strip()
+            cpu = _thread_cpu(pid, t.id, t.user_time + t.system_time)
         except FileNotFoundError:  # the thread ended
             continue
-        out[name] = out.get(name, 0.0) + t.user_time + t.system_time
+        out[name] = out.get(name, 0.0) + cpu
     return out
 
 

@@ -42,8 +42,9 @@ def test_both_ends_exchange_the_traffic_and_report_their_cpu(tmp_path: Path) -> 
         assert 0 < lat["p50"] <= lat["p99"] <= lat["max"] < 1000, lat
         threads = f["threads_pct"]
         assert threads["loop"] > 0, threads  # the loop thread was found and ticked
-        # the threads' shares add up to the process's (clock ticks of 10 ms each, per thread)
-        assert sum(threads.values()) == pytest.approx(f["cpu_pct"], abs=len(threads) * 0.5 + 1)
+        # the threads' shares add up to the process's: each thread's time is the scheduler's
+        # (nanoseconds), and no thread of the floor's ends inside the window
+        assert sum(threads.values()) == pytest.approx(f["cpu_pct"], abs=1.0), threads
     assert f"{RATE_HZ} Hz each way" in proc.stdout
 
 

@@ -65,10 +65,9 @@ def test_short_live_run_writes_every_figure(tmp_path: Path) -> None:
     for loop in ("station", "vehicle"):
         threads = fig["threads_pct"][loop]
         assert threads["loop"] > 0, threads  # each probe named its loop thread
-        # the threads' shares add up to the process's (clock ticks of 10 ms each, per thread)
-        assert sum(threads.values()) == pytest.approx(
-            fig["cpu_pct"][loop], abs=len(threads) * 0.5 + 1
-        ), threads
+        # the threads' shares add up to the process's (each thread's time the scheduler's, in
+        # nanoseconds; the process's in 10 ms clock ticks, over the whole driven window)
+        assert sum(threads.values()) == pytest.approx(fig["cpu_pct"][loop], abs=1.0), threads
     assert fig["threads_pct"]["station"]["main"] > 0  # the REST and WebSocket server
     over = fig["ticks_over_period"]
     for kind in ("station", "vehicle", "vehicle_fit_ticks"):
