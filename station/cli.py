@@ -16,6 +16,7 @@ import sys
 import threading
 from collections.abc import Generator, Sequence
 from types import FrameType
+from typing import NoReturn
 
 import uvicorn
 from fastapi import FastAPI
@@ -23,6 +24,7 @@ from fastapi import FastAPI
 from station.runtime import StationRuntime
 from station.settings import StationSettings
 from teleop_runtime.cli import add_settings_arguments, load
+from teleop_runtime.closing import finish
 from teleop_runtime.linksec import INSECURE_WARNING
 from teleop_runtime.logfmt import LOG_FORMATS, configure_logging
 from teleop_runtime.realtime import freeze_heap
@@ -82,12 +84,18 @@ def main(argv: Sequence[str] | None = None) -> None:
     serve(settings)
 
 
+def run() -> NoReturn:
+    """The command line's entry point: :func:`main`, then the process ends once the station's
+    shutdown is done (:func:`~teleop_runtime.closing.finish`)."""
+    main()
+    finish(0)
+
+
 def _exit_now(limit_s: float) -> None:
     log.error(
         "shutdown still running after %.2f s: exiting now (the car was sent its e-stop)", limit_s
     )
-    logging.shutdown()
-    os._exit(1)
+    finish(1)
 
 
 class StationServer(uvicorn.Server):

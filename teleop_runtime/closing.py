@@ -1,13 +1,15 @@
-"""``with resource:`` for the objects that hold a device, a file or a session, and child
-processes that do not outlive their parent."""
+"""``with resource:`` for the objects that hold a device, a file or a session, child
+processes that do not outlive their parent, and the end of a process whose shutdown is done."""
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import os
 import signal
 import sys
 from types import TracebackType
-from typing import Self
+from typing import NoReturn, Self
 
 
 class ClosesOnExit:
@@ -62,3 +64,20 @@ def die_with_parent() -> None:
         # (A parent that is itself pid 1, as in a container without an init, is a parent.)
         if os.getppid() != parent:
             os._exit(1)
+
+
+def finish(code: int) -> NoReturn:
+    """End the process with ``code`` once its own shutdown is done (the car stopped, files and
+    zenoh closed): flush the log and the standard streams, then leave without the interpreter's
+    finalization (``os._exit``).
+
+    During finalization a daemon thread that comes back from native code (a zenoh receiver or
+    query, a native library's own thread calling back) is ended by the interpreter with
+    ``pthread_exit``, and a native frame that swallows that unwind aborts the whole process:
+    SIGABRT, "FATAL: exception not rethrown", after a clean stop. A process whose work is done
+    has nothing left for finalization to do."""
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError):  # closed, or its reader gone
+            stream.flush()
+    os._exit(code)

@@ -13,12 +13,13 @@ import signal
 import sys
 import time
 from collections.abc import Sequence
+from typing import NoReturn
 
 import zenoh
 from pydantic import ValidationError
 
 from teleop_runtime.cli import add_settings_arguments, describe, load
-from teleop_runtime.closing import SignalFlag
+from teleop_runtime.closing import SignalFlag, finish
 from teleop_runtime.linksec import INSECURE_WARNING
 from teleop_runtime.logfmt import LOG_FORMATS, configure_logging
 from teleop_runtime.realtime import freeze_heap
@@ -146,5 +147,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+def run() -> NoReturn:
+    """The command line's entry point: :func:`main`, then the process ends with its code once
+    the agent's shutdown is done (:func:`~teleop_runtime.closing.finish`)."""
+    finish(main())
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()
