@@ -15,8 +15,13 @@
   station runs with ``viser_controls`` (viser's server checks no token, Host or Origin); then the
   others go through the station's one configuration path (:meth:`ConfigStore.patch`, as REST).
 
-The control loop only appends to ring buffers (a post-tick listener); all drawing happens in the
-view's own thread.
+The control loop only appends to ring buffers (a post-tick listener); the view's own thread
+paces the drawing. Every change to viser's GUI and scene runs on viser's event loop (its
+``get_event_loop()``), whichever thread asks for it (the draw thread, REST's config changes,
+viser's callbacks): viser's message buffers wake their senders with an ``asyncio.Event`` that
+a push from another thread sets without the loop's lock, and two threads meeting there can
+leave a browser's sender waiting forever: the page then stops following the station, with its
+connection open.
 """
 
 from __future__ import annotations
@@ -25,7 +30,9 @@ import logging
 import math
 import threading
 import time
-from typing import Any
+from collections.abc import Callable
+from concurrent.futures import Future
+from typing import Any, TypeVar
 
 import numpy as np
 import simplejpeg
@@ -53,6 +60,10 @@ SIGNALS = (
     "term_r",
 )  # fmt: skip
 COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e")
+BUILD_TIMEOUT_S = 30.0
+"""Longest wait for viser's loop to build the GUI and the scene at start, s."""
+
+T = TypeVar("T")
 
 
 class History:
@@ -127,7 +138,9 @@ class LiveView:
         self._keep_every = max(1, round(runtime.settings.rate / SAMPLE_HZ))
         self._ticks = 0
         self._last_t: float | None = None
-        self._syncing = False
+        self._syncing: int | None = None
+        """The thread putting the GUI on a configuration (:meth:`_show`), whose own callbacks
+        echo nothing back; a client's update in another thread meanwhile is not ignored."""
         self.frames = 0
         self.video_frames = 0
         """Camera frames shown in the view so far."""
@@ -140,15 +153,43 @@ class LiveView:
         """Browser connections opened and closed so far (each is logged)."""
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
-        self._build_gui()
-        self._build_scene()
+        self._loop = self.server.get_event_loop()
+        self._submit(self._build).result(timeout=BUILD_TIMEOUT_S)
         runtime.listeners.append(self._on_tick)
         runtime.store.subscribe(self._on_config)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._draw_loop, name="viser-view", daemon=True)
         self._thread.start()
 
+    # viser's loop --------------------------------------------------------------------------
+
+    def _submit(self, fn: Callable[..., T], *args: Any) -> Future[T]:
+        """Run ``fn(*args)`` on viser's event loop; its result (or exception) in the future."""
+        fut: Future[T] = Future()
+
+        def run() -> None:
+            if not fut.set_running_or_notify_cancel():
+                return
+            try:
+                fut.set_result(fn(*args))
+            except BaseException as exc:  # handed to whoever reads the future
+                fut.set_exception(exc)
+
+        try:
+            self._loop.call_soon_threadsafe(run)
+        except RuntimeError:  # viser's loop is closed: the view is stopping
+            fut.cancel()
+        return fut
+
+    def _post(self, fn: Callable[..., object], *args: Any) -> None:
+        """Run ``fn(*args)`` on viser's event loop, not waiting; a failure is logged."""
+        self._submit(fn, *args).add_done_callback(_log_failure)
+
     # gui ----------------------------------------------------------------------------------
+
+    def _build(self) -> None:
+        self._build_gui()
+        self._build_scene()
 
     def _build_gui(self) -> None:
         gui = self.server.gui
@@ -244,27 +285,31 @@ class LiveView:
         try:
             self.runtime.arm("viser")
         except RuntimeError as exc:  # an observer: another station drives the car
-            self.error.content = f"**refused:** {exc}"
+            self._post(self._set_error, f"**refused:** {exc}")
+
+    def _set_error(self, text: str) -> None:
+        self.error.content = text
 
     def _estop(self) -> None:
         self.runtime.estop("viser")
 
     def _patch(self, update: dict[str, Any]) -> None:
-        if self._syncing:
+        if self._syncing == threading.get_ident():
             return
         try:
             self.runtime.store.patch(update, source="viser")
-            self.error.content = ""
+            self._post(self._set_error, "")
         except ConfigError as exc:
-            self.error.content = f"**refused:** {exc}"
-            self._show(self.runtime.store.current)
+            self._post(self._set_error, f"**refused:** {exc}")
+            self._post(self._show, self.runtime.store.current)
 
     def _on_config(self, old: LiveConfig, new: LiveConfig, source: str) -> None:
-        self._show(new)
+        self._post(self._show, new)
 
     def _show(self, cfg: LiveConfig) -> None:
-        """Put the GUI on ``cfg`` without echoing the change back."""
-        self._syncing = True
+        """Put the GUI on ``cfg`` without echoing the change back (on viser's loop: the
+        handles' callbacks run in the assignment, in this thread)."""
+        self._syncing = threading.get_ident()
         try:
             # viser types these handles' value read-only, but assigning it is its API
             self.delay.value = cfg.delay_s  # type: ignore[misc]
@@ -273,7 +318,7 @@ class LiveView:
             self.mode.value = cfg.mode.value  # type: ignore[misc]
             self.encoder.value = cfg.encoder.value  # type: ignore[misc]
         finally:
-            self._syncing = False
+            self._syncing = None
 
     def _status_text(self) -> str:
         rt = self.runtime
@@ -351,14 +396,19 @@ class LiveView:
 
     def _draw_loop(self) -> None:
         period = 1.0 / DRAW_HZ
+        pending: Future[None] | None = None
         while not self._stop.wait(period):
-            try:
-                self.draw()
-                self.draw_video()
-            except Exception:  # a view must never take the station down
-                log.exception("live view update failed")
+            # a frame viser's loop has not drawn yet is not queued behind: this one is skipped
+            if pending is None or pending.done():
+                pending = self._submit(self._frame)
+                pending.add_done_callback(_log_failure)
+
+    def _frame(self) -> None:
+        self.draw()
+        self.draw_video()
 
     def draw(self) -> None:
+        """One frame of the plots, the scene and the status (on viser's loop)."""
         t, pairs, delays = self.history.window()
         if t.size < 2:
             return
@@ -474,3 +524,9 @@ class LiveView:
         if self._on_tick in self.runtime.listeners:
             self.runtime.listeners.remove(self._on_tick)
         self.server.stop()
+
+
+def _log_failure(fut: Future[Any]) -> None:
+    """A change to the view that failed is logged: a view must never take the station down."""
+    if not fut.cancelled() and fut.exception() is not None:
+        log.error("live view update failed", exc_info=fut.exception())

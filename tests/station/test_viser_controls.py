@@ -3,17 +3,33 @@ Host or Origin): by default its controls are disabled and have no effect; the e-
 
 from __future__ import annotations
 
+import asyncio
+import threading
 import time
+from typing import Any
 
+import msgspec
 import pytest
+import viser
+from viser._messages import ViewerCameraMessage
+from viser.infra._async_message_buffer import AsyncMessageBuffer
+from viser.infra._messages import Message
+from websockets.sync.client import connect
+from websockets.typing import Subprotocol
 
-from tests.station.live import free_port, live_station
+from station.view import FOLLOW_EVERY
+from tests.station.live import LiveStation, free_port, live_station, wait_until
+
+
+def _view_of(st: LiveStation) -> Any:
+    app: Any = st.server.config.app
+    return app.state.view
 
 
 @pytest.mark.parametrize("controls", [False, True])
 def test_viser_controls_act_only_when_enabled(controls: bool) -> None:
     with live_station(viser=True, viser_port=free_port(), viser_controls=controls) as st:
-        view = st.server.config.app.state.view  # type: ignore[attr-defined]
+        view = _view_of(st)
         assert view.arm.disabled is not controls
         assert view.delay.disabled is not controls
         before = st.runtime.store.current.delay_s
@@ -28,3 +44,66 @@ def test_viser_controls_act_only_when_enabled(controls: bool) -> None:
         for cb in view.estop._impl.update_cb:
             cb(None)
         assert st.runtime.controller.estopped  # the e-stop is live either way
+
+
+CAMERA = msgspec.msgpack.encode(
+    ViewerCameraMessage(
+        wxyz=(1.0, 0.0, 0.0, 0.0),
+        position=(0.0, 0.0, 5.0),
+        fov=1.0,
+        near=0.01,
+        far=100.0,
+        image_height=480,
+        image_width=640,
+        look_at=(0.0, 0.0, 0.0),
+        up_direction=(0.0, 0.0, 1.0),
+    ).as_serializable_dict()
+)
+"""The camera message a browser sends when it connects."""
+
+
+async def _thread_id() -> int:
+    return threading.get_ident()
+
+
+def test_every_change_to_viser_runs_on_its_event_loop(monkeypatch: pytest.MonkeyPatch) -> None:
+    """viser's message buffers are woken through an ``asyncio.Event`` that a push from another
+    thread sets without the loop's lock; two threads meeting there leave a browser's sender
+    waiting forever (the page stops following, its connection open). So the view makes every
+    change on viser's loop: the draw thread's frames, the per-browser chase camera, REST's config
+    changes, the error text of a refused change from viser's callbacks."""
+    pushes: list[int] = []
+    push = AsyncMessageBuffer.push
+
+    def spy(buffer: AsyncMessageBuffer, message: Message) -> None:
+        pushes.append(threading.get_ident())
+        push(buffer, message)
+
+    monkeypatch.setattr(AsyncMessageBuffer, "push", spy)
+    with live_station(viser=True, viser_port=free_port(), viser_controls=True) as st:
+        view = _view_of(st)
+        loop = view.server.get_event_loop()
+        loop_thread = asyncio.run_coroutine_threadsafe(_thread_id(), loop).result(5)
+        pushes.clear()  # from here on (viser's own set-up pushes from the thread creating it)
+        url = f"ws://127.0.0.1:{view.port}"
+        protocol = [Subprotocol(f"viser-v{viser.__version__}")]
+        with connect(url, subprotocols=protocol, close_timeout=1) as ws:
+            ws.send(CAMERA)  # a browser's first message: viser then makes it a client
+            wait_until(lambda: view.server.get_clients(), 10, "the browser's client")
+            frames = view.frames
+            wait_until(lambda: view.frames >= frames + 2 * FOLLOW_EVERY, 10, "frames drawn")
+            with st.client() as c:
+                assert c.patch("/api/config", json={"delay_s": 0.5}).status_code == 200
+            wait_until(lambda: view.delay.value == 0.5, 5, "the slider to follow REST")
+            # what a client's update does (viser runs its callbacks off the loop): the pushes
+            # of this thread are the client's, the view's answer must go through the loop
+            client = threading.Thread(target=setattr, args=(view.b_speed, "value", 150.0))
+            client.start()  # above b's bound: refused
+            client.join()
+            wait_until(lambda: "refused" in view.error.content, 5, "the refusal shown")
+            wait_until(lambda: view.b_speed.value == 7.5, 5, "the slider put back")
+            ws.recv(timeout=5)  # the client was sent its messages
+        seen = list(pushes)
+    assert len(seen) > 20
+    off_loop = [t for t in seen if t not in (loop_thread, client.ident)]
+    assert off_loop == [], f"{len(off_loop)} of {len(seen)} pushes off viser's loop"
