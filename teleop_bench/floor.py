@@ -38,6 +38,7 @@ import zenoh
 from teleop_bench.output import add_rate_and_json, json_path_ok, write_json
 from teleop_core.wire import Kind, encoded_size
 from teleop_runtime.argtypes import bounded_float
+from teleop_runtime.closing import finish
 from teleop_runtime.loop import control_loop
 from teleop_runtime.settings import ZenohSettings
 from teleop_runtime.zenoh_io import declare_control_publisher, zenoh_config
@@ -234,5 +235,5 @@ def main(argv: Sequence[str]) -> int:
     return 0
 
 
-if __name__ == "__main__":
-    raise SystemExit(main(sys.argv[1:]))
+if __name__ == "__main__":  # each end's process (``--peer``): it ends as the station and car do
+    finish(main(sys.argv[1:]))
