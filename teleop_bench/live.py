@@ -31,7 +31,9 @@ a fifth of the run, at most 60 s) times the time after the warm-up, and
 REST and WebSocket server, zenoh's threads by their names); ``loop_busy_ms`` per loop = each
 tick's busy time, ``fit_busy_ms`` the same of the vehicle's
 ticks in which the law made a minimum-jerk fit, and ``ticks_over_period`` how many ticks of
-each kind were busier than the period (``ticks``, ``over``); ``flood``
+each kind were busier than the period (``ticks``, ``over``), and for the fitting ticks how many
+ran over by no more than the fit's cost (``over_by_the_fit``, ``fit_cost_ms``: the median busy
+time of the fitting ticks minus that of all the car's ticks); ``flood``
 (with ``--flood``) = the rate asked and reached, the answers' status counts, and the station
 loop's jitter p99 just before and during the flood.
 
@@ -144,6 +146,20 @@ RSS_SERIES_S = 30.0
 def over_period(busy_s: Sequence[float], period_s: float) -> dict[str, int]:
     """How many of the ticks whose busy times are ``busy_s`` took longer than the period."""
     return {"ticks": len(busy_s), "over": sum(1 for x in busy_s if x > period_s)}
+
+
+def overrun_by_the_fit(
+    fit_busy_s: Sequence[float], all_busy_s: Sequence[float], period_s: float
+) -> dict[str, float]:
+    """The fitting ticks that a fit made overrun: the fit's cost is estimated as the median busy
+    time of the ticks with a fit minus that of all the car's ticks (``fit_cost_ms``), and a
+    fitting tick counts (``over_by_the_fit``) when it ran over the period by no more than that,
+    so that without its fit it would have ended in time."""
+    if not fit_busy_s or not all_busy_s:
+        return {"fit_cost_ms": math.nan, "over_by_the_fit": 0}
+    cost = max(0.0, float(np.median(fit_busy_s)) - float(np.median(all_busy_s)))
+    over = sum(1 for x in fit_busy_s if period_s < x <= period_s + cost)
+    return {"fit_cost_ms": cost * 1e3, "over_by_the_fit": over}
 
 
 def rss_series(samples: Sequence[tuple[float, int]], every_s: float) -> list[list[float]]:
@@ -694,7 +710,10 @@ def figures(
     fit_busy = pooled("vehicle", "fit_busy_s")
     overruns = {
         **{w: over_period(v, period_s) for w, v in busy_s.items()},
-        "vehicle_fit_ticks": over_period(fit_busy, period_s),
+        "vehicle_fit_ticks": {
+            **over_period(fit_busy, period_s),
+            **overrun_by_the_fit(fit_busy, busy_s["vehicle"], period_s),
+        },
     }
     fwd_arrival = zero.vehicle.get("arrival_s", [])
     back_arrival = zero.station.get("arrival_s", [])
@@ -763,7 +782,9 @@ def report(fig: dict[str, Any]) -> Iterator[str]:
         f"  ticks over the period: station {o['station']['over']} of {o['station']['ticks']}, "
         f"vehicle {o['vehicle']['over']} of {o['vehicle']['ticks']}, of which ticks with a "
         f"minimum-jerk fit {o['vehicle_fit_ticks']['over']} of {o['vehicle_fit_ticks']['ticks']} "
-        f"(their busy time p50 {fb['p50']:.3f} p99 {fb['p99']:.3f} ms)"
+        f"(their busy time p50 {fb['p50']:.3f} p99 {fb['p99']:.3f} ms), "
+        f"{o['vehicle_fit_ticks']['over_by_the_fit']} of them over by no more than the fit's "
+        f"cost ({o['vehicle_fit_ticks']['fit_cost_ms']:.3f} ms)"
     )
     b, a, e = fig["zenoh_baseline_ms"], fig["added_latency_ms"], fig["delay_error_ms"]
     yield f"  zenoh baseline p50 {b['p50']:.3f} p99 {b['p99']:.3f} ms"

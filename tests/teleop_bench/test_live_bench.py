@@ -75,6 +75,8 @@ def test_short_live_run_writes_every_figure(tmp_path: Path) -> None:
     # the sine sweeps keep the minimum-jerk predictor fitting: some of the vehicle's ticks fit
     assert 0 < over["vehicle_fit_ticks"]["ticks"] < over["vehicle"]["ticks"]
     assert 0 < fig["fit_busy_ms"]["p50"] <= fig["fit_busy_ms"]["max"]
+    fits = over["vehicle_fit_ticks"]
+    assert fits["fit_cost_ms"] >= 0 and 0 <= fits["over_by_the_fit"] <= fits["over"]
     flood = fig["flood"]
     assert flood["rate_hz_asked"] == 300.0 and flood["rate_hz"] > 75  # a quarter: see test 9
     assert set(flood["status"]) == {"200"}
@@ -154,3 +156,20 @@ def test_bad_arguments_exit_2_naming_the_argument(
         raise SystemExit(live.main(args))
     assert exc.value.code == 2
     assert named in capsys.readouterr().err
+
+
+def test_a_fitting_tick_counts_as_overrun_by_its_fit_only_within_the_fit_cost() -> None:
+    period = 1e-3
+    # all ticks: median 0.2 ms; the fitting ticks: median 0.25 ms, so the fit costs 0.05 ms
+    every = [0.2e-3] * 9 + [0.25e-3] * 3
+    fits = [0.25e-3, 0.25e-3, 0.25e-3, 1.03e-3, 1.2e-3]
+    got = live.overrun_by_the_fit(fits, every, period)
+    assert got["fit_cost_ms"] == pytest.approx(0.05)
+    # 1.03 ms would have been 0.98 ms without its fit; 1.2 ms would have overrun anyway
+    assert got["over_by_the_fit"] == 1
+    assert live.overrun_by_the_fit([], every, period)["over_by_the_fit"] == 0
+    # a fit that costs nothing (fitting ticks no busier than the rest) overruns nothing
+    assert live.overrun_by_the_fit([1.03e-3], [2e-3] * 5, period) == {
+        "fit_cost_ms": 0.0,
+        "over_by_the_fit": 0,
+    }
