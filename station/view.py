@@ -60,6 +60,17 @@ SIGNALS = (
     "term_r",
 )  # fmt: skip
 COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e")
+PLOTS = (
+    ("power", "power variables", ("x_o", "y_o", "x_r", "y_r")),
+    ("waves", "wave variables", ("u_o", "v_o", "u_r", "v_r")),
+    (
+        "energy",
+        "channel energy, port dissipation, energy into the car",
+        ("E_c", "D operator", "D vehicle", "E vehicle"),
+    ),
+    ("delay", "measured delay (s)", ("forward", "back")),
+)
+"""The plots: key, title and series labels (:meth:`LiveView.draw` fills them in this order)."""
 BUILD_TIMEOUT_S = 30.0
 """Longest wait for viser's loop to build the GUI and the scene at start, s."""
 
@@ -228,37 +239,15 @@ class LiveView:
             self.error = gui.add_markdown("")
         self.channel = gui.add_dropdown("channel", CHANNELS, initial_value="speed")
         self.follow = gui.add_checkbox("camera follows the car", initial_value=True)
-        empty = (np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2))
-        four = (np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2))
         self.plots = {
-            "power": gui.add_uplot(
-                empty,
-                _series(("x_o", "y_o", "x_r", "y_r")),
-                title="power variables",
+            name: gui.add_uplot(
+                tuple(np.zeros(2) for _ in range(len(labels) + 1)),  # time, then each series
+                _series(labels),
+                title=title,
                 aspect=2.0,
                 scales=SCALES,
-            ),
-            "waves": gui.add_uplot(
-                empty,
-                _series(("u_o", "v_o", "u_r", "v_r")),
-                title="wave variables",
-                aspect=2.0,
-                scales=SCALES,
-            ),
-            "energy": gui.add_uplot(
-                four,
-                _series(("E_c", "D operator", "D vehicle", "E vehicle")),
-                title="channel energy, port dissipation, energy into the car",
-                aspect=2.0,
-                scales=SCALES,
-            ),
-            "delay": gui.add_uplot(
-                (np.zeros(2), np.zeros(2), np.zeros(2)),
-                _series(("forward", "back")),
-                title="measured delay (s)",
-                aspect=2.0,
-                scales=SCALES,
-            ),
+            )
+            for name, title, labels in PLOTS
         }
 
         self.estop.on_click(lambda _: self._estop())
