@@ -1,21 +1,30 @@
 """The car in its world (docs/course.md): ``GET /api/world`` (pose, trail, ghost, progress,
-off track) and ``GET /api/world/track`` (the track's centreline and borders), read-only."""
+off track) and ``GET /api/world/track`` (the track's centreline and borders), read-only.
+
+The dashboard's map asks for the world ten times a second, and its trail holds up to 600
+points: the answer is written with ``json.dumps`` directly (0.5 ms), not through FastAPI's
+``jsonable_encoder`` (2.9 ms on the event loop, every other request and WebSocket waiting)."""
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
-from fastapi import APIRouter, HTTPException, status
+from fastapi import APIRouter, HTTPException, Response, status
 
 from station.api.deps import Runtime
 
 router = APIRouter(prefix="/api/world", tags=["world"])
 
 
-@router.get("")
-async def world_state(rt: Runtime) -> dict[str, Any]:
+WORLD_SCHEMA = {"content": {"application/json": {"schema": {"type": "object"}}}}
+
+
+@router.get("", response_class=Response, responses={200: WORLD_SCHEMA})
+async def world_state(rt: Runtime) -> Response:
     """The car's latest pose from its status, its trail, the Smith ghost (null without Smith)."""
-    return rt.world.state()
+    body = json.dumps(rt.world.state(), allow_nan=False, separators=(",", ":"))
+    return Response(body, media_type="application/json")
 
 
 @router.get("/track", responses={404: {"description": "no known track yet"}})
