@@ -11,6 +11,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NoReturn
 
 from tqdm import tqdm
 
@@ -25,6 +26,7 @@ from teleop_bench.report import (
     write_results,
 )
 from teleop_bench.run import default_workers, run_cases, total_steps
+from teleop_runtime.closing import finish
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -124,3 +126,16 @@ def main(argv: Sequence[str] | None = None) -> None:
     if sub == "run":
         args = args[1:]
     raise SystemExit(run(args))
+
+
+def entry() -> NoReturn:
+    """The command line's entry point: :func:`main`, then the process ends with its exit code
+    without the interpreter's finalization (:func:`~teleop_runtime.closing.finish`; the live
+    and fleet benches hold zenoh sessions of their own)."""
+    try:
+        main()
+    except SystemExit as exc:
+        if exc.code is None or isinstance(exc.code, int):
+            finish(exc.code or 0)
+        raise  # a message for the interpreter to print (exit code 1)
+    finish(0)

@@ -15,7 +15,7 @@ import pytest
 from teleop_bench.floor import main as floor_main
 from teleop_core.wire import Kind, encoded_size
 
-BENCH = [sys.executable, "-c", "from teleop_bench.cli import main; main()", "floor"]
+BENCH = [sys.executable, "-c", "from teleop_bench.cli import entry; entry()", "floor"]
 RATE_HZ = 200
 
 

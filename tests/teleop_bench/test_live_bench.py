@@ -20,7 +20,7 @@ import pytest
 
 from teleop_bench import live
 
-BENCH = [sys.executable, "-c", "from teleop_bench.cli import main; main()", "live"]
+BENCH = [sys.executable, "-c", "from teleop_bench.cli import entry; entry()", "live"]
 PAIRS = {
     "loop_jitter_p99_ms": ("station", "vehicle"),
     "added_latency_ms": ("p50", "p99"),
