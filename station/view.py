@@ -31,7 +31,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import Future
+from concurrent.futures import CancelledError, Future
 from typing import Any, TypeVar
 
 import numpy as np
@@ -165,6 +165,8 @@ class LiveView:
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
         self._loop = self.server.get_event_loop()
+        self._closing = False
+        """Set by :meth:`stop`: no change is handed to viser's loop after it."""
         self._submit(self._build).result(timeout=BUILD_TIMEOUT_S)
         runtime.listeners.append(self._on_tick)
         runtime.store.subscribe(self._on_config)
@@ -177,6 +179,9 @@ class LiveView:
     def _submit(self, fn: Callable[..., T], *args: Any) -> Future[T]:
         """Run ``fn(*args)`` on viser's event loop; its result (or exception) in the future."""
         fut: Future[T] = Future()
+        if self._closing:  # the view is stopping: viser's buffers would drop it with a warning
+            fut.cancel()
+            return fut
 
         def run() -> None:
             if not fut.set_running_or_notify_cancel():
@@ -508,10 +513,22 @@ class LiveView:
                 client.camera.look_at = target
 
     def stop(self) -> None:
+        """Stop drawing, let viser's loop finish the changes already handed to it (none is
+        taken after this), then stop viser's server. Idempotent."""
+        if self._closing:
+            return
         self._stop.set()
         self._thread.join(2.0)
         if self._on_tick in self.runtime.listeners:
             self.runtime.listeners.remove(self._on_tick)
+        barrier = self._submit(lambda: None)  # after every change submitted before it
+        self._closing = True
+        try:
+            barrier.result(timeout=2.0)
+        except CancelledError:  # viser's loop is closed already
+            pass
+        except TimeoutError:  # a loop that does not answer is stopped all the same
+            log.warning("live view: viser's loop did not finish its changes in 2 s")
         self.server.stop()
 
 

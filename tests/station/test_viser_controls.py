@@ -107,3 +107,25 @@ def test_every_change_to_viser_runs_on_its_event_loop(monkeypatch: pytest.Monkey
     assert len(seen) > 20
     off_loop = [t for t in seen if t not in (loop_thread, client.ident)]
     assert off_loop == [], f"{len(off_loop)} of {len(seen)} pushes off viser's loop"
+
+
+def test_stopping_the_view_drops_none_of_the_changes_handed_to_it(
+    recwarn: pytest.WarningsRecorder,
+) -> None:
+    """The view's stop lets viser's loop apply what it was given before stopping viser's server
+    (viser warns of every change queued on a stopped server: it would never be delivered)."""
+    with live_station(viser=True, viser_port=free_port()) as st:
+        view = _view_of(st)
+        gate = threading.Event()
+        view._post(gate.wait, 10.0)  # holds viser's loop, as a long frame would
+        for i in range(100):
+            view._post(view._set_error, f"change {i}")
+        stopper = threading.Thread(target=view.stop)
+        stopper.start()
+        time.sleep(0.5)  # the stop is under way (its draw thread has ended), the loop still held
+        gate.set()
+        stopper.join(10)
+        assert not stopper.is_alive()
+    dropped = [w for w in recwarn.list if "never be delivered" in str(w.message)]
+    assert dropped == [], dropped[0].message
+    assert view.error.content == "change 99"
