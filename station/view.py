@@ -160,8 +160,9 @@ class LiveView:
         self.track_drawn: str | None = None
         """The track whose geometry the scene shows (None: none yet)."""
         self.connects = 0
+        """Browser connections opened so far (each is logged)."""
         self.disconnects = 0
-        """Browser connections opened and closed so far (each is logged)."""
+        """Browser connections closed so far (each is logged)."""
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
         self._loop = self.server.get_event_loop()
