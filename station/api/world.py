@@ -2,8 +2,9 @@
 off track) and ``GET /api/world/track`` (the track's centreline and borders), read-only.
 
 The dashboard's map asks for the world ten times a second, and its trail holds up to 600
-points: the answer is written with ``json.dumps`` directly (0.5 ms), not through FastAPI's
-``jsonable_encoder`` (2.9 ms on the event loop, every other request and WebSocket waiting)."""
+points: the answer is written with ``json.dumps`` directly, not through FastAPI's
+``jsonable_encoder``, which walks every point and takes several times as long on the event loop
+while every other request and WebSocket waits (docs/course.md)."""
 
 from __future__ import annotations
 
