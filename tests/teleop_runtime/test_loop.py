@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import logging
+import math
 import os
 import sys
 import threading
@@ -43,10 +44,13 @@ def test_a_late_tick_skips_the_missed_deadlines_instead_of_bursting() -> None:
     loop = FixedRateLoop(0.01, step)
     _run(loop, 0.3)
     assert loop.overruns >= 4  # the deadlines at +1..+4 periods; +5 runs late, at once
-    gaps = [b - a for a, b in itertools.pairwise(starts)]
-    # a catch-up burst would run the missed ticks back to back; the late one runs at once
-    # (its own period is not over yet), then the loop is back on its grid
-    assert min(gaps[3:]) > 0.003
+    # which period of the loop's grid each tick started in: a catch-up burst would run the
+    # missed ticks back to back, several in one period; the late one runs at once, then the
+    # loop is back on its grid, one tick a period (how late the long tick ends, which moves
+    # the gap after it, does not matter)
+    slots = [math.floor((t - loop._t0) / 0.01) for t in starts]
+    assert all(b > a for a, b in itertools.pairwise(slots)), slots
+    assert slots[3] >= 7  # the late tick: after the five and a half periods of the long one
 
 
 def test_the_loop_thread_runs_sched_fifo_at_the_priority_asked() -> None:
