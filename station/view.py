@@ -198,9 +198,11 @@ class LiveView:
             fut.cancel()
         return fut
 
-    def _post(self, fn: Callable[..., object], *args: Any) -> None:
+    def _post(self, fn: Callable[..., T], *args: Any) -> Future[T]:
         """Run ``fn(*args)`` on viser's event loop, not waiting; a failure is logged."""
-        self._submit(fn, *args).add_done_callback(_log_failure)
+        fut = self._submit(fn, *args)
+        fut.add_done_callback(_log_failure)
+        return fut
 
     # gui ----------------------------------------------------------------------------------
 
@@ -395,8 +397,7 @@ class LiveView:
         while not self._stop.wait(period):
             # a frame viser's loop has not drawn yet is not queued behind: this one is skipped
             if pending is None or pending.done():
-                pending = self._submit(self._frame)
-                pending.add_done_callback(_log_failure)
+                pending = self._post(self._frame)
 
     def _frame(self) -> None:
         self.draw()

@@ -90,17 +90,17 @@ class Tap:
         with self.lock:
             self._commands.append((t, data))
 
+    def _since(self, records: list[tuple[float, bytes]], t0: float) -> list[tuple[float, bytes]]:
+        with self.lock:
+            return records[bisect.bisect_left(records, t0, key=_time) :]
+
     def since(self, t0: float) -> list[Tick]:
         """The feedback received at ``t0`` or later, oldest first."""
-        with self.lock:
-            raw = self._feedback[bisect.bisect_left(self._feedback, t0, key=_time) :]
-        return [Tick(t, decode_feedback(data)) for t, data in raw]
+        return [Tick(t, decode_feedback(data)) for t, data in self._since(self._feedback, t0)]
 
     def commands_since(self, t0: float) -> list[tuple[float, OperatorCommand]]:
         """The station's commands received at ``t0`` or later, oldest first."""
-        with self.lock:
-            raw = self._commands[bisect.bisect_left(self._commands, t0, key=_time) :]
-        return [(t, decode_command(data)) for t, data in raw]
+        return [(t, decode_command(data)) for t, data in self._since(self._commands, t0)]
 
     def latest(self) -> VehicleFeedback | None:
         with self.lock:

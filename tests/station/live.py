@@ -14,7 +14,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import httpx
 import uvicorn
@@ -22,6 +22,9 @@ import uvicorn
 from station.app import create_app
 from station.runtime import StationRuntime
 from station.settings import StationSettings
+
+if TYPE_CHECKING:  # the live view imports viser: only the tests that start it need it
+    from station.view import LiveView
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -134,6 +137,14 @@ class LiveStation:
 
     def client(self, **kw: Any) -> httpx.Client:
         return httpx.Client(base_url=self.url, timeout=10.0, **kw)
+
+    @property
+    def view(self) -> LiveView:
+        """The station's viser live view (the station must run with ``viser=True``)."""
+        app: Any = self.server.config.app
+        view: LiveView | None = app.state.view
+        assert view is not None, "this station runs without its live view"
+        return view
 
 
 @contextlib.contextmanager

@@ -12,12 +12,12 @@ import shutil
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Any
 
 import pytest
 from playwright.sync_api import Error as PlaywrightError
 from playwright.sync_api import Locator, Page
 
+from station.view import LiveView
 from tests.station.browser import ARTIFACTS, chromium
 from tests.station.live import (
     LiveStation,
@@ -62,7 +62,7 @@ def viser_system(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveStati
 def page(viser_system: LiveStation) -> Iterator[Page]:
     """One page for the module's tests: loading the software-rendered 3D scene takes 20-70 s
     on the 2-core test machine. Page errors of any test fail at the end of the module."""
-    view = _view_of(viser_system)
+    view = viser_system.view
     with chromium() as browser:
         pg = browser.new_page(viewport={"width": 1100, "height": 760})
         errors: list[str] = []
@@ -75,10 +75,6 @@ def page(viser_system: LiveStation) -> Iterator[Page]:
         assert errors == [], errors
 
 
-def _view_of(system: LiveStation) -> Any:
-    return system.server.config.app.state.view  # type: ignore[union-attr]
-
-
 ANIMATION_FRAME = """() => new Promise(done => {
     const late = setTimeout(() => done(false), 3000);
     requestAnimationFrame(() => { clearTimeout(late); done(true); });
@@ -86,7 +82,7 @@ ANIMATION_FRAME = """() => new Promise(done => {
 """True when the page draws a frame within 3 s: viser applies its messages in the render loop."""
 
 
-def _diagnosis(page: Page, view: Any) -> str:
+def _diagnosis(page: Page, view: LiveView) -> str:
     """Which side stopped: the station's drawing, the browser's connection, or the page's
     render loop (where viser applies what it receives)."""
     draws = view.frames
@@ -113,7 +109,7 @@ def explained(page: Page, system: LiveStation) -> Iterator[None]:
     try:
         yield
     except (AssertionError, PlaywrightError) as exc:
-        raise AssertionError(f"{exc}\n{_diagnosis(page, _view_of(system))}") from exc
+        raise AssertionError(f"{exc}\n{_diagnosis(page, system.view)}") from exc
 
 
 def _plot_png(page: Page) -> str:
@@ -126,7 +122,7 @@ def _plot_png(page: Page) -> str:
 
 def test_live_view_plots_change_during_a_run(viser_system: LiveStation, page: Page) -> None:
     assert page.locator(".uplot").count() == 4
-    view = _view_of(viser_system)
+    view = viser_system.view
     assert view.connects >= 1  # the page's connection, counted and logged
     assert len(view.server.get_clients()) == view.connects - view.disconnects
     with viser_system.client() as c, explained(page, viser_system):
@@ -180,7 +176,7 @@ def test_the_scene_draws_the_track_and_puts_the_car_at_its_reported_pose(
 ) -> None:
     """Server side (the scene's handles): the track is drawn once the car reports its pose on
     the oval, and the car box sits at that pose (the picture in docs/course.md is this scene)."""
-    view = _view_of(viser_system)
+    view = viser_system.view
     world = viser_system.runtime.world
     wait_until(lambda: view.track_drawn == "oval", 10, "the oval in the scene")
     pose = world.state()["pose"]

@@ -168,7 +168,7 @@ def test_a_second_station_is_an_observer_with_409s_and_no_ghost(lab: Lab) -> Non
         assert s["y_r"][0] > 1.0
         # and the viser view: its status line says so, and it hides the ghost (the mode runs
         # the Smith predictor, whose ghost an owner shows)
-        view = lab.b.server.config.app.state.view  # type: ignore[attr-defined]
+        view = lab.b.view
         assert lab.b.runtime.controller.smith_on
         assert "observer: car0 is driven by station-a since" in view._status_text()
         wait_until(lambda: view.ghost.visible is False, 2, "the view's next frame")

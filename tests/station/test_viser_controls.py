@@ -6,7 +6,6 @@ from __future__ import annotations
 import asyncio
 import threading
 import time
-from typing import Any
 
 import msgspec
 import pytest
@@ -18,18 +17,13 @@ from websockets.sync.client import connect
 from websockets.typing import Subprotocol
 
 from station.view import FOLLOW_EVERY
-from tests.station.live import LiveStation, free_port, live_station, wait_until
-
-
-def _view_of(st: LiveStation) -> Any:
-    app: Any = st.server.config.app
-    return app.state.view
+from tests.station.live import free_port, live_station, wait_until
 
 
 @pytest.mark.parametrize("controls", [False, True])
 def test_viser_controls_act_only_when_enabled(controls: bool) -> None:
     with live_station(viser=True, viser_port=free_port(), viser_controls=controls) as st:
-        view = _view_of(st)
+        view = st.view
         assert view.arm.disabled is not controls
         assert view.delay.disabled is not controls
         before = st.runtime.store.current.delay_s
@@ -81,7 +75,7 @@ def test_every_change_to_viser_runs_on_its_event_loop(monkeypatch: pytest.Monkey
 
     monkeypatch.setattr(AsyncMessageBuffer, "push", spy)
     with live_station(viser=True, viser_port=free_port(), viser_controls=True) as st:
-        view = _view_of(st)
+        view = st.view
         loop = view.server.get_event_loop()
         loop_thread = asyncio.run_coroutine_threadsafe(_thread_id(), loop).result(5)
         pushes.clear()  # from here on (viser's own set-up pushes from the thread creating it)
@@ -115,7 +109,7 @@ def test_stopping_the_view_drops_none_of_the_changes_handed_to_it(
     """The view's stop lets viser's loop apply what it was given before stopping viser's server
     (viser warns of every change queued on a stopped server: it would never be delivered)."""
     with live_station(viser=True, viser_port=free_port()) as st:
-        view = _view_of(st)
+        view = st.view
         gate = threading.Event()
         view._post(gate.wait, 10.0)  # holds viser's loop, as a long frame would
         for i in range(100):
