@@ -163,6 +163,19 @@ class StationServer(uvicorn.Server):
         )
 
 
+def server_config(app: FastAPI, settings: StationSettings) -> uvicorn.Config:
+    """uvicorn's configuration of the station's server, as its settings describe it."""
+    return uvicorn.Config(
+        app,
+        host=settings.host,
+        port=settings.port,
+        log_level="warning",
+        lifespan="on",
+        timeout_graceful_shutdown=2,
+        ws_per_message_deflate=settings.ws_deflate,
+    )
+
+
 def serve(settings: StationSettings) -> None:
     """Run uvicorn until SIGINT/SIGTERM; the lifespan stops the car first on the way out."""
     from station.app import create_app
@@ -170,12 +183,4 @@ def serve(settings: StationSettings) -> None:
     runtime = StationRuntime(settings)
     app = create_app(settings, runtime)
     freeze_heap()  # before the loop starts: the collection it does takes tens of ms
-    config = uvicorn.Config(
-        app,
-        host=settings.host,
-        port=settings.port,
-        log_level="warning",
-        lifespan="on",
-        timeout_graceful_shutdown=2,
-    )
-    StationServer(config, runtime, app).run()
+    StationServer(server_config(app, settings), runtime, app).run()

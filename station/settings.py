@@ -80,6 +80,11 @@ class StationSettings(ZenohSettings):
     """How long an arm request is repeated in the commands, s."""
     ws_queue: Annotated[int, Field(ge=1, le=10000)] = 64
     """Frames a telemetry client may fall behind before it is dropped."""
+    ws_deflate: bool = False
+    """Offer per-message deflate on the WebSockets. Off by default: the dashboard sits with the
+    operator (loopback or a LAN), where compressing 50 telemetry frames a second saves no time
+    and costs the station's server about 40 us a frame and a client; on for a dashboard reached
+    over a slow link (a 3 kB frame deflates to about 1.3 kB)."""
     g29_device: str | None = None
     """Path of the wheel's event device; None: find it by name."""
     g29_deadzone: Annotated[float, Field(ge=0, lt=0.5, allow_inf_nan=False)] = 0.02

@@ -258,11 +258,12 @@ class VideoFeed:
                 "age_s": shown.age_s(now_s),
                 "released_age_s": now_s - shown.released_s,
             }
-        split: dict[str, dict[str, float | None]] = {}
         rows = np.array(tuple(self._split), dtype=float).reshape(-1, 4)
+        # the four parts and their sum (the age) in one percentile call: the dashboard asks
+        # four times a second, and each call costs tens of microseconds whatever its size
+        pct = _pct(np.column_stack((rows, rows.sum(axis=1))))
         names = ("encode", "transport", "emulated", "serve")
-        for i, name in enumerate(names):
-            split[name] = _pct(rows[:, i])
+        split = dict(zip(names, pct[:4], strict=True))
         return {
             "received": self.received,
             "released": self.link.counters.released,
@@ -273,16 +274,19 @@ class VideoFeed:
             "fps": self.fps(now_s),
             "outage": self.outage(now_s),
             "latest": latest,
-            "age_s": _pct(rows.sum(axis=1)),
+            "age_s": pct[4],
             "split_s": split,
         }
 
 
-def _pct(values: np.ndarray) -> dict[str, float | None]:
-    if values.size == 0:
-        return {"p50": None, "p99": None}
-    p50, p99 = np.percentile(values, [50, 99])
-    return {"p50": _finite(float(p50)), "p99": _finite(float(p99))}
+def _pct(columns: np.ndarray) -> list[dict[str, float | None]]:
+    """p50 and p99 of each column of ``columns`` (rows: samples); None where there are none."""
+    if columns.shape[0] == 0:
+        return [{"p50": None, "p99": None} for _ in range(columns.shape[1])]
+    p50, p99 = np.percentile(columns, [50, 99], axis=0)
+    return [
+        {"p50": _finite(float(a)), "p99": _finite(float(b))} for a, b in zip(p50, p99, strict=True)
+    ]
 
 
 def _finite(x: float) -> float | None:

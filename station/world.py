@@ -15,6 +15,7 @@ Thread-safe: the zenoh thread delivers statuses, the control loop ticks, the vie
 
 from __future__ import annotations
 
+import itertools
 import math
 import threading
 from collections import deque
@@ -98,6 +99,10 @@ class WorldView:
         self.progress_m: float | None = None
         self.off_track: bool | None = None
         self.trail: deque[tuple[float, float]] = deque(maxlen=TRAIL_POINTS)
+        self.trail_end = 0
+        """The number the next trail point gets: points are numbered from the station's start
+        and never renumbered, so a client that has the trail up to ``n`` asks for what came
+        after (:meth:`state`); the held points are ``trail_end - len(trail)`` onwards."""
         self.ghost: tuple[float, float, float] | None = None
         self._seen = seen_state(np.zeros((1, 3)), history_steps)
         self._last_t: float | None = None
@@ -138,6 +143,7 @@ class WorldView:
             x, y, _ = status.pose
             if not self.trail or math.dist(self.trail[-1], (x, y)) >= TRAIL_STEP_M:
                 self.trail.append((x, y))
+                self.trail_end += 1
             self._pose[0] = status.pose
             self._received[0] = True
 
@@ -186,9 +192,17 @@ class WorldView:
             p = self._seen.seen[0]
             self.ghost = (float(p[0]), float(p[1]), float(p[2])) if smith_on else None
 
-    def state(self) -> dict[str, Any]:
-        """What the map draws (``GET /api/world``)."""
+    def state(self, trail_since: int | None = None) -> dict[str, Any]:
+        """What the map draws (``GET /api/world``). ``trail`` holds the points numbered
+        ``trail_from`` up to ``trail_end`` (exclusive): from ``trail_since`` on when it lies
+        within the held points (``trail_start`` to ``trail_end``), else all of them (a new
+        client, one that fell behind the trail's length, or one that counted beyond it: the
+        station restarted). A client keeps its points numbered ``trail_start`` up to
+        ``trail_from`` and appends ``trail``."""
         with self._lock:
+            end = self.trail_end
+            start = end - len(self.trail)
+            since = start if trail_since is None or not start <= trail_since <= end else trail_since
             return {
                 "track": self.track_name,
                 "track_known": self._geometry is not None,
@@ -198,7 +212,10 @@ class WorldView:
                 "progress_m": self.progress_m,
                 "off_track": self.off_track,
                 "ghost": None if self.ghost is None else list(self.ghost),
-                "trail": [list(p) for p in self.trail],
+                "trail_start": start,
+                "trail_from": since,
+                "trail_end": end,
+                "trail": [list(p) for p in itertools.islice(self.trail, since - start, None)],
             }
 
     def geometry(self) -> dict[str, Any] | None:

@@ -1,6 +1,7 @@
 // Top-down map of the car on its track (docs/course.md): the track's surface and borders from
 // GET /api/world/track, the car, its trail and the Smith ghost from GET /api/world, 10 times a
-// second. Self-contained: it only reads the API and draws into #map-canvas.
+// second. The map keeps the trail and asks only for the points after those it has
+// (trail_since). Self-contained: it only reads the API and draws into #map-canvas.
 
 import { get } from "./api.js";
 import { writeText } from "./dom.js";
@@ -83,11 +84,25 @@ function setData(key, value) {
   if (canvas.dataset[key] !== value) canvas.dataset[key] = value;
 }
 
+// The trail as the map holds it: points numbered trailFirst onwards (the station numbers them).
+let trail = [];
+let trailFirst = 0;
+
+// Keep the held points the station still has before the answer's first, then append its own.
+function mergeTrail(state) {
+  const keep = trail.slice(
+    Math.max(0, state.trail_start - trailFirst),
+    Math.max(0, state.trail_from - trailFirst),
+  );
+  trailFirst = keep.length ? Math.max(state.trail_start, trailFirst) : state.trail_from;
+  trail = keep.concat(state.trail);
+}
+
 let drawnKey = null;
 
 function draw(state) {
   // nothing moved: the canvas already shows this state
-  const key = JSON.stringify([trackName, view, state.pose, state.ghost, state.off_track, state.trail.length]);
+  const key = JSON.stringify([trackName, view, state.pose, state.ghost, state.off_track, trailFirst, trail.length]);
   if (key === drawnKey) return;
   drawnKey = key;
   ctx.clearRect(0, 0, canvas.width, canvas.height);
@@ -103,24 +118,26 @@ function draw(state) {
     ctx.drawImage(background, 0, 0);
     drawn += geometry.left.length + geometry.right.length;
   }
-  if (state.trail.length > 1) {
+  if (trail.length > 1) {
     ctx.strokeStyle = "#4fa3ff";
     ctx.lineWidth = 2;
-    path(state.trail, false);
+    path(trail, false);
     ctx.stroke();
   }
   if (state.ghost) car(state.ghost, null, "#f0a028");
   if (state.pose) car(state.pose, state.off_track ? "#e5484d" : "#4fa3ff", "#ffffff");
   setData("track", trackName || "");
   setData("trackPoints", String(drawn));
-  setData("trail", String(state.trail.length));
+  setData("trail", String(trail.length));
+  setData("trailEnd", String(trailFirst + trail.length));
   setData("car", state.pose ? state.pose.map((v) => v.toFixed(3)).join(",") : "");
   setData("ghost", state.ghost ? "1" : "");
 }
 
 async function poll() {
   try {
-    const state = await get("/api/world");
+    const state = await get(`/api/world?trail_since=${trailFirst + trail.length}`);
+    mergeTrail(state);
     if (state.track !== trackName) {
       trackName = state.track;
       geometry = state.track_known ? await get("/api/world/track") : null;

@@ -36,6 +36,12 @@ class TelemetryHub:
         self.frames = 0
         self.dropped_clients = 0
         self._task: asyncio.Task[None] | None = None
+        self._wanted = asyncio.Event()
+
+    def add(self, q: asyncio.Queue[str | None]) -> None:
+        """A client's queue joins; the frames start (again) if it is the only one."""
+        self.clients.add(q)
+        self._wanted.set()
 
     def start(self) -> None:
         self._task = asyncio.get_running_loop().create_task(self._run())
@@ -68,6 +74,12 @@ class TelemetryHub:
         period = 1.0 / self.runtime.settings.telemetry_rate
         next_t = time.monotonic()
         while True:
+            if not self.clients:
+                # no one listens: sleep until a client comes instead of waking at the frame
+                # rate for nothing (the server's thread is the REST API's too)
+                self._wanted.clear()
+                await self._wanted.wait()
+                next_t = time.monotonic()
             next_t += period
             await asyncio.sleep(max(0.0, next_t - time.monotonic()))
             if not self.clients:
@@ -108,7 +120,7 @@ async def telemetry(ws: WebSocket) -> None:
         return
     await ws.accept()
     q: asyncio.Queue[str | None] = asyncio.Queue(maxsize=rt.settings.ws_queue)
-    hub.clients.add(q)
+    hub.add(q)
     try:
         while True:
             text = await q.get()

@@ -20,6 +20,7 @@ import httpx
 import uvicorn
 
 from station.app import create_app
+from station.cli import server_config
 from station.runtime import StationRuntime
 from station.settings import StationSettings
 
@@ -153,9 +154,7 @@ def live_station(**overrides: Any) -> Iterator[LiveStation]:
     settings = StationSettings(**{"port": 0, "viser": False, "seed": 0, **overrides})
     runtime = StationRuntime(settings)
     app = create_app(settings, runtime)
-    server = uvicorn.Server(
-        uvicorn.Config(app, host=settings.host, port=0, log_level="warning", lifespan="on")
-    )
+    server = uvicorn.Server(server_config(app, settings))
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
     wait_until(lambda: server.started, 20.0, "uvicorn to start")

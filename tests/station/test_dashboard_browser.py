@@ -368,6 +368,19 @@ def test_a_course_run_drives_the_simulated_car_along_its_track(dash: Dashboard, 
     assert course["completed"] is False and course["lap_length_m"] == pytest.approx(77.7, 0.01)
     bad = live.api.post("/api/runs", json={"scenario": "course", "driver": {"reaction_s": 9}})
     assert bad.status_code == 422 and "reaction_s" in bad.text
+    # the map, which asked only for the newer points of the trail while the car drove, holds
+    # the trail the station holds: as many points, up to the same number
+    canvas = dash.page.locator("#map-canvas")
+
+    def same_trail() -> bool:
+        world = live.api.get("/api/world").json()
+        held = (canvas.get_attribute("data-trail"), canvas.get_attribute("data-trail-end"))
+        return len(world["trail"]) > 20 and held == (
+            str(len(world["trail"])),
+            str(world["trail_end"]),
+        )
+
+    wait_until(same_trail, WAIT, "the map's trail to be the station's")
 
 
 def test_keyboard_drives_and_the_estop_stops_the_car(dash: Dashboard, live: Live) -> None:

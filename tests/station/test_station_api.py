@@ -3,6 +3,7 @@ zenoh, through a real uvicorn server."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import time
@@ -19,7 +20,14 @@ from teleop_core.livelink import LiveLink
 from teleop_core.modes import Mode
 from teleop_core.sim import SimCase, simulate
 from teleop_core.vehicle import VehicleParams
-from tests.station.live import DEFAULTS, LiveStation, Proc, arm_and_wait, wait_until
+from tests.station.live import (
+    DEFAULTS,
+    LiveStation,
+    Proc,
+    arm_and_wait,
+    live_station,
+    wait_until,
+)
 from vehicle_agent.settings import VehicleSettings
 
 
@@ -211,6 +219,42 @@ def test_telemetry_frames_at_50_hz(system: tuple[LiveStation, Proc]) -> None:
         assert 40 <= n <= 60, n
         for key in ("x_o", "y_o", "u_o", "v_o", "x_r", "y_r", "u_r", "v_r", "energy", "measured"):
             assert key in frame
+
+
+def test_websockets_deflate_only_when_the_settings_offer_it(
+    system: tuple[LiveStation, Proc],
+) -> None:
+    """The client offers per-message deflate (websockets does by default); the station takes it
+    only with ``ws_deflate``: the frames of a dashboard beside the station go uncompressed."""
+    st, _ = system
+    for station, expected in ((st, None), (None, "permessage-deflate")):
+        with contextlib.ExitStack() as stack:
+            if station is None:
+                station = stack.enter_context(live_station(ws_deflate=True))
+            ws = stack.enter_context(connect(station.url.replace("http", "ws") + "/ws/telemetry"))
+            json.loads(ws.recv(timeout=2))
+            offered = ws.response.headers.get("Sec-WebSocket-Extensions")
+            assert (offered.split(";")[0] if offered else None) == expected, offered
+
+
+def test_the_world_answers_from_the_trail_point_asked_for(
+    system: tuple[LiveStation, Proc],
+) -> None:
+    """``GET /api/world?trail_since=N``: what the map asks ten times a second; a bad number
+    is refused with the field named."""
+    st, _ = system
+    with st.client() as api:
+        whole = api.get("/api/world").json()
+        end = whole["trail_end"]
+        assert whole["trail_from"] == whole["trail_start"] == end - len(whole["trail"])
+        newer = api.get("/api/world", params={"trail_since": end}).json()
+        assert newer["trail_from"] == end and len(newer["trail"]) == newer["trail_end"] - end
+        for bad in ("-1", "1.5", "x"):
+            r = api.get("/api/world", params={"trail_since": bad})
+            assert r.status_code == 422 and r.json()["detail"][0]["loc"] == [
+                "query",
+                "trail_since",
+            ], r.text
 
 
 def run_ended(api: httpx.Client, run_id: str, timeout_s: float) -> dict[str, Any]:

@@ -8,6 +8,7 @@ import signal
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -79,7 +80,8 @@ def test_a_slow_client_is_dropped_and_a_fast_one_keeps_receiving(tmp_path: Path)
         hub = TelemetryHub(runtime)
         slow: asyncio.Queue[str | None] = asyncio.Queue(maxsize=4)
         fast: asyncio.Queue[str | None] = asyncio.Queue(maxsize=4)
-        hub.clients |= {slow, fast}
+        hub.add(slow)
+        hub.add(fast)
         received = 0
         hub.start()
         deadline = asyncio.get_running_loop().time() + 0.5
@@ -93,6 +95,40 @@ def test_a_slow_client_is_dropped_and_a_fast_one_keeps_receiving(tmp_path: Path)
     received, dropped, left = asyncio.run(scenario())
     assert received > 20  # ~200 Hz for 0.5 s, never held back by the slow client
     assert dropped == 1 and left == 1
+
+
+def test_the_hub_sleeps_while_no_client_listens(tmp_path: Path) -> None:
+    """Without clients the hub schedules no wake-ups on the server's loop (it would otherwise
+    wake at its frame rate for nothing); a client joining starts the frames."""
+    runtime = StationRuntime(StationSettings(telemetry_rate=200.0, record_dir=tmp_path))
+    runtime.controller.tick(0.0)
+
+    async def scenario() -> tuple[int, int]:
+        loop = asyncio.get_running_loop()
+        timers = 0
+        call_at = loop.call_at
+
+        def counting(when: float, callback: Any, *args: Any, **kw: Any) -> asyncio.TimerHandle:
+            nonlocal timers
+            timers += 1
+            return call_at(when, callback, *args, **kw)
+
+        hub = TelemetryHub(runtime)
+        hub.start()
+        await asyncio.sleep(0.05)  # the hub's task has started and found no client
+        loop.call_at = counting  # type: ignore[method-assign]
+        await asyncio.sleep(0.3)
+        idle_timers = timers - 1  # this coroutine's own sleep
+        q: asyncio.Queue[str | None] = asyncio.Queue(maxsize=64)
+        hub.add(q)
+        await asyncio.wait_for(q.get(), 1.0)
+        loop.call_at = call_at  # type: ignore[method-assign]
+        await hub.stop()
+        return idle_timers, hub.frames
+
+    idle_timers, frames = asyncio.run(scenario())
+    assert idle_timers == 0
+    assert frames >= 1
 
 
 def test_malformed_and_foreign_feedback_is_counted_and_ignored() -> None:

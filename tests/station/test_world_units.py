@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from station.operator import Measured, Snapshot
-from station.world import WorldView, polyline_segments, surface_mesh
+from station.world import TRAIL_POINTS, WorldView, polyline_segments, surface_mesh
 from teleop_core.modes import Encoder, Mode, Predictor
 from teleop_core.wire import Status
 
@@ -40,6 +40,32 @@ def test_the_track_the_trail_and_no_ghost_without_smith() -> None:
     assert w.state()["ghost"] is None
     w.on_status(_status((1.0, 2.0, 0.0), track="my_file_track"))  # unknown track: no geometry
     assert w.geometry() is None and w.state()["trail"] == [[1.0, 2.0]]
+
+
+def test_the_trail_is_numbered_and_sent_from_where_the_client_is() -> None:
+    """A client that holds the trail up to ``trail_end`` gets only the newer points; one whose
+    number the station no longer holds (fell behind the trail's length, or counted beyond it)
+    gets the whole trail. The numbering goes on across a new track, so a client drops the old
+    track's points."""
+    w = WorldView(history_steps=400)
+    points = [(float(k), 0.0, 0.0) for k in range(TRAIL_POINTS + 10)]
+    for p in points[:5]:
+        w.on_status(_status(p))
+    st = w.state()
+    assert (st["trail_start"], st["trail_from"], st["trail_end"]) == (0, 0, 5)
+    assert w.state(3)["trail"] == [[3.0, 0.0], [4.0, 0.0]] and w.state(3)["trail_from"] == 3
+    assert w.state(5)["trail"] == [] and w.state(5)["trail_from"] == 5
+    assert len(w.state(6)["trail"]) == 5 and w.state(6)["trail_from"] == 0  # beyond the end
+    for p in points[5:]:
+        w.on_status(_status(p))
+    st = w.state(2)  # points 0-9 dropped: the whole trail the station holds
+    assert (st["trail_start"], st["trail_from"], st["trail_end"]) == (10, 10, TRAIL_POINTS + 10)
+    assert st["trail"][0] == [10.0, 0.0] and len(st["trail"]) == TRAIL_POINTS
+    assert w.state(TRAIL_POINTS + 9)["trail"] == [[float(TRAIL_POINTS + 9), 0.0]]
+    w.on_status(_status((0.0, 0.0, 0.0), track="other"))  # a new track: the trail starts again
+    st = w.state(TRAIL_POINTS + 10)
+    assert st["trail_start"] == st["trail_from"] == TRAIL_POINTS + 10
+    assert st["trail"] == [[0.0, 0.0]] and st["trail_end"] == TRAIL_POINTS + 11
 
 
 def test_the_ghost_leads_the_car_by_the_models_motion_over_the_forward_delay() -> None:
