@@ -85,6 +85,16 @@ def test_short_live_run_writes_every_figure(tmp_path: Path) -> None:
     assert "flood" in proc.stdout
 
 
+def _is_stack(p: psutil.Process) -> bool:
+    """``p`` is the bench's station or vehicle. A child that has ended meanwhile (a zombie
+    until the bench reaps it, or gone) is neither."""
+    try:
+        cmdline = " ".join(p.cmdline())
+    except psutil.NoSuchProcess:  # ZombieProcess is one
+        return False
+    return any(m in cmdline for m in ("vehicle_agent.cli", "-m station"))
+
+
 def test_sigterm_stops_the_stack_it_started() -> None:
     """``timeout 600 teleop-bench live ...`` ending early must not leave the station and the
     vehicle running (they did: SIGTERM skipped the bench's cleanup)."""
@@ -97,10 +107,7 @@ def test_sigterm_stops_the_stack_it_started() -> None:
         deadline = time.monotonic() + 60.0
         while len(stack) < 2 and time.monotonic() < deadline:
             time.sleep(0.2)
-            stack = [
-                c for c in bench.children()
-                if any(m in " ".join(c.cmdline()) for m in ("vehicle_agent.cli", "-m station"))
-            ]  # fmt: skip
+            stack = [c for c in bench.children() if _is_stack(c)]
         assert len(stack) == 2, "the bench did not start its station and vehicle in 60 s"
         time.sleep(2.0)  # both up and driven
         proc.send_signal(signal.SIGTERM)
