@@ -1,8 +1,9 @@
 """The viser live view (started by the station's lifespan): what the link is doing, as it does it.
 
-- uPlot plots over a rolling 20 s window, redrawn 25 times a second: power variables
-  ``x_o, y_o, x_r, y_r``; wave variables ``u_o, v_o, u_r, v_r``; channel energy and both ports'
-  dissipation; measured forward and back delay. A selector picks the channel (speed/steering).
+- uPlot plots over a rolling 20 s window, redrawn 25 times a second while a browser watches:
+  power variables ``x_o, y_o, x_r, y_r``; wave variables ``u_o, v_o, u_r, v_r``; channel energy
+  and both ports' dissipation; measured forward and back delay. A selector picks the channel
+  (speed/steering).
 - 3D: the car's pose integrated from its measured speed and yaw rate on a grid and, with the
   Smith predictor on, a ghost at the pose the operator's prediction implies. When the car
   reports its pose on a track (the sim backend, :mod:`station.world`), the scene draws the
@@ -400,6 +401,11 @@ class LiveView:
                 pending = self._post(self._frame)
 
     def _frame(self) -> None:
+        # no browser watches: nothing to draw for. viser would still build and keep every
+        # frame's messages for the browsers to come (a few per cent of a core); a browser that
+        # connects gets the last frame drawn, then the current one within a frame period
+        if not self.server.get_clients():
+            return
         self.draw()
         self.draw_video()
 

@@ -148,6 +148,53 @@ class LiveStation:
         return view
 
 
+def viser_camera_message() -> bytes:
+    """The camera message a browser sends when it connects to viser (viser then makes it a
+    client)."""
+    import msgspec
+    from viser._messages import ViewerCameraMessage
+
+    return msgspec.msgpack.encode(
+        ViewerCameraMessage(
+            wxyz=(1.0, 0.0, 0.0, 0.0),
+            position=(0.0, 0.0, 5.0),
+            fov=1.0,
+            near=0.01,
+            far=100.0,
+            image_height=480,
+            image_width=640,
+            look_at=(0.0, 0.0, 0.0),
+            up_direction=(0.0, 0.0, 1.0),
+        ).as_serializable_dict()
+    )
+
+
+@contextlib.contextmanager
+def viser_client(view: LiveView) -> Iterator[Any]:
+    """A browser's connection to the live view, without the browser: the WebSocket with
+    viser's subprotocol and a browser's first message, its messages read and dropped by a
+    thread until it closes (the view draws only while a browser watches)."""
+    import viser
+    from websockets.exceptions import ConnectionClosed
+    from websockets.sync.client import connect
+    from websockets.typing import Subprotocol
+
+    protocol = [Subprotocol(f"viser-v{viser.__version__}")]
+    before = len(view.server.get_clients())
+    with connect(f"ws://127.0.0.1:{view.port}", subprotocols=protocol, close_timeout=1) as ws:
+        ws.send(viser_camera_message())
+
+        def drain() -> None:
+            with contextlib.suppress(ConnectionClosed):
+                while True:
+                    ws.recv()
+
+        reader = threading.Thread(target=drain, name="viser-client", daemon=True)
+        reader.start()
+        wait_until(lambda: len(view.server.get_clients()) > before, 10, "the view's client")
+        yield ws
+
+
 @contextlib.contextmanager
 def live_station(**overrides: Any) -> Iterator[LiveStation]:
     """A real uvicorn server running ``create_app`` on a free port (stopped on exit)."""

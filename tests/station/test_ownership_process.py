@@ -21,7 +21,14 @@ from websockets.sync.client import connect
 
 from tests.reliability.helpers import AUTH, STOPPED_MPS, TOKEN, VEHICLE_ENV
 from tests.reliability.procs import Station, Throttle
-from tests.station.live import LiveStation, Proc, free_port, live_station, wait_until
+from tests.station.live import (
+    LiveStation,
+    Proc,
+    free_port,
+    live_station,
+    viser_client,
+    wait_until,
+)
 
 WATCHDOG_S = 1.0
 """The lab car's watchdog. An owner silent for this long loses the car to the next station that
@@ -171,8 +178,9 @@ def test_a_second_station_is_an_observer_with_409s_and_no_ghost(lab: Lab) -> Non
         view = lab.b.view
         assert lab.b.runtime.controller.smith_on
         assert "observer: car0 is driven by station-a since" in view._status_text()
-        wait_until(lambda: view.ghost.visible is False, 2, "the view's next frame")
-        assert view.pose.x > 0.5  # the car itself moves in the view
+        with viser_client(view):  # the view draws while a browser watches
+            wait_until(lambda: view.ghost.visible is False, 2, "the view's next frame")
+            wait_until(lambda: view.pose.x > 0.5, 2, "the car moving in the view")
         # a third station comes and goes: an observer's shutdown does not e-stop A's car
         with (
             live_station(

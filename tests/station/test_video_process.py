@@ -27,6 +27,7 @@ from tests.station.live import (
     free_port,
     live_station,
     vehicle_process,
+    viser_client,
     wait_until,
 )
 
@@ -122,7 +123,8 @@ def test_frames_decode_and_need_the_token(video: tuple[LiveStation, Proc]) -> No
 def test_the_viser_view_shows_the_camera(video: tuple[LiveStation, Proc]) -> None:
     st, _ = video
     view = st.view
-    wait_until(lambda: view.video_frames >= 3, 5, "the live view to show camera frames")
+    with viser_client(view):  # the view draws while a browser watches
+        wait_until(lambda: view.video_frames >= 3, 5, "the live view to show camera frames")
     assert view.video is not None and view.video.image.shape == (240, 320, 3)
     assert view.video.image.std() > 10  # a picture, not the blank placeholder
 

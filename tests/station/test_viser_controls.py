@@ -7,17 +7,21 @@ import asyncio
 import threading
 import time
 
-import msgspec
 import pytest
 import viser
-from viser._messages import ViewerCameraMessage
 from viser.infra._async_message_buffer import AsyncMessageBuffer
 from viser.infra._messages import Message
 from websockets.sync.client import connect
 from websockets.typing import Subprotocol
 
 from station.view import FOLLOW_EVERY
-from tests.station.live import free_port, live_station, wait_until
+from tests.station.live import (
+    free_port,
+    live_station,
+    viser_camera_message,
+    viser_client,
+    wait_until,
+)
 
 
 @pytest.mark.parametrize("controls", [False, True])
@@ -40,20 +44,7 @@ def test_viser_controls_act_only_when_enabled(controls: bool) -> None:
         assert st.runtime.controller.estopped  # the e-stop is live either way
 
 
-CAMERA = msgspec.msgpack.encode(
-    ViewerCameraMessage(
-        wxyz=(1.0, 0.0, 0.0, 0.0),
-        position=(0.0, 0.0, 5.0),
-        fov=1.0,
-        near=0.01,
-        far=100.0,
-        image_height=480,
-        image_width=640,
-        look_at=(0.0, 0.0, 0.0),
-        up_direction=(0.0, 0.0, 1.0),
-    ).as_serializable_dict()
-)
-"""The camera message a browser sends when it connects."""
+CAMERA = viser_camera_message()
 
 
 async def _thread_id() -> int:
@@ -123,3 +114,20 @@ def test_stopping_the_view_drops_none_of_the_changes_handed_to_it(
     dropped = [w for w in recwarn.list if "never be delivered" in str(w.message)]
     assert dropped == [], dropped[0].message
     assert view.error.content == "change 99"
+
+
+def test_the_view_draws_only_while_a_browser_watches() -> None:
+    """Without a browser the view draws no frame (viser would build and keep each for the
+    browsers to come, a few per cent of a core); one that connects gets frames at once, and
+    they stop when it leaves."""
+    with live_station(viser=True, viser_port=free_port()) as st:
+        view = st.view
+        time.sleep(0.5)  # a dozen frame periods
+        assert view.frames == 0
+        with viser_client(view):
+            wait_until(lambda: view.frames >= 5, 5, "frames for the browser")
+        wait_until(lambda: not view.server.get_clients(), 5, "the browser gone")
+        time.sleep(0.1)  # a frame already handed to viser's loop
+        after = view.frames
+        time.sleep(0.5)
+        assert view.frames == after
