@@ -487,7 +487,11 @@ class OperatorController:
         inp = self.inputs.read(now_s)
         self._disarm_on_disconnect(inp.connected)
         x_o = self._x_o
-        if observer:  # the input drives nothing: the car is someone else's
+        if observer or not self._armed:
+            # the input drives nothing: the car is someone else's, or not armed. A disarmed
+            # station that sent the held pedal would fill the car's predictor with a command
+            # the arm then takes back (the input is held neutral after an arm): the drop from
+            # it to neutral, extrapolated, would move the car after the arm by itself
             x_o[0, 0] = x_o[0, 1] = 0.0
         else:
             x_o[0, 0], x_o[0, 1] = inp.throttle, inp.steering

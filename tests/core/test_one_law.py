@@ -249,6 +249,7 @@ def run_operator(i: int, rec: Recorded) -> dict[str, list[np.ndarray]]:
         np.random.default_rng(0),
         session=7,
     )
+    ctl.arm(0.0)  # the bench's operator drives from the start; a station drives once armed
     releases: list[Released[Any] | None] = []
     for n in range(STEPS):
         item = rec.back[n][i]

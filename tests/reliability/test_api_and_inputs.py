@@ -198,7 +198,9 @@ def test_12_g29_unplugged_mid_drive(sys_: System) -> None:
     t_back = time.monotonic()
     time.sleep(0.5)
     assert all(abs(x.fb.y_r[0]) < STOPPED_MPS and not x.fb.armed for x in tap.since(t_back))
-    assert state(c)["x_o"][0] > 0.2  # the pedal is pressed, the car still does not move
+    # the pedal reads pressed; the station, not armed, sends no command and the car stands
+    assert rt.inputs.source.read(time.monotonic()).throttle > 0.2
+    assert state(c)["x_o"] == [0.0, 0.0]
     c.post("/api/arm")
     # the arm with the pedal still pressed: the car holds still until the pedal is released
     t_arm = time.monotonic()

@@ -323,8 +323,9 @@ def _shows_value(d: Dashboard, field: str, value: str) -> bool:
 
 
 def _drive_until_moving(live: Live, dash: Dashboard) -> None:
-    # an arm holds the car until the input has been neutral: the released key's ramp first
-    wait_until(lambda: live.state()["x_o"] == [0.0, 0.0], WAIT, "the keyboard to be released")
+    # an arm holds the car until the input has been neutral: the released key's ramp first (the
+    # page's own value: a station that is not armed sends neutral whatever the input)
+    wait_until(lambda: dash.text("#v-throttle") == "0.00", WAIT, "the keyboard to be released")
     dash.page.locator("#arm").click()
     wait_until(lambda: live.state()["vehicle_flags"]["armed"], WAIT, "the vehicle to arm")
     dash.page.keyboard.down("ArrowUp")

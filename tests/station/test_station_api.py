@@ -190,6 +190,7 @@ def test_browser_input_drives_x_o_and_bad_values_are_refused(
 ) -> None:
     st, _ = system
     ws_url = st.url.replace("http", "ws") + "/ws/input"
+    arm_and_wait(api)  # a station that is not armed sends no command (x_o stays neutral)
     with connect(ws_url) as ws:
         for _ in range(20):
             ws.send(json.dumps({"throttle": 0.4, "steering": -0.2}))

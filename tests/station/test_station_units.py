@@ -177,6 +177,7 @@ def test_the_wheel_is_asked_for_the_steering_channels_y_o_over_b() -> None:
         "car0", 0.005, store, InputManager(wheel), lambda _: None, VehicleParams(),
         np.random.default_rng(0),
     )  # fmt: skip
+    c.arm(1.0)  # a station that is not armed sends (and feels) no command
     snaps = [c.tick(1.0 + 0.005 * k) for k in range(5)]
     b = store.current.b.steering
     assert wheel.torques[-1] == snaps[-1].torque
