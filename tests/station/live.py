@@ -148,7 +148,7 @@ class LiveStation:
         return view
 
 
-def viser_camera_message() -> bytes:
+def _viser_camera_message() -> bytes:
     """The camera message a browser sends when it connects to viser (viser then makes it a
     client)."""
     import msgspec
@@ -170,10 +170,11 @@ def viser_camera_message() -> bytes:
 
 
 @contextlib.contextmanager
-def viser_client(view: LiveView) -> Iterator[Any]:
+def viser_client(view: LiveView, drain: bool = True) -> Iterator[Any]:
     """A browser's connection to the live view, without the browser: the WebSocket with
-    viser's subprotocol and a browser's first message, its messages read and dropped by a
-    thread until it closes (the view draws only while a browser watches)."""
+    viser's subprotocol and a browser's first message, yielded once viser counts it as a client
+    (the view draws only while a browser watches). With ``drain`` its messages are read and
+    dropped by a thread until it closes; without, the caller reads them."""
     import viser
     from websockets.exceptions import ConnectionClosed
     from websockets.sync.client import connect
@@ -182,15 +183,15 @@ def viser_client(view: LiveView) -> Iterator[Any]:
     protocol = [Subprotocol(f"viser-v{viser.__version__}")]
     before = len(view.server.get_clients())
     with connect(f"ws://127.0.0.1:{view.port}", subprotocols=protocol, close_timeout=1) as ws:
-        ws.send(viser_camera_message())
+        ws.send(_viser_camera_message())
 
-        def drain() -> None:
+        def read_all() -> None:
             with contextlib.suppress(ConnectionClosed):
                 while True:
                     ws.recv()
 
-        reader = threading.Thread(target=drain, name="viser-client", daemon=True)
-        reader.start()
+        if drain:
+            threading.Thread(target=read_all, name="viser-client", daemon=True).start()
         wait_until(lambda: len(view.server.get_clients()) > before, 10, "the view's client")
         yield ws
 

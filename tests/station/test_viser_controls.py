@@ -8,17 +8,13 @@ import threading
 import time
 
 import pytest
-import viser
 from viser.infra._async_message_buffer import AsyncMessageBuffer
 from viser.infra._messages import Message
-from websockets.sync.client import connect
-from websockets.typing import Subprotocol
 
 from station.view import FOLLOW_EVERY
 from tests.station.live import (
     free_port,
     live_station,
-    viser_camera_message,
     viser_client,
     wait_until,
 )
@@ -44,9 +40,6 @@ def test_viser_controls_act_only_when_enabled(controls: bool) -> None:
         assert st.runtime.controller.estopped  # the e-stop is live either way
 
 
-CAMERA = viser_camera_message()
-
-
 async def _thread_id() -> int:
     return threading.get_ident()
 
@@ -70,11 +63,7 @@ def test_every_change_to_viser_runs_on_its_event_loop(monkeypatch: pytest.Monkey
         loop = view.server.get_event_loop()
         loop_thread = asyncio.run_coroutine_threadsafe(_thread_id(), loop).result(5)
         pushes.clear()  # from here on (viser's own set-up pushes from the thread creating it)
-        url = f"ws://127.0.0.1:{view.port}"
-        protocol = [Subprotocol(f"viser-v{viser.__version__}")]
-        with connect(url, subprotocols=protocol, close_timeout=1) as ws:
-            ws.send(CAMERA)  # a browser's first message: viser then makes it a client
-            wait_until(lambda: view.server.get_clients(), 10, "the browser's client")
+        with viser_client(view, drain=False) as ws:
             frames = view.frames
             wait_until(lambda: view.frames >= frames + 2 * FOLLOW_EVERY, 10, "frames drawn")
             with st.client() as c:
