@@ -76,19 +76,30 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 class Pair:
-    """A station's operator controller and a car's controller, ticking against each other."""
+    """A station's operator controller and a car's controller, ticking against each other.
 
-    def __init__(self, period_s: float, ticks: int) -> None:
+    The operator's input is the scripted maneuver (``ticks`` of it), or ``inputs``; its live
+    configuration ``config`` (default: the station's)."""
+
+    def __init__(
+        self,
+        period_s: float,
+        ticks: int,
+        inputs: InputManager | None = None,
+        config: LiveConfig | None = None,
+    ) -> None:
         self.period_s = period_s
-        spec = ScriptSpec(scenario="maneuver", duration_s=(ticks + 10) * period_s, step=0.5)
-        self.inputs = InputManager()
-        self.inputs.switch(ScriptedInput(spec, period_s), wait_for_neutral=False)
+        if inputs is None:
+            spec = ScriptSpec(scenario="maneuver", duration_s=(ticks + 10) * period_s, step=0.5)
+            inputs = InputManager()
+            inputs.switch(ScriptedInput(spec, period_s), wait_for_neutral=False)
+        self.inputs = inputs
         self.commands: list[bytes] = []
         self.feedback: list[bytes] = []
         self.op = OperatorController(
             VEHICLE_ID,
             period_s,
-            ConfigStore(LiveConfig()),
+            ConfigStore(config or LiveConfig()),
             self.inputs,
             self._publish,
             VehicleParams(),
