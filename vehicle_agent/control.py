@@ -25,9 +25,8 @@ rate and :mod:`vehicle_agent.agent` moves bytes between it and zenoh. One tick, 
 8. the backend applies the setpoints and returns the next measurement; at the status rate, the
    status.
 
-After the agent has handed the feedback to zenoh it calls :meth:`VehicleController.finish_tick`:
-the minimum-jerk fit to the newly released command runs there (a few milliseconds), so it never
-delays the feedback; the fit is used from the next tick on.
+Arming (step 2) starts the predictor afresh: what the car received while not armed is not
+extrapolated into its first armed ticks.
 """
 
 from __future__ import annotations
@@ -675,6 +674,11 @@ class VehicleController:
         self.safety.command(cmd.armed_request, cmd.estop, cmd.arm_pulse, rel.sent_s, now_s)
         if self.safety.armed and not was_armed:
             self.servo.transfer()
+            # the predictor forgets the commands it received while the car was not armed: the
+            # car did not act on them, and a change between them and the first armed command
+            # (the station holds its input neutral after an arm) would be extrapolated into a
+            # motion nobody commanded
+            reset_predictor(self.law, 0)
         if was_armed and not self.safety.armed:
             self._start_braking()
 

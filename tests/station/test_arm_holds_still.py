@@ -1,12 +1,17 @@
-"""An arm never moves the car by itself, whatever the station sent while it was not armed.
+"""An arm never moves the car by itself, whatever the car received while it was not armed.
 
 The station and the car's controllers tick against each other in process on a fake clock
-(:class:`teleop_bench.tick.Pair`, no zenoh): the car drives, the operator e-stops, the car
-stops; the operator then holds the pedal down and arms. After the arm the station holds the
-input neutral until it reads neutral, and the car must stay where it is. A station that encoded
-the held pedal while not armed would fill the car's minimum-jerk predictor with a command the
-arm takes back, and the predictor's extrapolation of that drop would move the car by a few
-centimetres a second.
+(:class:`teleop_bench.tick.Pair`, no zenoh): the car drives, then stops on a latch; the operator
+holds the pedal down and arms. After the arm the station holds the input neutral until it reads
+neutral, and the car must stay where it is. Two latches:
+
+- the station's e-stop: the station is not armed and sends neutral;
+- the car's own watchdog (the link lost for a second): the station stays armed and keeps
+  sending the held pedal, which the car receives while latched.
+
+Either way a car whose minimum-jerk predictor kept the commands it received before the arm
+would see the command drop to neutral with the arm, and the predictor's extrapolation of that
+drop would move the car by a few centimetres a second.
 """
 
 from __future__ import annotations
@@ -53,19 +58,46 @@ class _Operator:
         self.pair.inputs.require_neutral()
 
 
-@pytest.mark.parametrize("mode", [Mode.WAVE_MJ, Mode.WAVE_PREDICTORS, Mode.WAVE, Mode.RAW])
-def test_an_arm_with_the_pedal_held_leaves_the_car_standing(mode: Mode) -> None:
-    op = _Operator(mode)
+MODES = [Mode.WAVE_MJ, Mode.WAVE_PREDICTORS, Mode.WAVE, Mode.RAW]
+
+
+def _drive(op: _Operator) -> None:
     op.run(0.5, 0.0)
     op.arm()
     op.run(0.5, 0.0)  # the input read neutral: it drives
     assert max(op.run(3.0, 0.5)) > 1.0  # precondition: the car drove
+
+
+def _arm_and_hold(op: _Operator, mode: Mode) -> None:
+    op.arm()
+    after = op.run(1.5, 0.5)
+    assert op.pair.car.safety.armed  # precondition: the car took the arm
+    assert max(abs(v) for v in after) < 0.005, f"{mode.value}: {max(after):.4f} m/s after an arm"
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_an_arm_with_the_pedal_held_leaves_the_car_standing(mode: Mode) -> None:
+    op = _Operator(mode)
+    _drive(op)
     op.pair.op.estop()
     op.run(0.5, 0.5)
     stopped = op.run(5.0, None)  # the pedal released, the car brakes and stands
     assert abs(stopped[-1]) < 0.005
     op.run(0.3, 0.5)  # the pedal down again before the arm
-    op.arm()
-    after = op.run(1.5, 0.5)
-    assert op.pair.car.safety.armed  # precondition: the car took the arm
-    assert max(abs(v) for v in after) < 0.005, f"{mode.value}: {max(after):.4f} m/s after an arm"
+    _arm_and_hold(op, mode)
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_an_arm_after_the_cars_watchdog_latched_leaves_the_car_standing(mode: Mode) -> None:
+    op = _Operator(mode)
+    _drive(op)
+    car = op.pair.car
+    for _ in range(round(1.0 / PERIOD_S)):  # the link lost: no command reaches the car
+        op.browser.submit(0.5, 0.0, op.now)
+        op.pair.step()
+        op.pair.commands.clear()
+    assert car.safety.watchdog_tripped and not car.safety.armed  # precondition: latched
+    stopped = op.run(5.0, 0.5)  # the link back, the pedal still held; the car stands latched
+    assert op.pair.op.armed  # precondition: the station kept sending the pedal
+    assert abs(stopped[-1]) < 0.005
+    _arm_and_hold(op, mode)
