@@ -173,6 +173,15 @@ def test_a_frozen_vehicle_process_trips_the_watchdog_on_resume(
         assert s["vehicle_flags"]["watchdog_tripped"] and abs(s["y_r"][0]) < 0.02
         arm_and_wait(api)
         assert not state(api)["vehicle_flags"]["watchdog_tripped"]
+        # the pedal still down: the arm holds the input neutral, and the car, which received
+        # the pedal while latched, stays where it is
+        speeds = []
+        for _ in range(30):
+            s = state(api)
+            assert s["x_o"][0] == 0.0
+            speeds.append(abs(s["y_r"][0]))
+            time.sleep(0.05)
+        assert max(speeds) < 0.01, f"{max(speeds):.4f} m/s after the arm"
     finally:
         pedal.close()
 

@@ -60,8 +60,20 @@ def _signals(trace: Trace) -> dict[str, np.ndarray]:
     }
 
 
+def _tolerance(trace: Trace) -> float:
+    """``ENERGY_TOL`` times the largest power either port carried (at least 1 W): a balance is a
+    sum of products of that size, so its rounding grows with them. A reflecting port that the
+    tracking operator drives at zero delay rings at half the sampling rate, its ``y_o`` growing
+    to about 3.6e4 in 3 s (``b = 6``); its balance, lossless by algebra, then rounds to -5e-9."""
+    power = max(
+        float(np.abs(trace.x_o * trace.y_o).max()), float(np.abs(trace.x_r * trace.y_r).max())
+    )
+    return ENERGY_TOL * max(1.0, power)
+
+
 def _problems(o: CaseOutcome) -> list[str]:
     c = o.case
+    tol = _tolerance(o.trace)
     out = [
         f"{name} not finite at {int(np.argmax(~np.isfinite(v).reshape(len(v), -1).all(axis=1)))}"
         for name, v in _signals(o.trace).items()
@@ -74,15 +86,11 @@ def _problems(o: CaseOutcome) -> list[str]:
         "initial_energy": o.initial_energy,
     }
     out += [f"{k} = {v}" for k, v in energies.items() if not math.isfinite(v)]
-    if c.mode.uses_waves and o.vehicle_energy_min < -ENERGY_TOL:
+    if c.mode.uses_waves and o.vehicle_energy_min < -tol:
         out.append(f"the termination generated energy: {o.vehicle_energy_min:.3e}")
-    if (
-        c.mode.uses_waves
-        and o.operator_energy_min is not None
-        and o.operator_energy_min < -ENERGY_TOL
-    ):
+    if c.mode.uses_waves and o.operator_energy_min is not None and o.operator_energy_min < -tol:
         out.append(f"the operator port generated energy: {o.operator_energy_min:.3e}")
-    if c.guarded and c.mode.uses_waves and o.terminal_energy_min < -o.initial_energy - ENERGY_TOL:
+    if c.guarded and c.mode.uses_waves and o.terminal_energy_min < -o.initial_energy - tol:
         out.append(
             f"terminal energy {o.terminal_energy_min:.3e} below -E0 = {-o.initial_energy:.3e}"
         )
