@@ -129,3 +129,49 @@ def test_within_the_bound_any_lag_is_passive(lag: float) -> None:
     assert lag <= p.lag_bound_s()
     x = multisine(np.random.default_rng(3), 20.0, 1.5)
     assert energy_into_vehicle(p, x).min() >= -1e-9
+
+
+# the anti-windup against the car's rate limit
+
+
+def _servo_and_car(car: VehicleParams, x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """The law's servo and the car under the speed command ``x`` (n,): setpoints and speeds."""
+    rows = law.vehicle_rows(VehicleBatch.of([car]))
+    sp, integ, xr = np.zeros((1, 2)), np.zeros((1, 2)), np.zeros((1, 2))
+    speed, steer = np.zeros(1), np.zeros(1)
+    integrating = np.ones(1, dtype=bool)
+    setpoints, speeds = np.zeros(len(x)), np.zeros(len(x))
+    for n, command in enumerate(x):
+        xr[0, 0] = command
+        law.servo_plant_steps(sp, integ, speed, steer, xr, rows, integrating, dt)
+        setpoints[n], speeds[n] = sp[0, 0], speed[0]
+    return setpoints, speeds
+
+
+def test_a_clipped_dip_of_the_command_leaves_no_more_than_the_pi_integrated() -> None:
+    """At a standstill, ``x_r`` dips for 30 ms (six 5 ms steps, the car's ``x_r`` after an arm
+    whose predictor extrapolated a drop of its command) against the car's 10 m/s² rate limit
+    and comes back to zero. A PI's setpoint is then what it integrated, ``k_i ∫x_r dt``
+    (-0.013 m/s), or less where the limit's anti-windup emptied it: never forward, never more.
+    An integral set back to ``applied - k_p x`` without bounds kept ``k_p`` times the clipped
+    part of the dip and left +0.07 m/s: a forward motion after a backward command."""
+    dt = 0.005
+    car = VehicleParams(max_accel_mps2=10.0)
+    dip = [-0.034, -0.0346, -0.031, -0.0309, -0.0207, -0.0198]
+    x = np.zeros(600)
+    x[10:16] = dip
+    setpoints, _ = _servo_and_car(car, x, dt)
+    assert setpoints[10:16].min() < -0.05  # precondition: the limit clipped the dip
+    assert setpoints.max() <= 1e-12
+    integrated = car.servo_gain * -sum(dip) * dt
+    assert np.abs(setpoints[20:]).max() <= integrated + 1e-12
+
+
+def test_a_step_against_the_rate_limit_rises_as_fast_as_the_limit_allows() -> None:
+    """A step of the command against the rate limit: while the PI asks for more than the ramp,
+    the setpoint follows the ramp. An integral set back to ``applied - k_p x`` without bounds
+    went below zero there (``k_p x`` is most of the PI's output at the step), and the setpoint
+    fell behind the ramp (0.375 instead of 0.4 m/s after 0.1 s), to be integrated back."""
+    dt = 0.001
+    setpoints, _ = _servo_and_car(VehicleParams(max_accel_mps2=4.0), np.full(100, 0.25), dt)
+    np.testing.assert_allclose(setpoints, 4.0 * dt * np.arange(1, 101), rtol=1e-9)
