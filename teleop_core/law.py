@@ -1009,6 +1009,14 @@ def reset_predictor(st: VehicleLawState, i: int) -> None:
     st.moving[i] = False
 
 
+def reset_receiver(st: VehicleLawState, i: int) -> None:
+    """Forget everything element ``i`` kept of the waves it received: the predictor's history
+    and the wave filter's state (wave+filter), which then starts empty, as at the start (a new
+    owner, an arm). Emptying the filter only drops energy it held."""
+    reset_predictor(st, i)
+    st.filtered[i] = 0.0
+
+
 def resize_tank(level: Array, old_cap: Array, new_cap: Array) -> None:
     """A new tank capacity (the configured delay changed): a larger tank gets the difference
     (the allowance for the longer round trip, added to the documented initial energy), a

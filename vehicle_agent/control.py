@@ -25,8 +25,8 @@ rate and :mod:`vehicle_agent.agent` moves bytes between it and zenoh. One tick, 
 8. the backend applies the setpoints and returns the next measurement; at the status rate, the
    status.
 
-Arming (step 2) starts the predictor afresh: what the car received while not armed is not
-extrapolated into its first armed ticks.
+Arming (step 2) empties the law's memory of what the car received while not armed (the
+predictor's history, the wave filter's state), so none of it becomes motion after the arm.
 """
 
 from __future__ import annotations
@@ -50,6 +50,7 @@ from teleop_core.law import (
     refill,
     reset_guard,
     reset_predictor,
+    reset_receiver,
     resize_tank,
     set_back,
     vehicle_out,
@@ -572,7 +573,7 @@ class VehicleController:
         self.link.reset()
         self.phase.reset()
         reset_guard(self.law, 0, self._law_params.tank_cap[0] if self._law_params else 0.0)
-        reset_predictor(self.law, 0)
+        reset_receiver(self.law, 0)
 
     def _receive_control(self, msg: ControlMessage, now_s: float) -> None:
         claim = self.claims.get(msg.session)
@@ -680,11 +681,14 @@ class VehicleController:
         self.safety.command(cmd.armed_request, cmd.estop, cmd.arm_pulse, rel.sent_s, now_s)
         if self.safety.armed and not was_armed:
             self.servo.transfer()
-            # the predictor forgets the commands it received while the car was not armed: the
-            # car did not act on them, and a change between them and the first armed command
-            # (the station holds its input neutral after an arm) would be extrapolated into a
-            # motion nobody commanded
-            reset_predictor(self.law, 0)
+            # the law forgets the commands it received while the car was not armed (the
+            # predictor's history, the wave filter's state): the car did not act on them, and
+            # the servo's transfer at the arm would keep them as a setpoint. The station holds
+            # its input neutral after an arm; the predictor would extrapolate the change from
+            # the held pedal to neutral into a motion nobody commanded, and a filter still
+            # holding the pedal's wave left the servo's integral at -k_p times it, which drove
+            # the car backwards as the filter emptied
+            reset_receiver(self.law, 0)
         if was_armed and not self.safety.armed:
             self._start_braking()
 

@@ -9,9 +9,11 @@ neutral, and the car must stay where it is. Two latches:
 - the car's own watchdog (the link lost for a second): the station stays armed and keeps
   sending the held pedal, which the car receives while latched.
 
-Either way a car whose minimum-jerk predictor kept the commands it received before the arm
-would see the command drop to neutral with the arm, and the predictor's extrapolation of that
-drop would move the car by a few centimetres a second.
+Every mode. A car that kept what it received before the arm would move by itself after it: its
+minimum-jerk predictor would extrapolate the drop of the command to neutral (a few centimetres a
+second forward, ``wave+mj`` and ``wave+predictors``), and its wave filter (``wave+filter``),
+still holding the pedal's wave at the arm, would leave the servo's integral at ``-k_p`` times
+it (0.6 m/s backwards as the filter emptied).
 """
 
 from __future__ import annotations
@@ -58,7 +60,7 @@ class _Operator:
         self.pair.inputs.require_neutral()
 
 
-MODES = [Mode.WAVE_MJ, Mode.WAVE_PREDICTORS, Mode.WAVE, Mode.RAW]
+MODES = list(Mode)
 
 
 def _drive(op: _Operator) -> None:
@@ -72,7 +74,8 @@ def _arm_and_hold(op: _Operator, mode: Mode) -> None:
     op.arm()
     after = op.run(1.5, 0.5)
     assert op.pair.car.safety.armed  # precondition: the car took the arm
-    assert max(abs(v) for v in after) < 0.005, f"{mode.value}: {max(after):.4f} m/s after an arm"
+    worst = max(after, key=abs)
+    assert abs(worst) < 0.005, f"{mode.value}: {worst:.4f} m/s after an arm"
 
 
 @pytest.mark.parametrize("mode", MODES)
