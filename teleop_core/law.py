@@ -1519,10 +1519,7 @@ def compile_operator_step() -> None:
 
 def compile_vehicle_step() -> None:
     """Compile (or load from the cache) the live loop's step, :func:`vehicle_steps` over one
-    element (as :func:`compile_operator_step`), and :func:`set_back`, which the agent calls
-    from its tick where its limits change the servo's output: neither then compiles in the
-    loop."""
-    set_back(0.0, 0.0)
+    element (as :func:`compile_operator_step`)."""
     p = VehicleLawParams(
         b=np.ones((1, 2)),
         matched=np.ones(1, dtype=bool),
