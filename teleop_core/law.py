@@ -321,21 +321,6 @@ def _pi_out(
 
 
 @_jit
-def set_back(integ: float, back: float) -> float:  # pragma: no cover - compiled
-    """A PI servo's integral after a limit after it changed its output: ``back`` (the integral
-    that gives the applied output for this step's command, ``applied - k_p x``) bounded by
-    ``integ`` (the integral the PI holds) and by zero. The anti-windup may empty the integral's
-    store (``k_i z²/2``, the servo's storage) but neither fill it past what the commands
-    integrate to nor give it the other sign. Unbounded, it kept ``k_p x`` of a short command
-    the limit clipped: at a standstill a dip of ``x`` to -0.034 for 30 ms left +0.07 m/s of
-    setpoint once ``x`` was back at zero, which the matched port took seconds to bleed off (a
-    motion of the opposite sign to the command), and a step's start against the car's rate
-    limit left the integral below zero, to be integrated back (docs/math.md)."""
-    out: float = min(max(back, min(integ, 0.0)), max(integ, 0.0))
-    return out
-
-
-@_jit
 def _speed_servo(
     integ: float,
     before: float,
@@ -347,8 +332,8 @@ def _speed_servo(
 ) -> tuple[float, float]:  # pragma: no cover - compiled
     """The speed servo of vehicle ``i`` for command ``x``, from its integral and the setpoint it
     applied last step (``before``), without changing any state: the PI (or ``s = v_max x``)
-    clamped to ``±v_max``, then rate-limited to ``±ACCEL dt`` with the PI's integral set back
-    toward what was applied (:func:`set_back`). Returns the setpoint and the new integral."""
+    clamped to ``±v_max``, then rate-limited to ``±ACCEL dt`` with the PI's integral set back to
+    what was applied. Returns the setpoint and the new integral."""
     vmax = p[i, V_MAX]
     if integrating:
         s, integ = _pi_out(integ, x, p[i, K_P], p[i, K_I], vmax, dt)
@@ -359,7 +344,7 @@ def _speed_servo(
     if limited != s:
         s = limited
         if integrating:
-            integ = set_back(integ, limited - p[i, K_P] * x)
+            integ = limited - p[i, K_P] * x
     return s, integ
 
 
@@ -377,8 +362,8 @@ def _servo_row(
     """The servo of vehicle ``i``: the PI (matched wave modes, where eq. 8's port drives
     ``x_r -> 0`` at rest) or the proportional setpoint ``s = v_max x_r`` (raw and the
     reflecting encoder, DC-transparent by themselves), clamped to ``±v_max`` and ``±1``; the
-    speed setpoint then rate-limited to ``±ACCEL dt`` per step (the PI's integral set back
-    toward what was applied, :func:`set_back`, so it does not wind up against the limit)."""
+    speed setpoint then rate-limited to ``±ACCEL dt`` per step (the PI's integral set back to
+    what was applied, so it does not wind up against the limit)."""
     sp[i, 0], integ[i, 0] = _speed_servo(integ[i, 0], sp[i, 0], x0, p, i, integrating, dt)
     if integrating:
         sp[i, 1], integ[i, 1] = _pi_out(integ[i, 1], x1, p[i, K_P_S], p[i, K_S], 1.0, dt)

@@ -52,7 +52,6 @@ from teleop_core.law import (
     reset_predictor,
     reset_receiver,
     resize_tank,
-    set_back,
     vehicle_out,
     vehicle_rows,
     vehicle_state,
@@ -151,11 +150,6 @@ class Bumpless:
 
     def transfer(self) -> None:
         self._transfer = True
-
-    @property
-    def pending(self) -> bool:
-        """A transfer is due: the next :meth:`apply` holds the applied setpoint."""
-        return self._transfer
 
     def apply(self, before: Array, raw: Array, integrating: bool, dt: float) -> Array:
         """``before``: the applied setpoint of the last tick; ``raw``: the servo's new one.
@@ -740,9 +734,7 @@ class VehicleController:
         lim = self.cfg.limits
         full_steer = self.cfg.params.max_steer_rad
         prev_speed = self.applied[0]
-        transfer = False
         if self.safety.armed:
-            transfer = self.servo.pending
             sp = self.servo.apply(self._sp_before, self.law.setpoint[0], integrating, dt)
             speed = min(max(float(sp[0]), -lim.max_speed_mps), lim.max_speed_mps)
             step = lim.max_accel_mps2 * dt
@@ -760,20 +752,17 @@ class VehicleController:
             brake_dt = max(dt, self._brake_dt)
             speed = math.copysign(max(abs(prev_speed) - lim.decel_mps2 * brake_dt, 0.0), prev_speed)
             steer = steer_norm = 0.0
-        # the servo continues from what was applied: where a transfer, a limit, the brake or an
-        # offset changed its output, its integral is set back toward the value that gives the
-        # applied one for this tick's x_r (anti-windup by back-calculation). At a transfer
-        # exactly, so that the servo continues without a bump; after a limit or the brake only
-        # as far as the law's own set-back goes (``set_back``: it never fills the integral nor
-        # turns its sign); otherwise the integral is left exactly as the law made it
+        # the servo continues from what was applied: where a limit, the brake or an offset
+        # changed its output, its integral is set back so that it gives the applied value for
+        # this tick's x_r (anti-windup by back-calculation); otherwise it is left exactly as the
+        # law made it
         law = self.law
         x_r = law.command  # the command the servo acted on (before the port was damped)
         p = self.cfg.params
         for c, (applied, gain) in enumerate(((speed, p.servo_kp), (steer_norm, p.steer_kp))):
             if applied != law.setpoint[0, c]:
                 law.setpoint[0, c] = applied
-                back = applied - gain * x_r[0, c]
-                law.integral[0, c] = back if transfer else set_back(law.integral[0, c], back)
+                law.integral[0, c] = applied - gain * x_r[0, c]
         return speed, steer
 
     def _feedback(

@@ -184,7 +184,7 @@ def test_against_the_rate_limit_the_controlled_termination_is_passive(
 
 
 def test_without_the_controller_the_cascade_generates_energy() -> None:
-    """The same inputs, uncontrolled: the clamp alone (seed 20, ±3), the rate limit (seed 0, ±3)."""
+    """The same inputs, uncontrolled: the clamp alone (seed 20, ±3) and the rate limit."""
     p = VehicleParams()
     x = multisine(20, 20.0, 3.0)
     assert alone(p, p, x, controlled=False).energy.min() < -1e-3
@@ -192,7 +192,7 @@ def test_without_the_controller_the_cascade_generates_energy() -> None:
     assert controlled.energy.min() >= -TOL
     assert 0 < controlled.damped < 100  # a few steps through the clamp, not a damped run
     limited = VehicleParams(max_accel_mps2=5.0)
-    assert alone(limited, limited, multisine(0, 10.0, 3.0), controlled=False).energy.min() < -0.05
+    assert alone(limited, limited, multisine(0, 10.0, 1.0), controlled=False).energy.min() < -0.1
 
 
 @pytest.mark.parametrize("lag", [0.05, 0.2, 0.5])
