@@ -678,10 +678,10 @@ class VehicleController:
             # the law forgets the commands it received while the car was not armed (the
             # predictor's history, the wave filter's state): the car did not act on them, and
             # the servo's transfer at the arm would keep them as a setpoint. The station holds
-            # its input neutral after an arm; the predictor would extrapolate the change from
-            # the held pedal to neutral into a motion nobody commanded, and a filter still
-            # holding the pedal's wave left the servo's integral at -k_p times it, which drove
-            # the car backwards as the filter emptied
+            # its input neutral after an arm, so the predictor would extrapolate the change from
+            # a held pedal to neutral into a motion nobody commanded, and a filter still holding
+            # the pedal's wave would leave the servo's integral at -k_p times it, which drives
+            # the car backwards as the filter empties
             reset_receiver(self.law, 0)
         if was_armed and not self.safety.armed:
             self._start_braking()
