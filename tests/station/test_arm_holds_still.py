@@ -42,14 +42,17 @@ class _Operator:
     def now(self) -> float:
         return self.pair.n * PERIOD_S
 
-    def run(self, seconds: float, throttle: float | None) -> list[float]:
-        """Tick both for ``seconds`` with the pedal at ``throttle`` (None: no input); the car's
-        measured speed after each tick."""
+    def run(self, seconds: float, throttle: float | None, link: bool = True) -> list[float]:
+        """Tick both for ``seconds`` with the pedal at ``throttle`` (None: no input), the
+        station's commands reaching the car unless ``link`` is False; the car's measured speed
+        after each tick."""
         speeds = []
         for _ in range(round(seconds / PERIOD_S)):
             if throttle is not None:
                 self.browser.submit(throttle, 0.0, self.now)
             self.pair.step()
+            if not link:
+                self.pair.commands.clear()
             speeds.append(self.pair.car.measurement.speed_mps)
         return speeds
 
@@ -95,10 +98,7 @@ def test_an_arm_after_the_cars_watchdog_latched_leaves_the_car_standing(mode: Mo
     op = _Operator(mode)
     _drive(op)
     car = op.pair.car
-    for _ in range(round(1.0 / PERIOD_S)):  # the link lost: no command reaches the car
-        op.browser.submit(0.5, 0.0, op.now)
-        op.pair.step()
-        op.pair.commands.clear()
+    op.run(1.0, 0.5, link=False)  # the link lost: no command reaches the car
     assert car.safety.watchdog_tripped and not car.safety.armed  # precondition: latched
     stopped = op.run(5.0, 0.5)  # the link back, the pedal still held; the car stands latched
     assert op.pair.op.armed  # precondition: the station kept sending the pedal

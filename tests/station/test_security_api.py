@@ -181,8 +181,8 @@ def test_a_frozen_vehicle_process_trips_the_watchdog_on_resume(
             assert s["x_o"][0] == 0.0
             speeds.append(abs(s["y_r"][0]))
             time.sleep(0.05)
-        # the car may still be settling from its brake, but it must not speed up: before the
-        # car's predictor started afresh at the arm, it went from 0.001 to 0.006 m/s here
+        # the car may still be settling from its brake, but it must not speed up, as a car that
+        # extrapolated what it received while latched would
         assert max(speeds) < 0.01, f"{max(speeds):.4f} m/s after the arm"
         assert max(speeds) <= speeds[0] + 0.001, f"sped up after the arm: {speeds}"
     finally:
