@@ -737,7 +737,10 @@ class VehicleController:
         if self.safety.armed:
             sp = self.servo.apply(self._sp_before, self.law.setpoint[0], integrating, dt)
             speed = min(max(float(sp[0]), -lim.max_speed_mps), lim.max_speed_mps)
-            step = lim.max_accel_mps2 * dt
+            # per tick of the nominal period, as the law's servo limits it: over the real
+            # elapsed time this would clip an early tick's setpoint that the law's energy guard
+            # already accounted for, and set its integral back where the bench does not
+            step = lim.max_accel_mps2 * self.cfg.period_s
             speed = min(max(speed, prev_speed - step), prev_speed + step)
             steer_norm = float(sp[1])
             steer = steer_norm * full_steer

@@ -288,6 +288,22 @@ def test_limits_hold_whatever_the_command() -> None:
     assert min(t.steering_rad for t in ticks) == pytest.approx(-0.1)
 
 
+def test_the_rate_limit_is_the_laws_on_early_and_late_ticks() -> None:
+    """The agent's speed rate limit is the law's, per tick of the nominal period: a tick that
+    comes early (the phase lock, scheduling) applies the setpoint the law computed, and the
+    guard's account of it holds. Over the real elapsed time it would clip that setpoint."""
+    bench = Bench(max_accel_mps2=4.0)
+    bench.mode = Mode.RAW
+    bench.run(0.05, (0.0, 0.0), PULSE)
+    sp = []
+    for k in range(100):
+        bench.c.submit_command(bench.cmd((1.0, 0.0)), bench.now)
+        sp.append(bench.c.tick(bench.now).speed_setpoint_mps)
+        bench.now += DT * (0.8 if k % 2 else 1.2)
+    steps = np.diff(sp)
+    assert steps == pytest.approx(np.full(len(steps), 4.0 * DT), abs=1e-12)
+
+
 def test_limits_are_validated() -> None:
     with pytest.raises(ValueError, match="max_speed"):
         Limits(math.nan, -0.1, 0.1, 1.0, 1.0)
