@@ -38,6 +38,9 @@ from teleop_core.link import JITTER_TAIL_SIGMAS
 
 T = TypeVar("T")
 
+DRAW_BLOCK = 256
+"""Samples' random draws made at once (:meth:`LiveLink._draw`)."""
+
 
 @dataclass(frozen=True)
 class Released(Generic[T]):
@@ -113,6 +116,9 @@ class LiveLink(Generic[T]):
         """Delay given to the latest pushed sample, s (ramps toward ``delay_s``)."""
         self._last_sent_s: float | None = None
         self._rng = rng
+        self._z: list[float] = []
+        self._u: list[float] = []
+        self._k = 0
         self.capacity = capacity
         self.delay_s = self.jitter_s = self.loss = 0.0
         self.configure(delay_s, jitter_s, loss)
@@ -140,6 +146,20 @@ class LiveLink(Generic[T]):
         self.latest_seq = None
         self.effective_delay_s = None
         self._last_sent_s = None
+
+    def _draw(self) -> tuple[float, float]:
+        """The next sample's standard normal (jitter) and uniform (loss) draw. Every pushed
+        sample draws both, whatever the configuration, so a change of jitter or loss does not
+        shift the stream; they come ``DRAW_BLOCK`` at a time (normals, then uniforms), as the
+        bench's link draws them, since one draw through numpy's generator costs about as much
+        as a block of them."""
+        k = self._k
+        if k >= len(self._z):
+            self._z = self._rng.standard_normal(DRAW_BLOCK).tolist()
+            self._u = self._rng.random(DRAW_BLOCK).tolist()
+            k = 0
+        self._k = k + 1
+        return self._z[k], self._u[k]
 
     def _ramped_delay(self, sent_s: float) -> float:
         d = self.effective_delay_s
@@ -190,8 +210,8 @@ class LiveLink(Generic[T]):
         if self.latest_seq is not None and seq < self.latest_seq:
             c.stale += 1
             return False
-        z = float(self._rng.standard_normal())
-        lost = float(self._rng.random()) < self.loss
+        z, u = self._draw()
+        lost = u < self.loss
         if lost:
             c.lost += 1
             return False
