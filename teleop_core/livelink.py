@@ -29,7 +29,7 @@ from __future__ import annotations
 import heapq
 import math
 from dataclasses import dataclass
-from typing import Generic, TypeVar
+from typing import Generic, NamedTuple, TypeVar
 
 import numpy as np
 
@@ -42,11 +42,11 @@ DRAW_BLOCK = 256
 """Samples' random draws made at once (:meth:`LiveLink._draw`)."""
 
 
-@dataclass(frozen=True)
-class Released(Generic[T]):
+class Released(NamedTuple, Generic[T]):
     """A sample the emulator released: its sequence number, sender stamp on the receiver's clock
     (s), payload, the time it fell due (s, receiver clock; ``-inf`` for "at once") and the time
-    it reached the receiver (s, receiver clock)."""
+    it reached the receiver (s, receiver clock). A named tuple: both loops make one a tick, and
+    it builds in half the time of a frozen dataclass."""
 
     seq: int
     sent_s: float
@@ -253,6 +253,5 @@ class LiveLink(Generic[T]):
             return None
         self.latest_seq = best[1]
         self.counters.released += 1
-        return Released(
-            seq=best[1], sent_s=best[2], payload=best[4], due_s=best[0], arrived_s=best[3]
-        )
+        due_s, seq, sent_s, arrived_s, payload = best
+        return Released(seq, sent_s, payload, due_s, arrived_s)
