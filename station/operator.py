@@ -73,6 +73,8 @@ ZERO: Pair = (0.0, 0.0)
 CLOCK_STEP_TOLERANCE_S = 0.005
 """A clock-offset sample this far outside the estimate's bounds restarts the estimate, s (a
 vehicle that rebooted, or an injected clock step); far above the drift over the window."""
+_ARM_PULSE = CommandFlags.ARM | CommandFlags.ARM_PULSE
+"""The flags of an arming command (a flag union costs a microsecond: made once, not a tick)."""
 
 
 def live_tank(cfg: LiveConfig) -> Array:
@@ -516,13 +518,12 @@ class OperatorController:
         energy = out.energy
 
         with self._lock:
-            flags = CommandFlags.NONE
             if self._estop:
-                flags |= CommandFlags.ESTOP
+                flags = CommandFlags.ESTOP
             elif self._armed:
-                flags |= CommandFlags.ARM
-                if now_s <= self._arm_until:
-                    flags |= CommandFlags.ARM_PULSE
+                flags = _ARM_PULSE if now_s <= self._arm_until else CommandFlags.ARM
+            else:
+                flags = CommandFlags.NONE
             armed, estop = self._armed, self._estop
         cmd = unchecked(
             OperatorCommand,
