@@ -3,7 +3,7 @@
 The station's operator controller and the car's controller (sim backend) tick against each other
 in this process, with no zenoh and no REST server: each command and feedback goes through its
 real encoder, decoder and link emulator (zero delay), the station's input is the scripted
-maneuver operator, and the car is armed. Three phases of ``--ticks`` ticks each:
+maneuver operator, and the car is armed. Five phases of ``--ticks`` ticks each:
 
 1. **warm**: tick after tick, no pause, so the interpreter's and the law's working set stays in
    the CPU's caches;
@@ -16,12 +16,16 @@ maneuver operator, and the car is armed. Three phases of ``--ticks`` ticks each:
    each after a period's busy wait instead: what a tick would cost if its whole path from the
    received bytes to the published ones were one compiled call (a lower bound: the decode, the
    link emulation and the pack are not in it), and whether what the pause costs is the sleep
-   itself or the time the machine has to evict the step's code and data.
+   itself or the time the machine has to evict the step's code and data;
+5. **by part, paced**: the paced phase again with each part of each end's tick (the inbox, the
+   link emulator, the law, the message, the hand-off, what follows it) timed by a wrapper of
+   its own: where a paced tick's time goes (each wrapper adds its call's cost).
 
 Figures (``--json``, microseconds, p50/p90): per end, ``handoff`` (tick start -> the encoded
 bytes handed to the publisher: the live probes' ``*_handoff``), ``tick`` (the whole tick), for
 ``warm`` and ``paced``; ``law`` and ``call_floor`` per end; ``law_paced``: per end, the step
-``after_sleep_us`` and ``after_spin_us``. ``teleop-bench live`` measures the
+``after_sleep_us`` and ``after_spin_us``; ``pieces_paced``: per end, the phase's ``tick_us`` and
+per part its ``calls`` and time. ``teleop-bench live`` measures the
 same hand-off between two processes; this one separates what the code costs from what the
 machine adds (docs/performance.md).
 """
@@ -36,6 +40,7 @@ from typing import Any
 import numba
 import numpy as np
 
+import station.operator as operator_module
 from station.config import ConfigStore, LiveConfig
 from station.inputs.manager import InputManager
 from station.inputs.script import ScriptedInput, ScriptSpec
@@ -155,10 +160,11 @@ def _timed(obj: Any, attr: str, into: list[float]) -> Callable[[], None]:
     """Time every call of ``obj.attr`` into ``into``; returns the undo."""
     f = getattr(obj, attr)
 
-    def timed(*args: Any) -> None:
+    def timed(*args: Any, **kwargs: Any) -> Any:
         t = time.perf_counter()
-        f(*args)
+        out = f(*args, **kwargs)
         into.append(time.perf_counter() - t)
+        return out
 
     setattr(obj, attr, timed)
     return lambda: setattr(obj, attr, f)
@@ -178,6 +184,66 @@ def call_floor(args: tuple[Any, ...], calls: int = 5000) -> list[float]:
         empty(*args)
         out.append(time.perf_counter() - t)
     return out
+
+
+def _pieces(pair: Pair) -> dict[str, list[tuple[Any, str, str]]]:
+    """Per end, the parts of its tick that :func:`pieces_paced` times: ``(object, attribute,
+    name)``, in the order the tick calls them; the car's up to its send (which encodes and
+    hands over), then what it does after the hand-off."""
+    car, op = pair.car, pair.op
+    return {
+        "vehicle": [
+            (car, "_drain", "drain (decoded commands into the link emulator)"),
+            (car, "_hand_over", "hand-over check"),
+            (car.link, "release", "link release"),
+            (car, "_act_on", "act on the command (watchdog, arming)"),
+            (car.safety, "check", "safety check"),
+            (car, "_params", "law parameters"),
+            (car, "_step", "law step"),
+            (car, "_feedback", "build the feedback"),
+            (pair, "_send", "encode and hand over"),
+            (car, "_actuate", "after: servo limits"),
+            (car.backend, "apply", "after: backend"),
+        ],
+        "station": [
+            (op, "_drain", "drain (decoded feedback into the link emulator)"),
+            (op.back, "release", "link release"),
+            (op.inputs, "read", "read the input"),
+            (op, "_step", "law step"),
+            (operator_module, "encode", "encode the command"),
+            (op, "_snapshot", "after: snapshot"),
+        ],
+    }
+
+
+def pieces_paced(pair: Pair, ticks: int, period_s: float) -> dict[str, dict[str, Any]]:
+    """Each end's tick, paced as in the paced phase, with every part :func:`_pieces` names
+    timed on its own (a wrapper around it: each adds its own call's cost to the tick). Per
+    end: ``tick_us`` of these ticks and ``pieces``, per part its ``calls`` and time."""
+    parts = _pieces(pair)
+    times: dict[str, dict[str, list[float]]] = {
+        end: {name: [] for _, _, name in p} for end, p in parts.items()
+    }
+    undo = [
+        _timed(obj, attr, times[end][name]) for end, p in parts.items() for obj, attr, name in p
+    ]
+    pair.reset_samples()
+    try:
+        for _ in range(ticks):
+            time.sleep(period_s)
+            pair.step()
+    finally:
+        for u in reversed(undo):
+            u()
+    return {
+        end: {
+            "tick_us": _us(pair.tick[end]),
+            "pieces": {
+                name: {"calls": len(v), **(_us(v) if v else {})} for name, v in times[end].items()
+            },
+        }
+        for end in parts
+    }
 
 
 def measure(ticks: int, rate_hz: float) -> dict[str, Any]:
@@ -225,6 +291,7 @@ def measure(ticks: int, rate_hz: float) -> dict[str, Any]:
         end: {"after_sleep_us": _us(v[0]), "after_spin_us": _us(v[1])}
         for end, v in law_alone_paced(steps, ticks, period).items()
     }
+    fig["pieces_paced"] = pieces_paced(pair, ticks, period)
     return fig
 
 
@@ -269,6 +336,14 @@ def report(fig: dict[str, Any]) -> list[str]:
         lines.append(
             f"  {end:8s} law step alone p50 {lp['after_sleep_us']['p50']:5.1f} us after a "
             f"period's sleep, {lp['after_spin_us']['p50']:5.1f} us after a period's busy wait"
+        )
+    for end in ("station", "vehicle"):
+        pp = fig["pieces_paced"][end]
+        parts = ", ".join(
+            f"{name} {v['p50']:.1f}" for name, v in pp["pieces"].items() if v["calls"]
+        )
+        lines.append(
+            f"  {end:8s} paced, by part (p50, us; tick {pp['tick_us']['p50']:.1f}): {parts}"
         )
     return lines
 

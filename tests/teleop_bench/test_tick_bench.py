@@ -36,6 +36,13 @@ def test_a_short_run_drives_the_car_and_writes_every_figure(tmp_path: Path) -> N
         for after in ("after_sleep_us", "after_spin_us"):
             alone = fig["law_paced"][end][after]
             assert law["call_floor_us"]["p50"] < alone["p50"] <= alone["p90"]
+    # every part the breakdown names is still called once a tick (a renamed or moved part
+    # would show no calls, a part called twice twice the ticks), and is part of its tick
+    for end in ("station", "vehicle"):
+        pp = fig["pieces_paced"][end]
+        for name, part in pp["pieces"].items():
+            assert part["calls"] == TICKS, (end, name, part["calls"])
+            assert 0 < part["p50"] < pp["tick_us"]["p50"], (end, name)
 
 
 @pytest.mark.parametrize(
