@@ -37,6 +37,7 @@ from teleop_core.law import (
     compile_operator_step,
     entry_for,
     filter_gain,
+    first_pair,
     operator_out,
     operator_state,
     operator_steps,
@@ -100,10 +101,6 @@ def link_config(cfg: LiveConfig, vehicle_id: str, version: int) -> LinkConfig:
         steering_predictor=cfg.steering_predictor,
         tank=(float(tank[0]), float(tank[1])),
     )
-
-
-def _pair(a: Array) -> Pair:
-    return (float(a[0]), float(a[1]))
 
 
 @dataclass(frozen=True)
@@ -532,8 +529,8 @@ class OperatorController:
             seq=self.seq,
             stamp_s=stamp_s,
             clock_offset_s=offset or 0.0,
-            u_o=_pair(u_o[0]),
-            energy=_pair(energy[0]),
+            u_o=first_pair(u_o),
+            energy=first_pair(energy),
             mode=mode,
             encoder=cfg.encoder,
             b=cfg.b_pair,
@@ -603,11 +600,11 @@ class OperatorController:
         common = {
             "t": now_s,
             "tick": self.tick_count,
-            "x_o": _pair(x_o[0]),
-            "y_o": _pair(y_o[0]),
-            "u_o": _pair(u_o[0]),
-            "v_o": _pair(v_o[0]),
-            "yhat": _pair(yhat[0]),
+            "x_o": first_pair(x_o),
+            "y_o": first_pair(y_o),
+            "u_o": first_pair(u_o),
+            "v_o": first_pair(v_o),
+            "yhat": first_pair(yhat),
             "measured": measured,
             "armed": armed,
             "estop": estop,
@@ -616,12 +613,12 @@ class OperatorController:
             "input_connected": inp.connected,
             "input_warning": inp.warning,
             "torque": torque,
-            "dissipation_operator": _pair(law.dissipation[0]),
+            "dissipation_operator": first_pair(law.dissipation),
         }
         if fb is None:
             return Snapshot.of(
-                channel_energy=_pair(law.in_channel[0]),
-                terminal_energy=_pair(law.in_terminal[0]),
+                channel_energy=first_pair(law.in_channel),
+                terminal_energy=first_pair(law.in_terminal),
                 **common,
             )
         # the vehicle end's net power in, Σ(u_r² - v_r²)/2 dt, is known as of its latest feedback

@@ -1477,6 +1477,13 @@ def entry_for(dispatcher: Any, *args: Any) -> Callable[..., None]:
     return entry
 
 
+def first_pair(a: NDArray[np.float64]) -> tuple[float, float]:
+    """Element 0's two channels of a batch-1 array (``(1, 2)``, or its row) as Python floats:
+    what a live loop puts in its message. ``item`` reads them without making numpy scalars
+    first, in about half the time of ``float(a[0, c])``."""
+    return (a.item(0), a.item(1))
+
+
 def compile_operator_step() -> None:
     """Compile (or load from the cache) the live loop's step, :func:`operator_steps` over one
     element, so that the first tick does not wait for the compiler. The loop calls it rather

@@ -45,6 +45,7 @@ from teleop_core.law import (
     compile_vehicle_step,
     entry_for,
     filter_gain,
+    first_pair,
     predictor_codes,
     predictor_horizon_s,
     refill,
@@ -486,7 +487,7 @@ class VehicleController:
         energy = out.energy
         # the feedback carries the last measurement and this tick's port output, nothing the
         # actuation below changes: it can leave before the servo and the backend run
-        feedback = self._feedback(now_s, u_r[0], y_r[0], energy[0], mode, encoder)
+        feedback = self._feedback(now_s, u_r, y_r, energy, mode, encoder)
         self.seq += 1
         if send is not None:
             send(feedback)
@@ -787,9 +788,9 @@ class VehicleController:
             session=cmd.session if cmd is not None else 0,
             seq=self.seq,
             stamp_s=now_s + self.clock_offset_s,
-            u_r=(float(u_r[0]), float(u_r[1])),
-            y_r=(float(y_r[0]), float(y_r[1])),
-            energy=(float(energy[0]), float(energy[1])),
+            u_r=first_pair(u_r),
+            y_r=first_pair(y_r),
+            energy=first_pair(energy),
             ack_seq=cmd.seq if cmd is not None else 0,
             ack_stamp_s=cmd.stamp_s if cmd is not None else math.nan,
             forward_delay_s=self.forward_delay_s if self.forward_delay_s is not None else math.nan,
@@ -797,12 +798,12 @@ class VehicleController:
             encoder=encoder,
             config_version=self.link_config.version,
             flags=flags,
-            x_r=(float(law_out.x_r[0, 0]), float(law_out.x_r[0, 1])),
-            v_r=(float(law_out.v_r[0, 0]), float(law_out.v_r[0, 1])),
-            energy_received=(float(law.received[0, 0]), float(law.received[0, 1])),
-            energy_delivered=(float(law.delivered_total[0, 0]), float(law.delivered_total[0, 1])),
-            dissipation=(float(law.dissipation[0, 0]), float(law.dissipation[0, 1])),
-            termination=(float(law.termination[0, 0]), float(law.termination[0, 1])),
+            x_r=first_pair(law_out.x_r),
+            v_r=first_pair(law_out.v_r),
+            energy_received=first_pair(law.received),
+            energy_delivered=first_pair(law.delivered_total),
+            dissipation=first_pair(law.dissipation),
+            termination=first_pair(law.termination),
         )
 
     def status(self, now_s: float, seq: int) -> Status:
