@@ -295,11 +295,16 @@ SETTLING_COST_MAX = 0.10
 
 
 def claim_termination(outcomes: Sequence[CaseOutcome]) -> Claim:
-    """The vehicle termination is passive wherever the plant's lag is within the servo's
-    bound ``k_p / k_i``: the energy into it never goes negative."""
+    """The vehicle termination is passive: the energy into it never goes negative wherever the
+    plant's lag is within the servo's bound ``k_p / k_i`` (matched encoder), and the wave
+    energy its port took from the channel never goes negative in any wave case."""
     checks = []
     for o in outcomes:
         c = o.case
+        if o.port_energy_min is not None:
+            checks.append(
+                (o.port_energy_min >= -ENERGY_TOL, f"{c.name}: port {o.port_energy_min:.1e}")
+            )
         if not (c.mode.uses_waves and c.encoder is Encoder.MATCHED):
             continue
         if c.vehicle.time_constant_s > c.vehicle.lag_bound_s():
@@ -311,9 +316,10 @@ def claim_termination(outcomes: Sequence[CaseOutcome]) -> Claim:
     return Claim(
         "8",
         "beyond the paper: the vehicle termination (PI servo and car) is passive in every wave "
-        "case whose plant lag is within the servo's bound: vehicle_energy_min >= -1e-9",
+        "case whose plant lag is within the servo's bound: vehicle_energy_min >= -1e-9; and "
+        "as the channel sees it in every wave case: port_energy_min >= -1e-9",
         (not bad) if checks else None,
-        ("FAILED: " + "; ".join(bad)) if bad else f"{len(checks)} of {len(checks)} cases hold",
+        ("FAILED: " + "; ".join(bad)) if bad else f"{len(checks)} of {len(checks)} checks hold",
     )
 
 

@@ -43,6 +43,7 @@ def case_record(r: CaseResult) -> dict[str, Any]:
         "terminal_energy_min": o.terminal_energy_min,
         "port_dissipation_min": o.port_dissipation_min,
         "vehicle_energy_min": o.vehicle_energy_min,
+        "port_energy_min": o.port_energy_min,
         "operator_energy_min": o.operator_energy_min,
         "initial_energy": o.initial_energy,
         "prediction_rms": o.prediction_rms,

@@ -1331,19 +1331,27 @@ def vehicle_steps(
             st.termination[i, c] += st.prev_x[i, c] * (st.prev_y[i, c] + y) * 0.5 * dt
             y_port = y
             st.command[i, c] = x
-            if wave and not _surely_kept(
-                st.termination[i, c], c, x, y, st.setpoint[i, 0], p.servo, i, y_r, dt
-            ):
-                # the termination's passivity controller (MATH.md)
-                v_a, v_b, d_lo, d_hi = 0.0, 0.0, 0.0, 0.0
-                if c == 1:
-                    v_a, v_b, d_lo, d_hi = _steer_bounds(st, p, i, st.command[i, 0], y_r, dt)
-                least = _supply(
-                    c, x, y, st.integral[i, c], st.setpoint[i, c], p.servo, i, p.integrating[i],
-                    v_a, v_b, d_lo, d_hi, dt,
-                )  # fmt: skip
+            if wave:
+                # the termination's passivity controller (MATH.md): the car's balance over the
+                # coming period, and the balance of the waves the port has taken from the
+                # channel, which pairs each command with the measurement it was computed from
                 g = 0.5 / p.b[i, c] if p.matched[i] else 1.0 / p.b[i, c]
-                _, y_port = _termination_pc(st.termination[i, c], least, x, y, g, dt)
+                if not _surely_kept(
+                    st.termination[i, c], c, x, y, st.setpoint[i, 0], p.servo, i, y_r, dt
+                ):
+                    v_a, v_b, d_lo, d_hi = 0.0, 0.0, 0.0, 0.0
+                    if c == 1:
+                        v_a, v_b, d_lo, d_hi = _steer_bounds(st, p, i, st.command[i, 0], y_r, dt)
+                    least = _supply(
+                        c, x, y, st.integral[i, c], st.setpoint[i, c], p.servo, i,
+                        p.integrating[i], v_a, v_b, d_lo, d_hi, dt,
+                    )  # fmt: skip
+                    _, y_port = _termination_pc(st.termination[i, c], least, x, y, g, dt)
+                taken = st.delivered_total[i, c] - st.sent[i, c]
+                if taken + x * y * dt < 0.0:
+                    _, y_w = _termination_pc(taken, x * y * dt, x, y, g, dt)
+                    if abs(y_w - y) > abs(y_port - y):  # the stronger damper keeps both
+                        y_port = y_w
                 if y_port != y:  # the port is shown y' = y + α x_r, the damper's power its own
                     x, u = remote_port(v, y_port, p.b[i, c], p.matched[i])
                     st.termination[i, c] += x * (y_port - y) * dt

@@ -273,6 +273,10 @@ class CaseOutcome:
     vehicle_energy_min: float
     """Min over t of ``∫ x_r y_r dt`` of the speed channel: the energy into the vehicle
     termination (servo and car); ``>= 0`` for a passive one."""
+    port_energy_min: float | None
+    """Min over t and both channels of the wave energy the vehicle port took from the channel,
+    ``Σ (v_r² - u_r²)/2 dt``: the termination as the channel sees it, each command paired
+    with the measurement it was computed from (wave modes; ``>= 0`` for a passive one)."""
     operator_energy_min: float | None
     """Min over t of the operator port's own balance (its dissipation, both channels): ``>= 0``
     for a passive port (wave modes)."""
@@ -320,6 +324,7 @@ class Observed(NamedTuple):
     terminal_min: Array
     dissipation_min: Array
     vehicle_energy_min: Array
+    port_energy_min: Array
     operator_energy_min: Array
     y_o_speed: Array
     """``(B, T)`` the operator's speed feedback at every step."""
@@ -510,6 +515,7 @@ def _observe(
                 obs.dissipation_min[i, c], min(op.dissipation[i, c], veh.dissipation[i, c])
             )
             obs.vehicle_energy_min[i, c] = min(obs.vehicle_energy_min[i, c], veh.termination[i, c])
+            obs.port_energy_min[i, c] = min(obs.port_energy_min[i, c], out_te)
             obs.operator_energy_min[i, c] = min(obs.operator_energy_min[i, c], op.dissipation[i, c])
             vp = veho.v_pred[i, c]
             b = opp.b[i, c]
@@ -667,6 +673,7 @@ class ClosedLoop:
         every = max(1, round(PLOT_PERIOD_S / dt))
         z2 = np.zeros((B, 2))
         self.obs = Observed(
+            z2.copy(),
             z2.copy(),
             z2.copy(),
             z2.copy(),
@@ -865,6 +872,7 @@ def outcomes_of(loop: ClosedLoop, n_steps: IntArray) -> list[CaseOutcome]:
                 terminal_energy_min=float(obs.terminal_min[i].min()),
                 port_dissipation_min=float(obs.dissipation_min[i].min()) if wave else None,
                 vehicle_energy_min=float(obs.vehicle_energy_min[i, 0]),
+                port_energy_min=float(obs.port_energy_min[i].min()) if wave else None,
                 operator_energy_min=float(obs.operator_energy_min[i].min()) if wave else None,
                 initial_energy=2.0 * float(c.tank_capacity().sum()) if wave and c.guarded else 0.0,
                 prediction_rms=float(np.sqrt(obs.err_sq[i] / n_i)) if maneuver else None,

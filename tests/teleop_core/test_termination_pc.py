@@ -27,8 +27,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from teleop_core import law
-from teleop_core.modes import Mode
-from teleop_core.sim import ClosedLoop, SimCase
+from teleop_core.modes import Encoder, Mode
+from teleop_core.sim import PLOT_KEYS, ClosedLoop, SimCase
 from teleop_core.vehicle import VehicleBatch, VehicleParams
 
 DT = 0.001
@@ -127,8 +127,9 @@ def through_the_port(
     from its setpoints (as the bench does). Asserts at every step, on both channels, that the
     law's termination balance equals the one recomputed from the step's outputs (the trapezoid
     of the measured response plus ``x_r (y'_r - y_r) dt``, ``y'`` the response the port was
-    shown, recovered from its wave ``u_r``) and that the port still dissipates. The run's
-    energy and setpoints are those of ``channel``."""
+    shown, recovered from its wave ``u_r``), that the port still dissipates, and that the wave
+    energy the port took, ``Σ (v_r² - u_r²)/2 dt``, never goes below zero. The run's energy
+    and setpoints are those of ``channel``."""
     b = 7.5
     p = law_params(car, b, matched)
     rows = p.servo
@@ -137,7 +138,7 @@ def through_the_port(
     new, zero = np.ones(1, dtype=bool), np.zeros((1, 2))
     energy, setpoints = np.zeros(len(waves)), np.zeros(len(waves))
     commands, speeds = np.zeros((len(waves), 2)), np.zeros(len(waves))
-    mine, prev_x, prev_y = np.zeros(2), np.zeros(2), np.zeros(2)
+    mine, prev_x, prev_y, taken = np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2)
     for n, vn in enumerate(waves):
         y[0, 0] = speed[0]
         y[0, 1] = speed[0] * math.tan(steer[0]) / car.wheelbase_m
@@ -149,6 +150,8 @@ def through_the_port(
             prev_x[c], prev_y[c] = x, y[0, c]
             assert st_.termination[0, c] == pytest.approx(mine[c], abs=1e-9)
             assert st_.dissipation[0, c] >= -TOL
+            taken[c] += 0.5 * (v * v - u * u) * DT
+            assert taken[c] >= -TOL
         law.plant_steps(
             speed, steer, st_.setpoint[:, 0].copy(), st_.setpoint[:, 1] * car.max_steer_rad,
             rows, DT,
@@ -237,6 +240,29 @@ def test_the_law_through_the_clamp_and_the_port_reflecting_the_wave() -> None:
     run = through_the_port(car, multisine(11, 8.0, 30.0))
     assert run.saturated(car.v_max)
     assert run.energy.min() >= -TOL
+
+
+# the balance the channel sees
+
+
+def test_the_reflecting_port_gives_back_no_more_than_it_took_at_zero_delay() -> None:
+    """The car's balance pairs each held command with the response over its period (the
+    trapezoid) and is passive; the port pairs each command with the measurement it was
+    computed from, one sample older than the response to it. At zero delay the reflecting
+    encoder's loop (the operator's port reflects the returned wave whole) then has a mode at
+    the sampling's Nyquist frequency in which that pairing generates energy: without the
+    controller's second balance the waves grew without bound (the port's balance -0.37 after
+    12 s, the operator shown +-180 m/s) while the car's stayed at +0.72."""
+    case = SimCase("r", mode=Mode.WAVE, encoder=Encoder.REFLECTING, delay_s=0.0, duration_s=20.0)
+    loop = ClosedLoop([case])
+    loop.run()
+    assert loop.obs.port_energy_min[0].min() >= -TOL
+    assert loop.obs.vehicle_energy_min[0].min() >= -TOL
+    assert loop.veh.damped[0, 0] > 0
+    # the waves stop growing once the operator's energy is spent (they grew linearly before)
+    shown = np.abs(loop.obs.plots[0, PLOT_KEYS.index("y_o"), :, 0])
+    half = len(shown) // 2
+    assert shown[-len(shown) // 4 :].max() <= 1.01 * shown[half : -len(shown) // 4].max()
 
 
 # the steering channel: its response is the yaw rate v tan(δ) / L
