@@ -78,15 +78,26 @@ _ARM_PULSE = CommandFlags.ARM | CommandFlags.ARM_PULSE
 """The flags of an arming command (a flag union costs a microsecond: made once, not a tick)."""
 
 
-def live_tank(cfg: LiveConfig) -> Array:
-    """The energy tank's capacity per channel for a configuration (both ends use it)."""
-    return tank_capacity(np.array(cfg.b_pair), cfg.delay_s + cfg.back_delay_s)
+def live_pedal(cfg: LiveConfig, v_max: float) -> Array:
+    """``(1, 2)`` the device command's scale into the port's command for a configuration and
+    the station's model of the car (:func:`teleop_core.law.pedal_scale`)."""
+    wave, matched = cfg.mode.uses_waves, cfg.encoder is Encoder.MATCHED
+    return pedal_scale(np.array([cfg.b_pair]), v_max, [wave], [matched], [False])
 
 
-def link_config(cfg: LiveConfig, vehicle_id: str, version: int) -> LinkConfig:
+def live_tank(cfg: LiveConfig, v_max: float) -> Array:
+    """The energy tank's capacity per channel for a configuration and the station's model's
+    ``v_max`` (both ends use it)."""
+    return tank_capacity(
+        np.array(cfg.b_pair), cfg.delay_s + cfg.back_delay_s, live_pedal(cfg, v_max)[0]
+    )
+
+
+def link_config(cfg: LiveConfig, vehicle_id: str, version: int, v_max: float) -> LinkConfig:
     """What the car is told of a configuration (its forward link, mode, encoder, ``b``, the
-    passivity layer with its tank, the predictors), at configuration ``version``."""
-    tank = live_tank(cfg)
+    passivity layer with its tank, the predictors), at configuration ``version``; ``v_max``
+    is the station's model's (it sizes the tank)."""
+    tank = live_tank(cfg, v_max)
     return LinkConfig(
         vehicle_id=vehicle_id,
         version=version,
@@ -397,14 +408,14 @@ class OperatorController:
             wave=np.array([wave]),
             smith=np.array([cfg.mode.uses_smith]),
             guard=np.array([cfg.energy_guard and wave]),
-            tank_cap=live_tank(cfg)[None, :],
+            tank_cap=live_tank(cfg, self.model.v_max)[None, :],
             tdpa=np.array([cfg.mode.uses_tdpa]),
             filter_alpha=filter_gain(
                 [cfg.mode.uses_wave_filter], [params.WAVE_FILTER_HZ.default], self.period_s
             ),
             model=vehicle_rows(VehicleBatch.of([self.model])),
             model_integrating=np.array([matched and wave]),
-            pedal=pedal_scale(np.array([cfg.b_pair]), self.model.v_max, [wave], [matched], [False]),
+            pedal=live_pedal(cfg, self.model.v_max),
         )
 
     def _bind(self) -> Callable[..., None]:

@@ -355,7 +355,9 @@ class StationRuntime:
         self.perf.loop.tick(now, end)
 
     def link_config(self) -> LinkConfig:
-        return link_config(self.store.current, self.vehicle_id, self.store.version)
+        return link_config(
+            self.store.current, self.vehicle_id, self.store.version, self.controller.model.v_max
+        )
 
     def _on_config(self, old: LiveConfig, new: LiveConfig, source: str) -> None:
         self._config_dirty = True

@@ -32,6 +32,7 @@ from teleop_core.link import JITTER_TAIL_SIGMAS
 from teleop_core.modes import Mode, Predictor
 from teleop_core.predictors import profile
 from teleop_core.vehicle import VehicleBatch
+from teleop_core.waves import wave_from_command
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -608,6 +609,18 @@ def pedal_scale(
     return scale
 
 
+def predictor_range(
+    b: ArrayLike, v_max: ArrayLike, wave: ArrayLike, matched: ArrayLike, coupled: ArrayLike
+) -> Array:
+    """``(B, 2)`` :attr:`VehicleLawParams.scale`: the full command in wave units, that is the
+    full pedal through :func:`pedal_scale` (``v_max / b`` on the speed channel of the matched
+    wave modes) and the port's encoding. The vehicle-side predictors clamp their prediction to
+    it, the minimum-jerk fit bounds a movement's end point by it and measures rest against it:
+    a range of one command unit instead would cap the car at ``b`` m/s wherever ``b < v_max``."""
+    pedal = pedal_scale(b, v_max, wave, matched, coupled)
+    return wave_from_command(pedal, b, np.asarray(matched, dtype=bool)[:, None])
+
+
 def operator_state(batch: int, history_steps: int, tank_full: float = 0.0) -> OperatorState:
     """A zero state; ``history_steps`` sizes the Smith history (the longest round trip / dt);
     the energy tank starts at ``tank_full``."""
@@ -846,7 +859,8 @@ class VehicleLawParams(NamedTuple):
     horizon_cap_s: Array
     """``(B,)`` the predictor's longest horizon, s."""
     scale: Array
-    """``(B, 2)`` the predicted wave's range (full command in wave units)."""
+    """``(B, 2)`` the predicted wave's range: the full command in wave units
+    (:func:`predictor_range`)."""
     servo: Array
     """``(B, 7)`` the vehicle's servo rows (:func:`vehicle_rows`)."""
     integrating: BoolArray

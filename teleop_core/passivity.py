@@ -28,11 +28,14 @@ def guard_by_default(mode: Mode) -> bool:
     return mode.uses_smith or mode.uses_vehicle_predictor
 
 
-def tank_capacity(b: ArrayLike, round_trip_s: ArrayLike) -> NDArray[np.float64]:
+def tank_capacity(b: ArrayLike, round_trip_s: ArrayLike, pedal: ArrayLike) -> NDArray[np.float64]:
     """Capacity (= initial level) per channel: the matched wave's power at
-    :data:`TANK_COMMAND`, ``b x²/4``, over the round trip plus :data:`TANK_MARGIN_S`.
-    ``b`` ``(..., 2)``, ``round_trip_s`` ``(...)``."""
+    :data:`TANK_COMMAND` of the device, ``b (TANK_COMMAND p)²/4`` with ``p`` the device
+    command's scale into the port's command (``pedal``, :func:`teleop_core.law.pedal_scale`:
+    ``v_max / b`` on the speed channel of the matched wave modes), over the round trip plus
+    :data:`TANK_MARGIN_S`. ``b`` and ``pedal`` ``(..., 2)``, ``round_trip_s`` ``(...)``."""
     b = np.asarray(b, dtype=np.float64)
+    x = TANK_COMMAND * np.asarray(pedal, dtype=np.float64)
     rtt = np.asarray(round_trip_s, dtype=np.float64)[..., None]
-    cap: NDArray[np.float64] = b * TANK_COMMAND**2 / 4.0 * (rtt + TANK_MARGIN_S)
+    cap: NDArray[np.float64] = b * x**2 / 4.0 * (rtt + TANK_MARGIN_S)
     return cap

@@ -44,6 +44,7 @@ from teleop_core.law import (
     plant_row,
     predictor_codes,
     predictor_horizon_s,
+    predictor_range,
     resize_tank,
     smith_history_steps,
     smith_settle,
@@ -72,7 +73,6 @@ from teleop_core.passivity import guard_by_default, tank_capacity
 from teleop_core.seen import SeenState, seen_row, seen_state
 from teleop_core.track import load_track, start_pose
 from teleop_core.vehicle import VehicleBatch, VehicleParams
-from teleop_core.waves import wave_from_command
 from teleop_core.world import pose_euler_row
 
 if TYPE_CHECKING:
@@ -221,9 +221,10 @@ class SimCase:
             return np.zeros(2)
         if self.tank is not None:
             return np.full(2, self.tank)
-        return tank_capacity(
-            np.array([self.b, self.b_steering]), self.max_delay_s + self.max_back_delay_s
-        )
+        b = np.array([[self.b, self.b_steering]])
+        wave, matched = self.mode.uses_waves, self.encoder is Encoder.MATCHED
+        pedal = pedal_scale(b, self.model.v_max, [wave], [matched], [self.pedal_coupled])
+        return tank_capacity(b[0], self.max_delay_s + self.max_back_delay_s, pedal[0])
 
     @property
     def back_delay_s(self) -> float:
@@ -661,7 +662,13 @@ class ClosedLoop:
                 dtype=np.int64,
             ).reshape(B, 2),
             horizon_cap_s=predictor_horizon_s(d_f, jitter, dt),
-            scale=wave_from_command(1.0, self.b, matched[:, None]),
+            scale=predictor_range(
+                self.b,
+                col([c.vehicle.v_max for c in cases]),
+                wave,
+                matched,
+                col([c.pedal_coupled for c in cases]),
+            ),
             servo=self.plant_rows,
             integrating=integrating,
         )
@@ -743,7 +750,7 @@ class ClosedLoop:
         )
         # a tank sized for the round trip follows it (a full tank keeps what fits)
         sized = self._tank_auto[:, None] & (self.op_params.tank_cap > 0)
-        cap = tank_capacity(self.b, self.fwd.delay_s + self.back.delay_s)
+        cap = tank_capacity(self.b, self.fwd.delay_s + self.back.delay_s, self.op_params.pedal)
         for p, st in ((self.op_params, self.op), (self.veh_params, self.veh)):
             new = np.where(sized, cap, p.tank_cap)
             resize_tank(st.tank, p.tank_cap, new)

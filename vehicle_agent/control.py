@@ -48,6 +48,7 @@ from teleop_core.law import (
     first_pair,
     predictor_codes,
     predictor_horizon_s,
+    predictor_range,
     refill,
     reset_guard,
     reset_predictor,
@@ -63,7 +64,6 @@ from teleop_core.modes import Encoder, Mode, Predictor
 from teleop_core.params import WAVE_FILTER_HZ
 from teleop_core.phaselock import PhaseLock
 from teleop_core.vehicle import VehicleBatch, VehicleParams
-from teleop_core.waves import wave_from_command
 from teleop_core.wire import (
     DROP_REASONS,
     ControlMessage,
@@ -398,7 +398,7 @@ class VehicleController:
             horizon_cap_s=predictor_horizon_s(
                 np.array([lc.delay_s]), np.array([lc.jitter_s]), self.cfg.period_s
             ),
-            scale=wave_from_command(1.0, b_row, matched),
+            scale=predictor_range(b_row, self.cfg.params.v_max, [wave], [matched], [False]),
             servo=self._servo_rows,
             integrating=np.array([matched and wave]),
         )

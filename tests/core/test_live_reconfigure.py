@@ -76,7 +76,7 @@ def test_random_reconfiguration_while_driving_stays_finite_and_within_limits(
             continue
         ran += ticks
         version += 1
-        pair.car.submit_config(link_config(cfg, "car0", version).to_json())
+        pair.car.submit_config(link_config(cfg, "car0", version, pair.op.model.v_max).to_json())
         for _ in range(ticks):
             pair.step()
             for data in pair.commands:  # this tick's command, delivered on the next

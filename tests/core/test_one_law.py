@@ -313,7 +313,7 @@ def tank(c: SimCase, delay: float) -> tuple[float, float]:
     """The vehicle's tank capacity as the station would send it for a delay (both ways)."""
     if not c.guarded:
         return (0.0, 0.0)
-    cap = live_tank(live_config(c, delay))
+    cap = live_tank(live_config(c, delay), c.model.v_max)
     return (float(cap[0]), float(cap[1]))
 
 

@@ -101,6 +101,46 @@ def test_wave_is_transparent_at_dc_and_b_no_longer_sets_the_pedal_gain() -> None
     assert out[2].vehicle.final == pytest.approx(4.0, rel=1e-3)
 
 
+@pytest.mark.parametrize("mode", [Mode.WAVE_MJ, Mode.WAVE_PREDICTORS])
+@pytest.mark.parametrize("scenario", ["step", "tracking"])
+def test_the_car_side_predictors_range_is_the_full_pedal_at_any_b(
+    mode: Mode, scenario: str
+) -> None:
+    """The vehicle-side predictors clamp their prediction to the full command in wave units.
+    With ``b`` decoupled from the pedal that is ``sqrt(b/2) v_max / b`` on the speed channel;
+    one command unit (``sqrt(b/2)``) capped the car at ``b`` m/s wherever ``b < v_max`` (1 and
+    2 m/s here, against 3.75)."""
+    cases = [
+        SimCase(
+            f"b{b}", scenario=scenario, mode=mode, b=b, delay_s=0.25, duration_s=15.0, dt_s=0.002
+        )
+        for b in (1.0, 2.0, 10.0)
+    ]
+    for c, o in zip(cases, simulate(cases), strict=True):
+        assert o.vehicle.final == pytest.approx(3.75, rel=1e-3), c.name
+        assert o.vehicle.settled, c.name
+
+
+def test_the_energy_tank_holds_the_wave_of_half_pedal_at_any_b() -> None:
+    """The tank's capacity is the wave power of half pedal over the round trip, the pedal's
+    scale into the port included: ``b (p v_max / (2 b))²/4``. Sized for half a command unit
+    instead it was 56 times too small at ``b = 1``, and with 20 ms of jitter the guarded loop
+    drained it and the car stalled at rest (at 3.6 m/s with ``b = 2``)."""
+    kw = dict(scenario="tracking", delay_s=0.25, jitter_s=0.02, duration_s=20.0, dt_s=0.002)
+    cases = [
+        SimCase(f"{m.value}-b{b}", mode=m, b=b, energy_guard=True, **kw)  # type: ignore[arg-type]
+        for m in (Mode.WAVE, Mode.WAVE_PREDICTORS)
+        for b in (1.0, 2.0)
+    ]
+    for c, o in zip(cases, simulate(cases), strict=True):
+        half = 0.5 * c.model.v_max / c.b
+        rtt = 2 * c.delay_s
+        assert c.tank_capacity()[0] == pytest.approx(c.b * half**2 / 4 * (rtt + 0.1))
+        assert o.vehicle.settled, c.name
+        assert o.vehicle.final == pytest.approx(3.75, rel=2e-3), c.name
+        assert o.terminal_energy_min >= -o.initial_energy
+
+
 def test_case_alone_equals_case_in_a_batch() -> None:
     c = SimCase(
         "j",
