@@ -626,6 +626,11 @@ class ClosedLoop:
             [c.mode.uses_wave_filter for c in cases], [c.filter_hz for c in cases], dt
         )
         self._tank_auto = col([c.passivity == "tank" and c.tank is None for c in cases])
+        # the full pedal's scale: the station's model of the car for the operator's wave, the
+        # car's own v_max for what the car-side predictors may predict
+        coupled = col([c.pedal_coupled for c in cases])
+        v_model = col([c.model.v_max for c in cases], dtype=np.float64)
+        v_car = col([c.vehicle.v_max for c in cases], dtype=np.float64)
         self.op_params = OperatorParams(
             b=self.b,
             matched=matched,
@@ -637,13 +642,7 @@ class ClosedLoop:
             tdpa=tdpa,
             model=vehicle_rows(VehicleBatch.of([c.model for c in cases])),
             model_integrating=integrating,
-            pedal=pedal_scale(
-                self.b,
-                col([c.model.v_max for c in cases]),
-                wave,
-                matched,
-                col([c.pedal_coupled for c in cases]),
-            ),
+            pedal=pedal_scale(self.b, v_model, wave, matched, coupled),
         )
         history = smith_history_steps(float((d_f + d_b).max()), float(jitter.max()), dt)
         self.op = operator_state(B, history)
@@ -662,13 +661,7 @@ class ClosedLoop:
                 dtype=np.int64,
             ).reshape(B, 2),
             horizon_cap_s=predictor_horizon_s(d_f, jitter, dt),
-            scale=predictor_range(
-                self.b,
-                col([c.vehicle.v_max for c in cases]),
-                wave,
-                matched,
-                col([c.pedal_coupled for c in cases]),
-            ),
+            scale=predictor_range(self.b, v_car, wave, matched, coupled),
             servo=self.plant_rows,
             integrating=integrating,
         )
