@@ -21,6 +21,7 @@ class ResponseMetrics:
     """Earliest t after which ``|y - final| <= 2%·|final|`` for the rest of the run; None when
     not settled."""
     overshoot_pct: float
+    """How far the response went past ``final`` in the target's direction, % of ``|final|``."""
     steady_state_error_pct: float
     iae: float
     """∫|y - target| dt."""
@@ -48,7 +49,10 @@ def response_metrics(y: ArrayLike, dt: float, target: float) -> ResponseMetrics:
     if settled:
         outside = np.flatnonzero(np.abs(y - final) > 0.02 * mag)
         settling = 0.0 if outside.size == 0 else float((outside[-1] + 1) * dt)
-    overshoot = (float(np.max(y)) - final) / mag * 100.0 if mag > 0 else math.inf
+    # past the final value in the target's direction: for a positive target BENCH.md's
+    # (max y - final)/|final|, for a negative one (a reverse step) its mirror image
+    sign = 1.0 if target > 0 else -1.0
+    overshoot = (float(np.max(sign * y)) - sign * final) / mag * 100.0 if mag > 0 else math.inf
     sse = abs(final - target) / abs(target) * 100.0
     iae = float(np.sum(np.abs(y - target)) * dt)
     return ResponseMetrics(final, settled, settling, overshoot, sse, iae)

@@ -29,6 +29,22 @@ def test_first_order_metrics() -> None:
     assert m.iae == pytest.approx(2.0 * tau, rel=1e-2)
 
 
+def test_a_reverse_step_overshoots_only_past_its_target() -> None:
+    """A negative target mirrors the positive one: a first-order response to -2 does not
+    overshoot (the literal ``max y - final`` would call its start at 0 an overshoot of 100%),
+    and one that passes -2 overshoots as its mirror image passing +2 does."""
+    dt, tau = 0.001, 0.5
+    t = np.arange(round(10 / dt)) * dt
+    y = 2.0 * (1 - np.exp(-t / tau))
+    up, down = response_metrics(y, dt, 2.0), response_metrics(-y, dt, -2.0)
+    assert down.overshoot_pct == pytest.approx(up.overshoot_pct, abs=1e-9)
+    assert down.overshoot_pct == pytest.approx(0.0, abs=1e-6)
+    past = -y - 0.2 * np.exp(-(((t - 3.0) / 0.3) ** 2))  # passes -2 by about 0.195
+    over = response_metrics(past, dt, -2.0).overshoot_pct
+    assert over == pytest.approx(response_metrics(-past, dt, 2.0).overshoot_pct, abs=1e-9)
+    assert over == pytest.approx((-past.min() - 2.0) / 2.0 * 100.0, rel=1e-6)
+
+
 def test_oscillation_is_not_settled() -> None:
     dt = 0.001
     t = np.arange(round(10 / dt)) * dt
