@@ -149,6 +149,11 @@ class Snapshot:
     vehicle_termination: Pair = ZERO
     """``∫ x_r y_r dt``: the energy into the vehicle termination (servo and car), as of the
     latest feedback; never negative for a passive one (speed channel, docs/math.md)."""
+    vehicle_port: Pair = ZERO
+    """``Σ (v_r² - u_r²)/2 dt``: the wave energy the vehicle's port took from the channel, as
+    of the latest feedback (its delivered energy less its sent); the termination as the
+    channel sees it, never negative (docs/math.md, "The balance the channel sees"); zeros in
+    raw modes."""
     measured: Measured = field(default_factory=Measured)
     armed: bool = False
     estop: bool = False
@@ -196,6 +201,7 @@ class Snapshot:
                 "dissipation_vehicle": list(self.dissipation_vehicle),
                 "operator_port": list(self.dissipation_operator),
                 "vehicle_termination": list(self.vehicle_termination),
+                "vehicle_port": list(self.vehicle_port),
             },
             "measured": {
                 "delay_forward_s": m.delay_forward_s,
@@ -649,6 +655,11 @@ class OperatorController:
             ),
             dissipation_vehicle=fb.dissipation,
             vehicle_termination=fb.termination,
+            vehicle_port=(
+                (fb.energy_delivered[0] - sent0, fb.energy_delivered[1] - sent1)
+                if fb.mode.uses_waves
+                else ZERO
+            ),
             vehicle_armed=fb.armed,
             vehicle_estop=fb.estop,
             vehicle_watchdog=fb.watchdog_tripped,

@@ -123,6 +123,10 @@ SIGNAL_GROUPS: Final[dict[str, dict[str, Any]]] = {
             "terminal": _pair("energy exchanged at the port terminals"),
             "dissipation_operator": _pair("cumulative dissipation of the operator port"),
             "dissipation_vehicle": _pair("cumulative dissipation of the vehicle port"),
+            "vehicle_termination": _pair(
+                "energy into the vehicle termination, integral x_r y_r dt"
+            ),
+            "vehicle_port": _pair("wave energy the vehicle port took from the channel"),
         },
     ),
     "/link": _group(

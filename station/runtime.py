@@ -827,6 +827,7 @@ def snapshot_messages(s: Snapshot) -> list[tuple[str, dict[str, Any]]]:
                 "dissipation_operator": list(s.dissipation_operator),
                 "dissipation_vehicle": list(s.dissipation_vehicle),
                 "vehicle_termination": list(s.vehicle_termination),
+                "vehicle_port": list(s.vehicle_port),
             },
         ),
         (

@@ -1,8 +1,9 @@
 """The viser live view (started by the station's lifespan): what the link is doing, as it does it.
 
 - uPlot plots over a rolling 20 s window, redrawn 25 times a second while a browser watches:
-  power variables ``x_o, y_o, x_r, y_r``; wave variables ``u_o, v_o, u_r, v_r``; channel energy
-  and both ports' dissipation; measured forward and back delay. A selector picks the channel
+  power variables ``x_o, y_o, x_r, y_r``; wave variables ``u_o, v_o, u_r, v_r``; channel energy,
+  both ports' dissipation, the energy into the car and the wave energy its port took; measured
+  forward and back delay. A selector picks the channel
   (speed/steering).
 - 3D: the car's pose integrated from its measured speed and yaw rate on a grid and, with the
   Smith predictor on, a ghost at the pose the operator's prediction implies. When the car
@@ -58,16 +59,16 @@ FOLLOW_EVERY = 5
 CHANNELS = ("speed", "steering")
 SIGNALS = (
     "x_o", "y_o", "x_r", "y_r", "u_o", "v_o", "u_r", "v_r", "channel", "diss_o", "diss_r",
-    "term_r",
+    "term_r", "port_r",
 )  # fmt: skip
-COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e")
+COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd")
 PLOTS = (
     ("power", "power variables", ("x_o", "y_o", "x_r", "y_r")),
     ("waves", "wave variables", ("u_o", "v_o", "u_r", "v_r")),
     (
         "energy",
-        "channel energy, port dissipation, energy into the car",
-        ("E_c", "D operator", "D vehicle", "E vehicle"),
+        "channel energy, port dissipation, energy into the car and its port",
+        ("E_c", "D operator", "D vehicle", "E vehicle", "W vehicle port"),
     ),
     ("delay", "measured delay (s)", ("forward", "back")),
 )
@@ -107,6 +108,7 @@ class History:
                 s.dissipation_operator,
                 s.dissipation_vehicle,
                 s.vehicle_termination,
+                s.vehicle_port,
             )
             for k, v in enumerate(values):
                 self.pairs[k, i] = v
@@ -134,7 +136,7 @@ def _series(labels: tuple[str, ...]) -> tuple[viser.uplot.Series, ...]:
     return (
         viser.uplot.Series(label="t (s)"),
         *(
-            viser.uplot.Series(label=lab, stroke=COLORS[i % 4], width=1.5)
+            viser.uplot.Series(label=lab, stroke=COLORS[i % len(COLORS)], width=1.5)
             for i, lab in enumerate(labels)
         ),
     )
@@ -425,7 +427,7 @@ class LiveView:
             self.plots["power"].data = (t, col("x_o"), col("y_o"), col("x_r"), col("y_r"))
             self.plots["waves"].data = (t, col("u_o"), col("v_o"), col("u_r"), col("v_r"))
             self.plots["energy"].data = (
-                t, col("channel"), col("diss_o"), col("diss_r"), col("term_r")
+                t, col("channel"), col("diss_o"), col("diss_r"), col("term_r"), col("port_r")
             )  # fmt: skip
             self.plots["delay"].data = (t, np.nan_to_num(delays[0]), np.nan_to_num(delays[1]))
             self._place_from_world()

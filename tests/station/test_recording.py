@@ -47,6 +47,8 @@ def sample(topic: str, k: int) -> dict[str, Any]:
             "terminal": _pair(k, 0.13),
             "dissipation_operator": _pair(k, 0.17),
             "dissipation_vehicle": _pair(k, 0.19),
+            "vehicle_termination": _pair(k, 0.23),
+            "vehicle_port": _pair(k, 0.29),
         }
     if topic == "/link":
         return {
@@ -189,6 +191,8 @@ def test_expected_fields() -> None:
         "terminal",
         "dissipation_operator",
         "dissipation_vehicle",
+        "vehicle_termination",
+        "vehicle_port",
     }
     assert required["/link"] == {
         "t_station_s",

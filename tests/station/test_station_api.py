@@ -328,11 +328,17 @@ def test_live_run_agrees_with_the_bench_and_is_recorded(
         topics = {c.topic for c in summary.channels.values()}
         assert {"/operator", "/vehicle", "/energy", "/link", "/events"} <= topics
         counts: dict[str, int] = {}
+        port: list[float] = []
         for _, channel, message in reader.iter_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
             if channel.topic == "/operator":
                 decoded = json.loads(message.data)
                 assert len(decoded["y_o"]) == 2 and math.isfinite(decoded["t_station_s"])
+            if channel.topic == "/energy":
+                port.append(json.loads(message.data)["vehicle_port"][0])
+    # the wave energy the car's port took from the channel, as the live car reports it: the
+    # step put energy in, and the port never gave back more than it took
+    assert max(port) > 0.01 and min(port) >= -1e-9, (min(port), max(port))
     recorded = st.runtime.runs.get(run_id)
     assert recorded is not None
     # every tick of the run and every vehicle sample that arrived during it is in the file
