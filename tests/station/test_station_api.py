@@ -361,6 +361,30 @@ def test_live_run_agrees_with_the_bench_and_is_recorded(
     )
 
 
+def test_a_live_step_reaches_full_speed_at_a_low_b(
+    api: httpx.Client, system: tuple[LiveStation, Proc]
+) -> None:
+    """The default mode (both predictors) with ``b`` = 2 on the speed channel: the car's
+    predictors once clamped their prediction to one command unit, which capped the live car at
+    ``b`` = 2 m/s against the half-pedal step's 3.75 m/s."""
+    try:
+        arm_and_wait(api)
+        r = api.post(
+            "/api/runs",
+            json={
+                "scenario": "step",
+                "duration_s": 8,
+                "config": {"mode": "wave+predictors", "delay_s": 0.25, "b": {"speed": 2.0}},
+            },
+        )
+        assert r.status_code == 202, r.text
+        run = run_ended(api, r.json()["id"], 15.0)
+        assert run["status"] == "done", (run.get("error"), run)
+        assert abs(run["metrics"]["vehicle"]["final"] - 3.75) < 0.05, run["metrics"]["vehicle"]
+    finally:
+        api.patch("/api/config", json={"b": {"speed": 7.5}})
+
+
 def _run_with_outage(
     api: httpx.Client, st: LiveStation, direction: str, duration_s: float, within_s: float
 ) -> dict[str, Any]:
