@@ -166,6 +166,8 @@ class Snapshot:
     input_warning: str | None = None
     feedback_seq: int | None = None
     torque: float = 0.0
+    """The wheel's force feedback asked for, in [-1, 1] (positive pulls toward positive
+    steering): ``-y_o[steering] / b_steering``, a reaction against the command."""
     observer: bool = False
     """Another station drives the car: this one shows it and sends nothing that moves it."""
 
@@ -557,7 +559,11 @@ class OperatorController:
         self.seq += 1
         self._report_arrivals()
         yhat = out.yhat
-        torque = 0.0 if observer else min(max(float(y_o[0, STEERING]) / cfg.b.steering, -1.0), 1.0)
+        # the steering channel's y_o is the force the port presents to the operator, so the
+        # wheel feels it as a reaction, against the command: a centring torque that grows with
+        # the response (with the same sign the wheel would be pushed further into the turn, a
+        # negative spring that runs a released wheel to full lock)
+        torque = 0.0 if observer else min(max(-float(y_o[0, STEERING]) / cfg.b.steering, -1.0), 1.0)
         self.inputs.feedback(torque)
         source = self.inputs.source
         observe = getattr(source, "observe", None)

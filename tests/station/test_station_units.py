@@ -167,10 +167,12 @@ class Steered(Held):
         self.torques.append(torque)
 
 
-def test_the_wheel_is_asked_for_the_steering_channels_y_o_over_b() -> None:
-    """Force feedback: every tick the input is asked for ``y_o[steering] / b_steering``
-    (docs/g29.md), clamped to [-1, 1]; with a left steering command and nothing back from the
-    car, the matched port's ``y_o = (b/2) x_o`` pulls the wheel with half the command."""
+def test_the_wheel_feels_the_steering_channels_y_o_as_a_reaction() -> None:
+    """Force feedback: every tick the input is asked for ``-y_o[steering] / b_steering``
+    (docs/g29.md), clamped to [-1, 1]: the port's force against the command, so the wheel
+    centres. With a left steering command and nothing back from the car, the matched port's
+    ``y_o = (b/2) x_o`` pushes the wheel back to the right with half the command; a right
+    command is pushed back to the left."""
     store = ConfigStore()
     wheel = Steered(0.5)
     c = OperatorController(
@@ -181,11 +183,44 @@ def test_the_wheel_is_asked_for_the_steering_channels_y_o_over_b() -> None:
     snaps = [c.tick(1.0 + 0.005 * k) for k in range(5)]
     b = store.current.b.steering
     assert wheel.torques[-1] == snaps[-1].torque
-    assert snaps[-1].torque == np.clip(snaps[-1].y_o[1] / b, -1, 1)
-    assert snaps[-1].x_o[1] == 0.5 and snaps[-1].torque > 0  # positive: toward the left
+    assert snaps[-1].torque == np.clip(-snaps[-1].y_o[1] / b, -1, 1)
+    # the command left (positive), the torque toward the right (negative): centring
+    assert snaps[-1].x_o[1] == 0.5 and snaps[-1].torque == pytest.approx(-0.25)
     wheel.value = OperatorInput(0.0, -1.0, connected=True)
     c.tick(1.03)
-    assert wheel.torques[-1] < 0
+    assert wheel.torques[-1] > 0
+
+
+class ReleasedWheel(Held):
+    """A wheel let go at an angle: its angle (the steering command, [-1, 1] at the stops) moves
+    under the station's torque alone, ``θ'' = K torque - C θ'`` (a motor's gain, the rim's
+    friction), stepped each time the station asks for a torque."""
+
+    K, C, DT = 20.0, 5.0, 0.005
+
+    def __init__(self, angle: float) -> None:
+        self.angle, self.rate = angle, 0.0
+        self.value = OperatorInput(0.0, angle, connected=True)
+
+    def feedback(self, torque: float) -> None:
+        self.rate += (self.K * torque - self.C * self.rate) * self.DT
+        self.angle = min(max(self.angle + self.rate * self.DT, -1.0), 1.0)
+        self.value = OperatorInput(0.0, self.angle, connected=True)
+
+
+def test_a_released_wheel_centres() -> None:
+    """The force feedback is a reaction: let go at half lock, the wheel comes back to the
+    centre within a few seconds. With the opposite sign it ran to the left stop, and the car
+    was asked for its full yaw rate."""
+    wheel = ReleasedWheel(0.5)
+    c = OperatorController(
+        "car0", ReleasedWheel.DT, ConfigStore(), InputManager(wheel), lambda _: None,
+        VehicleParams(), np.random.default_rng(0),
+    )  # fmt: skip
+    c.arm(1.0)
+    for k in range(int(4.0 / ReleasedWheel.DT)):
+        c.tick(1.0 + ReleasedWheel.DT * k)
+    assert abs(wheel.angle) < 0.02, wheel.angle
 
 
 def test_a_law_output_that_is_not_finite_latches_the_estop_and_reaches_neither_car_nor_wheel() -> (
