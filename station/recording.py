@@ -220,6 +220,10 @@ def encode_json(topic: str, message: dict[str, Any]) -> bytes:
     return text.encode()
 
 
+class RecorderClosedError(RuntimeError):
+    """A message offered to a recorder that was closed: nothing was written."""
+
+
 class Recorder(ClosesOnExit):
     """Writes one MCAP file: a channel per :data:`SIGNAL_GROUPS` topic, zstd-compressed chunks.
 
@@ -394,7 +398,7 @@ class Recorder(ClosesOnExit):
     def _enqueue(self, items: list[tuple[int, int, bytes]]) -> None:
         with self._lock:
             if self._closed:
-                raise RuntimeError(f"recorder {self._path} is closed")
+                raise RecorderClosedError(f"recorder {self._path} is closed")
             for item in items:
                 if len(self._queue) < QUEUE_SIZE:
                     self._queue.append(item)

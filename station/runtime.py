@@ -8,6 +8,7 @@ reverse order. The FastAPI ``lifespan`` (``station.app``) drives both.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import socket
@@ -21,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from station.audit import AuditEvent, AuditLog, Source
-from station.config import ConfigStore, LiveConfig
+from station.config import ConfigError, ConfigStore, LiveConfig
 from station.faults import FaultBoard
 from station.inputs.base import InputSource
 from station.inputs.browser import BrowserInput
@@ -31,14 +32,14 @@ from station.inputs.script import ScriptedInput
 from station.link import StationLink
 from station.operator import OperatorController, Snapshot, link_config
 from station.ownership import Ownership, ownership
-from station.recording import Recorder, export_csv
+from station.recording import Recorder, RecorderClosedError, export_csv
 from station.runs import Run, RunRegistry, RunRequest, run_metrics
 from station.settings import StationSettings
 from station.video import ShownFrame, VideoFeed
 from station.world import WorldView
 from teleop_core import params
 from teleop_core.keys import validate_vehicle_id
-from teleop_core.modes import Encoder
+from teleop_core.modes import Encoder, check_scenario_encoder
 from teleop_core.wire import ControlMessage, LinkConfig, Status, VehicleFeedback, WireError
 from teleop_runtime.loop import FixedRateLoop, control_loop
 from teleop_runtime.perf import PerfProbe
@@ -346,7 +347,9 @@ class StationRuntime:
             self._run_tick(run, snap, now)
         rec = self.session_recorder
         if rec is not None:
-            log_snapshot(rec, snap, self.controller.smith_on and not snap.observer)
+            # a REST thread may stop the session's recording between these lines
+            with contextlib.suppress(RecorderClosedError):
+                log_snapshot(rec, snap, self.controller.smith_on and not snap.observer)
         self.world.on_tick(snap, self.controller.smith_on and not snap.observer)
         for listener in list(self.listeners):
             listener(snap)
@@ -366,15 +369,12 @@ class StationRuntime:
             self.audit.record("config", _config_source(source), detail=_changed(old, new))
         if new.input != old.input and source != "run":
             self.switch_input(self._source(new.input))
-        for rec in self._recorders():
-            rec.log(
-                "/config",
-                {
-                    "t_station_s": time.monotonic(),
-                    "config": new.model_dump(mode="json"),
-                    "source": source,
-                },
-            )
+        message = {
+            "t_station_s": time.monotonic(),
+            "config": new.model_dump(mode="json"),
+            "source": source,
+        }
+        self._record(lambda rec: rec.log("/config", message))
 
     def _source(self, name: str) -> InputSource:
         if name == "browser":
@@ -512,17 +512,14 @@ class StationRuntime:
         self.audit.record("fault_cleared", "station", detail=" ".join(map(str, ids)) + " ran out")
 
     def _record_audit(self, event: AuditEvent) -> None:
-        for rec in self._recorders():
-            rec.log(
-                "/audit",
-                {
-                    "t_station_s": event.t_station_s,
-                    "action": event.action,
-                    "source": event.source,
-                    "client": event.client or "",
-                    "detail": event.detail,
-                },
-            )
+        message = {
+            "t_station_s": event.t_station_s,
+            "action": event.action,
+            "source": event.source,
+            "client": event.client or "",
+            "detail": event.detail,
+        }
+        self._record(lambda rec: rec.log("/audit", message))
 
     # recording and runs --------------------------------------------------------------------
 
@@ -532,6 +529,14 @@ class StationRuntime:
         if run is not None and run.status == "running" and run.recorder is not None:
             out.append(run.recorder)
         return out
+
+    def _record(self, write: Callable[[Recorder], None]) -> None:
+        """``write`` each open recorder. The REST, zenoh and video threads record too, and the
+        loop thread closes a run's recorder when the run ends: one it closed after the list was
+        taken is skipped, not an error in the thread that was recording."""
+        for rec in self._recorders():
+            with contextlib.suppress(RecorderClosedError):
+                write(rec)
 
     def _fetch_track(self, name: str) -> None:
         """Ask the car for the track it reports (a thread of its own: the query may take up to
@@ -565,8 +570,7 @@ class StationRuntime:
             run.course_samples.append(
                 (t_station - run.t0, status.progress_m, bool(status.off_track))
             )
-        for rec in self._recorders():
-            rec.log_drive(t_station, status.setpoint[0], status.setpoint[1])
+        self._record(lambda rec: rec.log_drive(t_station, status.setpoint[0], status.setpoint[1]))
 
     def _record_frame(self, shown: ShownFrame) -> None:
         """Every ``record_video_every``-th frame shown into the recordings (pump thread)."""
@@ -574,13 +578,11 @@ class StationRuntime:
         self._frames_seen += 1
         if every == 0 or (self._frames_seen - 1) % every:
             return
-        for rec in self._recorders():
-            rec.log_image(shown.captured_s, shown.frame.jpeg)
+        self._record(lambda rec: rec.log_image(shown.captured_s, shown.frame.jpeg))
 
     def event(self, name: str, detail: str = "") -> None:
         message = {"t_station_s": time.monotonic(), "event": name, "detail": detail}
-        for rec in self._recorders():
-            rec.log("/events", message)
+        self._record(lambda rec: rec.log("/events", message))
         for sink in list(self.message_sinks):
             sink("/events", message)
 
@@ -590,8 +592,7 @@ class StationRuntime:
             t = t_station - run.t0
             if t < run.request.duration_s:
                 run.vehicle_samples.append((t, fb.y_r[0]))
-        recorders = self._recorders()
-        if not recorders and not self.message_sinks:
+        if not self._recorders() and not self.message_sinks:
             return  # nobody records: no message to build
         message = {
             "t_station_s": t_station,
@@ -602,8 +603,7 @@ class StationRuntime:
             "v_r": list(fb.v_r),
             "seq": fb.seq,
         }
-        for rec in recorders:
-            rec.log("/vehicle", message)
+        self._record(lambda rec: rec.log("/vehicle", message))
         for sink in list(self.message_sinks):
             sink("/vehicle", message)
 
@@ -657,12 +657,17 @@ class StationRuntime:
         return None
 
     def start_run(self, req: RunRequest, client: str | None = None) -> Run:
-        """Apply the run's config change (ConfigError propagates: nothing starts), switch to the
-        scripted operator, record. RuntimeError (nothing changed) when :meth:`run_refusal`
-        gives a reason. The input is neutral until the car stands on a settled link; then the
-        script plays from its first sample."""
-        if req.config:
-            self.store.check(req.config)
+        """Apply the run's config change (ConfigError propagates: nothing starts; also for a
+        closed-loop scenario with the reflecting encoder, which its operator model cannot
+        drive), switch to the scripted operator, record. RuntimeError (nothing changed) when
+        :meth:`run_refusal` gives a reason. The input is neutral until the car stands on a
+        settled link; then the script plays from its first sample."""
+        cfg = self.store.check(req.config) if req.config else self.store.current
+        try:
+            check_scenario_encoder(req.scenario, cfg.mode, cfg.encoder)
+        except ValueError as exc:
+            error = {"loc": ["body", "encoder"], "msg": str(exc), "type": "value_error"}
+            raise ConfigError([error]) from None
         why = self.run_refusal()
         if why is not None:
             raise RuntimeError(why)
@@ -733,7 +738,7 @@ class StationRuntime:
             return
         if run.t0 is None and script.t0 is not None:
             run.t0 = script.t0
-        why = self._run_interrupted(now)
+        why = self._run_interrupted(run, now)
         if why is not None:
             into = "" if run.t0 is None else f" {now - run.t0:.2f} s into the run"
             self._finish_run(run, "failed", f"{why}{into}")
@@ -749,11 +754,18 @@ class StationRuntime:
         if script.done:
             self._finish_run(run, "done")
 
-    def _run_interrupted(self, now: float) -> str | None:
+    def _run_interrupted(self, run: Run, now: float) -> str | None:
         """Why a started run no longer drives the car, or None: the car latched its watchdog or
-        e-stop, the station disarmed (its e-stop, the operator, a lost input), or it heard no
-        feedback for ``vehicle_timeout_s``. The run ends failed rather than playing its script
-        to a car that stands, or that it no longer sees."""
+        e-stop, the station disarmed (its e-stop, the operator, a lost input), it heard no
+        feedback for ``vehicle_timeout_s``, or the configuration changed to one the run's
+        operator model cannot drive (a closed-loop script with the reflecting encoder). The run
+        ends failed rather than playing its script to a car that stands, that it no longer
+        sees, or that it would drive unstably."""
+        cfg = self.store.current
+        try:
+            check_scenario_encoder(run.request.scenario, cfg.mode, cfg.encoder)
+        except ValueError as exc:
+            return f"the configuration changed: {exc}"
         c = self.controller
         if not c.vehicle_connected(now):
             return f"no feedback from {c.vehicle_id} for {c.vehicle_timeout_s:g} s"

@@ -73,3 +73,22 @@ def check_mode_encoder(mode: Mode, encoder: Encoder) -> None:
     combination is refused rather than run approximately."""
     if mode.uses_smith and encoder is not Encoder.MATCHED:
         raise ValueError(f"require encoder 'matched' for mode '{mode}' (eq. 10 builds on eq. 8)")
+
+
+CLOSED_LOOP_SCENARIOS = ("tracking", "course")
+"""Scenarios whose operator model closes its loop on the response it is shown (the PI speed
+tracker, the course driver's throttle)."""
+
+
+def check_scenario_encoder(scenario: str, mode: Mode, encoder: Encoder) -> None:
+    """The operator models of :data:`CLOSED_LOOP_SCENARIOS` act on the ``y_o`` of the step
+    before. Through the reflecting port's direct term ``b x_o`` and the wave it reflects whole,
+    that is a one-step loop which alternates and diverges at the sampling's Nyquist frequency
+    whatever the delay (docs/math.md, "The tracking operator and the reflecting port"); live it
+    drove the car backwards. The combination is refused rather than run."""
+    if scenario in CLOSED_LOOP_SCENARIOS and mode.uses_waves and encoder is not Encoder.MATCHED:
+        raise ValueError(
+            f"require encoder 'matched' for scenario '{scenario}' in a wave mode (its operator "
+            "model's loop through the reflecting port diverges)"
+        )
+

@@ -67,6 +67,7 @@ from teleop_core.modes import (
     Mode,
     Predictor,
     check_mode_encoder,
+    check_scenario_encoder,
 )
 from teleop_core.operators import ManeuverParams, maneuver_command, pi_row
 from teleop_core.passivity import guard_by_default, tank_capacity
@@ -187,6 +188,7 @@ class SimCase:
                 "(the response metrics are relative to it)"
             )
         check_mode_encoder(self.mode, self.encoder)
+        check_scenario_encoder(self.scenario, self.mode, self.encoder)
         if self.passivity not in ("tank", "budget"):
             raise ValueError("require passivity 'tank' or 'budget'")
         if self.tank is not None and not (np.isfinite(self.tank) and self.tank >= 0):

@@ -385,6 +385,32 @@ def test_a_live_step_reaches_full_speed_at_a_low_b(
         api.patch("/api/config", json={"b": {"speed": 7.5}})
 
 
+def test_a_closed_loop_run_ends_when_the_encoder_turns_reflecting(
+    api: httpx.Client, system: tuple[LiveStation, Proc]
+) -> None:
+    """The reflecting encoder is refused at a tracking run's start; switched to while the run
+    plays, it ends the run failed, naming why, and the car is disarmed: the scripted tracker
+    would drive it unstably."""
+    try:
+        arm_and_wait(api)
+        r = api.post(
+            "/api/runs",
+            json={"scenario": "tracking", "duration_s": 20, "config": {"mode": "wave+mj"}},
+        )
+        assert r.status_code == 202, r.text
+        run_id = r.json()["id"]
+        st, _ = system
+        played = st.runtime.runs.get(run_id)
+        assert played is not None
+        wait_until(lambda: played.t0 is not None, 10.0, "the run's script to start")
+        assert api.patch("/api/config", json={"encoder": "reflecting"}).status_code == 200
+        run = run_ended(api, run_id, 5.0)
+        assert run["status"] == "failed" and "scenario 'tracking'" in run["error"], run
+        wait_until(lambda: not state(api)["armed"], 2.0, "the station to disarm")
+    finally:
+        api.patch("/api/config", json={"encoder": "matched"})
+
+
 def _run_with_outage(
     api: httpx.Client, st: LiveStation, direction: str, duration_s: float, within_s: float
 ) -> dict[str, Any]:
@@ -451,4 +477,15 @@ def test_runs_validation_and_404(api: httpx.Client) -> None:
     assert r.status_code == 422 and detail["loc"][-1] == "maneuver", r.text
     assert "min_duration_s <= max_duration_s" in detail["msg"]
     assert api.get("/api/config").json()["delay_s"] == 0.0
+    assert api.get("/api/runs").json() == runs
+    # a closed-loop script with the reflecting encoder: refused, the configuration unchanged
+    before = api.get("/api/config").json()
+    r = api.post(
+        "/api/runs",
+        json={"scenario": "tracking", "config": {"mode": "wave", "encoder": "reflecting"}},
+    )
+    detail = r.json()["detail"][0]
+    assert r.status_code == 422 and detail["loc"] == ["body", "config", "encoder"], r.text
+    assert "scenario 'tracking'" in detail["msg"]
+    assert api.get("/api/config").json() == before
     assert api.get("/api/runs").json() == runs

@@ -97,6 +97,23 @@ def test_a_slow_client_is_dropped_and_a_fast_one_keeps_receiving(tmp_path: Path)
     assert dropped == 1 and left == 1
 
 
+def test_a_recorder_closed_by_another_thread_is_skipped(tmp_path: Path) -> None:
+    """The REST, zenoh and video threads record while the loop thread may close a run's
+    recorder (the run ended) or a REST call the session's: a recorder closed after the list
+    of open ones was taken is skipped. It raised in the thread that was recording (a PATCH
+    answered 500 when a run ended under it)."""
+    runtime = StationRuntime(StationSettings(record_dir=tmp_path))
+    runtime.start_session_recording()
+    rec = runtime.session_recorder
+    assert rec is not None
+    rec.close()  # as if closed between the list and the write
+    runtime.event("probe", "after the close")
+    runtime.store.patch({"delay_s": 0.1})  # its listener records the change
+    runtime.controller.tick(0.0)
+    runtime._tick(0.005)  # the loop's own snapshot into the session's recorder
+    assert runtime.store.current.delay_s == 0.1
+
+
 def test_the_hub_sleeps_while_no_client_listens(tmp_path: Path) -> None:
     """Without clients the hub schedules no wake-ups on the server's loop (it would otherwise
     wake at its frame rate for nothing); a client joining starts the frames."""

@@ -147,6 +147,7 @@ BAD = [
     ({"name": "x", "b": 0}, "field 'b'"),
     ({"name": "x", "vehicle": {"v_max": -1}}, "field 'vehicle.v_max'"),
     ({"name": "x", "mode": "wave+smith", "encoder": "reflecting"}, "encoder 'matched'"),
+    ({"name": "x", "scenario": "tracking", "encoder": "reflecting"}, "scenario 'tracking'"),
     ({"name": "x", "delay_trace": "no-such-trace"}, "field 'delay_trace'"),
     ({"name": "x", "delay_ramp": {"from_s": 9.0, "to_s": 0.1}}, "field 'delay_ramp.from_s'"),
     ({"name": "x", "mode": "warp"}, "field 'mode'"),

@@ -209,6 +209,19 @@ def test_smith_refused_with_the_reflecting_encoder() -> None:
         SimCase("r", mode=Mode.WAVE_SMITH, encoder=Encoder.REFLECTING)
 
 
+def test_closed_loop_operators_refused_with_the_reflecting_encoder() -> None:
+    """The tracker and the course driver close their loop on ``y_o``; through the reflecting
+    port that loop diverges (the tracker drove the car backwards at -1 m/s live), so those
+    scenarios require the matched encoder in the wave modes. Open-loop scenarios and the raw
+    mode (which has no port) are allowed."""
+    for scenario in ("tracking", "course"):
+        with pytest.raises(ValueError, match=f"scenario '{scenario}'"):
+            SimCase("r", scenario=scenario, mode=Mode.WAVE_FILTER, encoder=Encoder.REFLECTING)
+    for scenario in ("step", "maneuver"):
+        SimCase("ok", scenario=scenario, mode=Mode.WAVE, encoder=Encoder.REFLECTING)
+    SimCase("raw", scenario="tracking", mode=Mode.RAW, encoder=Encoder.REFLECTING)
+
+
 def test_raw_link_is_not_passive_but_wave_is() -> None:
     out = simulate(
         [
