@@ -91,4 +91,3 @@ def check_scenario_encoder(scenario: str, mode: Mode, encoder: Encoder) -> None:
             f"require encoder 'matched' for scenario '{scenario}' in a wave mode (its operator "
             "model's loop through the reflecting port diverges)"
         )
-
