@@ -15,7 +15,7 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from teleop_core.modes import Encoder, Mode
+from teleop_core.modes import CLOSED_LOOP_SCENARIOS, Encoder, Mode
 from teleop_core.sim import CaseOutcome, SimCase, Trace, simulate
 
 ENERGY_TOL = 1e-9
@@ -25,11 +25,15 @@ DURATION_S = 3.0
 @st.composite
 def cases(draw: st.DrawFn, index: int) -> SimCase:
     mode = draw(st.sampled_from(list(Mode)))
-    encoder = Encoder.MATCHED if mode.uses_smith else draw(st.sampled_from(list(Encoder)))
+    scenario = draw(st.sampled_from(["step", "tracking", "maneuver"]))
+    # the combinations SimCase refuses (check_mode_encoder, check_scenario_encoder) take the
+    # matched encoder
+    refused = mode.uses_smith or (scenario in CLOSED_LOOP_SCENARIOS and mode.uses_waves)
+    encoder = Encoder.MATCHED if refused else draw(st.sampled_from(list(Encoder)))
     delay = draw(st.floats(0.0, 1.5))
     return SimCase(
         name=f"soak-{index}",
-        scenario=draw(st.sampled_from(["step", "tracking", "maneuver"])),
+        scenario=scenario,
         mode=mode,
         encoder=encoder,
         delay_s=delay,
