@@ -530,11 +530,14 @@ class StationRuntime:
             out.append(run.recorder)
         return out
 
-    def _record(self, write: Callable[[Recorder], None]) -> None:
-        """``write`` each open recorder. The REST, zenoh and video threads record too, and the
-        loop thread closes a run's recorder when the run ends: one it closed after the list was
-        taken is skipped, not an error in the thread that was recording."""
-        for rec in self._recorders():
+    def _record(
+        self, write: Callable[[Recorder], None], recorders: list[Recorder] | None = None
+    ) -> None:
+        """``write`` each open recorder (``recorders``, if the caller has just listed them). The
+        REST, zenoh and video threads record too, and the loop thread closes a run's recorder
+        when the run ends: one it closed after the list was taken is skipped, not an error in
+        the thread that was recording."""
+        for rec in self._recorders() if recorders is None else recorders:
             with contextlib.suppress(RecorderClosedError):
                 write(rec)
 
@@ -592,7 +595,8 @@ class StationRuntime:
             t = t_station - run.t0
             if t < run.request.duration_s:
                 run.vehicle_samples.append((t, fb.y_r[0]))
-        if not self._recorders() and not self.message_sinks:
+        recorders = self._recorders()
+        if not recorders and not self.message_sinks:
             return  # nobody records: no message to build
         message = {
             "t_station_s": t_station,
@@ -603,7 +607,7 @@ class StationRuntime:
             "v_r": list(fb.v_r),
             "seq": fb.seq,
         }
-        self._record(lambda rec: rec.log("/vehicle", message))
+        self._record(lambda rec: rec.log("/vehicle", message), recorders)
         for sink in list(self.message_sinks):
             sink("/vehicle", message)
 

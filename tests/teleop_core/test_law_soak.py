@@ -15,7 +15,7 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from teleop_core.modes import CLOSED_LOOP_SCENARIOS, Encoder, Mode
+from teleop_core.modes import Encoder, Mode, check_mode_encoder, check_scenario_encoder
 from teleop_core.sim import CaseOutcome, SimCase, Trace, simulate
 
 ENERGY_TOL = 1e-9
@@ -26,10 +26,12 @@ DURATION_S = 3.0
 def cases(draw: st.DrawFn, index: int) -> SimCase:
     mode = draw(st.sampled_from(list(Mode)))
     scenario = draw(st.sampled_from(["step", "tracking", "maneuver"]))
-    # the combinations SimCase refuses (check_mode_encoder, check_scenario_encoder) take the
-    # matched encoder
-    refused = mode.uses_smith or (scenario in CLOSED_LOOP_SCENARIOS and mode.uses_waves)
-    encoder = Encoder.MATCHED if refused else draw(st.sampled_from(list(Encoder)))
+    encoder = draw(st.sampled_from(list(Encoder)))
+    try:  # a combination SimCase refuses takes the matched encoder
+        check_mode_encoder(mode, encoder)
+        check_scenario_encoder(scenario, mode, encoder)
+    except ValueError:
+        encoder = Encoder.MATCHED
     delay = draw(st.floats(0.0, 1.5))
     return SimCase(
         name=f"soak-{index}",
