@@ -84,8 +84,8 @@ def check_scenario_encoder(scenario: str, mode: Mode, encoder: Encoder) -> None:
     """The operator models of :data:`CLOSED_LOOP_SCENARIOS` act on the ``y_o`` of the step
     before. Through the reflecting port's direct term ``b x_o`` and the wave it reflects whole,
     that is a one-step loop which alternates and diverges at the sampling's Nyquist frequency
-    whatever the delay (docs/math.md, "The tracking operator and the reflecting port"); live it
-    drove the car backwards. The combination is refused rather than run."""
+    whatever the delay (docs/math.md, "The tracking operator and the reflecting port"). The
+    combination is refused rather than run."""
     if scenario in CLOSED_LOOP_SCENARIOS and mode.uses_waves and encoder is not Encoder.MATCHED:
         raise ValueError(
             f"require encoder 'matched' for scenario '{scenario}' in a wave mode (its operator "

@@ -365,8 +365,8 @@ def test_a_live_step_reaches_full_speed_at_a_low_b(
     api: httpx.Client, system: tuple[LiveStation, Proc]
 ) -> None:
     """The default mode (both predictors) with ``b`` = 2 on the speed channel: the car's
-    predictors once clamped their prediction to one command unit, which capped the live car at
-    ``b`` = 2 m/s against the half-pedal step's 3.75 m/s."""
+    predictors clamp their prediction to the full pedal in wave units; a range of one command
+    unit would cap the live car at ``b`` = 2 m/s against the half-pedal step's 3.75 m/s."""
     try:
         arm_and_wait(api)
         r = api.post(

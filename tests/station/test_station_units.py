@@ -100,8 +100,8 @@ def test_a_slow_client_is_dropped_and_a_fast_one_keeps_receiving(tmp_path: Path)
 def test_a_recorder_closed_by_another_thread_is_skipped(tmp_path: Path) -> None:
     """The REST, zenoh and video threads record while the loop thread may close a run's
     recorder (the run ended) or a REST call the session's: a recorder closed after the list
-    of open ones was taken is skipped. It raised in the thread that was recording (a PATCH
-    answered 500 when a run ended under it)."""
+    of open ones was taken is skipped, not an error in the thread that was recording (a PATCH
+    landing as a run ends would otherwise answer 500)."""
     runtime = StationRuntime(StationSettings(record_dir=tmp_path))
     runtime.start_session_recording()
     rec = runtime.session_recorder
@@ -227,8 +227,8 @@ class ReleasedWheel(Held):
 
 def test_a_released_wheel_centres() -> None:
     """The force feedback is a reaction: let go at half lock, the wheel comes back to the
-    centre within a few seconds. With the opposite sign it ran to the left stop, and the car
-    was asked for its full yaw rate."""
+    centre within a few seconds. With the opposite sign the torque is a negative spring: the
+    wheel runs to its stop and asks the car for its full yaw rate."""
     wheel = ReleasedWheel(0.5)
     c = OperatorController(
         "car0", ReleasedWheel.DT, ConfigStore(), InputManager(wheel), lambda _: None,

@@ -124,8 +124,8 @@ def test_the_car_side_predictors_range_is_the_full_pedal_at_any_b(
 ) -> None:
     """The vehicle-side predictors clamp their prediction to the full command in wave units.
     With ``b`` decoupled from the pedal that is ``sqrt(b/2) v_max / b`` on the speed channel;
-    one command unit (``sqrt(b/2)``) capped the car at ``b`` m/s wherever ``b < v_max`` (1 and
-    2 m/s here, against 3.75)."""
+    one command unit (``sqrt(b/2)``) would cap the car at ``b`` m/s wherever ``b < v_max`` (1
+    and 2 m/s here, against 3.75)."""
     cases = [
         SimCase(
             f"b{b}", scenario=scenario, mode=mode, b=b, delay_s=0.25, duration_s=15.0, dt_s=0.002
@@ -140,8 +140,8 @@ def test_the_car_side_predictors_range_is_the_full_pedal_at_any_b(
 def test_the_energy_tank_holds_the_wave_of_half_pedal_at_any_b() -> None:
     """The tank's capacity is the wave power of half pedal over the round trip, the pedal's
     scale into the port included: ``b (p v_max / (2 b))²/4``. Sized for half a command unit
-    instead it was 56 times too small at ``b = 1``, and with 20 ms of jitter the guarded loop
-    drained it and the car stalled at rest (at 3.6 m/s with ``b = 2``)."""
+    it would be 56 times too small at ``b = 1``: with 20 ms of jitter the guarded loop drains
+    it and the car stalls (at rest with ``b = 1``, at 3.6 m/s with ``b = 2``)."""
     kw = dict(scenario="tracking", delay_s=0.25, jitter_s=0.02, duration_s=20.0, dt_s=0.002)
     cases = [
         SimCase(f"{m.value}-b{b}", mode=m, b=b, energy_guard=True, **kw)  # type: ignore[arg-type]
@@ -211,7 +211,7 @@ def test_smith_refused_with_the_reflecting_encoder() -> None:
 
 def test_closed_loop_operators_refused_with_the_reflecting_encoder() -> None:
     """The tracker and the course driver close their loop on ``y_o``; through the reflecting
-    port that loop diverges (the tracker drove the car backwards at -1 m/s live), so those
+    port that loop diverges (live, a scripted tracker drives the car backwards), so those
     scenarios require the matched encoder in the wave modes. Open-loop scenarios and the raw
     mode (which has no port) are allowed."""
     for scenario in ("tracking", "course"):

@@ -251,15 +251,16 @@ def test_the_reflecting_port_gives_back_no_more_than_it_took_at_zero_delay() -> 
     computed from, one sample older than the response to it. At zero delay the reflecting
     encoder's loop (the operator's port reflects the returned wave whole) then has a mode at
     the sampling's Nyquist frequency in which that pairing generates energy: without the
-    controller's second balance the waves grew without bound (the port's balance -0.37 after
-    12 s, the operator shown +-180 m/s) while the car's stayed at +0.72."""
+    controller's second balance the waves grow without bound (the port's balance -0.37 after
+    12 s, the operator shown +-180 m/s) while the car's stays at +0.72."""
     case = SimCase("r", mode=Mode.WAVE, encoder=Encoder.REFLECTING, delay_s=0.0, duration_s=20.0)
     loop = ClosedLoop([case])
     loop.run()
     assert loop.obs.port_energy_min[0].min() >= -TOL
     assert loop.obs.vehicle_energy_min[0].min() >= -TOL
     assert loop.veh.damped[0, 0] > 0
-    # the waves stop growing once the operator's energy is spent (they grew linearly before)
+    # the waves stop growing once the operator's energy is spent (without the balance they
+    # grow linearly)
     shown = np.abs(loop.obs.plots[0, PLOT_KEYS.index("y_o"), :, 0])
     half = len(shown) // 2
     assert shown[-len(shown) // 4 :].max() <= 1.01 * shown[half : -len(shown) // 4].max()
